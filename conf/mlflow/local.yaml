@@ -1,0 +1,3 @@
+tracking_uri: null          # null: MLFLOW_TRACKING_URI if set, else sqlite:///<project>/mlruns/mlflow.db
+experiment: ddqn-stability
+log_curve_png: true         # the learning-curve figure of each run

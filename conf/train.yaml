@@ -1,0 +1,19 @@
+# Double DQN on CartPole-v0 as in Witte's paper; every default is the paper's value
+# or, where the paper used Keras and says nothing more, Keras' default.
+defaults:
+  - env: cartpole
+  - agent: ddqn
+  - replay: uniform
+  - exploration: boltzmann
+  - mlflow: local
+  - _self_
+
+seed: 0                 # seeds every random source: init, exploration, sampling, env resets
+
+train:
+  episodes: 50          # paper, table 1
+  torch_threads: 1      # tiny networks run far slower on 2 threads
+
+hydra:
+  job:
+    chdir: false

@@ -1,0 +1,124 @@
+"""MLflow tracking: the local sqlite store, one run per trained agent, logged in batches."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import tempfile
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import mlflow
+from mlflow.entities import Metric, Param, RunStatus
+from mlflow.tracking import MlflowClient
+
+from src.population import AgentResult
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")
+
+
+def tracking_uri(configured: str | None = None) -> str:
+    """The configured URI, else MLFLOW_TRACKING_URI, else the project's sqlite store under mlruns/."""
+    if configured:
+        return configured
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'mlflow.db'}"
+
+
+def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
+    """A client and the id of experiment ``name``, created if missing; artifacts go beside a sqlite db."""
+    if uri.startswith("sqlite:///"):
+        Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    client = MlflowClient(tracking_uri=uri)
+    experiment = client.get_experiment_by_name(name)
+    if experiment is not None:
+        return client, experiment.experiment_id
+    location = None
+    if uri.startswith("sqlite:///"):
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+        location = (Path(uri.removeprefix("sqlite:///")).parent / safe).as_uri()
+    try:
+        return client, client.create_experiment(name, artifact_location=location)
+    except mlflow.exceptions.MlflowException:  # created meanwhile by another process
+        return client, client.get_experiment_by_name(name).experiment_id
+
+
+@cache
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=10)
+    except OSError:
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 else "unknown"
+
+
+def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested config -> {"a.b": "value"}, as MLflow params."""
+    flat: dict[str, str] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, f"{name}."))
+        else:
+            flat[name] = str(value)
+    return flat
+
+
+@contextmanager
+def tracked_run(
+    client: MlflowClient, experiment_id: str, params: Mapping[str, str], tags: Mapping[str, str], name: str | None = None
+) -> Iterator[str]:
+    """A RUNNING run with its params and tags; it ends FINISHED, or FAILED on an error, KILLED on Ctrl-C."""
+    run = client.create_run(experiment_id, tags=dict(tags), run_name=name)
+    run_id = run.info.run_id
+    try:
+        client.log_batch(run_id, params=[Param(k, v) for k, v in params.items()])
+        yield run_id
+    except KeyboardInterrupt:
+        client.set_terminated(run_id, RunStatus.to_string(RunStatus.KILLED))
+        raise
+    except BaseException:
+        client.set_terminated(run_id, RunStatus.to_string(RunStatus.FAILED))
+        raise
+    client.set_terminated(run_id, RunStatus.to_string(RunStatus.FINISHED))
+
+
+def log_result(
+    client: MlflowClient,
+    run_id: str,
+    result: AgentResult,
+    exploration_name: str,
+    summary: Mapping[str, float],
+    config_yaml: str,
+    curve_png: bool,
+) -> None:
+    """Per-episode curves (step = episode, 1-based) and the summary in one batch; config and figure as artifacts."""
+    now = int(time.time() * 1000)
+    curves = {name: getattr(result, name) for name in CURVE_METRICS}
+    curves[exploration_name] = result.exploration
+    metrics = [
+        Metric(name, float(value), now, episode)
+        for name, values in curves.items()
+        for episode, value in enumerate(values, start=1)
+    ]
+    metrics += [Metric(name, float(value), now, 0) for name, value in summary.items()]
+    client.log_batch(run_id, metrics=metrics)
+    with tempfile.TemporaryDirectory() as folder:
+        (Path(folder) / "config.yaml").write_text(config_yaml)
+        if curve_png:
+            from src.figures import learning_curve
+
+            learning_curve(result.episode_return, Path(folder) / "learning_curve.png", title=summary_title(summary))
+        client.log_artifacts(run_id, folder)
+
+
+def summary_title(summary: Mapping[str, float]) -> str:
+    return ", ".join(f"{k} = {v:.4f}" for k, v in summary.items())
+
+
+def run_tags(seed: int, overrides: str) -> dict[str, str]:
+    return {"seed": str(seed), "overrides": overrides, "mlflow.source.git.commit": git_commit()}
