@@ -122,30 +122,28 @@ def q_values(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor) -
 
 def mse_gradient(
     layers: list[tuple[torch.Tensor, torch.Tensor]],
-    grad_layers: list[tuple[torch.Tensor, torch.Tensor]],
     x: torch.Tensor,
-    actions: torch.Tensor,
+    taken: torch.Tensor,
     targets: torch.Tensor,
     weights: torch.Tensor,
-) -> torch.Tensor:
-    """Write into ``grad_layers`` the gradient of sum_j weights_j (Q(x_j, a_j) - y_j)^2; return the squared errors."""
-    inputs, pre_activations = [x], []
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gradient [n, P] (layout of ``unflatten``) of L = sum_j w_j (Q(x_j, a_j) - y_j)^2, and L per agent.
+
+    x [n, B, obs]; taken [n, B, actions] is one-hot in a_j; targets and weights are [n, B, 1].
+    """
+    inputs = [x]
     for w, b in layers[:-1]:
-        z = torch.baddbmm(b, inputs[-1], w)
-        pre_activations.append(z)
-        inputs.append(torch.relu(z))
+        inputs.append(torch.relu(torch.baddbmm(b, inputs[-1], w)))
     w, b = layers[-1]
-    q = torch.baddbmm(b, inputs[-1], w)
-    error = q.gather(2, actions) - targets
-    delta = torch.zeros_like(q).scatter_(2, actions, 2 * error * weights)
+    error = (torch.baddbmm(b, inputs[-1], w) - targets) * taken
+    delta = error * (2 * weights)
+    loss = (error * delta).sum((1, 2)) / 2
+    grads: list[torch.Tensor] = []
     for layer in reversed(range(len(layers))):
-        w, _ = layers[layer]
-        gw, gb = grad_layers[layer]
-        torch.bmm(inputs[layer].transpose(1, 2), delta, out=gw)
-        gb.copy_(delta.sum(1, keepdim=True))
+        grads += [delta.sum(1), torch.bmm(inputs[layer].transpose(1, 2), delta).flatten(1)]  # b, then W
         if layer:
-            delta = torch.bmm(delta, w.transpose(1, 2)) * (pre_activations[layer - 1] > 0)
-    return error.squeeze(2) ** 2
+            delta = torch.ops.aten.threshold_backward(torch.bmm(delta, layers[layer][0].transpose(1, 2)), inputs[layer], 0)
+    return torch.cat(grads[::-1], dim=1), loss
 
 
 def sample_slots(
@@ -162,17 +160,22 @@ def sample_slots(
 
 @dataclass
 class _Members:
-    """Per-agent state of the agents still running, row i = agent ``ids[i]``; rows are dropped together."""
+    """Per-agent state, row i = agent ``ids[i]``; rows are reordered and dropped together.
+
+    Rows are kept in order: agents in a training episode first, those with more fit
+    steps before those with fewer, so that the agents of fit step k are a prefix.
+    The replay memory is not reordered: ``memory_row`` says where an agent's is.
+    """
 
     ids: NDArray[np.int64]
     seeds: NDArray[np.uint64]
-    params: torch.Tensor
-    target: torch.Tensor
+    params: torch.Tensor  # [n, P]
+    twin: torch.Tensor  # [n, 2, P]: the online weights at the start of the step, the target network
     adam_m: torch.Tensor
     adam_v: torch.Tensor
-    adam_t: torch.Tensor
-    lr: torch.Tensor
-    gamma: torch.Tensor
+    adam_t: NDArray[np.float64]
+    lr: NDArray[np.float64]
+    gamma: torch.Tensor  # [n, 1, 1]
     capacity: NDArray[np.int64]
     batch_size: NDArray[np.int64]
     fit_batch_size: NDArray[np.int64]
@@ -180,180 +183,192 @@ class _Members:
     sync_every: NDArray[np.int64]
     truncation_as_terminal: NDArray[np.bool_]
     schedule: NDArray[np.float64]  # [n, episodes]
-    obs: torch.Tensor  # replay memory [n, C, obs]
-    action: torch.Tensor
-    reward: torch.Tensor
-    next_obs: torch.Tensor
-    terminal: torch.Tensor
-    write: NDArray[np.int64] = field(default=None)  # next FIFO slot
-    stored: NDArray[np.int64] = field(default=None)
-    learning: NDArray[np.bool_] = field(default=None)  # memory filled and a training episode running
-    episode: NDArray[np.int64] = field(default=None)  # finished training episodes
-    ep_return: NDArray[np.float64] = field(default=None)
-    ep_length: NDArray[np.float64] = field(default=None)
-    ep_loss: NDArray[np.float64] = field(default=None)
-    ep_max_q: NDArray[np.float64] = field(default=None)
-    ep_grad_steps: NDArray[np.float64] = field(default=None)
+    memory_row: NDArray[np.int64]
+    write: NDArray[np.int64]  # next FIFO slot
+    stored: NDArray[np.int64]
+    learning: NDArray[np.bool_]  # memory filled and a training episode running
+    episode: NDArray[np.int64]  # training episodes finished
+    ep_return: NDArray[np.float64]
+    ep_length: NDArray[np.float64]
+    ep_loss: NDArray[np.float64]
+    ep_max_q: NDArray[np.float64]
+    ep_grad_steps: NDArray[np.float64]
 
-    def __post_init__(self) -> None:
-        n = len(self.ids)
-        for name in ("write", "stored", "episode"):
-            setattr(self, name, np.zeros(n, dtype=np.int64))
-        self.learning = np.zeros(n, dtype=np.bool_)
-        for name in ("ep_return", "ep_length", "ep_loss", "ep_max_q", "ep_grad_steps"):
-            setattr(self, name, np.zeros(n))
-
-    def keep(self, rows: NDArray[np.bool_]) -> None:
-        index = torch.from_numpy(np.flatnonzero(rows))
+    def take(self, rows: NDArray[np.int64]) -> None:
+        index = torch.from_numpy(rows)
         for f in fields(self):
             value = getattr(self, f.name)
             setattr(self, f.name, value[index] if isinstance(value, torch.Tensor) else value[rows])
 
+    def arrange(self) -> None:
+        self.take(np.lexsort((-self.fit_steps, ~self.learning)))
 
-Progress = Callable[[int, int], None]  # (agents finished, agents in population)
+
+@dataclass(frozen=True)
+class _FitStep:
+    """Fit step k of an env step: the first n agents (those with more than k chunks) fit their chunk k."""
+
+    n: int
+    sample_index: NDArray[np.int64]  # [n, width] into the flattened minibatch slots
+    weight: NDArray[np.float32]  # [n, width]: Keras' MSE, 1 / (samples * actions) for valid samples, else 0
+    has_samples: NDArray[np.bool_]
+    layers: list[tuple[torch.Tensor, torch.Tensor]]  # views of params[:n]
+    twin_layers: list[tuple[torch.Tensor, torch.Tensor]]  # views of twin[:n], agent-major
+    params: torch.Tensor
+    adam_m: torch.Tensor
+    adam_v: torch.Tensor
+
+
+def _fit_plan(m: _Members, n_learning: int, b_max: int, shapes: list[tuple[int, int]], n_actions: int) -> list[_FitStep]:
+    plan = []
+    for k in range(int(m.fit_steps[:n_learning].max(initial=0))):
+        n = int((m.fit_steps[:n_learning] > k).sum())
+        chunk, batch = m.fit_batch_size[:n, None], m.batch_size[:n, None]
+        offset = np.arange(int(chunk.max()))[None, :]
+        position = k * chunk + offset
+        valid = (offset < chunk) & (position < batch)
+        count = valid.sum(1, keepdims=True)
+        plan.append(
+            _FitStep(
+                n=n,
+                sample_index=np.arange(n)[:, None] * b_max + np.minimum(position, batch - 1),
+                weight=(valid / (np.maximum(count, 1) * n_actions)).astype(np.float32),
+                has_samples=count[:, 0] > 0,
+                layers=unflatten(m.params[:n], shapes),
+                twin_layers=unflatten(m.twin[:n].view(2 * n, -1), shapes),
+                params=m.params[:n],
+                adam_m=m.adam_m[:n],
+                adam_v=m.adam_v[:n],
+            )
+        )
+    return plan
+
+
+Progress = Callable[[int, int], None]  # (agents finished, agents in the population)
 
 
 def train_population(
     shared: SharedSpec, agents: Sequence[AgentSpec], progress: Progress | None = None
 ) -> list[AgentResult]:
-    """Train every agent for ``shared.episodes`` episodes; results in the order of ``agents``."""
+    """Train every agent for ``shared.episodes`` episodes; the results are in the order of ``agents``."""
     obs_size, n_actions = check_env(shared.env_id)
     shapes = layer_shapes(obs_size, shared.hidden_sizes, n_actions)
     n_total, episodes = len(agents), shared.episodes
-    # Agents with more Adam steps per env step first: the agents active in fit step k are a prefix.
-    order = np.array(sorted(range(n_total), key=lambda i: -agents[i].fit_steps), dtype=np.int64)
-    specs = [agents[i] for i in order]
-    seeds = np.array([s.seed for s in specs], dtype=np.uint64)
-    c_max = max(s.capacity for s in specs)
+    seeds = np.array([a.seed for a in agents], dtype=np.uint64)
+    c_max = max(a.capacity for a in agents)
+    # a transition: obs, next obs, one-hot action, reward, terminal
+    obs_cols, next_cols = slice(0, obs_size), slice(obs_size, 2 * obs_size)
+    action_cols = slice(2 * obs_size, 2 * obs_size + n_actions)
+    reward_col, terminal_col = slice(action_cols.stop, action_cols.stop + 1), slice(action_cols.stop + 1, None)
+    width = action_cols.stop + 2
+    memory = torch.zeros(n_total * c_max, width)
     params = glorot_init(seeds, shapes)
+    zeros = np.zeros(n_total)
     m = _Members(
-        ids=order,
+        ids=np.arange(n_total),
         seeds=seeds,
         params=params,
-        target=params.clone(),
+        twin=torch.stack([params, params], dim=1),  # the target network starts with the online weights
         adam_m=torch.zeros_like(params),
         adam_v=torch.zeros_like(params),
-        adam_t=torch.zeros(n_total),
-        lr=torch.tensor([s.lr for s in specs]),
-        gamma=torch.tensor([s.gamma for s in specs]),
-        capacity=np.array([s.capacity for s in specs]),
-        batch_size=np.array([s.batch_size for s in specs]),
-        fit_batch_size=np.array([s.fit_batch_size or s.batch_size for s in specs]),
-        fit_steps=np.array([s.fit_steps for s in specs]),
-        sync_every=np.array([s.target_sync_episodes for s in specs]),
-        truncation_as_terminal=np.array([s.truncation_as_terminal for s in specs]),
-        schedule=np.stack([exploration_schedule(s, episodes) for s in specs]),
-        obs=torch.zeros(n_total, c_max, obs_size),
-        action=torch.zeros(n_total, c_max, dtype=torch.int64),
-        reward=torch.zeros(n_total, c_max),
-        next_obs=torch.zeros(n_total, c_max, obs_size),
-        terminal=torch.zeros(n_total, c_max),
+        adam_t=zeros.copy(),
+        lr=np.array([a.lr for a in agents]),
+        gamma=torch.tensor([a.gamma for a in agents], dtype=torch.float32)[:, None, None],
+        capacity=np.array([a.capacity for a in agents]),
+        batch_size=np.array([a.batch_size for a in agents]),
+        fit_batch_size=np.array([a.fit_batch_size or a.batch_size for a in agents]),
+        fit_steps=np.array([a.fit_steps for a in agents]),
+        sync_every=np.array([a.target_sync_episodes for a in agents]),
+        truncation_as_terminal=np.array([a.truncation_as_terminal for a in agents]),
+        schedule=np.stack([exploration_schedule(a, episodes) for a in agents]),
+        memory_row=np.arange(n_total),
+        write=np.zeros(n_total, dtype=np.int64),
+        stored=np.zeros(n_total, dtype=np.int64),
+        learning=np.zeros(n_total, dtype=np.bool_),
+        episode=np.zeros(n_total, dtype=np.int64),
+        **{name: zeros.copy() for name in ("ep_return", "ep_length", "ep_loss", "ep_max_q", "ep_grad_steps")},
     )
-    curves = {name: np.zeros((n_total, episodes)) for name in (f.name for f in fields(AgentResult))}
+    n_learning, b_max, plan = 0, 0, []
+    curves = {f.name: np.zeros((n_total, episodes)) for f in fields(AgentResult)}
     beta1, beta2 = shared.adam_betas
-    grads = torch.zeros_like(params)
+    one_hot = np.eye(n_actions, dtype=np.float32)
 
-    env = PopulationEnv(shared.env_id, np.array([agents[i].seed for i in range(n_total)], dtype=np.uint64))
+    env = PopulationEnv(shared.env_id, seeds)
     env_obs = env.reset()
-    reset_step = np.zeros(n_total, dtype=np.bool_)  # by original agent id
+    reset_step = np.zeros(n_total, dtype=np.bool_)  # by agent id: the previous step ended an episode
     actions = np.zeros(n_total, dtype=np.int64)
+    n_done = 0
     step = 0
-    finished_rows = np.zeros(n_total, dtype=np.bool_)
     while len(m.ids):
         n = len(m.ids)
-        rows = torch.arange(n)
-        obs = torch.from_numpy(env_obs[m.ids])
+        obs = env_obs[m.ids]
 
-        # 1. act
-        with torch.no_grad():
-            q = q_values(unflatten(m.params, shapes), obs[:, None, :])[:, 0, :]
-        max_q = q.max(1).values.numpy().astype(np.float64)
+        # 1. act: Boltzmann (softmax of Q / temperature) or epsilon-greedy
+        q = q_values(unflatten(m.params, shapes), torch.from_numpy(obs)[:, None, :])[:, 0, :]
         explore = m.schedule[np.arange(n), np.minimum(m.episode, episodes - 1)]
         u = uniform(m.seeds, Stream.EXPLORE, step, 2)
         if shared.exploration == "boltzmann":
-            probs = torch.softmax(q.double() / torch.from_numpy(explore)[:, None], dim=1).numpy()
-            act = (u[:, :1] > np.cumsum(probs, axis=1)[:, :-1]).sum(1)
+            probs = torch.softmax(q / torch.from_numpy(explore.astype(np.float32))[:, None], dim=1)
+            act = (torch.from_numpy(u[:, :1].astype(np.float32)) > probs.cumsum(1)[:, :-1]).sum(1).numpy()
         else:
-            greedy = q.argmax(1).numpy()
-            act = np.where(u[:, 0] < explore, np.minimum((u[:, 1] * n_actions).astype(np.int64), n_actions - 1), greedy)
+            random_action = np.minimum((u[:, 1] * n_actions).astype(np.int64), n_actions - 1)
+            act = np.where(u[:, 0] < explore, random_action, q.argmax(1).numpy())
         actions[m.ids] = act
 
-        # 2. step the envs and store transitions
+        # 2. step the envs; store (s, a, r, s', terminal) unless this was a reset step
         next_env_obs, reward_all, terminated_all, truncated_all = env.step(actions, reset_step)
         was_reset = reset_step[m.ids]
         reward, terminated, truncated = reward_all[m.ids], terminated_all[m.ids], truncated_all[m.ids]
-        stores = ~was_reset
-        store_rows = np.flatnonzero(stores)
-        slots = m.write[store_rows]
-        store_rows_t = torch.from_numpy(store_rows)
-        index = (store_rows_t, torch.from_numpy(slots))
-        m.obs[index] = obs[store_rows_t]
-        m.action[index] = torch.from_numpy(act[store_rows])
-        m.reward[index] = torch.from_numpy(reward[store_rows])
-        m.next_obs[index] = torch.from_numpy(next_env_obs[m.ids[store_rows]])
         terminal = terminated | (truncated & m.truncation_as_terminal)
-        m.terminal[index] = torch.from_numpy(terminal[store_rows].astype(np.float32))
-        m.write[store_rows] = (slots + 1) % m.capacity[store_rows]
-        m.stored[store_rows] += 1
-        # A training episode starts at the first reset after the memory is full.
-        m.learning |= was_reset & (m.stored >= m.capacity) & (m.episode < episodes)
-        learn = m.learning & stores
+        stores = np.flatnonzero(~was_reset)
+        transition = np.concatenate(
+            [obs, next_env_obs[m.ids], one_hot[act], reward[:, None], terminal[:, None]], axis=1, dtype=np.float32
+        )
+        slots = m.memory_row[stores] * c_max + m.write[stores]
+        memory.index_copy_(0, torch.from_numpy(slots), torch.from_numpy(transition[stores]))
+        m.write[stores] = (m.write[stores] + 1) % m.capacity[stores]
+        m.stored[stores] += 1
+        learn = m.learning & ~was_reset
         m.ep_return += np.where(learn, reward, 0.0)
         m.ep_length += learn
-        m.ep_max_q += np.where(learn, max_q, 0.0)
+        m.ep_max_q += np.where(learn, q.max(1).values.numpy(), 0.0)
 
-        # 3. fit the minibatch targets, "one epoch" of fit_steps Adam steps
+        # 3. fit "one epoch" on the minibatch: one Adam step per chunk of fit_batch_size samples
         if learn.any():
-            b_max = int(m.batch_size.max())
-            sample_t = torch.from_numpy(sample_slots(m.seeds, step, m.capacity, b_max, shared.sample_with_replacement))
-            batch_rows = rows[:, None]
-            s, a = m.obs[batch_rows, sample_t], m.action[batch_rows, sample_t]
-            r, s2, done = m.reward[batch_rows, sample_t], m.next_obs[batch_rows, sample_t], m.terminal[batch_rows, sample_t]
-            with torch.no_grad():  # eq. 3: the online net picks a', the target net evaluates it
-                best = q_values(unflatten(m.params, shapes), s2).argmax(2, keepdim=True)
-                q_next = q_values(unflatten(m.target, shapes), s2).gather(2, best).squeeze(2)
-                y = r + m.gamma[:, None] * (1 - done) * q_next
-            loss_sum = np.zeros(n)
-            learn_f = learn.astype(np.float64)
-            for k in range(int(m.fit_steps.max())):
-                n_k = int((m.fit_steps > k).sum())
-                width = int(m.fit_batch_size[:n_k].max())
-                position = k * m.fit_batch_size[:n_k, None] + np.arange(width)[None, :]
-                valid = (np.arange(width)[None, :] < m.fit_batch_size[:n_k, None]) & (position < m.batch_size[:n_k, None])
-                count = valid.sum(1)
-                active = learn_f[:n_k] * (count > 0)
-                # Keras' MSE: the mean over the chunk's samples and over the Q outputs (only a_j has an error).
-                weight = torch.from_numpy((valid * (active / np.maximum(count, 1) / n_actions)[:, None]).astype(np.float32))
-                pos = torch.from_numpy(np.minimum(position, b_max - 1))
-                sub = rows[:n_k, None]
-                sq_error = mse_gradient(
-                    unflatten(m.params[:n_k], shapes),
-                    unflatten(grads[:n_k], shapes),
-                    s[sub, pos],
-                    a[sub, pos][:, :, None],
-                    y[sub, pos][:, :, None],
-                    weight[:, :, None],
-                )
-                loss_sum[:n_k] += (sq_error * weight).sum(1).numpy()
-                # Keras' Adam, per agent; an agent without samples in this step keeps its state untouched.
-                active_t = torch.from_numpy(active.astype(np.float32))
-                t = m.adam_t[:n_k] + active_t
-                alpha = m.lr[:n_k] * torch.sqrt(1 - beta2 ** t.clamp(min=1)) / (1 - beta1 ** t.clamp(min=1)) * active_t
-                g = grads[:n_k]
-                m.adam_m[:n_k] += (1 - beta1) * active_t[:, None] * (g - m.adam_m[:n_k])
-                m.adam_v[:n_k] += (1 - beta2) * active_t[:, None] * (g * g - m.adam_v[:n_k])
-                m.params[:n_k] -= alpha[:, None] * m.adam_m[:n_k] / (m.adam_v[:n_k].sqrt() + shared.adam_eps)
-                m.adam_t[:n_k] = t
-                m.ep_grad_steps[:n_k] += active
-            m.ep_loss += loss_sum
+            sample = sample_slots(
+                m.seeds[:n_learning], step, m.capacity[:n_learning], b_max, shared.sample_with_replacement
+            ).ravel()
+            memory_base = m.memory_row * c_max
+            m.twin[:n_learning, 0] = m.params[:n_learning]  # Keras predicts all targets before it fits
+            for fit in plan:
+                k = fit.n
+                active = learn[:k] & fit.has_samples
+                rows = memory_base[:k, None] + sample[fit.sample_index]
+                batch = memory.index_select(0, torch.from_numpy(rows.ravel())).view(k, -1, width)
+                # eq. 3: the online network picks a', the target network evaluates it
+                q_twin = q_values(fit.twin_layers, batch[:, :, next_cols].repeat_interleave(2, 0))
+                q_twin = q_twin.view(k, 2, -1, n_actions)
+                q_next = q_twin[:, 1].gather(2, q_twin[:, 0].argmax(2, keepdim=True))
+                y = batch[:, :, reward_col] + m.gamma[:k] * (1 - batch[:, :, terminal_col]) * q_next
+                weight = torch.from_numpy(fit.weight * active[:, None])[:, :, None]
+                grad, loss = mse_gradient(fit.layers, batch[:, :, obs_cols], batch[:, :, action_cols], y, weight)
+                m.ep_loss[:k] += loss.numpy()
+                # Keras' Adam per agent; an agent without samples in this fit step keeps its state untouched.
+                t = np.maximum(m.adam_t[:k] + active, 1)
+                alpha = active * m.lr[:k] * np.sqrt(1 - beta2**t) / (1 - beta1**t)
+                fit.adam_m.lerp_(grad, torch.from_numpy(((1 - beta1) * active).astype(np.float32))[:, None])
+                fit.adam_v.lerp_(grad * grad, torch.from_numpy(((1 - beta2) * active).astype(np.float32))[:, None])
+                step_size = torch.from_numpy(alpha.astype(np.float32))[:, None]
+                fit.params.addcdiv_(fit.adam_m * step_size, fit.adam_v.sqrt().add_(shared.adam_eps), value=-1)
+                m.adam_t[:k] += active
+                m.ep_grad_steps[:k] += active
 
-        # 4. episode ends
-        done_now = stores & (terminated | truncated)
-        reset_step[m.ids] = done_now
-        ended = np.flatnonzero(learn & done_now)
+        # 4. episode ends: record the curves, sync the target network every sync_every episodes
+        done = ~was_reset & (terminated | truncated)
+        reset_step[m.ids] = done
+        ended = np.flatnonzero(learn & done)
         if len(ended):
-            e = m.episode[ended]
-            ids = m.ids[ended]
+            e, ids = m.episode[ended], m.ids[ended]
             curves["episode_return"][ids, e] = m.ep_return[ended]
             curves["episode_length"][ids, e] = m.ep_length[ended]
             curves["loss"][ids, e] = m.ep_loss[ended] / np.maximum(m.ep_grad_steps[ended], 1)
@@ -364,17 +379,26 @@ def train_population(
                 getattr(m, name)[ended] = 0.0
             m.episode[ended] += 1
             sync = torch.from_numpy(ended[m.episode[ended] % m.sync_every[ended] == 0])
-            m.target[sync] = m.params[sync]
-            finished = ended[m.episode[ended] >= episodes]
-            m.learning[finished] = False
-            finished_rows[finished] = True
-        # Drop finished agents once they are an eighth of the population: amortised copying.
-        n_finished = int(finished_rows[:n].sum())
-        if n_finished and (n_finished * 8 >= n or n_finished == n):
-            m.keep(~finished_rows[:n])
-            finished_rows[:] = False
-            if progress is not None:
-                progress(n_total - len(m.ids), n_total)
+            m.twin[sync, 1] = m.params[sync]
+            m.learning[ended[m.episode[ended] >= episodes]] = False
+
+        # 5. a training episode starts at the first reset once the memory is full; rearrange rows on any change
+        starts = was_reset & (m.stored >= m.capacity) & (m.episode < episodes) & ~m.learning
+        m.learning |= starts
+        finished = m.episode >= episodes
+        if starts.any() or len(ended) and finished.any():
+            if finished.sum() * 8 >= n:  # drop finished agents once they are an eighth: the copying stays amortised
+                kept = np.flatnonzero(~finished)
+                memory = memory.view(n, c_max, width)[torch.from_numpy(m.memory_row[kept])].view(-1, width)
+                m.take(kept)
+                m.memory_row = np.arange(len(kept))
+            m.arrange()
+            n_learning = int(m.learning.sum())
+            b_max = int(m.batch_size[:n_learning].max(initial=0))
+            plan = _fit_plan(m, n_learning, b_max, shapes, n_actions)
+            if progress is not None and int(finished.sum()) + n_total - n > n_done:
+                n_done = int(finished.sum()) + n_total - n
+                progress(n_done, n_total)
         env_obs = next_env_obs
         step += 1
     env.close()
