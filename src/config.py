@@ -49,7 +49,11 @@ def validate(cfg: DictConfig) -> None:
     need("agent.hidden_sizes", lambda v: all(_is_int(h) and h >= 1 for h in v), "a list of integers >= 1")
     need("agent.lr", lambda v: _is_number(v) and v > 0, "a number > 0")
     need("agent.gamma", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
-    need("agent.adam_betas", lambda v: len(v) == 2 and all(_is_number(b) and 0 <= b < 1 for b in v), "two numbers in [0, 1)")
+    need(
+        "agent.adam_betas",
+        lambda v: len(v) == 2 and all(_is_number(b) and 0 <= b < 1 for b in v),
+        "two numbers in [0, 1)",
+    )
     need("agent.adam_eps", lambda v: _is_number(v) and v > 0, "a number > 0")
     need("replay.with_replacement", lambda v: isinstance(v, bool), "true or false")
     need("env.truncation_as_terminal", lambda v: isinstance(v, bool), "true or false")
@@ -66,7 +70,12 @@ def validate(cfg: DictConfig) -> None:
         else:
             need(key, lambda v: _is_number(v) and 0 <= v <= 1, "an epsilon in [0, 1]")
     capacity, batch = OmegaConf.select(cfg, "replay.capacity"), OmegaConf.select(cfg, "agent.batch_size")
-    if OmegaConf.select(cfg, "replay.with_replacement") is False and _is_int(capacity) and _is_int(batch) and batch > capacity:
+    if (
+        OmegaConf.select(cfg, "replay.with_replacement") is False
+        and _is_int(capacity)
+        and _is_int(batch)
+        and batch > capacity
+    ):
         problems.append(
             f"agent.batch_size must be <= replay.capacity ({capacity}) when replay.with_replacement=false, got {batch}"
         )

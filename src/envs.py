@@ -40,7 +40,9 @@ def check_env(env_id: str) -> tuple[int, int]:
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise ValueError(f"env.id: {env_id!r} must have a Discrete action space, it has {env.action_space}")
         if not (isinstance(env.observation_space, gym.spaces.Box) and len(env.observation_space.shape) == 1):
-            raise ValueError(f"env.id: {env_id!r} must have a flat Box observation space, it has {env.observation_space}")
+            raise ValueError(
+                f"env.id: {env_id!r} must have a flat Box observation space, it has {env.observation_space}"
+            )
         return int(env.observation_space.shape[0]), int(env.action_space.n)
     finally:
         env.close()

@@ -77,7 +77,8 @@ def pairwise_experiment_stability(curves: ArrayLike, r_min: float, r_max: float)
     if array.shape[0] < 2:
         raise ValueError(f"experiment stability needs at least 2 runs, got {array.shape[0]}")
     d_max = array.shape[1] * (r_max - r_min)
-    return np.array([1.0 - np.abs(array[k] - array[l]).sum() / d_max for k, l in combinations(range(len(array)), 2)])
+    pairs = combinations(range(len(array)), 2)
+    return np.array([1.0 - np.abs(array[a] - array[b]).sum() / d_max for a, b in pairs])
 
 
 def experiment_stability(curves: ArrayLike, r_min: float, r_max: float) -> float:

@@ -18,8 +18,10 @@ One lockstep step, for every agent still running:
 from __future__ import annotations
 
 import math
+import multiprocessing
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -74,6 +76,10 @@ class AgentResult:
     exploration: NDArray[np.float64]  # temperature or epsilon of the episode
     mean_max_q: NDArray[np.float64]  # mean over the episode's states of max_a Q(s, a)
     grad_steps: NDArray[np.float64]  # Adam steps taken in the episode
+    env_steps: int = 0  # all environment steps, memory prefill and reset steps included
+
+
+CURVES = ("episode_return", "episode_length", "loss", "exploration", "mean_max_q", "grad_steps")
 
 
 def exploration_schedule(spec: AgentSpec, episodes: int) -> NDArray[np.float64]:
@@ -87,7 +93,7 @@ def exploration_schedule(spec: AgentSpec, episodes: int) -> NDArray[np.float64]:
 
 def layer_shapes(obs_size: int, hidden_sizes: Sequence[int], n_actions: int) -> list[tuple[int, int]]:
     sizes = [obs_size, *hidden_sizes, n_actions]
-    return list(zip(sizes[:-1], sizes[1:]))
+    return list(zip(sizes[:-1], sizes[1:], strict=True))
 
 
 def glorot_init(seeds: NDArray[np.uint64], shapes: list[tuple[int, int]]) -> torch.Tensor:
@@ -115,7 +121,7 @@ def unflatten(flat: torch.Tensor, shapes: list[tuple[int, int]]) -> list[tuple[t
 def q_values(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor) -> torch.Tensor:
     """Q-network forward, [n, B, obs] -> [n, B, actions]: relu hidden layers, linear output."""
     for w, b in layers[:-1]:
-        x = torch.relu(torch.baddbmm(b, x, w))
+        x = torch.baddbmm(b, x, w).relu_()
     w, b = layers[-1]
     return torch.baddbmm(b, x, w)
 
@@ -133,7 +139,7 @@ def mse_gradient(
     """
     inputs = [x]
     for w, b in layers[:-1]:
-        inputs.append(torch.relu(torch.baddbmm(b, inputs[-1], w)))
+        inputs.append(torch.baddbmm(b, inputs[-1], w).relu_())
     w, b = layers[-1]
     error = (torch.baddbmm(b, inputs[-1], w) - targets) * taken
     delta = error * (2 * weights)
@@ -142,7 +148,9 @@ def mse_gradient(
     for layer in reversed(range(len(layers))):
         grads += [delta.sum(1), torch.bmm(inputs[layer].transpose(1, 2), delta).flatten(1)]  # b, then W
         if layer:
-            delta = torch.ops.aten.threshold_backward(torch.bmm(delta, layers[layer][0].transpose(1, 2)), inputs[layer], 0)
+            delta = torch.ops.aten.threshold_backward(
+                torch.bmm(delta, layers[layer][0].transpose(1, 2)), inputs[layer], 0
+            )
     return torch.cat(grads[::-1], dim=1), loss
 
 
@@ -219,7 +227,9 @@ class _FitStep:
     adam_v: torch.Tensor
 
 
-def _fit_plan(m: _Members, n_learning: int, b_max: int, shapes: list[tuple[int, int]], n_actions: int) -> list[_FitStep]:
+def _fit_plan(
+    m: _Members, n_learning: int, b_max: int, shapes: list[tuple[int, int]], n_actions: int
+) -> list[_FitStep]:
     plan = []
     for k in range(int(m.fit_steps[:n_learning].max(initial=0))):
         n = int((m.fit_steps[:n_learning] > k).sum())
@@ -289,7 +299,8 @@ def train_population(
         **{name: zeros.copy() for name in ("ep_return", "ep_length", "ep_loss", "ep_max_q", "ep_grad_steps")},
     )
     n_learning, b_max, plan = 0, 0, []
-    curves = {f.name: np.zeros((n_total, episodes)) for f in fields(AgentResult)}
+    curves = {name: np.zeros((n_total, episodes)) for name in CURVES}
+    env_steps = np.zeros(n_total, dtype=np.int64)
     beta1, beta2 = shared.adam_betas
     one_hot = np.eye(n_actions, dtype=np.float32)
 
@@ -380,7 +391,9 @@ def train_population(
             m.episode[ended] += 1
             sync = torch.from_numpy(ended[m.episode[ended] % m.sync_every[ended] == 0])
             m.twin[sync, 1] = m.params[sync]
-            m.learning[ended[m.episode[ended] >= episodes]] = False
+            done_training = ended[m.episode[ended] >= episodes]
+            m.learning[done_training] = False
+            env_steps[m.ids[done_training]] = step + 1
 
         # 5. a training episode starts at the first reset once the memory is full; rearrange rows on any change
         starts = was_reset & (m.stored >= m.capacity) & (m.episode < episodes) & ~m.learning
@@ -402,4 +415,36 @@ def train_population(
         env_obs = next_env_obs
         step += 1
     env.close()
-    return [AgentResult(**{name: curve[i] for name, curve in curves.items()}) for i in range(n_total)]
+    return [
+        AgentResult(**{name: curve[i] for name, curve in curves.items()}, env_steps=int(env_steps[i]))
+        for i in range(n_total)
+    ]
+
+
+def _train_part(shared: SharedSpec, agents: list[AgentSpec]) -> list[AgentResult]:
+    torch.set_num_threads(1)
+    return train_population(shared, agents)
+
+
+def train_in_processes(
+    shared: SharedSpec, agents: Sequence[AgentSpec], workers: int, progress: Progress | None = None
+) -> list[AgentResult]:
+    """``train_population`` split over ``workers`` processes; the same results, since members are independent.
+
+    Each process gets every workers-th agent in order of fit steps, so the parts cost about the same.
+    """
+    if workers <= 1 or len(agents) < 2:
+        return train_population(shared, agents, progress)
+    order = sorted(range(len(agents)), key=lambda i: -agents[i].fit_steps)
+    parts = [order[w::workers] for w in range(min(workers, len(agents)))]
+    results: list[AgentResult | None] = [None] * len(agents)
+    done = 0
+    with ProcessPoolExecutor(len(parts), mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = {pool.submit(_train_part, shared, [agents[i] for i in part]): part for part in parts}
+        for future in as_completed(futures):
+            for i, result in zip(futures[future], future.result(), strict=True):
+                results[i] = result
+            done += len(futures[future])
+            if progress is not None:
+                progress(done, len(agents))
+    return results

@@ -70,7 +70,11 @@ def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
 
 @contextmanager
 def tracked_run(
-    client: MlflowClient, experiment_id: str, params: Mapping[str, str], tags: Mapping[str, str], name: str | None = None
+    client: MlflowClient,
+    experiment_id: str,
+    params: Mapping[str, str],
+    tags: Mapping[str, str],
+    name: str | None = None,
 ) -> Iterator[str]:
     """A RUNNING run with its params and tags; it ends FINISHED, or FAILED on an error, KILLED on Ctrl-C."""
     run = client.create_run(experiment_id, tags=dict(tags), run_name=name)

@@ -1,0 +1,79 @@
+"""Train the paper's grid (19 capacities x 4 minibatch sizes x 10 seeds = 760 agents) as populations,
+and, in the same run, the same trainer with one agent at a time on a sample of the grid points.
+
+    python benchmarks/population_grid.py [--seeds 10] [--workers 2] [--baseline-agents 8]
+
+Prints one result line per mode and the ratio. Agent-steps count every environment step an
+agent takes (memory prefill and training episodes); training steps count episode steps only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+import numpy as np
+import torch
+
+from src.population import AgentSpec, SharedSpec, train_in_processes, train_population
+
+CAPACITIES = range(50, 1000, 50)
+BATCH_SIZES = (10, 50, 100, 150)
+
+
+def grid(seeds: int) -> list[AgentSpec]:
+    return [AgentSpec(seed=s, capacity=c, batch_size=b) for c in CAPACITIES for b in BATCH_SIZES for s in range(seeds)]
+
+
+def env_steps(results) -> tuple[float, float]:
+    """(all env steps, training-episode steps) summed over agents."""
+    return sum(r.env_steps for r in results), sum(r.episode_length.sum() for r in results)
+
+
+def peak_rss_mb() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return max(own, children) / 1024
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--baseline-agents", type=int, default=8)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    shared = SharedSpec(episodes=args.episodes)
+    agents = grid(args.seeds)
+
+    # baseline: N = 1, one agent after the other, on evenly spaced grid points
+    sample = [agents[i] for i in np.linspace(0, len(agents) - 1, args.baseline_agents).astype(int)]
+    start = time.perf_counter()
+    base_results = [train_population(shared, [a])[0] for a in sample]
+    base_time = time.perf_counter() - start
+    base_steps, base_training = env_steps(base_results)
+    base_rss = peak_rss_mb()
+
+    start = time.perf_counter()
+    results = train_in_processes(shared, agents, args.workers)
+    pop_time = time.perf_counter() - start
+    steps, training = env_steps(results)
+    pop_rss = peak_rss_mb()
+
+    base_rate, pop_rate = base_steps / base_time, steps / pop_time
+    print(
+        f"baseline   agents={len(sample)} processes=1 wall={base_time:.1f}s agent_steps={base_steps:.0f} "
+        f"agent_steps_per_s={base_rate:.0f} training_steps_per_s={base_training / base_time:.0f} "
+        f"peak_rss_mb={base_rss:.0f} grid_estimate={len(agents) * base_time / len(sample):.0f}s"
+    )
+    print(
+        f"population agents={len(agents)} processes={args.workers} wall={pop_time:.1f}s agent_steps={steps:.0f} "
+        f"agent_steps_per_s={pop_rate:.0f} training_steps_per_s={training / pop_time:.0f} peak_rss_mb={pop_rss:.0f}"
+    )
+    print(f"ratio population/baseline agent_steps_per_s={pop_rate / base_rate:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
