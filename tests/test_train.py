@@ -1,0 +1,201 @@
+"""The entry point: paper defaults, one tracked MLflow run, run status, bad input."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from src import metrics, tracking
+from src.config import ConfigError
+from src.train import train
+from tests.conftest import TINY
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_defaults_are_the_papers(make_cfg):
+    cfg = make_cfg()
+    assert cfg.env.id == "CartPole-v0" and (cfg.env.r_min, cfg.env.r_max) == (0, 200)
+    assert cfg.train.episodes == 50 and cfg.agent.gamma == 0.99
+    assert cfg.replay.capacity == 500 and cfg.agent.batch_size == 10 and cfg.replay.with_replacement
+    assert list(cfg.agent.hidden_sizes) == [16, 16] and cfg.agent.lr == 0.001
+    assert cfg.agent.target_sync_episodes == 10 and cfg.agent.fit_batch_size == 32
+    assert cfg.exploration.kind == "boltzmann" and (cfg.exploration.start, cfg.exploration.end) == (10.0, 0.1)
+    assert cfg.train.torch_threads == 1 and cfg.seed == 0
+
+
+def only_run(client):
+    (experiment,) = [e for e in client.search_experiments() if e.name == "ddqn-stability"]
+    (run,) = client.search_runs([experiment.experiment_id])
+    return run
+
+
+def test_one_tracked_run(make_cfg, client):
+    summary = train(make_cfg(*TINY, "seed=3"))
+    run = only_run(client)
+    assert run.info.status == "FINISHED"
+    for key in ("seed", "train.episodes", "agent.batch_size", "replay.capacity", "env.id", "mlflow.experiment"):
+        assert key in run.data.params
+    assert run.data.params["seed"] == "3" and run.data.tags["seed"] == "3"
+    assert "mlflow.source.git.commit" in run.data.tags
+    history = {
+        name: client.get_metric_history(run.info.run_id, name)
+        for name in ("episode_return", "loss", "temperature", "mean_max_q", "grad_steps")
+    }
+    assert all([m.step for m in values] == [1, 2, 3] for values in history.values())
+    returns = [m.value for m in history["episode_return"]]
+    assert summary["convergence_stability"] == pytest.approx(metrics.convergence_stability(returns, 0, 200))
+    assert run.data.metrics["learnings"] == pytest.approx(metrics.learnings(returns, 0, 200))
+    assert [m.value for m in history["temperature"]] == pytest.approx([10.0, 1.0, 0.1])
+    assert all(m.value >= 1 for m in history["grad_steps"])
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert artifacts == {"config.yaml", "learning_curve.png"}
+    local = Path(run.info.artifact_uri.removeprefix("file://"))
+    assert yaml.safe_load((local / "config.yaml").read_text())["replay"]["capacity"] == 50
+    assert (local / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_same_seed_same_curve(make_cfg, client):
+    first, second, other = (train(make_cfg(*TINY, f"seed={s}")) for s in (7, 7, 8))
+    assert first == second
+    runs = client.search_runs([only_experiment_id(client)], order_by=["attributes.start_time"])
+    curves = [[m.value for m in client.get_metric_history(r.info.run_id, "episode_return")] for r in runs]
+    assert curves[0] == curves[1] and curves[0] != curves[2]
+    assert other != first
+
+
+def only_experiment_id(client):
+    return client.get_experiment_by_name("ddqn-stability").experiment_id
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("agent.batch_size=0", "agent.batch_size"),
+        ("replay.capacity=-5", "replay.capacity"),
+        ("train.episodes=1", "train.episodes"),
+        ("env.id=NoSuchEnv-v0", "env.id"),
+        ("env.id=Pendulum-v1", "Discrete action space"),
+        ("exploration.start=0", "exploration.start"),
+        ("exploration.end=-1.0", "exploration.end"),
+        ("exploration.schedule=cosine", "exploration.schedule"),
+        ("agent.gamma=1.5", "agent.gamma"),
+        ("agent.lr=0", "agent.lr"),
+        ("agent.fit_batch_size=0", "agent.fit_batch_size"),
+    ],
+)
+def test_bad_config_stops_before_anything(make_cfg, tracking_uri, override, key):
+    with pytest.raises(ConfigError, match=key):
+        train(make_cfg(override))
+    assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+
+
+def test_minibatch_larger_than_memory_without_replacement(make_cfg, tracking_uri):
+    cfg = make_cfg("replay.with_replacement=false", "replay.capacity=50", "agent.batch_size=150")
+    with pytest.raises(ConfigError, match=r"agent.batch_size must be <= replay.capacity \(50\)"):
+        train(cfg)
+    assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+    # with replacement, the paper's full cross grid has this cell
+    train(make_cfg(*TINY, "agent.batch_size=150"))
+
+
+@pytest.mark.parametrize("error, status", [(RuntimeError("boom"), "FAILED"), (KeyboardInterrupt(), "KILLED")])
+def test_failed_or_interrupted_run_is_not_left_running(make_cfg, client, monkeypatch, error, status):
+    def broken(*args, **kwargs):
+        raise error
+
+    monkeypatch.setattr("src.train.train_population", broken)
+    with pytest.raises(type(error)):
+        train(make_cfg(*TINY))
+    assert only_run(client).info.status == status
+
+
+def test_alternatives_run(make_cfg, client):
+    for overrides in (
+        ["exploration=epsilon_greedy"],
+        ["exploration.schedule=linear", "agent.fit_batch_size=null", "env.truncation_as_terminal=true"],
+        ["replay.with_replacement=false", "agent.batch_size=50"],
+    ):
+        summary = train(make_cfg(*TINY, *overrides))
+        assert 0 <= summary["convergence_stability"] <= 1
+    epsilon_run = client.search_runs([only_experiment_id(client)], order_by=["attributes.start_time"])[0]
+    assert [m.value for m in client.get_metric_history(epsilon_run.info.run_id, "epsilon")] == pytest.approx(
+        np.linspace(1.0, 0.01, 3)
+    )
+
+
+@pytest.mark.slow
+def test_command_line(tmp_path, tracking_uri, client):
+    env = {**os.environ, "MLFLOW_TRACKING_URI": tracking_uri}
+    out = subprocess.run(
+        [sys.executable, "-m", "src.train", *TINY, f"hydra.run.dir={tmp_path / 'out'}"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "convergence_stability=" in out.stdout
+    run = only_run(client)
+    assert run.data.tags["overrides"] == " ".join(TINY)  # Hydra's task overrides
+    assert (tmp_path / "out" / ".hydra" / "config.yaml").exists()
+    bad = subprocess.run(
+        [sys.executable, "-m", "src.train", "agent.batch_size=-1", f"hydra.run.dir={tmp_path / 'bad'}"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert bad.returncode != 0 and "agent.batch_size must be an integer >= 1, got -1" in bad.stderr
+
+
+def test_tracking_uri_precedence(monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    assert tracking.tracking_uri(None) == f"sqlite:///{ROOT / 'mlruns' / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:////tmp/elsewhere.db")
+    assert tracking.tracking_uri(None) == "sqlite:////tmp/elsewhere.db"
+    assert tracking.tracking_uri("sqlite:////tmp/configured.db") == "sqlite:////tmp/configured.db"
+
+
+@pytest.mark.slow
+def test_mlflow_ui_shows_the_run(make_cfg, tracking_uri, tmp_path):
+    """The README's `mlflow ui --backend-store-uri sqlite:///...` serves the run."""
+    train(make_cfg(*TINY))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ui = subprocess.Popen(
+        ["mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1", "--port", str(port)],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        body = None
+        for _ in range(120):
+            try:
+                request = urllib.request.Request(
+                    f"http://127.0.0.1:{port}/api/2.0/mlflow/runs/search",
+                    data=json.dumps({"experiment_ids": ["1"]}).encode(),
+                    headers={"Content-Type": "application/json"},
+                )
+                body = json.load(urllib.request.urlopen(request, timeout=5))
+                break
+            except OSError:
+                time.sleep(0.5)
+        assert body is not None, "mlflow ui did not answer"
+        (run,) = body["runs"]
+        assert run["info"]["status"] == "FINISHED"
+    finally:
+        ui.terminate()
+        ui.wait(timeout=30)
