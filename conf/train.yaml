@@ -6,6 +6,8 @@ defaults:
   - replay: uniform
   - exploration: boltzmann
   - mlflow: local
+  - experiment: null          # presets, e.g. experiment=paper_grid
+  - override hydra/launcher: population
   - _self_
 
 seed: 0                 # seeds every random source: init, exploration, sampling, env resets
@@ -17,3 +19,6 @@ train:
 hydra:
   job:
     chdir: false
+  callbacks:
+    sweep:                     # a multirun is one MLflow sweep run, with a setup report at the end
+      _target_: src.sweep.SweepCallback

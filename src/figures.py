@@ -26,3 +26,47 @@ def learning_curve(returns: ArrayLike, path: Path, title: str = "") -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def stability_lines(table, x: str, mean_column: str, filename: str, folder: Path, xlabel: str) -> Path:
+    """Mean line and ±std band of a stability metric against x, one line per other setting (figures 5-8)."""
+    std_column = mean_column.removesuffix("_mean") + "_std"
+    data = table.sort_values(x)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(data[x], data[mean_column], color="tab:blue", marker="o", ms=3, label="mean over seeds")
+    ax.fill_between(
+        data[x], data[mean_column] - data[std_column], data[mean_column] + data[std_column], alpha=0.25, label="± std"
+    )
+    ax.set(xlabel=xlabel, ylabel=mean_column.removesuffix("_mean").replace("_", " "))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(folder / filename, dpi=100)
+    plt.close(fig)
+    return folder / filename
+
+
+def learnings_vs_instability(table, path: Path) -> Path:
+    """Figure 9: learnings against instability (1 - convergence stability) per setup, by minibatch size."""
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for batch, group in table.groupby("batch"):
+        ax.scatter(1 - group["convergence_stability_mean"], group["learnings_mean"], s=14, label=f"minibatch {batch}")
+    ax.set(xlabel="instability (1 - convergence stability)", ylabel="learnings")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def learning_curves(curves: np.ndarray, seeds: list[int], path: Path) -> Path:
+    """Figures 1-2: the learning curves of one setup's seeds."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    episodes = np.arange(1, curves.shape[1] + 1)
+    for seed, curve in zip(seeds, curves, strict=True):
+        ax.plot(episodes, curve, lw=1, label=f"seed {seed}")
+    ax.set(xlabel="episode", ylabel="return")
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

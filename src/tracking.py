@@ -6,18 +6,18 @@ import os
 import subprocess
 import tempfile
 import time
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import mlflow
-from mlflow.entities import Metric, Param, RunStatus
+from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
 
 from src.population import AgentResult
 
+T = TypeVar("T")
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")
 
@@ -68,27 +68,23 @@ def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     return flat
 
 
-@contextmanager
-def tracked_run(
-    client: MlflowClient,
-    experiment_id: str,
-    params: Mapping[str, str],
-    tags: Mapping[str, str],
-    name: str | None = None,
-) -> Iterator[str]:
-    """A RUNNING run with its params and tags; it ends FINISHED, or FAILED on an error, KILLED on Ctrl-C."""
-    run = client.create_run(experiment_id, tags=dict(tags), run_name=name)
-    run_id = run.info.run_id
-    try:
-        client.log_batch(run_id, params=[Param(k, v) for k, v in params.items()])
-        yield run_id
-    except KeyboardInterrupt:
-        client.set_terminated(run_id, RunStatus.to_string(RunStatus.KILLED))
-        raise
-    except BaseException:
-        client.set_terminated(run_id, RunStatus.to_string(RunStatus.FAILED))
-        raise
-    client.set_terminated(run_id, RunStatus.to_string(RunStatus.FINISHED))
+def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """Call an MLflow client method, retrying while another process holds the sqlite write lock."""
+    for attempt in range(40):
+        try:
+            return call(*args, **kwargs)
+        except Exception as error:  # MlflowException or sqlalchemy's OperationalError
+            if "database is locked" not in str(error) or attempt == 39:
+                raise
+            time.sleep(0.05 * (attempt + 1))
+    raise AssertionError("unreachable")
+
+
+def open_run(client: MlflowClient, experiment_id: str, params: Mapping[str, str], tags: Mapping[str, str]) -> str:
+    """A RUNNING run with its params and tags; the caller ends it FINISHED, FAILED or KILLED."""
+    run_id = retry(client.create_run, experiment_id, tags=dict(tags)).info.run_id
+    retry(client.log_batch, run_id, params=[Param(k, v) for k, v in params.items()])
+    return run_id
 
 
 def log_result(
@@ -110,14 +106,14 @@ def log_result(
         for episode, value in enumerate(values, start=1)
     ]
     metrics += [Metric(name, float(value), now, 0) for name, value in summary.items()]
-    client.log_batch(run_id, metrics=metrics)
+    retry(client.log_batch, run_id, metrics=metrics)
     with tempfile.TemporaryDirectory() as folder:
         (Path(folder) / "config.yaml").write_text(config_yaml)
         if curve_png:
             from src.figures import learning_curve
 
             learning_curve(result.episode_return, Path(folder) / "learning_curve.png", title=summary_title(summary))
-        client.log_artifacts(run_id, folder)
+        retry(client.log_artifacts, run_id, folder)
 
 
 def summary_title(summary: Mapping[str, float]) -> str:

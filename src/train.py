@@ -1,16 +1,35 @@
-"""Entry point: ``python -m src.train`` trains Double DQN and tracks it in MLflow."""
+"""Entry point: ``python -m src.train`` trains Double DQN and tracks it in MLflow.
+
+``train(cfg)`` trains one job; ``train_jobs(cfgs)`` trains many as populations (the
+population launcher's path). Both log one MLflow run per job; inside a sweep the runs
+are children of the sweep run, and jobs already finished in it are skipped.
+"""
 
 from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections.abc import Sequence
+from itertools import groupby
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.core.plugins import Plugins
+from mlflow.entities import RunStatus
 from omegaconf import DictConfig, OmegaConf
 
+from hydra_plugins.population_launcher.population_launcher import PopulationLauncher
 from src import metrics
 from src.config import agent_spec, shared_spec, validate
-from src.population import AgentResult, train_population
-from src.tracking import flatten, log_result, open_experiment, run_tags, tracked_run, tracking_uri
+from src.population import AgentResult, Progress, train_in_processes
+from src.sweep import current_sweep
+from src.tracking import flatten, log_result, open_experiment, open_run, retry, run_tags, tracking_uri
+
+log = logging.getLogger(__name__)
+# Hydra finds plugins by scanning hydra_plugins/, which misses a setuptools editable install: register it here.
+Plugins.instance().register(PopulationLauncher)
 
 
 def summarize(cfg: DictConfig, result: AgentResult) -> dict[str, float]:
@@ -24,22 +43,95 @@ def summarize(cfg: DictConfig, result: AgentResult) -> dict[str, float]:
     }
 
 
-def overrides_string() -> str:
+def config_hash(resolved: dict) -> str:
+    """Identity of a job: its resolved config without the tracking keys."""
+    job = {k: v for k, v in resolved.items() if k != "mlflow"}
+    return hashlib.sha1(json.dumps(job, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def task_overrides(cfg: DictConfig) -> str:
+    """The job's Hydra overrides: from a launcher's sweep config, else from the running Hydra app."""
+    if "hydra" in cfg:
+        return " ".join(cfg.hydra.overrides.task)
     return " ".join(HydraConfig.get().overrides.task) if HydraConfig.initialized() else ""
+
+
+def resolved_job(cfg: DictConfig) -> dict:
+    """The resolved config, without the hydra node a launcher's sweep config carries."""
+    return OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
+
+
+def train_jobs(
+    cfgs: Sequence[DictConfig], workers: int = 1, population_size: int = 0, progress: Progress | None = None
+) -> list[dict[str, float]]:
+    """Validate every job, then train compatible jobs together, ``population_size`` agents at a time (0: all).
+
+    Returns each job's summary, in order. A job whose config already has a FINISHED run in the
+    current sweep is not trained again: its logged summary is returned.
+    """
+    for cfg in cfgs:
+        validate(cfg)
+    torch.set_num_threads(cfgs[0].train.torch_threads)
+    summaries: list[dict[str, float] | None] = [None] * len(cfgs)
+    resolved = [resolved_job(cfg) for cfg in cfgs]
+    hashes = [config_hash(r) for r in resolved]
+
+    def group_key(i: int) -> tuple:
+        cfg = cfgs[i]
+        return tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment, repr(shared_spec(cfg))
+
+    for (uri, experiment, _), group in groupby(sorted(range(len(cfgs)), key=group_key), key=group_key):
+        client, experiment_id = open_experiment(uri, experiment)
+        sweep = current_sweep(experiment_id)
+        todo = list(group)
+        if sweep is not None:
+            done = sweep.finished_jobs(client)
+            for i in todo:
+                summaries[i] = done.get(hashes[i])
+            todo = [i for i in todo if summaries[i] is None]
+            if done:
+                log.info("sweep %s: skipping jobs already finished, %d left to train", sweep.sweep_id, len(todo))
+        step = population_size or len(todo) or 1
+        for start in range(0, len(todo), step):
+            batch = todo[start : start + step]
+            jobs = [(cfgs[i], resolved[i], hashes[i]) for i in batch]
+            trained = _train_and_log(client, experiment_id, jobs, sweep, workers, progress)
+            for i, summary in zip(batch, trained, strict=True):
+                summaries[i] = summary
+    return summaries
+
+
+def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> list[dict[str, float]]:
+    """One population: a RUNNING run per job, the training, then each run's curves, summary and artifacts."""
+    runs = []
+    try:
+        for cfg, resolved, job_hash in jobs:
+            tags = run_tags(cfg.seed, task_overrides(cfg)) | {"run_kind": "job", "config_hash": job_hash}
+            if sweep is not None:
+                tags |= sweep.child_tags()
+            runs.append(open_run(client, experiment_id, flatten(resolved), tags))
+        cfgs = [cfg for cfg, _, _ in jobs]
+        results = train_in_processes(shared_spec(cfgs[0]), [agent_spec(cfg) for cfg in cfgs], workers, progress)
+        summaries = []
+        for (cfg, resolved, _), run_id, result in zip(jobs, runs, results, strict=True):
+            summary = summarize(cfg, result)
+            exploration = "temperature" if cfg.exploration.kind == "boltzmann" else "epsilon"
+            yaml_text = OmegaConf.to_yaml(resolved)
+            log_result(client, run_id, result, exploration, summary, yaml_text, cfg.mlflow.log_curve_png)
+            retry(client.set_terminated, run_id, RunStatus.to_string(RunStatus.FINISHED))
+            summaries.append(summary)
+        return summaries
+    except BaseException as error:
+        status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
+        for run_id in runs:
+            if client.get_run(run_id).info.status == "RUNNING":
+                retry(client.set_terminated, run_id, RunStatus.to_string(status))
+        raise
 
 
 def train(cfg: DictConfig) -> dict[str, float]:
     """Validate, train one agent, log it as one MLflow run; return its summary metrics."""
-    validate(cfg)
-    torch.set_num_threads(cfg.train.torch_threads)
-    client, experiment_id = open_experiment(tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment)
-    resolved = OmegaConf.to_container(cfg, resolve=True)
-    with tracked_run(client, experiment_id, flatten(resolved), run_tags(cfg.seed, overrides_string())) as run_id:
-        (result,) = train_population(shared_spec(cfg), [agent_spec(cfg)])
-        summary = summarize(cfg, result)
-        exploration = "temperature" if cfg.exploration.kind == "boltzmann" else "epsilon"
-        log_result(client, run_id, result, exploration, summary, OmegaConf.to_yaml(resolved), cfg.mlflow.log_curve_png)
-    return summary
+    return train_jobs([cfg])[0]
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
