@@ -88,9 +88,10 @@ def train_jobs(
             done = sweep.finished_jobs(client)
             for i in todo:
                 summaries[i] = done.get(hashes[i])
+            skipped = sum(summaries[i] is not None for i in todo)
             todo = [i for i in todo if summaries[i] is None]
-            if done:
-                log.info("sweep %s: skipping jobs already finished, %d left to train", sweep.sweep_id, len(todo))
+            if skipped:
+                log.info("sweep %s: %d jobs already finished, %d to train", sweep.sweep_id, skipped, len(todo))
         step = population_size or len(todo) or 1
         for start in range(0, len(todo), step):
             batch = todo[start : start + step]
@@ -123,7 +124,10 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
         return summaries
     except BaseException as error:
         status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
-        for run_id in runs:
+        # Also the run an interrupt may have hit between its creation and `runs.append`.
+        hashes = {job_hash for _, _, job_hash in jobs}
+        running = client.search_runs([experiment_id], "attributes.status = 'RUNNING' and tags.run_kind = 'job'")
+        for run_id in set(runs) | {r.info.run_id for r in running if r.data.tags.get("config_hash") in hashes}:
             if client.get_run(run_id).info.status == "RUNNING":
                 retry(client.set_terminated, run_id, RunStatus.to_string(status))
         raise

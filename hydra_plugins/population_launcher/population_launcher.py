@@ -4,8 +4,6 @@ Each job still gets what Hydra gives it: its output dir with the ``.hydra`` conf
 its callbacks and a ``JobReturn`` holding the task's return value (the job's summary).
 """
 
-from __future__ import annotations
-
 import logging
 import time
 from collections.abc import Sequence

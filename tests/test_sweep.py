@@ -1,0 +1,171 @@
+"""The grid as a Hydra multirun through the real command line: runs, setups, report, launchers, resume."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hydra import compose, initialize_config_dir
+from mlflow.tracking import MlflowClient
+
+from src import metrics
+from tests.conftest import CONF
+
+ROOT = Path(__file__).resolve().parents[1]
+GRID = ["replay.capacity=50,100", "agent.batch_size=10,50", "seed=range(3)", "train.episodes=4"]
+pytestmark = pytest.mark.slow
+
+
+def multirun(tmp_path: Path, uri: str, *overrides: str, name: str = "multirun", wait: bool = True):
+    command = [sys.executable, "-m", "src.train", "-m", *GRID, *overrides, f"hydra.sweep.dir={tmp_path / name}"]
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    if not wait:
+        return subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = subprocess.run(
+        command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600
+    )
+    assert out.returncode == 0, out.stdout[-3000:]
+    assert "raised" not in out.stdout, out.stdout[-3000:]  # Hydra turns callback errors into warnings
+    return out.stdout
+
+
+def runs_by_kind(uri: str) -> dict[str, list]:
+    client = MlflowClient(uri)
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    runs = client.search_runs([experiment.experiment_id], max_results=5000)
+    kinds: dict[str, list] = {}
+    for run in runs:
+        kinds.setdefault(run.data.tags.get("run_kind"), []).append(run)
+    return kinds
+
+
+def curve(client: MlflowClient, run) -> list[float]:
+    return [m.value for m in client.get_metric_history(run.info.run_id, "episode_return")]
+
+
+def curves_by_job(uri: str) -> dict[tuple, list[float]]:
+    client = MlflowClient(uri)
+    return {
+        (r.data.params["replay.capacity"], r.data.params["agent.batch_size"], r.data.params["seed"]): curve(client, r)
+        for r in runs_by_kind(uri)["job"]
+        if r.info.status == "FINISHED"
+    }
+
+
+def test_paper_grid_preset_composes():
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["experiment=paper_grid"], return_hydra_config=True)
+    assert str(cfg.hydra.mode) == "RunMode.MULTIRUN"
+    assert dict(cfg.hydra.sweeper.params) == {
+        "replay.capacity": "range(50,1000,50)",
+        "agent.batch_size": "10,50,100,150",
+        "seed": "range(10)",
+    }
+    assert cfg.hydra.launcher._target_.endswith("PopulationLauncher")
+
+
+def test_population_sweep(tmp_path, tracking_uri):
+    out = multirun(tmp_path, tracking_uri)
+    assert "agents finished" in out
+    kinds = runs_by_kind(tracking_uri)
+    (sweep,) = kinds["sweep"]
+    jobs, setups = kinds["job"], kinds["setup"]
+    assert len(jobs) == 12 and len(setups) == 4
+    assert all(r.info.status == "FINISHED" for r in jobs + setups + [sweep])
+    sweep_id = sweep.data.tags["sweep_id"]
+    for run in jobs + setups:
+        assert run.data.tags["sweep_id"] == sweep_id
+        assert run.data.tags["mlflow.parentRunId"] == sweep.info.run_id
+    assert len({r.data.tags["config_hash"] for r in jobs}) == 12
+
+    client = MlflowClient(tracking_uri)
+    for setup in setups:
+        members = [
+            r
+            for r in jobs
+            if all(r.data.params[k] == setup.data.params[k] for k in ("replay.capacity", "agent.batch_size"))
+        ]
+        assert len(members) == 3
+        curves = np.array([curve(client, r) for r in members])
+        m = setup.data.metrics
+        s_conv = [metrics.convergence_stability(c, 0, 200) for c in curves]
+        pairs = metrics.pairwise_experiment_stability(curves, 0, 200)
+        assert m["convergence_stability_mean"] == pytest.approx(np.mean(s_conv))
+        assert m["convergence_stability_std"] == pytest.approx(np.std(s_conv))
+        assert m["experiment_stability"] == pytest.approx(metrics.experiment_stability(curves, 0, 200))
+        assert m["experiment_stability_std"] == pytest.approx(pairs.std())
+        assert m["learnings_mean"] == pytest.approx(np.mean([metrics.learnings(c, 0, 200) for c in curves]))
+        assert m["n_seeds"] == 3
+
+    report = tmp_path / "multirun" / "report"
+    table = pd.read_csv(report / "setups.csv")
+    assert len(table) == 4 and {"experiment_stability", "convergence_stability_mean"} <= set(table.columns)
+    pngs = {p.name for p in report.glob("*.png")}
+    assert {"learning_curves.png", "learnings_vs_instability.png", "convergence_stability_vs_capacity_b10.png"} <= pngs
+    logged = {a.path for a in client.list_artifacts(sweep.info.run_id, "report")}
+    assert "report/setups.csv" in logged and "report/learning_curves.png" in logged
+    assert (tmp_path / "multirun" / "0" / ".hydra" / "config.yaml").exists()
+    assert (tmp_path / "multirun" / "multirun.yaml").exists()
+
+    # the report again, later, from the command line
+    again = subprocess.run(
+        [sys.executable, "-m", "src.report", "--tracking-uri", tracking_uri, "--out", str(tmp_path / "later")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert again.returncode == 0, again.stderr
+    assert len(pd.read_csv(tmp_path / "later" / "report" / "setups.csv")) == 4
+    assert len(runs_by_kind(tracking_uri)["setup"]) == 4  # updated, not duplicated
+
+
+def test_basic_and_joblib_launchers_give_the_same_jobs(tmp_path):
+    results = {}
+    for launcher in ("population", "basic", "joblib"):
+        uri = f"sqlite:///{tmp_path / launcher / 'mlflow.db'}"
+        extra = ["hydra.launcher.n_jobs=2"] if launcher == "joblib" else []
+        multirun(tmp_path, uri, f"hydra/launcher={launcher}", *extra, name=launcher)
+        kinds = runs_by_kind(uri)
+        assert len(kinds["job"]) == 12 and len(kinds["setup"]) == 4 and len(kinds["sweep"]) == 1
+        assert all(len(c) == 4 for c in curves_by_job(uri).values())  # no metric lost
+        results[launcher] = curves_by_job(uri)
+    assert results["population"] == results["basic"] == results["joblib"]
+
+
+def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
+    slow = ["train.episodes=12", "hydra.launcher.population_size=3", "hydra.launcher.workers=1"]
+    process = multirun(tmp_path, tracking_uri, *slow, wait=False)
+    db = Path(tracking_uri.removeprefix("sqlite:///"))
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        time.sleep(0.3)
+        if db.exists():
+            try:
+                finished = [r for r in runs_by_kind(tracking_uri).get("job", []) if r.info.status == "FINISHED"]
+            except Exception:  # the store is still being created
+                continue
+            if len(finished) >= 3:
+                break
+    process.send_signal(signal.SIGTERM)
+    process.wait(timeout=120)
+    kinds = runs_by_kind(tracking_uri)
+    statuses = Counter(r.info.status for runs in kinds.values() for r in runs)
+    assert statuses["RUNNING"] == 0, statuses
+    finished_before = sum(r.info.status == "FINISHED" for r in kinds["job"])
+    assert 3 <= finished_before < 12, statuses
+
+    out = multirun(tmp_path, tracking_uri, *slow, name="again")
+    assert f"{finished_before} jobs already finished" in out
+    jobs = runs_by_kind(tracking_uri)["job"]
+    finished = Counter(r.data.tags["config_hash"] for r in jobs if r.info.status == "FINISHED")
+    assert len(finished) == 12 and set(finished.values()) == {1}
+    assert all(r.info.status in ("FINISHED", "KILLED") for r in jobs)
+    (sweep,) = runs_by_kind(tracking_uri)["sweep"]
+    assert sweep.info.status == "FINISHED"
