@@ -116,7 +116,7 @@ class SweepCallback(Callback):
         if self.sweep is None:
             return
         client = MlflowClient(self.sweep.uri)
-        if client.get_run(self.sweep.run_id).info.status == "RUNNING":
+        if retry(client.get_run, self.sweep.run_id).info.status == "RUNNING":
             retry(client.set_terminated, self.sweep.run_id, RunStatus.to_string(status))
         os.environ.pop(ENV, None)
         self.sweep = None

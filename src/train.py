@@ -126,9 +126,9 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
         status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
         # Also the run an interrupt may have hit between its creation and `runs.append`.
         hashes = {job_hash for _, _, job_hash in jobs}
-        running = client.search_runs([experiment_id], "attributes.status = 'RUNNING' and tags.run_kind = 'job'")
+        running = retry(client.search_runs, [experiment_id], "attributes.status = 'RUNNING' and tags.run_kind = 'job'")
         for run_id in set(runs) | {r.info.run_id for r in running if r.data.tags.get("config_hash") in hashes}:
-            if client.get_run(run_id).info.status == "RUNNING":
+            if retry(client.get_run, run_id).info.status == "RUNNING":
                 retry(client.set_terminated, run_id, RunStatus.to_string(status))
         raise
 

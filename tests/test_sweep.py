@@ -145,7 +145,7 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     db = Path(tracking_uri.removeprefix("sqlite:///"))
     deadline = time.time() + 300
     while time.time() < deadline:
-        time.sleep(0.3)
+        time.sleep(1.0)
         if db.exists():
             try:
                 finished = [r for r in runs_by_kind(tracking_uri).get("job", []) if r.info.status == "FINISHED"]
@@ -154,10 +154,10 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
             if len(finished) >= 3:
                 break
     process.send_signal(signal.SIGTERM)
-    process.wait(timeout=120)
+    output, _ = process.communicate(timeout=120)
     kinds = runs_by_kind(tracking_uri)
     statuses = Counter(r.info.status for runs in kinds.values() for r in runs)
-    assert statuses["RUNNING"] == 0, statuses
+    assert statuses["RUNNING"] == 0, (statuses, output[-3000:])
     finished_before = sum(r.info.status == "FINISHED" for r in kinds["job"])
     assert 3 <= finished_before < 12, statuses
 
