@@ -8,6 +8,7 @@ defaults:
   - mlflow: local
   - experiment: null          # presets, e.g. experiment=paper_grid
   - override hydra/launcher: population
+  - override hydra/sweeper: grid
   - _self_
 
 seed: 0                 # seeds every random source: init, exploration, sampling, env resets

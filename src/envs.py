@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import warnings
 from contextlib import contextmanager
+from functools import cache
 
 import gymnasium as gym
 import numpy as np
@@ -27,6 +28,7 @@ def _quiet_versions():
         yield
 
 
+@cache
 def check_env(env_id: str) -> tuple[int, int]:
     """Return (observation size, number of actions); raise ValueError for unusable envs."""
     try:

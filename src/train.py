@@ -20,7 +20,8 @@ from hydra.core.plugins import Plugins
 from mlflow.entities import RunStatus
 from omegaconf import DictConfig, OmegaConf
 
-from hydra_plugins.population_launcher.population_launcher import PopulationLauncher
+from hydra_plugins.ddqn_stability.launcher import PopulationLauncher
+from hydra_plugins.ddqn_stability.sweeper import GridSweeper
 from src import metrics
 from src.config import agent_spec, shared_spec, validate
 from src.population import AgentResult, Progress, train_in_processes
@@ -30,6 +31,7 @@ from src.tracking import flatten, log_result, open_experiment, open_run, retry, 
 log = logging.getLogger(__name__)
 # Hydra finds plugins by scanning hydra_plugins/, which misses a setuptools editable install: register it here.
 Plugins.instance().register(PopulationLauncher)
+Plugins.instance().register(GridSweeper)
 
 
 def summarize(cfg: DictConfig, result: AgentResult) -> dict[str, float]:

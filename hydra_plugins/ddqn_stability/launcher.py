@@ -14,14 +14,16 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig
+
+from hydra_plugins.ddqn_stability.compose import compose_sweep_jobs
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class PopulationLauncherConf:
-    _target_: str = "hydra_plugins.population_launcher.population_launcher.PopulationLauncher"
+    _target_: str = "hydra_plugins.ddqn_stability.launcher.PopulationLauncher"
     workers: int = 2  # processes per population
     population_size: int = 400  # agents trained together; their runs are logged when they finish
 
@@ -47,13 +49,7 @@ class PopulationLauncher(Launcher):
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         start = time.perf_counter()
-        configs = []
-        for idx, overrides in enumerate(job_overrides, start=initial_job_idx):
-            sweep_config = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
-            with open_dict(sweep_config):
-                sweep_config.hydra.job.id = idx
-                sweep_config.hydra.job.num = idx
-            configs.append(sweep_config)
+        configs = compose_sweep_jobs(self.hydra_context.config_loader, self.config, job_overrides, initial_job_idx)
         log.info(
             "Launching %d jobs as populations of up to %d agents in %d processes (composed in %.1fs)",
             len(configs),
