@@ -19,9 +19,12 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
+import signal
+import traceback
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, fields
+from typing import TypeVar
 
 import numpy as np
 import torch
@@ -29,6 +32,9 @@ from numpy.typing import NDArray
 
 from src.envs import PopulationEnv, check_env
 from src.rng import Stream, integers, random_bits, uniform
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 @dataclass(frozen=True)
@@ -255,10 +261,14 @@ def _fit_plan(
 
 
 Progress = Callable[[int, int], None]  # (agents finished, agents in the population)
+AgentDone = Callable[[int, AgentResult], None]  # (index in agents, its result), as soon as it has finished
 
 
 def train_population(
-    shared: SharedSpec, agents: Sequence[AgentSpec], progress: Progress | None = None
+    shared: SharedSpec,
+    agents: Sequence[AgentSpec],
+    progress: Progress | None = None,
+    on_agent_done: AgentDone | None = None,
 ) -> list[AgentResult]:
     """Train every agent for ``shared.episodes`` episodes; the results are in the order of ``agents``."""
     obs_size, n_actions = check_env(shared.env_id)
@@ -300,7 +310,7 @@ def train_population(
     )
     n_learning, b_max, plan = 0, 0, []
     curves = {name: np.zeros((n_total, episodes)) for name in CURVES}
-    env_steps = np.zeros(n_total, dtype=np.int64)
+    results: list[AgentResult] = [None] * n_total  # type: ignore[list-item]
     beta1, beta2 = shared.adam_betas
     one_hot = np.eye(n_actions, dtype=np.float32)
 
@@ -393,7 +403,10 @@ def train_population(
             m.twin[sync, 1] = m.params[sync]
             done_training = ended[m.episode[ended] >= episodes]
             m.learning[done_training] = False
-            env_steps[m.ids[done_training]] = step + 1
+            for i in m.ids[done_training]:
+                results[i] = AgentResult(**{name: curve[i] for name, curve in curves.items()}, env_steps=step + 1)
+                if on_agent_done is not None:
+                    on_agent_done(int(i), results[i])
 
         # 5. a training episode starts at the first reset once the memory is full; rearrange rows on any change
         starts = was_reset & (m.stored >= m.capacity) & (m.episode < episodes) & ~m.learning
@@ -415,36 +428,76 @@ def train_population(
         env_obs = next_env_obs
         step += 1
     env.close()
-    return [
-        AgentResult(**{name: curve[i] for name, curve in curves.items()}, env_steps=int(env_steps[i]))
-        for i in range(n_total)
-    ]
+    return results
 
 
-def _train_part(shared: SharedSpec, agents: list[AgentSpec]) -> list[AgentResult]:
-    torch.set_num_threads(1)
-    return train_population(shared, agents)
+def split_agents(agents: Sequence[AgentSpec], parts: int) -> list[list[int]]:
+    """Indices of ``agents`` in ``parts`` parts of about equal cost: every parts-th agent in order of fit steps."""
+    order = sorted(range(len(agents)), key=lambda i: -agents[i].fit_steps)
+    return [order[k::parts] for k in range(max(1, min(parts, len(agents))))]
+
+
+def run_forked(function: Callable[[T], R], arguments: Sequence[T]) -> list[R]:
+    """``function(argument)`` for each argument in a forked process of its own; the results in order.
+
+    With one argument it runs in this process. If this process is interrupted (Ctrl-C,
+    SIGTERM), the children get SIGTERM too, so that they can end their own work cleanly.
+    """
+    if len(arguments) == 1:
+        return [function(arguments[0])]
+    context = multiprocessing.get_context("fork")
+    queue = context.SimpleQueue()
+
+    def child(k: int) -> None:
+        torch.set_num_threads(1)
+        try:
+            queue.put((k, None, function(arguments[k])))
+        except BaseException:  # noqa: BLE001  reported to the parent
+            queue.put((k, traceback.format_exc(), None))
+
+    processes = [context.Process(target=child, args=(k,), daemon=True) for k in range(len(arguments))]
+    results: list = [None] * len(arguments)
+    try:
+        for process in processes:
+            process.start()
+        for _ in processes:
+            k, error, result = queue.get()
+            if error is not None:
+                raise RuntimeError(f"worker process {k} failed:\n{error}")
+            results[k] = result
+    except BaseException:
+        for process in processes:
+            if process.is_alive():
+                os.kill(process.pid, signal.SIGTERM)
+        for process in processes:
+            process.join(timeout=60)
+        raise
+    for process in processes:
+        process.join()
+    return results
 
 
 def train_in_processes(
-    shared: SharedSpec, agents: Sequence[AgentSpec], workers: int, progress: Progress | None = None
+    shared: SharedSpec,
+    agents: Sequence[AgentSpec],
+    workers: int,
+    progress: Progress | None = None,
+    on_agent_done: AgentDone | None = None,
 ) -> list[AgentResult]:
-    """``train_population`` split over ``workers`` processes; the same results, since members are independent.
+    """``train_population`` split over ``workers`` processes: the same results, since members are independent.
 
-    Each process gets every workers-th agent in order of fit steps, so the parts cost about the same.
+    ``progress`` and ``on_agent_done`` run in the worker processes.
     """
-    if workers <= 1 or len(agents) < 2:
-        return train_population(shared, agents, progress)
-    order = sorted(range(len(agents)), key=lambda i: -agents[i].fit_steps)
-    parts = [order[w::workers] for w in range(min(workers, len(agents)))]
-    results: list[AgentResult | None] = [None] * len(agents)
-    done = 0
-    with ProcessPoolExecutor(len(parts), mp_context=multiprocessing.get_context("fork")) as pool:
-        futures = {pool.submit(_train_part, shared, [agents[i] for i in part]): part for part in parts}
-        for future in as_completed(futures):
-            for i, result in zip(futures[future], future.result(), strict=True):
-                results[i] = result
-            done += len(futures[future])
-            if progress is not None:
-                progress(done, len(agents))
+
+    def part(indices: list[int]) -> list[AgentResult]:
+        def done(j: int, result: AgentResult) -> None:
+            on_agent_done(indices[j], result)
+
+        return train_population(shared, [agents[i] for i in indices], progress, done if on_agent_done else None)
+
+    parts = split_agents(agents, workers)
+    results: list[AgentResult] = [None] * len(agents)  # type: ignore[list-item]
+    for indices, part_results in zip(parts, run_forked(part, parts), strict=True):
+        for i, result in zip(indices, part_results, strict=True):
+            results[i] = result
     return results

@@ -47,6 +47,15 @@ def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
         return client, client.get_experiment_by_name(name).experiment_id
 
 
+def forked_client(uri: str) -> MlflowClient:
+    """A client for a forked child: drop the database connections inherited from the parent (SQLAlchemy's rule)."""
+    client = MlflowClient(tracking_uri=uri)
+    engine = getattr(client._tracking_client.store, "engine", None)
+    if engine is not None:
+        engine.dispose(close=False)
+    return client
+
+
 @cache
 def git_commit() -> str:
     try:

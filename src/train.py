@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 from collections.abc import Sequence
 from itertools import groupby
 
@@ -24,9 +25,18 @@ from hydra_plugins.ddqn_stability.launcher import PopulationLauncher
 from hydra_plugins.ddqn_stability.sweeper import GridSweeper
 from src import metrics
 from src.config import agent_spec, shared_spec, validate
-from src.population import AgentResult, Progress, train_in_processes
+from src.population import AgentResult, Progress, run_forked, split_agents, train_population
 from src.sweep import current_sweep
-from src.tracking import flatten, log_result, open_experiment, open_run, retry, run_tags, tracking_uri
+from src.tracking import (
+    flatten,
+    forked_client,
+    log_result,
+    open_experiment,
+    open_run,
+    retry,
+    run_tags,
+    tracking_uri,
+)
 
 log = logging.getLogger(__name__)
 # Hydra finds plugins by scanning hydra_plugins/, which misses a setuptools editable install: register it here.
@@ -105,34 +115,57 @@ def train_jobs(
 
 
 def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> list[dict[str, float]]:
-    """One population: a RUNNING run per job, the training, then each run's curves, summary and artifacts."""
-    runs = []
-    try:
-        for cfg, resolved, job_hash in jobs:
-            tags = run_tags(cfg.seed, task_overrides(cfg)) | {"run_kind": "job", "config_hash": job_hash}
-            if sweep is not None:
-                tags |= sweep.child_tags()
-            runs.append(open_run(client, experiment_id, flatten(resolved), tags))
-        cfgs = [cfg for cfg, _, _ in jobs]
-        results = train_in_processes(shared_spec(cfgs[0]), [agent_spec(cfg) for cfg in cfgs], workers, progress)
-        summaries = []
-        for (cfg, resolved, _), run_id, result in zip(jobs, runs, results, strict=True):
+    """One population, split over worker processes. Each worker opens a RUNNING run per job, trains,
+    and logs each job's curves, summary and artifacts as soon as its agent has finished."""
+    uri = client.tracking_uri
+    cfgs = [cfg for cfg, _, _ in jobs]
+    shared, specs = shared_spec(cfgs[0]), [agent_spec(cfg) for cfg in cfgs]
+    parent = os.getpid()
+
+    def train_part(indices: list[int]) -> dict[int, dict[str, float]]:
+        part_client = client if os.getpid() == parent else forked_client(uri)
+        runs: dict[int, str] = {}
+        summaries: dict[int, dict[str, float]] = {}
+
+        def log_job(j: int, result: AgentResult) -> None:
+            i = indices[j]
+            cfg, resolved, _ = jobs[i]
             summary = summarize(cfg, result)
             exploration = "temperature" if cfg.exploration.kind == "boltzmann" else "epsilon"
             yaml_text = OmegaConf.to_yaml(resolved)
-            log_result(client, run_id, result, exploration, summary, yaml_text, cfg.mlflow.log_curve_png)
-            retry(client.set_terminated, run_id, RunStatus.to_string(RunStatus.FINISHED))
-            summaries.append(summary)
-        return summaries
+            log_result(part_client, runs[i], result, exploration, summary, yaml_text, cfg.mlflow.log_curve_png)
+            retry(part_client.set_terminated, runs[i], RunStatus.to_string(RunStatus.FINISHED))
+            summaries[i] = summary
+
+        try:
+            for i in indices:
+                cfg, resolved, job_hash = jobs[i]
+                tags = run_tags(cfg.seed, task_overrides(cfg)) | {"run_kind": "job", "config_hash": job_hash}
+                if sweep is not None:
+                    tags |= sweep.child_tags()
+                runs[i] = open_run(part_client, experiment_id, flatten(resolved), tags)
+            train_population(shared, [specs[i] for i in indices], progress, log_job)
+            return summaries
+        except BaseException as error:
+            status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
+            for i, run_id in runs.items():
+                if i not in summaries:
+                    retry(part_client.set_terminated, run_id, RunStatus.to_string(status))
+            raise
+
+    try:
+        parts = run_forked(train_part, split_agents(specs, workers))
     except BaseException as error:
+        # A run an interrupt hit between its creation and its bookkeeping is still RUNNING: end it.
         status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
-        # Also the run an interrupt may have hit between its creation and `runs.append`.
         hashes = {job_hash for _, _, job_hash in jobs}
         running = retry(client.search_runs, [experiment_id], "attributes.status = 'RUNNING' and tags.run_kind = 'job'")
-        for run_id in set(runs) | {r.info.run_id for r in running if r.data.tags.get("config_hash") in hashes}:
-            if retry(client.get_run, run_id).info.status == "RUNNING":
-                retry(client.set_terminated, run_id, RunStatus.to_string(status))
+        for run in running:
+            if run.data.tags.get("config_hash") in hashes:
+                retry(client.set_terminated, run.info.run_id, RunStatus.to_string(status))
         raise
+    merged = {i: summary for part in parts for i, summary in part.items()}
+    return [merged[i] for i in range(len(jobs))]
 
 
 def train(cfg: DictConfig) -> dict[str, float]:

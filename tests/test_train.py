@@ -112,7 +112,7 @@ def test_failed_or_interrupted_run_is_not_left_running(make_cfg, client, monkeyp
     def broken(*args, **kwargs):
         raise error
 
-    monkeypatch.setattr("src.train.train_in_processes", broken)
+    monkeypatch.setattr("src.train.train_population", broken)
     with pytest.raises(type(error)):
         train(make_cfg(*TINY))
     assert only_run(client).info.status == status
