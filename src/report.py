@@ -87,6 +87,7 @@ def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, f
 
 def report(uri: str, experiment_id: str, sweep_id: str, out_dir: str | None = None) -> pd.DataFrame:
     """Aggregate a sweep: a setup run per setup (child of the sweep run), setups.csv and the figures."""
+    start = time.perf_counter()
     client = MlflowClient(uri)
     (sweep_run,) = search_all(client, experiment_id, f"tags.sweep_id = '{sweep_id}' and tags.run_kind = 'sweep'")
     jobs = job_table(client, experiment_id, sweep_id)
@@ -117,10 +118,19 @@ def report(uri: str, experiment_id: str, sweep_id: str, out_dir: str | None = No
     table = pd.DataFrame(rows)
     folder = Path(out_dir or ".") / "report"
     folder.mkdir(parents=True, exist_ok=True)
-    table.to_csv(folder / "setups.csv", index=False)
+    params = [c for c in jobs["params"].iloc[0] if c not in ("replay.capacity", "agent.batch_size")]
+    constant = [c for c in params if c in table and table[c].nunique() == 1 and len(table) > 1]
+    table.drop(columns=constant).to_csv(folder / "setups.csv", index=False)  # tidy: what varies, and the metrics
     draw_figures(table, jobs, folder)
     retry(client.log_artifacts, sweep_run.info.run_id, str(folder), "report")
-    log.info("report of sweep %s: %d setups, %d jobs -> %s", sweep_id, len(table), len(jobs), folder)
+    log.info(
+        "report of sweep %s: %d setups, %d jobs in %.1fs -> %s",
+        sweep_id,
+        len(table),
+        len(jobs),
+        time.perf_counter() - start,
+        folder,
+    )
     return table
 
 

@@ -14,6 +14,7 @@ from typing import Any, TypeVar
 import mlflow
 from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
+from sqlalchemy import event
 
 from src.population import AgentResult
 
@@ -34,6 +35,7 @@ def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
     if uri.startswith("sqlite:///"):
         Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     client = MlflowClient(tracking_uri=uri)
+    _use_wal(client)
     experiment = client.get_experiment_by_name(name)
     if experiment is not None:
         return client, experiment.experiment_id
@@ -45,6 +47,23 @@ def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
         return client, client.create_experiment(name, artifact_location=location)
     except mlflow.exceptions.MlflowException:  # created meanwhile by another process
         return client, client.get_experiment_by_name(name).experiment_id
+
+
+def _use_wal(client: MlflowClient) -> None:
+    """sqlite in WAL mode: readers do not block the writer, and a commit need not wait for a full fsync."""
+    engine = getattr(client._tracking_client.store, "engine", None)
+    if engine is None or engine.dialect.name != "sqlite" or getattr(engine, "_ddqn_wal", False):
+        return
+
+    def on_connect(connection: Any, record: Any) -> None:
+        cursor = connection.cursor()
+        cursor.execute("PRAGMA journal_mode=WAL")
+        cursor.execute("PRAGMA synchronous=NORMAL")
+        cursor.close()
+
+    event.listen(engine, "connect", on_connect)
+    engine._ddqn_wal = True
+    engine.dispose()
 
 
 def forked_client(uri: str) -> MlflowClient:

@@ -11,6 +11,7 @@ import hashlib
 import json
 import logging
 import os
+import time
 from collections.abc import Sequence
 from itertools import groupby
 
@@ -126,8 +127,11 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
         part_client = client if os.getpid() == parent else forked_client(uri)
         runs: dict[int, str] = {}
         summaries: dict[int, dict[str, float]] = {}
+        logging_time = 0.0
 
         def log_job(j: int, result: AgentResult) -> None:
+            nonlocal logging_time
+            start = time.perf_counter()
             i = indices[j]
             cfg, resolved, _ = jobs[i]
             summary = summarize(cfg, result)
@@ -136,15 +140,27 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
             log_result(part_client, runs[i], result, exploration, summary, yaml_text, cfg.mlflow.log_curve_png)
             retry(part_client.set_terminated, runs[i], RunStatus.to_string(RunStatus.FINISHED))
             summaries[i] = summary
+            logging_time += time.perf_counter() - start
 
         try:
+            start = time.perf_counter()
             for i in indices:
                 cfg, resolved, job_hash = jobs[i]
                 tags = run_tags(cfg.seed, task_overrides(cfg)) | {"run_kind": "job", "config_hash": job_hash}
                 if sweep is not None:
                     tags |= sweep.child_tags()
                 runs[i] = open_run(part_client, experiment_id, flatten(resolved), tags)
+            opened = time.perf_counter()
             train_population(shared, [specs[i] for i in indices], progress, log_job)
+            log.info(
+                "worker %d: %d jobs in %.1fs: opening runs %.1fs, training %.1fs, logging finished runs %.1fs",
+                os.getpid(),
+                len(indices),
+                time.perf_counter() - start,
+                opened - start,
+                time.perf_counter() - opened - logging_time,
+                logging_time,
+            )
             return summaries
         except BaseException as error:
             status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED

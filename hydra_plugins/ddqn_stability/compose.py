@@ -23,10 +23,28 @@ def _changes_defaults(override: Override, master: DictConfig, config_loader) -> 
     return repository is not None and repository.group_exists(key)
 
 
+_last: tuple[tuple, list[DictConfig]] | None = None  # the sweeper checks a batch, then the launcher composes it
+
+
 def compose_sweep_jobs(
     config_loader, master: DictConfig, batch: Sequence[Sequence[str]], initial_job_idx: int
 ) -> list[DictConfig]:
     """Each job's config, equal to ``config_loader.load_sweep_config(master, overrides)`` with its job id and num."""
+    global _last
+    key = (id(master), tuple(tuple(overrides) for overrides in batch))
+    if _last is not None and _last[0] == key:
+        configs = _last[1]
+        for idx, config in enumerate(configs, start=initial_job_idx):
+            config.hydra.job.id, config.hydra.job.num = idx, idx
+        return configs
+    configs = _compose(config_loader, master, batch, initial_job_idx)
+    _last = (key, configs)
+    return configs
+
+
+def _compose(
+    config_loader, master: DictConfig, batch: Sequence[Sequence[str]], initial_job_idx: int
+) -> list[DictConfig]:
     parser = OverridesParser.create(config_loader=config_loader)
     dirname = master.hydra.job.config.override_dirname
     templates: dict[tuple[str, ...], DictConfig] = {}

@@ -25,14 +25,14 @@ log = logging.getLogger(__name__)
 class PopulationLauncherConf:
     _target_: str = "hydra_plugins.ddqn_stability.launcher.PopulationLauncher"
     workers: int = 2  # processes per population
-    population_size: int = 400  # agents trained together; their runs are logged when they finish
+    population_size: int = 0  # agents trained together at most (0: all); each run is logged when its agent finishes
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="population", node=PopulationLauncherConf)
 
 
 class PopulationLauncher(Launcher):
-    def __init__(self, workers: int = 2, population_size: int = 400) -> None:
+    def __init__(self, workers: int = 2, population_size: int = 0) -> None:
         self.workers, self.population_size = workers, population_size
         self.config: DictConfig | None = None
         self.hydra_context: HydraContext | None = None
@@ -42,6 +42,7 @@ class PopulationLauncher(Launcher):
         self.config, self.hydra_context, self.task_function = config, hydra_context, task_function
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+        from src.population import run_forked
         from src.train import train_jobs
 
         setup_globals()
@@ -51,29 +52,48 @@ class PopulationLauncher(Launcher):
         start = time.perf_counter()
         configs = compose_sweep_jobs(self.hydra_context.config_loader, self.config, job_overrides, initial_job_idx)
         log.info(
-            "Launching %d jobs as populations of up to %d agents in %d processes (composed in %.1fs)",
+            "Launching %d jobs as populations of %s agents in %d processes (composed in %.1fs)",
             len(configs),
-            self.population_size,
+            f"up to {self.population_size}" if self.population_size else "all",
             self.workers,
             time.perf_counter() - start,
         )
         progress = _Progress(len(configs))
+        start = time.perf_counter()
         summaries = train_jobs(configs, self.workers, self.population_size, progress)
-        returns = []
-        for sweep_config, summary in zip(configs, summaries, strict=True):
-            log.debug(
-                "\t#%s : %s", sweep_config.hydra.job.num, " ".join(filter_overrides(sweep_config.hydra.overrides.task))
-            )
-            returns.append(
-                run_job(
-                    hydra_context=self.hydra_context,
-                    task_function=lambda _cfg, summary=summary: summary,
-                    config=sweep_config,
-                    job_dir_key="hydra.sweep.dir",
-                    job_subdir_key="hydra.sweep.subdir",
+        trained = time.perf_counter()
+
+        def finish_jobs(indices: list[int]) -> list[JobReturn]:
+            """Hydra's part of each job: its output dir, .hydra configs, callbacks and JobReturn."""
+            returns = []
+            for i in indices:
+                log.debug(
+                    "\t#%s : %s", configs[i].hydra.job.num, " ".join(filter_overrides(configs[i].hydra.overrides.task))
                 )
-            )
+                returns.append(
+                    run_job(
+                        hydra_context=self.hydra_context,
+                        task_function=lambda _cfg, summary=summaries[i]: summary,
+                        config=configs[i],
+                        job_dir_key="hydra.sweep.dir",
+                        job_subdir_key="hydra.sweep.subdir",
+                    )
+                )
+            return returns
+
+        # Jobs' callbacks run in these worker processes, as with the joblib launcher.
+        chunks = [list(range(k, len(configs), self.workers)) for k in range(min(self.workers, len(configs)))]
+        returns: list[JobReturn] = [None] * len(configs)  # type: ignore[list-item]
+        for indices, chunk_returns in zip(chunks, run_forked(finish_jobs, chunks), strict=True):
+            for i, job_return in zip(indices, chunk_returns, strict=True):
+                returns[i] = job_return
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+        log.info(
+            "%d jobs: trained and logged in %.1fs, job dirs and callbacks in %.1fs",
+            len(configs),
+            trained - start,
+            time.perf_counter() - trained,
+        )
         return returns
 
 
