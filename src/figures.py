@@ -37,7 +37,11 @@ def stability_lines(table, x: str, mean_column: str, filename: str, folder: Path
     ax.fill_between(
         data[x], data[mean_column] - data[std_column], data[mean_column] + data[std_column], alpha=0.25, label="± std"
     )
-    ax.set(xlabel=xlabel, ylabel=mean_column.removesuffix("_mean").replace("_", " "))
+    base = mean_column.removesuffix("_mean")
+    if f"{base}_ci_low" in data:
+        ax.plot(data[x], data[f"{base}_ci_low"], color="tab:blue", ls="--", lw=0.8, label="95 % CI of the mean")
+        ax.plot(data[x], data[f"{base}_ci_high"], color="tab:blue", ls="--", lw=0.8)
+    ax.set(xlabel=xlabel, ylabel=base.replace("_", " "))
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(folder / filename, dpi=100)

@@ -84,3 +84,97 @@ def pairwise_experiment_stability(curves: ArrayLike, r_min: float, r_max: float)
 def experiment_stability(curves: ArrayLike, r_min: float, r_max: float) -> float:
     """Eqs. 7-9 for m >= 2 runs: the mean of the pairwise values; for two runs exactly eq. 9."""
     return float(pairwise_experiment_stability(curves, r_min, r_max).mean())
+
+
+# Reliability metrics of Chan et al., "Measuring the Reliability of Reinforcement Learning
+# Algorithms" (ICLR 2020; google-research/rl-reliability-metrics), for per-episode curves.
+# Lower is more reliable for the dispersion metrics; for the risk (CVaR) metrics of
+# differences and final returns, higher is better, for drawdowns lower is better.
+
+
+def _cvar_lower(values: NDArray[np.float64], alpha: float) -> float:
+    """Conditional value at risk: the mean of the worst (lowest) alpha-fraction of values, at least one."""
+    if not 0 < alpha <= 1:
+        raise ValueError(f"alpha must be in (0, 1], got {alpha}")
+    ordered = np.sort(values)
+    return float(ordered[: max(1, int(np.ceil(alpha * len(ordered))))].mean())
+
+
+def _iqr(values: NDArray[np.float64], axis: int | None = None) -> NDArray[np.float64]:
+    q75, q25 = np.percentile(values, [75, 25], axis=axis)
+    return q75 - q25
+
+
+def dispersion_across_time(returns: ArrayLike, r_min: float, r_max: float, window: int = 10) -> float:
+    """Chan et al. DT: the IQR of the detrended curve (first differences) in sliding windows, averaged over windows."""
+    diffs = np.diff(_as_curves(returns, 1, r_min, r_max))
+    if not 2 <= window <= len(diffs):
+        raise ValueError(f"window must be in [2, episodes - 1 = {len(diffs)}], got {window}")
+    windows = np.lib.stride_tricks.sliding_window_view(diffs, window)
+    return float(_iqr(windows, axis=1).mean())
+
+
+def short_term_risk(returns: ArrayLike, r_min: float, r_max: float, alpha: float = 0.05) -> float:
+    """Chan et al. SRT: the CVaR of the first differences (the mean of the worst alpha-fraction of changes)."""
+    return _cvar_lower(np.diff(_as_curves(returns, 1, r_min, r_max)), alpha)
+
+
+def max_drawdown(returns: ArrayLike, r_min: float, r_max: float) -> float:
+    """Chan et al. LRT: the largest drop below the running maximum, max_t (max_{s<=t} R_s - R_t)."""
+    curve = _as_curves(returns, 1, r_min, r_max)
+    return float((np.maximum.accumulate(curve) - curve).max())
+
+
+def drawdown_risk(returns: ArrayLike, r_min: float, r_max: float, alpha: float = 0.05) -> float:
+    """Chan et al. LRT as CVaR: the mean of the largest alpha-fraction of drawdowns (higher is riskier)."""
+    curve = _as_curves(returns, 1, r_min, r_max)
+    drawdowns = np.maximum.accumulate(curve) - curve
+    return -_cvar_lower(-drawdowns, alpha)
+
+
+def dispersion_across_runs(
+    curves: ArrayLike, r_min: float, r_max: float, low_pass: float | None = None
+) -> NDArray[np.float64]:
+    """Chan et al. DR: the IQR across runs at each episode; ``low_pass`` (0 < f < 0.5 cycles/episode)
+    first smooths each curve with a 2nd-order Butterworth filter (scipy.signal.filtfilt)."""
+    array = _as_curves(curves, 2, r_min, r_max)
+    if low_pass is not None:
+        from scipy.signal import butter, filtfilt
+
+        if not 0 < low_pass < 0.5:
+            raise ValueError(f"low_pass must be in (0, 0.5) cycles per episode, got {low_pass}")
+        b, a = butter(2, low_pass / 0.5)
+        array = filtfilt(b, a, array, axis=1, padlen=min(array.shape[1] - 1, 3 * max(len(a), len(b))))
+    return _iqr(array, axis=0)
+
+
+def risk_across_runs(curves: ArrayLike, r_min: float, r_max: float, alpha: float = 0.05, last: int = 1) -> float:
+    """Chan et al. RR: the CVaR across runs of final performance (mean of each run's last ``last`` returns)."""
+    array = _as_curves(curves, 2, r_min, r_max)
+    if not 1 <= last <= array.shape[1]:
+        raise ValueError(f"last must be in [1, episodes], got {last}")
+    return _cvar_lower(array[:, -last:].mean(axis=1), alpha)
+
+
+def final_return(returns: ArrayLike, r_min: float, r_max: float, last: int = 5) -> float:
+    """The mean of the last ``last`` returns."""
+    curve = _as_curves(returns, 1, r_min, r_max)
+    if not 1 <= last <= len(curve):
+        raise ValueError(f"last must be in [1, episodes], got {last}")
+    return float(curve[-last:].mean())
+
+
+def normalized_auc(returns: ArrayLike, r_min: float, r_max: float) -> float:
+    """Area under the curve normalised to [0, 1]: the mean of (R - R_min) / (R_max - R_min)."""
+    curve = _as_curves(returns, 1, r_min, r_max)
+    return float(((curve - r_min) / (r_max - r_min)).mean())
+
+
+def iqm(values: ArrayLike) -> float:
+    """Interquartile mean (Agarwal et al. 2021): the mean of the middle 50 %, scipy.stats.trim_mean(x, 0.25)."""
+    from scipy.stats import trim_mean
+
+    array = np.asarray(values, dtype=np.float64).ravel()
+    if array.size == 0 or not np.all(np.isfinite(array)):
+        raise ValueError("iqm needs finite values")
+    return float(trim_mean(array, 0.25))

@@ -20,13 +20,14 @@ import pandas as pd
 from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
 
-from src import metrics
+from src import metrics, stats
 from src.figures import learning_curves, learnings_vs_instability, stability_lines
 from src.sweep import search_all
 from src.tracking import open_experiment, retry, tracking_uri
 
 log = logging.getLogger(__name__)
 NOT_SETUP = ("seed", "mlflow.")  # params that do not define a setup
+GRID_KEYS = ("replay.capacity", "agent.batch_size")
 CURVE = "episode_return"
 
 
@@ -68,21 +69,66 @@ def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.Dat
 
 
 def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:
-    """The paper's metrics of one setup: mean and std over seeds, experiment stability over seed pairs."""
-    s_conv = np.array([metrics.convergence_stability(c, r_min, r_max) for c in curves])
-    learn = np.array([metrics.learnings(c, r_min, r_max) for c in curves])
-    out = {
-        "convergence_stability_mean": float(s_conv.mean()),
-        "convergence_stability_std": float(s_conv.std()),
-        "learnings_mean": float(learn.mean()),
-        "learnings_std": float(learn.std()),
-        "mean_return": float(curves.mean()),
-        "n_seeds": float(len(curves)),
+    """One setup's metrics over its seeds: the paper's (mean, std, 95 % CI) and Chan et al.'s (means over seeds).
+
+    CIs: percentile bootstrap over seeds for per-seed metrics; a jackknife over seeds for experiment
+    stability (see ``src.stats.experiment_stability_ci``), which needs 3 seeds.
+    """
+    n = curves.shape[1]
+    per_seed = {
+        "convergence_stability": [metrics.convergence_stability(c, r_min, r_max) for c in curves],
+        "learnings": [metrics.learnings(c, r_min, r_max) for c in curves],
+        "final_return": [metrics.final_return(c, r_min, r_max, last=min(5, n)) for c in curves],
+        "normalized_auc": [metrics.normalized_auc(c, r_min, r_max) for c in curves],
+        "dispersion_across_time": [
+            metrics.dispersion_across_time(c, r_min, r_max, window=min(10, n - 1)) if n >= 3 else np.nan for c in curves
+        ],
+        "short_term_risk": [metrics.short_term_risk(c, r_min, r_max) for c in curves],
+        "max_drawdown": [metrics.max_drawdown(c, r_min, r_max) for c in curves],
+        "drawdown_risk": [metrics.drawdown_risk(c, r_min, r_max) for c in curves],
     }
+    out: dict[str, float] = {"n_seeds": float(len(curves)), "mean_return": float(curves.mean())}
+    for name, values in per_seed.items():
+        values = np.asarray(values)
+        out[f"{name}_mean"] = float(values.mean())
+        if name in ("convergence_stability", "learnings", "final_return", "normalized_auc"):
+            out[f"{name}_std"] = float(values.std())
+            if len(values) >= 2:
+                out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.bootstrap_ci(values)
+    out["convergence_stability_iqm"] = metrics.iqm(per_seed["convergence_stability"])
     if len(curves) >= 2:
         pairs = metrics.pairwise_experiment_stability(curves, r_min, r_max)
         out |= {"experiment_stability": float(pairs.mean()), "experiment_stability_std": float(pairs.std())}
-    return out
+        out["dispersion_across_runs"] = float(metrics.dispersion_across_runs(curves, r_min, r_max).mean())
+        out["risk_across_runs"] = metrics.risk_across_runs(curves, r_min, r_max, last=min(5, n))
+    if len(curves) >= 3:
+        _, out["experiment_stability_ci_low"], out["experiment_stability_ci_high"] = stats.experiment_stability_ci(
+            curves, r_min, r_max
+        )
+    return {k: v for k, v in out.items() if np.isfinite(v)}
+
+
+def analyze(jobs: pd.DataFrame, r_min: float, r_max: float) -> pd.DataFrame:
+    """setups x metrics from a job table (columns setup, seed, params, returns)."""
+    rows = []
+    for setup, group in jobs.groupby("setup", sort=False):
+        curves = np.stack(group.sort_values("seed")["returns"].to_list())
+        seeds = ",".join(map(str, sorted(group["seed"])))
+        rows.append({"setup": setup, **group["params"].iloc[0], **setup_metrics(curves, r_min, r_max), "seeds": seeds})
+    return pd.DataFrame(rows)
+
+
+def write_outputs(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: float, r_max: float) -> None:
+    """setups.csv (tidy: the params that vary, and the metrics), report.md (CIs and the verdict), figures."""
+    folder.mkdir(parents=True, exist_ok=True)
+    params = list(jobs["params"].iloc[0])
+    constant = [c for c in params if c not in GRID_KEYS and table[c].nunique() == 1 and len(table) > 1]
+    tidy = table.drop(columns=constant)
+    tidy.to_csv(folder / "setups.csv", index=False)
+    (folder / "report.md").write_text(
+        markdown_report(tidy, jobs, [c for c in params if c not in constant], r_min, r_max)
+    )
+    draw_figures(table, jobs, folder)
 
 
 def report(uri: str, experiment_id: str, sweep_id: str, out_dir: str | None = None) -> pd.DataFrame:
@@ -95,12 +141,12 @@ def report(uri: str, experiment_id: str, sweep_id: str, out_dir: str | None = No
         r.data.tags.get("setup"): r.info.run_id
         for r in search_all(client, experiment_id, f"tags.sweep_id = '{sweep_id}' and tags.run_kind = 'setup'")
     }
-    rows = []
-    for setup, group in jobs.groupby("setup", sort=False):
-        params = group["params"].iloc[0]
-        r_min, r_max = float(params["env.r_min"]), float(params["env.r_max"])
-        curves = np.stack(group.sort_values("seed")["returns"].to_list())
-        values = setup_metrics(curves, r_min, r_max)
+    params0 = jobs["params"].iloc[0]
+    r_min, r_max = float(params0["env.r_min"]), float(params0["env.r_max"])
+    table = analyze(jobs, r_min, r_max)
+    metric_columns = [c for c in table.columns if c not in ("setup", "seeds", *params0)]
+    for _, row in table.iterrows():
+        setup = row["setup"]
         run_id = existing.get(setup)
         if run_id is None:
             tags = {
@@ -110,18 +156,13 @@ def report(uri: str, experiment_id: str, sweep_id: str, out_dir: str | None = No
                 "mlflow.parentRunId": sweep_run.info.run_id,
             }
             run_id = retry(client.create_run, experiment_id, tags=tags).info.run_id
-            retry(client.log_batch, run_id, params=[Param(k, v) for k, v in params.items()])
+            retry(client.log_batch, run_id, params=[Param(k, str(row[k])) for k in params0])
         now = int(time.time() * 1000)
-        retry(client.log_batch, run_id, metrics=[Metric(k, v, now, 0) for k, v in values.items()])
+        values = [Metric(k, float(row[k]), now, 0) for k in metric_columns if pd.notna(row[k])]
+        retry(client.log_batch, run_id, metrics=values)
         retry(client.set_terminated, run_id, "FINISHED")
-        rows.append({"setup": setup, **params, **values, "seeds": ",".join(map(str, sorted(group["seed"])))})
-    table = pd.DataFrame(rows)
     folder = Path(out_dir or ".") / "report"
-    folder.mkdir(parents=True, exist_ok=True)
-    params = [c for c in jobs["params"].iloc[0] if c not in ("replay.capacity", "agent.batch_size")]
-    constant = [c for c in params if c in table and table[c].nunique() == 1 and len(table) > 1]
-    table.drop(columns=constant).to_csv(folder / "setups.csv", index=False)  # tidy: what varies, and the metrics
-    draw_figures(table, jobs, folder)
+    write_outputs(table, jobs, folder, r_min, r_max)
     retry(client.log_artifacts, sweep_run.info.run_id, str(folder), "report")
     log.info(
         "report of sweep %s: %d setups, %d jobs in %.1fs -> %s",
@@ -136,26 +177,198 @@ def report(uri: str, experiment_id: str, sweep_id: str, out_dir: str | None = No
 
 def draw_figures(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path) -> None:
     """Figures 5 and 7 (vs minibatch at capacity 500), 6 and 8 (vs capacity at minibatch 10 and 50), 9, 1-2."""
-    table = table.assign(capacity=table["replay.capacity"].astype(int), batch=table["agent.batch_size"].astype(int))
-    metric_pairs = [("convergence_stability", "convergence_stability_mean"), ("experiment_stability", None)]
-    for name, mean_column in metric_pairs:
-        mean_column = mean_column or name
-        if mean_column not in table:
-            continue
-        at_500 = table[table["capacity"] == 500]
-        if at_500["batch"].nunique() >= 2:
-            stability_lines(at_500, "batch", mean_column, f"{name}_vs_minibatch.png", folder, "minibatch size")
-        for batch in (10, 50):
-            lines = table[table["batch"] == batch]
-            if lines["capacity"].nunique() >= 2:
-                stability_lines(
-                    lines, "capacity", mean_column, f"{name}_vs_capacity_b{batch}.png", folder, "replay buffer size"
-                )
+    if all(key in table for key in GRID_KEYS):
+        table = table.assign(capacity=table[GRID_KEYS[0]].astype(int), batch=table[GRID_KEYS[1]].astype(int))
+        for name, mean_column in [
+            ("convergence_stability", "convergence_stability_mean"),
+            ("experiment_stability",) * 2,
+        ]:
+            if mean_column not in table:
+                continue
+            at_500 = table[table["capacity"] == 500]
+            if at_500["batch"].nunique() >= 2:
+                stability_lines(at_500, "batch", mean_column, f"{name}_vs_minibatch.png", folder, "minibatch size")
+            for batch in (10, 50):
+                lines = table[table["batch"] == batch]
+                if lines["capacity"].nunique() >= 2:
+                    filename = f"{name}_vs_capacity_b{batch}.png"
+                    stability_lines(lines, "capacity", mean_column, filename, folder, "replay buffer size")
+        preferred = table[(table["capacity"] == 500) & (table["batch"] == 10)]
+    else:
+        table, preferred = table.assign(batch="all"), table.iloc[:0]
     learnings_vs_instability(table, folder / "learnings_vs_instability.png")
-    preferred = table[(table["capacity"] == 500) & (table["batch"] == 10)]
     setup = (preferred if len(preferred) else table).iloc[0]["setup"]
     seeds = jobs[jobs["setup"] == setup].sort_values("seed")
     learning_curves(np.stack(seeds["returns"].to_list()), seeds["seed"].to_list(), folder / "learning_curves.png")
+
+
+def _fmt_ci(row: pd.Series, name: str, mean_column: str) -> str:
+    low, high = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
+    if low is None or pd.isna(low):
+        return f"{row[mean_column]:.4f}"
+    return f"{row[mean_column]:.4f} [{low:.4f}, {high:.4f}]"
+
+
+def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float) -> list[str]:
+    """Test the paper's two claims on this sweep; markdown lines."""
+    if not all(key in table for key in GRID_KEYS) or table[GRID_KEYS[1]].nunique() < 2:
+        return ["The sweep does not vary minibatch size, so the paper's claims cannot be tested on it."]
+    batch_of = {row["setup"]: int(row[GRID_KEYS[1]]) for _, row in table.iterrows()}
+    capacity_of = {row["setup"]: int(row[GRID_KEYS[0]]) for _, row in table.iterrows()}
+    per_job = jobs.assign(
+        batch=jobs["setup"].map(batch_of),
+        capacity=jobs["setup"].map(capacity_of),
+        s_conv=[metrics.convergence_stability(c, r_min, r_max) for c in jobs["returns"]],
+    )
+    lines = ["### Claim 1: minibatch size matters more than replay buffer size", ""]
+    lines.append("| metric | unit | η² minibatch (ANOVA p) | η² capacity (ANOVA p) |")
+    lines.append("|---|---|---|---|")
+    factors = {}
+    for metric, frame, column in [
+        ("convergence stability", per_job, "s_conv"),
+        (
+            "experiment stability",
+            table.assign(batch=table[GRID_KEYS[1]], capacity=table[GRID_KEYS[0]]),
+            "experiment_stability",
+        ),
+    ]:
+        if column not in frame or frame["capacity"].nunique() < 2:
+            continue
+        eta_b, p_b = stats.variance_explained(frame[column], frame["batch"])
+        eta_c, p_c = stats.variance_explained(frame[column], frame["capacity"])
+        factors[metric] = (eta_b, p_b, eta_c, p_c)
+        unit = "job" if frame is per_job else "setup"
+        lines.append(f"| {metric} | {unit} | {eta_b:.3f} ({p_b:.2g}) | {eta_c:.3f} ({p_c:.2g}) |")
+    supported = factors and all(eb > ec and pb < 0.05 for eb, pb, ec, _ in factors.values())
+    lines += [
+        "",
+        f"**Verdict:** {'supported' if supported else 'not supported'} on this sweep "
+        "(minibatch size must explain more variance than capacity, with ANOVA p < 0.05, for both metrics).",
+        "",
+    ]
+
+    lines += ["### Claim 2: minibatch 10 is the most stable", ""]
+    at_500 = per_job[per_job["capacity"] == 500]
+    unit_frame = at_500 if at_500["batch"].nunique() >= 2 else per_job
+    where = "at capacity 500" if unit_frame is at_500 else "pooled over capacities"
+    others = sorted(b for b in unit_frame["batch"].unique() if b != 10)
+    if 10 not in set(unit_frame["batch"]) or not others:
+        return [*lines, "The sweep has no minibatch 10 to compare with others."]
+    pairs = [
+        (
+            f"s_conv, minibatch 10 vs {b} ({where}, per seed)",
+            unit_frame.loc[unit_frame["batch"] == 10, "s_conv"],
+            unit_frame.loc[unit_frame["batch"] == b, "s_conv"],
+        )
+        for b in others
+    ]
+    if "experiment_stability" in table and table[GRID_KEYS[0]].nunique() >= 2:
+        setups = table.assign(batch=table[GRID_KEYS[1]].astype(int))
+        pairs += [
+            (
+                f"s_exp, minibatch 10 vs {b} (per capacity)",
+                setups.loc[setups["batch"] == 10, "experiment_stability"],
+                setups.loc[setups["batch"] == b, "experiment_stability"],
+            )
+            for b in others
+        ]
+    results = stats.compare(pairs)
+    lines += [
+        "| comparison | mean 10 | mean other | Welch p | Holm p | Hedges' g | P(10 > other) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {c.name} | {c.mean_a:.4f} | {c.mean_b:.4f} | {c.p_value:.2g} | {c.p_holm:.2g} | "
+        f"{c.hedges_g:.2f} | {c.probability_of_improvement:.2f} |"
+        for c in results
+    ]
+    supported = all(c.mean_a > c.mean_b and c.p_holm < 0.05 for c in results)
+    lines += [
+        "",
+        f"**Verdict:** {'supported' if supported else 'not supported'} on this sweep (minibatch 10 "
+        "must beat every other minibatch size with Holm-adjusted p < 0.05, for both metrics).",
+    ]
+    return lines
+
+
+def markdown_report(table: pd.DataFrame, jobs: pd.DataFrame, params: list[str], r_min: float, r_max: float) -> str:
+    keys = [p for p in params if p in table and (p in GRID_KEYS or table[p].nunique() > 1)]
+    lines = [
+        "# Stability report",
+        "",
+        f"{len(jobs)} runs in {len(table)} setups. 95 % CIs: bootstrap over seeds; "
+        "jackknife over seeds for experiment stability.",
+        "",
+    ]
+    header = [
+        *keys,
+        "n",
+        "s_conv [CI]",
+        "s_exp [CI]",
+        "learnings [CI]",
+        "final return [CI]",
+        "DT",
+        "SRT",
+        "max DD",
+        "RR",
+    ]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for _, row in table.iterrows():
+        cells = [str(row[k]) for k in keys] + [f"{row['n_seeds']:.0f}"]
+        cells += [_fmt_ci(row, "convergence_stability", "convergence_stability_mean")]
+        cells += [
+            _fmt_ci(row, "experiment_stability", "experiment_stability")
+            if "experiment_stability" in row and pd.notna(row.get("experiment_stability"))
+            else "n/a"
+        ]
+        cells += [_fmt_ci(row, "learnings", "learnings_mean"), _fmt_ci(row, "final_return", "final_return_mean")]
+        cells += [
+            f"{row.get(c, float('nan')):.3g}"
+            for c in ("dispersion_across_time_mean", "short_term_risk_mean", "max_drawdown_mean", "risk_across_runs")
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "DT: dispersion across time (IQR of differences, lower is steadier); SRT: short-term risk (CVaR of "
+        "differences, higher is safer); max DD: maximum drawdown; RR: risk across runs (CVaR of final returns).",
+        "",
+        "## The paper's claims",
+        "",
+        *verdict(table, jobs, r_min, r_max),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def csv_jobs(path: str) -> pd.DataFrame:
+    """A job table from learning curves of any tool: columns run_id, episode, return, and setup columns."""
+    frame = pd.read_csv(path)
+    missing = {"run_id", "episode", "return"} - set(frame.columns)
+    if missing:
+        raise ValueError(f"{path}: missing columns {sorted(missing)}; need run_id, episode, return and setup columns")
+    setup_columns = [c for c in frame.columns if c not in ("run_id", "episode", "return", "seed")]
+    rows = []
+    for run_id, run in frame.groupby("run_id", sort=False):
+        run = run.sort_values("episode")
+        params = {c: run[c].iloc[0] for c in setup_columns}
+        rows.append(
+            {
+                "run_id": run_id,
+                "params": params,
+                "returns": run["return"].to_numpy(dtype=float),
+                "setup": hashlib.sha1(repr(sorted(params.items())).encode()).hexdigest()[:12],
+            }
+        )
+    jobs = pd.DataFrame(rows)
+    lengths = {len(r) for r in jobs["returns"]}
+    if len(lengths) > 1:
+        raise ValueError(f"{path}: runs have different numbers of episodes {sorted(lengths)}")
+    jobs["seed"] = (
+        jobs.groupby("setup").cumcount()
+        if "seed" not in frame
+        else [int(frame.loc[frame["run_id"] == r, "seed"].iloc[0]) for r in jobs["run_id"]]
+    )
+    return jobs
 
 
 def main() -> None:
@@ -163,18 +376,29 @@ def main() -> None:
     parser.add_argument("--sweep-id")
     parser.add_argument("--experiment", default="ddqn-stability")
     parser.add_argument("--tracking-uri")
+    parser.add_argument(
+        "--curves-csv", help="learning curves from another tool: run_id, episode, return, setup columns"
+    )
+    parser.add_argument("--r-min", type=float, default=0.0, help="with --curves-csv: the return bounds")
+    parser.add_argument("--r-max", type=float, default=200.0)
     parser.add_argument("--out", default=".")
     args = parser.parse_args()
-    uri = tracking_uri(args.tracking_uri)
-    client, experiment_id = open_experiment(uri, args.experiment)
-    sweep_id = args.sweep_id
-    if sweep_id is None:
-        sweeps = client.search_runs([experiment_id], "tags.run_kind = 'sweep'", order_by=["attributes.start_time DESC"])
-        if not sweeps:
-            raise SystemExit(f"no sweep in experiment {args.experiment!r}")
-        sweep_id = sweeps[0].data.tags["sweep_id"]
-    table = report(uri, experiment_id, sweep_id, args.out)
-    print(table.drop(columns=["setup"]).to_string(index=False))
+    if args.curves_csv:
+        jobs = csv_jobs(args.curves_csv)
+        table = analyze(jobs, args.r_min, args.r_max)
+        write_outputs(table, jobs, Path(args.out) / "report", args.r_min, args.r_max)
+    else:
+        uri = tracking_uri(args.tracking_uri)
+        client, experiment_id = open_experiment(uri, args.experiment)
+        table = report(uri, experiment_id, args.sweep_id or latest_sweep(client, experiment_id), args.out)
+    print((Path(args.out) / "report" / "report.md").read_text())
+
+
+def latest_sweep(client: MlflowClient, experiment_id: str) -> str:
+    sweeps = client.search_runs([experiment_id], "tags.run_kind = 'sweep'", order_by=["attributes.start_time DESC"])
+    if not sweeps:
+        raise SystemExit(f"no sweep in experiment {experiment_id}")
+    return sweeps[0].data.tags["sweep_id"]
 
 
 if __name__ == "__main__":
