@@ -1,0 +1,138 @@
+"""Chan et al.'s metrics and the statistics, against hand-computed values; the report on curves from a CSV."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from src import metrics, stats
+from src.report import analyze, csv_jobs, setup_metrics
+
+CURVE = np.array([0, 10, 5, 20, 15, 30, 10, 40, 50, 45.0])  # diffs 10 -5 15 -5 15 -20 30 10 -5
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_chan_metrics_by_hand():
+    # windows of 3 differences: IQRs by numpy's linear percentiles
+    windows = [[10, -5, 15], [-5, 15, -5], [15, -5, 15], [-5, 15, -20], [15, -20, 30], [-20, 30, 10], [30, 10, -5]]
+    expected = np.mean([np.percentile(w, 75) - np.percentile(w, 25) for w in windows])
+    assert metrics.dispersion_across_time(CURVE, 0, 200, window=3) == pytest.approx(expected)
+    assert metrics.short_term_risk(CURVE, 0, 200, alpha=0.2) == pytest.approx((-20 - 5) / 2)  # worst 2 of 9
+    assert metrics.max_drawdown(CURVE, 0, 200) == 20  # from 30 down to 10
+    assert metrics.drawdown_risk(CURVE, 0, 200, alpha=0.2) == pytest.approx((20 + 5) / 2)
+    assert metrics.final_return(CURVE, 0, 200, last=2) == 47.5
+    assert metrics.normalized_auc([0, 100, 200], 0, 200) == pytest.approx(0.5)
+    assert metrics.iqm([1, 2, 3, 4, 5, 6, 7, 100]) == 4.5
+
+
+def test_across_runs_by_hand():
+    runs = [[0, 10, 20], [10, 10, 30], [20, 40, 0], [30, 10, 10]]
+    # IQR across runs per episode: [0,10,20,30] -> 15; [10,10,40,10] -> 7.5; [20,30,0,10] -> 15
+    np.testing.assert_allclose(metrics.dispersion_across_runs(runs, 0, 200), [15, 7.5, 15])
+    assert metrics.risk_across_runs(runs, 0, 200, alpha=0.5) == pytest.approx(5)  # worst 2 finals: 0, 10
+    smooth = metrics.dispersion_across_runs(np.tile(CURVE, (3, 1)) + [[0], [5], [10]], 0, 200, low_pass=0.2)
+    np.testing.assert_allclose(smooth, 5.0)  # shifted copies: the filter keeps the offsets
+
+
+@given(arrays(np.float64, 12, elements=st.floats(0, 200)))
+def test_chan_properties(curve):
+    assert metrics.max_drawdown(curve, 0, 200) >= 0
+    assert metrics.drawdown_risk(curve, 0, 200) <= metrics.max_drawdown(curve, 0, 200) + 1e-9
+    assert metrics.short_term_risk(curve, 0, 200) <= np.diff(curve).mean() + 1e-9
+    assert 0 <= metrics.normalized_auc(curve, 0, 200) <= 1
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda: metrics.dispersion_across_time(CURVE, 0, 200, window=20), "window"),
+        (lambda: metrics.short_term_risk(CURVE, 0, 200, alpha=0), "alpha"),
+        (lambda: metrics.dispersion_across_runs([CURVE, CURVE], 0, 200, low_pass=0.7), "low_pass"),
+        (lambda: metrics.max_drawdown([1.0, np.nan], 0, 200), "NaN"),
+        (lambda: metrics.iqm([]), "finite"),
+        (lambda: stats.bootstrap_ci([1.0]), "at least 2"),
+        (lambda: stats.experiment_stability_ci([CURVE, CURVE], 0, 200), "at least 3 seeds"),
+    ],
+)
+def test_bad_input(call, message):
+    with pytest.raises(ValueError, match=message):
+        call()
+
+
+def test_statistics_by_hand():
+    np.testing.assert_allclose(stats.holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])
+    assert stats.probability_of_improvement([1, 2, 3], [0, 2, 5]) == pytest.approx(4.5 / 9)
+    assert stats.hedges_g([1, 2, 3], [2, 3, 4]) == pytest.approx(-1 * (1 - 3 / 15))
+    eta, p = stats.variance_explained([1, 2, 3, 4, 5, 6], [0, 0, 0, 1, 1, 1])
+    assert eta == pytest.approx(13.5 / 17.5) and p < 0.05
+    low, high = stats.bootstrap_ci([0.9, 0.95, 0.92, 0.97, 0.93])
+    assert 0.9 <= low < np.mean([0.9, 0.95, 0.92, 0.97, 0.93]) < high <= 0.97
+    (result,) = stats.compare([("x", [1.0, 2, 3, 4], [2.0, 3, 4, 5.5])])
+    assert result.p_value == pytest.approx(0.2986, abs=1e-4) and result.p_holm == result.p_value
+
+
+def test_jackknife_avoids_duplicate_pairs():
+    rng = np.random.default_rng(0)
+    curves = rng.uniform(0, 200, (6, 30))
+    estimate, low, high = stats.experiment_stability_ci(curves, 0, 200)
+    assert estimate == pytest.approx(metrics.experiment_stability(curves, 0, 200))
+    assert low < estimate < high
+    # a naive bootstrap over seeds pairs seeds with their copies (distance 0) and is biased upwards
+    naive = [metrics.experiment_stability(curves[rng.integers(0, 6, 6)], 0, 200) for _ in range(300)]
+    assert np.mean(naive) > estimate
+
+
+def test_setup_metrics_and_csv_report(tmp_path):
+    rng = np.random.default_rng(1)
+    rows = []
+    for batch in (10, 150):
+        for seed in range(4):
+            curve = np.clip(np.cumsum(rng.normal(2 if batch == 10 else 0, 10 if batch == 10 else 40, 20)) + 50, 0, 200)
+            rows += [
+                {
+                    "run_id": f"{batch}-{seed}",
+                    "episode": e + 1,
+                    "return": r,
+                    "agent.batch_size": batch,
+                    "replay.capacity": 500,
+                }
+                for e, r in enumerate(curve)
+            ]
+    path = tmp_path / "curves.csv"
+    pd.DataFrame(rows).to_csv(path, index=False)
+    jobs = csv_jobs(str(path))
+    assert len(jobs) == 8 and sorted(jobs["seed"]) == [0, 0, 1, 1, 2, 2, 3, 3]
+    table = analyze(jobs, 0, 200)
+    assert len(table) == 2
+    curves = np.stack(jobs[jobs["params"].map(lambda p: p["agent.batch_size"]) == 10]["returns"].to_list())
+    values = setup_metrics(curves, 0, 200)
+    assert values["convergence_stability_ci_low"] <= values["convergence_stability_mean"]
+    assert (
+        values["experiment_stability_ci_low"]
+        <= values["experiment_stability"]
+        <= values["experiment_stability_ci_high"]
+    )
+    out = subprocess.run(
+        [sys.executable, "-m", "src.report", "--curves-csv", str(path), "--out", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "Claim 2: minibatch 10 is the most stable" in text and "Holm p" in text
+    assert (tmp_path / "report" / "learning_curves.png").exists()
+
+
+def test_csv_with_missing_columns(tmp_path):
+    path = tmp_path / "bad.csv"
+    pd.DataFrame({"run_id": [1], "episode": [1]}).to_csv(path, index=False)
+    with pytest.raises(ValueError, match="missing columns"):
+        csv_jobs(str(path))
