@@ -169,3 +169,23 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     assert all(r.info.status in ("FINISHED", "KILLED") for r in jobs)
     (sweep,) = runs_by_kind(tracking_uri)["sweep"]
     assert sweep.info.status == "FINISHED"
+
+
+def test_notebook_runs_headless_on_a_tiny_sweep(tmp_path, tracking_uri, monkeypatch):
+    import nbformat
+    from nbclient import NotebookClient
+
+    multirun(tmp_path, tracking_uri)
+    notebook = nbformat.read(ROOT / "notebooks" / "stability_analysis.ipynb", as_version=4)
+    assert all(not cell.get("outputs") for cell in notebook.cells if cell.cell_type == "code")  # stored clean
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", tracking_uri)
+    NotebookClient(
+        notebook, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    ).execute()
+    text = "\n".join(
+        str(o.get("text", "")) + str(o.get("data", {}).get("text/markdown", ""))
+        for cell in notebook.cells
+        for o in cell.get("outputs", [])
+    )
+    assert "12 runs in 4 setups" in text and "Claim 2" in text
+    assert any("image/png" in o.get("data", {}) for cell in notebook.cells for o in cell.get("outputs", []))
