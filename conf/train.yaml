@@ -7,8 +7,8 @@ defaults:
   - exploration: boltzmann
   - mlflow: local
   - experiment: null          # presets, e.g. experiment=paper_grid
+  - hparams_search: null      # searches, e.g. hparams_search=stability
   - override hydra/launcher: population
-  - override hydra/sweeper: grid
   - _self_
 
 seed: 0                 # seeds every random source: init, exploration, sampling, env resets

@@ -55,6 +55,8 @@ def hedges_g(a: ArrayLike, b: ArrayLike) -> float:
     """Standardised mean difference with the small-sample correction J = 1 - 3 / (4 (n + m) - 9)."""
     x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     n, m = len(x), len(y)
+    if n < 2 or m < 2:
+        return float("nan")
     pooled = np.sqrt(((n - 1) * x.var(ddof=1) + (m - 1) * y.var(ddof=1)) / (n + m - 2))
     if pooled == 0:
         return 0.0 if x.mean() == y.mean() else float(np.sign(x.mean() - y.mean()) * np.inf)
@@ -84,7 +86,10 @@ class Comparison:
 
 def compare(pairs: Sequence[tuple[str, ArrayLike, ArrayLike]]) -> list[Comparison]:
     """Welch's t-test for each (name, a, b), Holm-corrected over the family, with effect size and P(a > b)."""
-    p = [float(stats.ttest_ind(a, b, equal_var=False).pvalue) for _, a, b in pairs]
+    p = [
+        float(stats.ttest_ind(a, b, equal_var=False).pvalue) if min(len(a), len(b)) >= 2 else np.nan
+        for _, a, b in pairs
+    ]
     p = [1.0 if np.isnan(v) else v for v in p]  # identical constant samples: no evidence of a difference
     adjusted = holm(p)
     return [
@@ -101,5 +106,6 @@ def variance_explained(values: ArrayLike, groups: ArrayLike) -> tuple[float, flo
     levels = [y[g == level] for level in np.unique(g)]
     between = sum(len(v) * (v.mean() - y.mean()) ** 2 for v in levels)
     total = ((y - y.mean()) ** 2).sum()
-    p = float(stats.f_oneway(*levels).pvalue) if len(levels) > 1 else 1.0
+    testable = len(levels) > 1 and any(len(v) > 1 for v in levels)
+    p = float(stats.f_oneway(*levels).pvalue) if testable else float("nan")
     return (float(between / total) if total > 0 else 0.0), p

@@ -23,7 +23,7 @@ from mlflow.entities import RunStatus
 from omegaconf import DictConfig, OmegaConf
 
 from hydra_plugins.ddqn_stability.launcher import PopulationLauncher
-from hydra_plugins.ddqn_stability.sweeper import GridSweeper
+from hydra_plugins.ddqn_stability.optuna_sweeper import OptunaSweeper
 from src import metrics
 from src.config import agent_spec, shared_spec, validate
 from src.population import AgentResult, Progress, run_forked, split_agents, train_population
@@ -42,7 +42,7 @@ from src.tracking import (
 log = logging.getLogger(__name__)
 # Hydra finds plugins by scanning hydra_plugins/, which misses a setuptools editable install: register it here.
 Plugins.instance().register(PopulationLauncher)
-Plugins.instance().register(GridSweeper)
+Plugins.instance().register(OptunaSweeper)
 
 
 def summarize(cfg: DictConfig, result: AgentResult) -> dict[str, float]:
@@ -149,6 +149,8 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
                 tags = run_tags(cfg.seed, task_overrides(cfg)) | {"run_kind": "job", "config_hash": job_hash}
                 if sweep is not None:
                     tags |= sweep.child_tags()
+                if cfg.mlflow.get("parent_run_id"):
+                    tags["mlflow.parentRunId"] = cfg.mlflow.parent_run_id
                 runs[i] = open_run(part_client, experiment_id, flatten(resolved), tags)
             opened = time.perf_counter()
             train_population(shared, [specs[i] for i in indices], progress, log_job)

@@ -6,7 +6,7 @@ from hydra.types import RunMode
 from omegaconf import OmegaConf
 
 import src.train  # noqa: F401  registers the plugins
-from hydra_plugins.ddqn_stability.compose import compose_sweep_jobs
+from hydra_plugins.ddqn_stability.compose import FastSweepComposer
 from tests.conftest import CONF
 
 
@@ -20,10 +20,11 @@ def test_fast_composition_equals_hydras():
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         loader = GlobalHydra.instance().config_loader()
         master = loader.load_configuration("train", ["train.episodes=4"], RunMode.MULTIRUN)
-        fast = compose_sweep_jobs(loader, master, batch, initial_job_idx=7)
-        for idx, (overrides, config) in enumerate(zip(batch, fast, strict=True), start=7):
+        fast = FastSweepComposer(loader)
+        configs = [fast.load_sweep_config(master, overrides) for overrides in batch]
+        for overrides, config in zip(batch, configs, strict=True):
             expected = loader.load_sweep_config(master, overrides)
-            expected.hydra.job.id, expected.hydra.job.num = idx, idx
             assert OmegaConf.to_container(config) == OmegaConf.to_container(expected)
-    assert fast[2].exploration.kind == "epsilon_greedy" and fast[2].exploration.end == 0.05
-    assert fast[1].replay.capacity == 150 and fast[0].exploration.kind == "boltzmann"
+        assert len(fast.templates) == 2  # one composition per config-group choice
+    assert configs[2].exploration.kind == "epsilon_greedy" and configs[2].exploration.end == 0.05
+    assert configs[1].replay.capacity == 150 and configs[0].exploration.kind == "boltzmann"

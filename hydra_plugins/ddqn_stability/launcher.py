@@ -14,9 +14,9 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig
+from omegaconf import DictConfig, open_dict
 
-from hydra_plugins.ddqn_stability.compose import compose_sweep_jobs
+from hydra_plugins.ddqn_stability.compose import install
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,7 @@ class PopulationLauncher(Launcher):
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         self.config, self.hydra_context, self.task_function = config, hydra_context, task_function
+        install(hydra_context.config_loader)  # fast job composition, for the sweeper's checks too
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         from src.population import run_forked
@@ -50,7 +51,13 @@ class PopulationLauncher(Launcher):
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         start = time.perf_counter()
-        configs = compose_sweep_jobs(self.hydra_context.config_loader, self.config, job_overrides, initial_job_idx)
+        configs = []
+        for idx, overrides in enumerate(job_overrides, start=initial_job_idx):
+            config = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
+            with open_dict(config):
+                config.hydra.job.id = idx
+                config.hydra.job.num = idx
+            configs.append(config)
         log.info(
             "Launching %d jobs as populations of %s agents in %d processes (composed in %.1fs)",
             len(configs),

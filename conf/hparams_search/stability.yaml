@@ -1,0 +1,41 @@
+# @package _global_
+# An Optuna study for agents that are stable *and* learn:
+#   python -m src.train -m hparams_search=stability
+# Running the same command again resumes the study and adds n_trials more.
+defaults:
+  - override /hydra/sweeper: optuna
+
+hydra:
+  mode: MULTIRUN
+  sweeper:
+    n_trials: 20
+    trials_per_batch: 10          # trials asked at once, trained together as one population
+    seeds_per_trial: 10
+    storage: null                 # null: sqlite:///<project>/mlruns/optuna.db
+    study_name: stability
+    sampler: tpe                  # tpe, nsga2 or random
+    sampler_seed: 0
+    mode: scalar                  # scalar: weighted mean of `weights`; multi: one objective per `directions` entry
+    # Stability alone rewards flat curves (a curve that never learns is "stable"), and
+    # s_conv + learnings is only net progress (their difference telescopes). So the default
+    # objective weighs both stabilities against performance: the normalised area under the
+    # curve, which only a learning agent raises.
+    weights:
+      convergence_stability: 1.0
+      experiment_stability: 1.0
+      normalized_auc: 1.0
+    directions:
+      convergence_stability: maximize
+      experiment_stability: maximize
+      normalized_auc: maximize
+    params:
+      replay.capacity: range(50,1000,50)
+      agent.batch_size: choice(10,50,100,150)
+      agent.lr: tag(log, interval(0.0001, 0.01))
+      agent.gamma: interval(0.9, 0.999)
+      agent.target_sync_episodes: choice(1,5,10,20)
+      exploration.schedule: choice(exponential,linear)
+      agent.hidden_sizes: choice([16,16],[32,32],[64,64])
+
+mlflow:
+  log_curve_png: false

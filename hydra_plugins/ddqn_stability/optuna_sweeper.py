@@ -1,0 +1,311 @@
+"""``hydra/sweeper=optuna``: an Optuna 5 study over the search space in ``hydra.sweeper.params``.
+
+Every trial trains ``seeds_per_trial`` seeds; several trials are asked at once so that the
+population launcher trains them together. A trial's objective is computed from its seeds'
+curves as MLflow holds them. Search space syntax is Hydra's: ``choice(a,b)``,
+``range(start,stop,step)``, ``interval(low,high)``, ``tag(log, interval(low,high))``.
+"""
+
+import logging
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+import yaml
+from hydra.core.config_store import ConfigStore
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, RangeSweep
+from hydra.core.utils import JobStatus
+from hydra.plugins.sweeper import Sweeper
+from hydra.types import HydraContext, TaskFunction
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class OptunaSweeperConf:
+    _target_: str = "hydra_plugins.ddqn_stability.optuna_sweeper.OptunaSweeper"
+    n_trials: int = 20  # trials added by this command; running it again adds as many more
+    trials_per_batch: int = 10  # trials asked at once and trained together
+    seeds_per_trial: int = 10
+    storage: str | None = None  # null: sqlite:///<project>/mlruns/optuna.db
+    study_name: str = "stability"
+    sampler: str = "tpe"  # tpe, nsga2 or random
+    sampler_seed: int = 0
+    mode: str = "scalar"  # scalar: one weighted objective; multi: one objective per entry of directions
+    weights: dict[str, float] = field(
+        default_factory=lambda: {"convergence_stability": 1.0, "experiment_stability": 1.0, "normalized_auc": 1.0}
+    )
+    directions: dict[str, str] = field(
+        default_factory=lambda: {
+            "convergence_stability": "maximize",
+            "experiment_stability": "maximize",
+            "normalized_auc": "maximize",
+        }
+    )
+    params: dict[str, str] = field(default_factory=dict)
+
+
+ConfigStore.instance().store(group="hydra/sweeper", name="optuna", node=OptunaSweeperConf)
+
+# setup_metrics names of the per-trial objectives
+METRIC = {
+    "convergence_stability": "convergence_stability_mean",
+    "experiment_stability": "experiment_stability",
+    "normalized_auc": "normalized_auc_mean",
+    "learnings": "learnings_mean",
+    "final_return": "final_return_mean",
+}
+
+
+def scalar_objective(values: dict[str, float], weights: dict[str, float]) -> float:
+    """The weighted mean of the objectives (each in [0, 1] for the defaults)."""
+    total = sum(weights.values())
+    return sum(w * values[METRIC[name]] for name, w in weights.items()) / total
+
+
+def distribution(sweep: Any) -> optuna.distributions.BaseDistribution:
+    """An Optuna distribution for a parsed Hydra sweep value."""
+    if isinstance(sweep, ChoiceSweep):
+        return optuna.distributions.CategoricalDistribution([_hydra_value(v) for v in sweep.list])
+    if isinstance(sweep, RangeSweep):
+        values = list(sweep.range())
+        if all(isinstance(v, int) for v in values):
+            return optuna.distributions.IntDistribution(values[0], values[-1], step=sweep.step)
+        return optuna.distributions.CategoricalDistribution(values)
+    if isinstance(sweep, IntervalSweep):
+        log_scale = "log" in sweep.tags
+        if isinstance(sweep.start, int) and isinstance(sweep.end, int):
+            return optuna.distributions.IntDistribution(sweep.start, sweep.end, log=log_scale)
+        return optuna.distributions.FloatDistribution(float(sweep.start), float(sweep.end), log=log_scale)
+    raise ValueError(f"unsupported search space value {sweep!r}: use choice, range or interval")
+
+
+def _hydra_value(value: Any) -> Any:
+    """Optuna categories must be primitives: lists become their Hydra override text, e.g. [16,16]."""
+    if isinstance(value, list):
+        return "[" + ",".join(str(_hydra_value(v)) for v in value) + "]"
+    return value
+
+
+class OptunaSweeper(Sweeper):
+    def __init__(self, **settings: Any) -> None:
+        self.settings = OptunaSweeperConf(**{k: v for k, v in settings.items() if k != "_target_"})
+        self.config: DictConfig | None = None
+        self.launcher = None
+
+    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        from hydra.core.plugins import Plugins
+
+        self.config, self.hydra_context = config, hydra_context
+        self.launcher = Plugins.instance().instantiate_launcher(
+            hydra_context=hydra_context, task_function=task_function, config=config
+        )
+
+    def _study(self) -> optuna.Study:
+        from src.tracking import PROJECT_ROOT
+
+        s = self.settings
+        storage = s.storage or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'optuna.db'}"
+        if s.sampler not in ("tpe", "nsga2", "random"):
+            raise ValueError(f"hydra.sweeper.sampler must be tpe, nsga2 or random, got {s.sampler!r}")
+        if s.mode not in ("scalar", "multi"):
+            raise ValueError(f"hydra.sweeper.mode must be scalar or multi, got {s.mode!r}")
+        sampler = {
+            "tpe": optuna.samplers.TPESampler,
+            "nsga2": optuna.samplers.NSGAIISampler,
+            "random": optuna.samplers.RandomSampler,
+        }[s.sampler](seed=s.sampler_seed)
+        directions = list(s.directions.values()) if s.mode == "multi" else ["maximize"]
+        return optuna.create_study(
+            study_name=s.study_name, storage=storage, sampler=sampler, directions=directions, load_if_exists=True
+        )
+
+    def sweep(self, arguments: list[str]) -> Any:
+        from src.sweep import current_sweep
+        from src.tracking import open_experiment, tracking_uri
+
+        assert self.config is not None and self.launcher is not None
+        s = self.settings
+        parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
+        space = {
+            o.key_or_group: distribution(o.value())
+            for o in parser.parse_overrides([f"{k}={v}" for k, v in s.params.items()])
+        }
+        study = self._study()
+        for stale in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+            study.tell(stale.number, state=optuna.trial.TrialState.FAIL)  # left RUNNING by an interrupted run
+        client, experiment_id = open_experiment(
+            tracking_uri(self.config.mlflow.tracking_uri), self.config.mlflow.experiment
+        )
+        sweep = current_sweep(experiment_id)
+        Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
+        job_idx, asked = 0, 0
+        while asked < s.n_trials:
+            trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+            asked += len(trials)
+            job_idx = self._run_batch(study, trials, arguments, client, experiment_id, sweep, job_idx)
+        self._summarize(study, client, sweep)
+        return study
+
+    def _trial_run(self, client, experiment_id, sweep, trial) -> str:
+        from mlflow.entities import Param
+
+        from src.tracking import retry
+
+        tags = {"run_kind": "trial", "trial_number": str(trial.number), "study_name": self.settings.study_name}
+        if sweep is not None:
+            tags |= sweep.child_tags()
+        run_id = retry(client.create_run, experiment_id, tags=tags, run_name=f"trial-{trial.number}").info.run_id
+        retry(client.log_batch, run_id, params=[Param(k, str(v)) for k, v in trial.params.items()])
+        return run_id
+
+    def _run_batch(self, study, trials, arguments, client, experiment_id, sweep, job_idx) -> int:
+        from src.tracking import retry
+
+        runs = [self._trial_run(client, experiment_id, sweep, t) for t in trials]
+        jobs = {
+            t.number: [
+                [
+                    *arguments,
+                    *(f"{k}={v}" for k, v in t.params.items()),
+                    f"seed={seed}",
+                    f"mlflow.parent_run_id={run_id}",
+                ]
+                for seed in range(self.settings.seeds_per_trial)
+            ]
+            for t, run_id in zip(trials, runs, strict=True)
+        }
+        results: dict[int, Any] = {}
+        try:
+            returns = self.launcher.launch([j for t in trials for j in jobs[t.number]], initial_job_idx=job_idx)
+            k = self.settings.seeds_per_trial
+            for n, t in enumerate(trials):
+                results[t.number] = returns[n * k : (n + 1) * k]
+        except Exception as error:  # one bad trial fails the whole population: run the trials one by one
+            log.warning("batch of %d trials failed (%s); running them one by one", len(trials), error)
+            for t in trials:
+                try:
+                    results[t.number] = self.launcher.launch(jobs[t.number], initial_job_idx=job_idx)
+                except Exception as trial_error:
+                    results[t.number] = trial_error
+        for t, run_id in zip(trials, runs, strict=True):
+            outcome = self._objective(results[t.number], client, experiment_id)
+            if outcome is None:
+                study.tell(t, state=optuna.trial.TrialState.FAIL)
+                reason = results[t.number] if isinstance(results[t.number], Exception) else "a NaN objective"
+                log.info("trial %d failed: %s", t.number, reason)
+            else:
+                study.tell(t, outcome[0])
+                self._log_values(client, run_id, *outcome)
+            retry(client.set_terminated, run_id, "FINISHED" if outcome is not None else "FAILED")
+        return job_idx + sum(len(j) for j in jobs.values())
+
+    def _objective(self, job_returns: Any, client, experiment_id) -> tuple[list[float], dict[str, float]] | None:
+        """The trial's objective value(s) and setup metrics from its seeds' curves in MLflow; None if it failed."""
+        from src.report import episode_returns, setup_metrics
+        from src.sweep import search_all
+        from src.train import config_hash, resolved_job
+
+        if isinstance(job_returns, Exception) or any(r.status != JobStatus.COMPLETED for r in job_returns):
+            return None
+        hashes = [config_hash(resolved_job(r.cfg)) for r in job_returns]
+        run_ids = []
+        for job_hash in hashes:  # by config, so that jobs skipped as already finished count too
+            (run, *_) = search_all(
+                client, experiment_id, f"tags.config_hash = '{job_hash}' and attributes.status = 'FINISHED'"
+            )
+            run_ids.append(run.info.run_id)
+        curves = episode_returns(client, run_ids)
+        cfg = job_returns[0].cfg
+        values = setup_metrics(np.stack(list(curves.values())), cfg.env.r_min, cfg.env.r_max)
+        s = self.settings
+        if s.mode == "multi":
+            out = [values.get(METRIC[name], math.nan) for name in s.directions]
+        else:
+            out = [scalar_objective(values, s.weights) if all(METRIC[n] in values for n in s.weights) else math.nan]
+        return None if any(not math.isfinite(v) for v in out) else (out, values)
+
+    def _log_values(self, client, run_id: str, values: list[float], metrics_of_setup: dict[str, float]) -> None:
+        from mlflow.entities import Metric
+
+        from src.tracking import retry
+
+        now = int(time.time() * 1000)
+        names = list(self.settings.directions) if self.settings.mode == "multi" else ["objective"]
+        metrics = [Metric(n, float(v), now, 0) for n, v in zip(names, values, strict=True)]
+        metrics += [Metric(k, float(v), now, 0) for k, v in metrics_of_setup.items()]
+        retry(client.log_batch, run_id, metrics=metrics)
+
+    def _summarize(self, study: optuna.Study, client, sweep) -> None:
+        """Best params as a reusable experiment config, the Pareto front, and Optuna's plots."""
+        from src.tracking import retry
+
+        folder = Path(str(self.config.hydra.sweep.dir)) / "optuna"
+        (folder / "conf" / "experiment").mkdir(parents=True, exist_ok=True)
+        complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+        if not complete:
+            log.warning("study %s has no complete trial", study.study_name)
+            return
+        best = study.best_trials if self.settings.mode == "multi" else [study.best_trial]
+        if self.settings.mode == "multi":
+            front = [{"trial": t.number, "values": list(t.values), "params": t.params} for t in best]
+            (folder / "pareto_front.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(front)))
+            log.info("Pareto front of study %s: trials %s", study.study_name, [t.number for t in best])
+        chosen = max(best, key=lambda t: sum(t.values))
+        nested: dict = {}
+        for key, value in chosen.params.items():
+            node = nested
+            *parents, leaf = key.split(".")
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[leaf] = yaml.safe_load(value) if isinstance(value, str) and value.startswith("[") else value
+        name = f"{self.settings.study_name}_best"
+        header = (
+            f"# @package _global_\n# Best trial {chosen.number} of Optuna study {study.study_name!r}, values "
+            f"{list(chosen.values)}.\n# python -m src.train hydra.searchpath=[file://{folder / 'conf'}] "
+            f"experiment={name}\n"
+        )
+        path = folder / "conf" / "experiment" / f"{name}.yaml"
+        path.write_text(header + OmegaConf.to_yaml(OmegaConf.create(nested)))
+        log.info("best params of study %s (trial %d) -> %s", study.study_name, chosen.number, path)
+        self._plots(study, folder)
+        if sweep is not None:
+            retry(client.log_artifacts, sweep.run_id, str(folder), "optuna")
+
+    def _plots(self, study: optuna.Study, folder: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        from optuna.visualization import matplotlib as ov
+
+        multi = self.settings.mode == "multi"
+        names = list(self.settings.directions) if multi else ["objective"]
+        plots: dict[str, Any] = {}
+        for k, name in enumerate(names):
+            target = (lambda t, k=k: t.values[k]) if multi else None
+            plots[f"history_{name}"] = lambda target=target, name=name: ov.plot_optimization_history(
+                study, target=target, target_name=name
+            )
+            plots[f"importances_{name}"] = lambda target=target, name=name: ov.plot_param_importances(
+                study, target=target, target_name=name
+            )
+        if multi and len(names) in (2, 3):
+            plots["pareto_front"] = lambda: ov.plot_pareto_front(study, target_names=names)
+        for filename, make in plots.items():
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    ax = make()
+                figure = ax.figure if hasattr(ax, "figure") else ax[0].figure
+                figure.savefig(folder / f"{filename}.png", dpi=100, bbox_inches="tight")
+                plt.close(figure)
+            except (ValueError, RuntimeError) as error:  # e.g. importances need 2 complete trials
+                log.info("no %s plot: %s", filename, error)

@@ -1,0 +1,94 @@
+"""Tiny Optuna studies through the real command line."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import optuna
+import pytest
+from hydra import compose, initialize_config_dir
+from mlflow.tracking import MlflowClient
+
+from tests.conftest import CONF
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
+
+
+def study_command(tmp_path: Path, uri: str, *overrides: str, name: str = "study") -> str:
+    command = [
+        sys.executable, "-m", "src.train", "-m", "hparams_search=stability",
+        "hydra.sweeper.n_trials=4", "hydra.sweeper.trials_per_batch=4", "hydra.sweeper.seeds_per_trial=2",
+        f"hydra.sweeper.storage=sqlite:///{tmp_path / 'optuna.db'}", "train.episodes=4",
+        f"hydra.sweep.dir={tmp_path / name}", *overrides,
+    ]  # fmt: skip
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    out = subprocess.run(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         timeout=600)  # fmt: skip
+    assert out.returncode == 0, out.stdout[-3000:]
+    return out.stdout
+
+
+def load(tmp_path: Path) -> optuna.Study:
+    return optuna.load_study(study_name="stability", storage=f"sqlite:///{tmp_path / 'optuna.db'}")
+
+
+def test_study_trials_runs_resume_and_best_params(tmp_path, tracking_uri):
+    study_command(tmp_path, tracking_uri)
+    study = load(tmp_path)
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 4
+    assert all(0 < t.value < 1 for t in study.trials)
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    trial_runs = client.search_runs([experiment.experiment_id], "tags.run_kind = 'trial'")
+    assert sorted(int(r.data.tags["trial_number"]) for r in trial_runs) == [0, 1, 2, 3]
+    for run in trial_runs:
+        assert "agent.lr" in run.data.params and "objective" in run.data.metrics
+        children = client.search_runs([experiment.experiment_id], f"tags.mlflow.parentRunId = '{run.info.run_id}'")
+        assert len(children) == 2 and all(c.data.tags["run_kind"] == "job" for c in children)
+
+    study_command(tmp_path, tracking_uri, name="again")  # the same command resumes the study
+    assert len(load(tmp_path).trials) == 8
+
+    best = load(tmp_path).best_trial
+    folder = tmp_path / "again" / "optuna"
+    assert (folder / "history_objective.png").exists()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(
+            config_name="train",
+            overrides=[f"hydra.searchpath=[file://{folder / 'conf'}]", "experiment=stability_best"],
+        )
+    assert cfg.agent.lr == pytest.approx(best.params["agent.lr"])
+    assert cfg.replay.capacity == best.params["replay.capacity"]
+    assert str(list(cfg.agent.hidden_sizes)).replace(" ", "") == best.params["agent.hidden_sizes"]
+
+
+def test_multi_objective_pareto_front(tmp_path, tracking_uri):
+    study_command(tmp_path, tracking_uri, "hydra.sweeper.mode=multi", "hydra.sweeper.sampler=nsga2")
+    study = load(tmp_path)
+    assert len(study.directions) == 3 and study.best_trials
+    assert (tmp_path / "study" / "optuna" / "pareto_front.yaml").exists()
+
+
+def test_failing_trial_is_recorded_and_the_study_goes_on(tmp_path, tracking_uri):
+    conf = tmp_path / "conf" / "hparams_search"
+    conf.mkdir(parents=True)
+    (conf / "failing.yaml").write_text(
+        "# @package _global_\n"
+        "defaults:\n  - override /hydra/sweeper: optuna\n"
+        "hydra:\n  mode: MULTIRUN\n  sweeper:\n    sampler: random\n    params:\n"
+        "      agent.lr: choice(0.001,-1.0)\n"
+    )
+    out = study_command(
+        tmp_path,
+        tracking_uri,
+        f"hydra.searchpath=[file://{tmp_path / 'conf'}]",
+        "hparams_search=failing",
+        "hydra.sweeper.n_trials=6",
+        "hydra.sweeper.trials_per_batch=3",
+    )
+    states = [t.state for t in load(tmp_path).trials]
+    assert len(states) == 6
+    assert optuna.trial.TrialState.FAIL in states and optuna.trial.TrialState.COMPLETE in states, states
+    assert "agent.lr must be a number > 0" in out
