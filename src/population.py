@@ -262,6 +262,7 @@ def _fit_plan(
 
 Progress = Callable[[int, int], None]  # (agents finished, agents in the population)
 AgentDone = Callable[[int, AgentResult], None]  # (index in agents, its result), as soon as it has finished
+StopEarly = Callable[[int, NDArray[np.float64]], bool]  # (index, returns so far) -> stop this agent now?
 
 
 def train_population(
@@ -269,8 +270,13 @@ def train_population(
     agents: Sequence[AgentSpec],
     progress: Progress | None = None,
     on_agent_done: AgentDone | None = None,
+    stop_early: StopEarly | None = None,
 ) -> list[AgentResult]:
-    """Train every agent for ``shared.episodes`` episodes; the results are in the order of ``agents``."""
+    """Train every agent for ``shared.episodes`` episodes; the results are in the order of ``agents``.
+
+    ``stop_early`` is asked at each of an agent's episode ends; an agent it stops (a pruned trial's)
+    is dropped at once, and its curves are NaN after its last episode.
+    """
     obs_size, n_actions = check_env(shared.env_id)
     shapes = layer_shapes(obs_size, shared.hidden_sizes, n_actions)
     n_total, episodes = len(agents), shared.episodes
@@ -399,6 +405,13 @@ def train_population(
             for name in ("ep_return", "ep_length", "ep_loss", "ep_max_q", "ep_grad_steps"):
                 getattr(m, name)[ended] = 0.0
             m.episode[ended] += 1
+            if stop_early is not None:
+                for row in ended[m.episode[ended] < episodes]:
+                    i = m.ids[row]
+                    if stop_early(int(i), curves["episode_return"][i, : m.episode[row]]):
+                        for curve in curves.values():
+                            curve[i, m.episode[row] :] = np.nan
+                        m.episode[row] = episodes
             sync = torch.from_numpy(ended[m.episode[ended] % m.sync_every[ended] == 0])
             m.twin[sync, 1] = m.params[sync]
             done_training = ended[m.episode[ended] >= episodes]
@@ -431,10 +444,18 @@ def train_population(
     return results
 
 
-def split_agents(agents: Sequence[AgentSpec], parts: int) -> list[list[int]]:
-    """Indices of ``agents`` in ``parts`` parts of about equal cost: every parts-th agent in order of fit steps."""
-    order = sorted(range(len(agents)), key=lambda i: -agents[i].fit_steps)
-    return [order[k::parts] for k in range(max(1, min(parts, len(agents))))]
+def split_agents(agents: Sequence[AgentSpec], parts: int, groups: Sequence | None = None) -> list[list[int]]:
+    """Indices of ``agents`` in ``parts`` parts of about equal cost, dealt in order of fit steps.
+
+    Agents with the same ``groups`` entry (e.g. the seeds of one Optuna trial) stay in one part.
+    """
+    keys = list(groups) if groups is not None else list(range(len(agents)))
+    members: dict = {}
+    for i, key in enumerate(keys):
+        members.setdefault(key, []).append(i)
+    ordered = sorted(members.values(), key=lambda group: -sum(agents[i].fit_steps for i in group))
+    chunks = [ordered[k::parts] for k in range(max(1, min(parts, len(ordered))))]
+    return [sorted(i for group in chunk for i in group) for chunk in chunks]
 
 
 def run_forked(function: Callable[[T], R], arguments: Sequence[T]) -> list[R]:

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import mlflow
+import numpy as np
 from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
 from sqlalchemy import event
@@ -132,6 +133,7 @@ def log_result(
         Metric(name, float(value), now, episode)
         for name, values in curves.items()
         for episode, value in enumerate(values, start=1)
+        if np.isfinite(value)  # a pruned trial's agent stops early
     ]
     metrics += [Metric(name, float(value), now, 0) for name, value in summary.items()]
     retry(client.log_batch, run_id, metrics=metrics)

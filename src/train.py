@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from itertools import groupby
 
 import hydra
+import numpy as np
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.plugins import Plugins
@@ -27,6 +28,7 @@ from hydra_plugins.ddqn_stability.optuna_sweeper import OptunaSweeper
 from src import metrics
 from src.config import agent_spec, shared_spec, validate
 from src.population import AgentResult, Progress, run_forked, split_agents, train_population
+from src.study import PruningPlan, TrialMonitor, curves_objective
 from src.sweep import current_sweep
 from src.tracking import (
     flatten,
@@ -123,8 +125,17 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
     shared, specs = shared_spec(cfgs[0]), [agent_spec(cfg) for cfg in cfgs]
     parent = os.getpid()
 
+    trial_runs = [cfg.mlflow.get("parent_run_id") for cfg in cfgs]  # an Optuna trial's seeds share one
+
     def train_part(indices: list[int]) -> dict[int, dict[str, float]]:
         part_client = client if os.getpid() == parent else forked_client(uri)
+        plan = PruningPlan.current()
+        bounds = (cfgs[0].env.r_min, cfgs[0].env.r_max)
+        stop_early = None
+        if plan is not None and any(trial_runs[i] in plan.trials for i in indices):
+            stop_early = TrialMonitor(
+                plan, [trial_runs[i] for i in indices], lambda c: curves_objective(c, *bounds, plan.weights)
+            )
         runs: dict[int, str] = {}
         summaries: dict[int, dict[str, float]] = {}
         logging_time = 0.0
@@ -134,11 +145,15 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
             start = time.perf_counter()
             i = indices[j]
             cfg, resolved, _ = jobs[i]
-            summary = summarize(cfg, result)
+            pruned = bool(np.isnan(result.episode_return).any())  # stopped early: its trial was pruned
+            summary = {"pruned": 1.0} if pruned else summarize(cfg, result)
             exploration = "temperature" if cfg.exploration.kind == "boltzmann" else "epsilon"
             yaml_text = OmegaConf.to_yaml(resolved)
             log_result(part_client, runs[i], result, exploration, summary, yaml_text, cfg.mlflow.log_curve_png)
-            retry(part_client.set_terminated, runs[i], RunStatus.to_string(RunStatus.FINISHED))
+            if pruned:
+                retry(part_client.set_tag, runs[i], "pruned", "true")
+            status = RunStatus.KILLED if pruned else RunStatus.FINISHED
+            retry(part_client.set_terminated, runs[i], RunStatus.to_string(status))
             summaries[i] = summary
             logging_time += time.perf_counter() - start
 
@@ -153,7 +168,7 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
                     tags["mlflow.parentRunId"] = cfg.mlflow.parent_run_id
                 runs[i] = open_run(part_client, experiment_id, flatten(resolved), tags)
             opened = time.perf_counter()
-            train_population(shared, [specs[i] for i in indices], progress, log_job)
+            train_population(shared, [specs[i] for i in indices], progress, log_job, stop_early)
             log.info(
                 "worker %d: %d jobs in %.1fs: opening runs %.1fs, training %.1fs, logging finished runs %.1fs",
                 os.getpid(),
@@ -172,7 +187,7 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
             raise
 
     try:
-        parts = run_forked(train_part, split_agents(specs, workers))
+        parts = run_forked(train_part, split_agents(specs, workers, groups=trial_runs))
     except BaseException as error:
         # A run an interrupt hit between its creation and its bookkeeping is still RUNNING: end it.
         status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED

@@ -92,3 +92,19 @@ def test_failing_trial_is_recorded_and_the_study_goes_on(tmp_path, tracking_uri)
     assert len(states) == 6
     assert optuna.trial.TrialState.FAIL in states and optuna.trial.TrialState.COMPLETE in states, states
     assert "agent.lr must be a number > 0" in out
+
+
+def test_pruned_trials_stop_training(tmp_path, tracking_uri):
+    # every trial's first intermediate objective is below 0.99: all are pruned after 2 of 8 episodes
+    study_command(tmp_path, tracking_uri, "train.episodes=8", "hydra.sweeper.pruner=threshold",
+                  "~hydra.sweeper.pruner_args.n_startup_trials", "+hydra.sweeper.pruner_args.lower=0.99",
+                  "hydra.sweeper.prune_every=2")  # fmt: skip
+    trials = load(tmp_path).trials
+    assert [t.state for t in trials] == [optuna.trial.TrialState.PRUNED] * 4
+    assert all(list(t.intermediate_values) == [2] for t in trials)
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    jobs = client.search_runs([experiment.experiment_id], "tags.run_kind = 'job'")
+    assert len(jobs) == 8 and all(r.info.status == "KILLED" and r.data.tags["pruned"] == "true" for r in jobs)
+    # a pruned seed stops at the next episode end after the report: well before episode 8
+    assert all(len(client.get_metric_history(r.info.run_id, "episode_return")) < 8 for r in jobs)

@@ -140,7 +140,7 @@ def test_basic_and_joblib_launchers_give_the_same_jobs(tmp_path):
 
 
 def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
-    slow = ["train.episodes=12", "hydra.launcher.population_size=3", "hydra.launcher.workers=1"]
+    slow = ["train.episodes=25", "hydra.launcher.population_size=2", "hydra.launcher.workers=1"]
     process = multirun(tmp_path, tracking_uri, *slow, wait=False)
     db = Path(tracking_uri.removeprefix("sqlite:///"))
     deadline = time.time() + 300
@@ -159,7 +159,7 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     statuses = Counter(r.info.status for runs in kinds.values() for r in runs)
     assert statuses["RUNNING"] == 0, (statuses, output[-3000:])
     finished_before = sum(r.info.status == "FINISHED" for r in kinds["job"])
-    assert 3 <= finished_before < 12, statuses
+    assert 3 <= finished_before < 12, (statuses, output[-3000:])
 
     out = multirun(tmp_path, tracking_uri, *slow, name="again")
     assert f"{finished_before} jobs already finished" in out

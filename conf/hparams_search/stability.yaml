@@ -28,6 +28,10 @@ hydra:
       convergence_stability: maximize
       experiment_stability: maximize
       normalized_auc: maximize
+    pruner: median                # none, median, hyperband or threshold (scalar mode only)
+    pruner_args:
+      n_startup_trials: 5
+    prune_every: 10               # report the intermediate objective every 10 episodes
     params:
       replay.capacity: range(50,1000,50)
       agent.batch_size: choice(10,50,100,150)

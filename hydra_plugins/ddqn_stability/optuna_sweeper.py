@@ -25,6 +25,8 @@ from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
+from src.study import PruningPlan, make_pruner
+
 log = logging.getLogger(__name__)
 
 
@@ -49,25 +51,13 @@ class OptunaSweeperConf:
             "normalized_auc": "maximize",
         }
     )
+    pruner: str = "median"  # none, median, hyperband or threshold (scalar mode only)
+    pruner_args: dict[str, Any] = field(default_factory=dict)  # keyword arguments of the pruner
+    prune_every: int = 10  # episodes per reported block of the intermediate objective
     params: dict[str, str] = field(default_factory=dict)
 
 
 ConfigStore.instance().store(group="hydra/sweeper", name="optuna", node=OptunaSweeperConf)
-
-# setup_metrics names of the per-trial objectives
-METRIC = {
-    "convergence_stability": "convergence_stability_mean",
-    "experiment_stability": "experiment_stability",
-    "normalized_auc": "normalized_auc_mean",
-    "learnings": "learnings_mean",
-    "final_return": "final_return_mean",
-}
-
-
-def scalar_objective(values: dict[str, float], weights: dict[str, float]) -> float:
-    """The weighted mean of the objectives (each in [0, 1] for the defaults)."""
-    total = sum(weights.values())
-    return sum(w * values[METRIC[name]] for name, w in weights.items()) / total
 
 
 def distribution(sweep: Any) -> optuna.distributions.BaseDistribution:
@@ -94,6 +84,12 @@ def _hydra_value(value: Any) -> Any:
     return value
 
 
+def _pruned(job_returns: Any) -> bool:
+    if isinstance(job_returns, Exception) or any(r.status != JobStatus.COMPLETED for r in job_returns):
+        return False
+    return any(r.return_value.get("pruned") for r in job_returns)
+
+
 class OptunaSweeper(Sweeper):
     def __init__(self, **settings: Any) -> None:
         self.settings = OptunaSweeperConf(**{k: v for k, v in settings.items() if k != "_target_"})
@@ -112,7 +108,7 @@ class OptunaSweeper(Sweeper):
         from src.tracking import PROJECT_ROOT
 
         s = self.settings
-        storage = s.storage or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'optuna.db'}"
+        self.storage = s.storage or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'optuna.db'}"
         if s.sampler not in ("tpe", "nsga2", "random"):
             raise ValueError(f"hydra.sweeper.sampler must be tpe, nsga2 or random, got {s.sampler!r}")
         if s.mode not in ("scalar", "multi"):
@@ -123,8 +119,15 @@ class OptunaSweeper(Sweeper):
             "random": optuna.samplers.RandomSampler,
         }[s.sampler](seed=s.sampler_seed)
         directions = list(s.directions.values()) if s.mode == "multi" else ["maximize"]
+        # Optuna prunes single-objective studies only.
+        pruner = make_pruner(s.pruner, dict(s.pruner_args)) if s.mode == "scalar" else optuna.pruners.NopPruner()
         return optuna.create_study(
-            study_name=s.study_name, storage=storage, sampler=sampler, directions=directions, load_if_exists=True
+            study_name=s.study_name,
+            storage=self.storage,
+            sampler=sampler,
+            pruner=pruner,
+            directions=directions,
+            load_if_exists=True,
         )
 
     def sweep(self, arguments: list[str]) -> Any:
@@ -183,6 +186,17 @@ class OptunaSweeper(Sweeper):
             for t, run_id in zip(trials, runs, strict=True)
         }
         results: dict[int, Any] = {}
+        s = self.settings
+        if s.mode == "scalar" and s.pruner != "none":
+            PruningPlan(
+                self.storage,
+                s.study_name,
+                s.pruner,
+                dict(s.pruner_args),
+                s.prune_every,
+                dict(s.weights),
+                {run_id: t._trial_id for t, run_id in zip(trials, runs, strict=True)},
+            ).install()
         try:
             returns = self.launcher.launch([j for t in trials for j in jobs[t.number]], initial_job_idx=job_idx)
             k = self.settings.seeds_per_trial
@@ -195,7 +209,15 @@ class OptunaSweeper(Sweeper):
                     results[t.number] = self.launcher.launch(jobs[t.number], initial_job_idx=job_idx)
                 except Exception as trial_error:
                     results[t.number] = trial_error
+        finally:
+            PruningPlan.remove()
         for t, run_id in zip(trials, runs, strict=True):
+            if _pruned(results[t.number]):
+                study.tell(t, state=optuna.trial.TrialState.PRUNED)
+                log.info("trial %d pruned", t.number)
+                retry(client.set_tag, run_id, "pruned", "true")
+                retry(client.set_terminated, run_id, "KILLED")
+                continue
             outcome = self._objective(results[t.number], client, experiment_id)
             if outcome is None:
                 study.tell(t, state=optuna.trial.TrialState.FAIL)
@@ -210,6 +232,7 @@ class OptunaSweeper(Sweeper):
     def _objective(self, job_returns: Any, client, experiment_id) -> tuple[list[float], dict[str, float]] | None:
         """The trial's objective value(s) and setup metrics from its seeds' curves in MLflow; None if it failed."""
         from src.report import episode_returns, setup_metrics
+        from src.study import METRIC, scalar_objective
         from src.sweep import search_all
         from src.train import config_hash, resolved_job
 
@@ -229,7 +252,7 @@ class OptunaSweeper(Sweeper):
         if s.mode == "multi":
             out = [values.get(METRIC[name], math.nan) for name in s.directions]
         else:
-            out = [scalar_objective(values, s.weights) if all(METRIC[n] in values for n in s.weights) else math.nan]
+            out = [scalar_objective(values, s.weights)]
         return None if any(not math.isfinite(v) for v in out) else (out, values)
 
     def _log_values(self, client, run_id: str, values: list[float], metrics_of_setup: dict[str, float]) -> None:
