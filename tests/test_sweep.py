@@ -140,12 +140,12 @@ def test_basic_and_joblib_launchers_give_the_same_jobs(tmp_path):
 
 
 def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
-    slow = ["train.episodes=25", "hydra.launcher.population_size=2", "hydra.launcher.workers=1"]
+    slow = ["train.episodes=80", "hydra.launcher.population_size=2", "hydra.launcher.workers=1"]
     process = multirun(tmp_path, tracking_uri, *slow, wait=False)
     db = Path(tracking_uri.removeprefix("sqlite:///"))
     deadline = time.time() + 300
     while time.time() < deadline:
-        time.sleep(1.0)
+        time.sleep(0.5)
         if db.exists():
             try:
                 finished = [r for r in runs_by_kind(tracking_uri).get("job", []) if r.info.status == "FINISHED"]
