@@ -445,17 +445,23 @@ def train_population(
 
 
 def split_agents(agents: Sequence[AgentSpec], parts: int, groups: Sequence | None = None) -> list[list[int]]:
-    """Indices of ``agents`` in ``parts`` parts of about equal cost, dealt in order of fit steps.
+    """Indices of ``agents`` in ``parts`` parts of about equal cost (fit steps), largest first to the lightest part.
 
-    Agents with the same ``groups`` entry (e.g. the seeds of one Optuna trial) stay in one part.
+    Agents with the same ``groups`` entry (e.g. the seeds of one Optuna trial) stay in one part;
+    a None entry groups nothing.
     """
-    keys = list(groups) if groups is not None else list(range(len(agents)))
+    keys = list(groups) if groups is not None else [None] * len(agents)
     members: dict = {}
     for i, key in enumerate(keys):
-        members.setdefault(key, []).append(i)
-    ordered = sorted(members.values(), key=lambda group: -sum(agents[i].fit_steps for i in group))
-    chunks = [ordered[k::parts] for k in range(max(1, min(parts, len(ordered))))]
-    return [sorted(i for group in chunk for i in group) for chunk in chunks]
+        members.setdefault(("agent", i) if key is None else ("group", key), []).append(i)
+    cost = {key: sum(agents[i].fit_steps for i in group) for key, group in members.items()}
+    chunks: list[list[int]] = [[] for _ in range(max(1, min(parts, len(members))))]
+    loads = [0] * len(chunks)
+    for key in sorted(members, key=lambda k: -cost[k]):  # largest first, to the least loaded part
+        k = loads.index(min(loads))
+        chunks[k] += members[key]
+        loads[k] += cost[key]
+    return [sorted(chunk) for chunk in chunks]
 
 
 def run_forked(function: Callable[[T], R], arguments: Sequence[T]) -> list[R]:

@@ -13,6 +13,7 @@ from src.population import (
     mse_gradient,
     q_values,
     sample_slots,
+    split_agents,
     train_in_processes,
     train_population,
     unflatten,
@@ -138,3 +139,12 @@ def test_a_config_that_learns_beats_random_play():
     results = train_population(shared, agents)
     last = np.array([r.episode_return[-20:].mean() for r in results])
     assert last.mean() > 100, last  # measured: 149 to 188 for these four seeds
+
+
+def test_split_keeps_groups_together_and_balances():
+    agents = [AgentSpec(seed=s, batch_size=b) for s in range(4) for b in (10, 150)]
+    parts = split_agents(agents, 2)
+    assert sorted(i for p in parts for i in p) == list(range(8)) and [len(p) for p in parts] == [4, 4]
+    assert split_agents(agents, 2, groups=[None] * 8) == parts
+    grouped = split_agents(agents, 2, groups=["a", "a", "a", "b", "b", "b", "c", "c"])
+    assert sorted(map(sorted, grouped)) == [[0, 1, 2, 6, 7], [3, 4, 5]]
