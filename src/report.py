@@ -71,8 +71,9 @@ def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.Dat
 def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:
     """One setup's metrics over its seeds: the paper's (mean, std, 95 % CI) and Chan et al.'s (means over seeds).
 
-    CIs: percentile bootstrap over seeds for per-seed metrics; a jackknife over seeds for experiment
-    stability (see ``src.stats.experiment_stability_ci``), which needs 3 seeds.
+    CIs: percentile bootstrap over seeds for per-seed metrics; a jackknife over seeds for the
+    statistics of all runs together (experiment stability, dispersion and risk across runs), which
+    needs 3 seeds.
     """
     n = curves.shape[1]
     per_seed = {
@@ -91,20 +92,22 @@ def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, f
     for name, values in per_seed.items():
         values = np.asarray(values)
         out[f"{name}_mean"] = float(values.mean())
-        if name in ("convergence_stability", "learnings", "final_return", "normalized_auc"):
-            out[f"{name}_std"] = float(values.std())
-            if len(values) >= 2:
-                out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.bootstrap_ci(values)
+        out[f"{name}_std"] = float(values.std())
+        if len(values) >= 2 and np.all(np.isfinite(values)):
+            out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.bootstrap_ci(values)
     out["convergence_stability_iqm"] = metrics.iqm(per_seed["convergence_stability"])
+    across_runs = {  # statistics of all runs together: jackknife CIs over seeds
+        "experiment_stability": lambda c: metrics.experiment_stability(c, r_min, r_max),
+        "dispersion_across_runs": lambda c: float(metrics.dispersion_across_runs(c, r_min, r_max).mean()),
+        "risk_across_runs": lambda c: metrics.risk_across_runs(c, r_min, r_max, last=min(5, n)),
+    }
     if len(curves) >= 2:
         pairs = metrics.pairwise_experiment_stability(curves, r_min, r_max)
-        out |= {"experiment_stability": float(pairs.mean()), "experiment_stability_std": float(pairs.std())}
-        out["dispersion_across_runs"] = float(metrics.dispersion_across_runs(curves, r_min, r_max).mean())
-        out["risk_across_runs"] = metrics.risk_across_runs(curves, r_min, r_max, last=min(5, n))
+        out["experiment_stability_std"] = float(pairs.std())
+        out |= {name: float(statistic(curves)) for name, statistic in across_runs.items()}
     if len(curves) >= 3:
-        _, out["experiment_stability_ci_low"], out["experiment_stability_ci_high"] = stats.experiment_stability_ci(
-            curves, r_min, r_max
-        )
+        for name, statistic in across_runs.items():
+            _, out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.jackknife_ci(curves, statistic)
     return {k: v for k, v in out.items() if np.isfinite(v)}
 
 

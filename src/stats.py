@@ -27,22 +27,33 @@ def bootstrap_ci(
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
-def experiment_stability_ci(curves: ArrayLike, r_min: float, r_max: float, confidence: float = 0.95):
-    """Jackknife CI of experiment stability over seeds: leave one seed out, never resample a seed twice.
+def jackknife_ci(
+    curves: ArrayLike, statistic: Callable[[np.ndarray], float], confidence: float = 0.95
+) -> tuple[float, float, float]:
+    """Jackknife CI over seeds of a statistic of all runs' curves: (estimate, low, high).
 
-    Resampling seeds with replacement would pair a seed with its own copy at distance 0 and inflate
-    the statistic; the leave-one-out values only ever pair distinct seeds. Needs at least 3 seeds.
-    Returns (estimate, low, high) with the jackknife standard error and Student's t quantile.
+    The leave-one-seed-out values use each seed at most once, so statistics of pairs or of the
+    spread across runs are not distorted by duplicates as a resample with replacement would be.
+    Standard error sqrt((m - 1) / m * sum (theta_i - mean)^2), Student's t quantile; needs 3 seeds.
     """
     array = np.asarray(curves, dtype=np.float64)
     m = len(array)
     if m < 3:
-        raise ValueError(f"a jackknife CI of experiment stability needs at least 3 seeds, got {m}")
-    estimate = experiment_stability(array, r_min, r_max)
-    leave_one_out = np.array([experiment_stability(np.delete(array, k, axis=0), r_min, r_max) for k in range(m)])
+        raise ValueError(f"a jackknife CI needs at least 3 seeds, got {m}")
+    estimate = float(statistic(array))
+    leave_one_out = np.array([statistic(np.delete(array, k, axis=0)) for k in range(m)])
     se = np.sqrt((m - 1) / m * ((leave_one_out - leave_one_out.mean()) ** 2).sum())
     half = stats.t.ppf(0.5 + confidence / 2, m - 1) * se
     return estimate, estimate - half, estimate + half
+
+
+def experiment_stability_ci(curves: ArrayLike, r_min: float, r_max: float, confidence: float = 0.95):
+    """Jackknife CI of experiment stability (eqs. 7-9) over seeds: (estimate, low, high).
+
+    Resampling seeds with replacement would pair a seed with its own copy at distance 0 and
+    inflate the statistic; the jackknife only ever pairs distinct seeds.
+    """
+    return jackknife_ci(curves, lambda c: experiment_stability(c, r_min, r_max), confidence)
 
 
 def probability_of_improvement(a: ArrayLike, b: ArrayLike) -> float:

@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from scipy import stats as scipy_stats
 
 from src import metrics, stats
 from src.report import analyze, csv_jobs, setup_metrics
@@ -113,6 +114,9 @@ def test_setup_metrics_and_csv_report(tmp_path):
     curves = np.stack(jobs[jobs["params"].map(lambda p: p["agent.batch_size"]) == 10]["returns"].to_list())
     values = setup_metrics(curves, 0, 200)
     assert values["convergence_stability_ci_low"] <= values["convergence_stability_mean"]
+    for name in ("dispersion_across_time_mean", "max_drawdown_mean", "dispersion_across_runs", "risk_across_runs"):
+        base = name.removesuffix("_mean")
+        assert values[f"{base}_ci_low"] <= values[name] <= values[f"{base}_ci_high"]
     assert (
         values["experiment_stability_ci_low"]
         <= values["experiment_stability"]
@@ -136,3 +140,12 @@ def test_csv_with_missing_columns(tmp_path):
     pd.DataFrame({"run_id": [1], "episode": [1]}).to_csv(path, index=False)
     with pytest.raises(ValueError, match="missing columns"):
         csv_jobs(str(path))
+
+
+def test_jackknife_of_the_mean_is_the_standard_error():
+    curves = np.array([[1.0, 3.0], [4.0, 6.0], [8.0, 8.0], [2.0, 2.0]])  # run means 2, 5, 8, 2
+    estimate, low, high = stats.jackknife_ci(curves, lambda c: c.mean())
+    run_means = curves.mean(axis=1)
+    se = run_means.std(ddof=1) / np.sqrt(4)
+    half = scipy_stats.t.ppf(0.975, 3) * se
+    assert estimate == pytest.approx(4.25) and (low, high) == pytest.approx((4.25 - half, 4.25 + half))
