@@ -300,7 +300,7 @@ def markdown_report(table: pd.DataFrame, jobs: pd.DataFrame, params: list[str], 
         "# Stability report",
         "",
         f"{len(jobs)} runs in {len(table)} setups. 95 % CIs: bootstrap over seeds; "
-        "jackknife over seeds for experiment stability.",
+        "jackknife over seeds for the across-runs statistics (s_exp, RR).",
         "",
     ]
     header = [
