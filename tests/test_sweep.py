@@ -141,15 +141,17 @@ def test_basic_and_joblib_launchers_give_the_same_jobs(tmp_path):
 
 def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     slow = ["train.episodes=80", "hydra.launcher.population_size=2", "hydra.launcher.workers=1"]
+    # Create the store first: two processes creating one sqlite store race in MLflow's migrations.
+    MlflowClient(tracking_uri).search_experiments()
     process = multirun(tmp_path, tracking_uri, *slow, wait=False)
     db = Path(tracking_uri.removeprefix("sqlite:///"))
     deadline = time.time() + 300
-    while time.time() < deadline:
+    while time.time() < deadline and process.poll() is None:
         time.sleep(0.5)
         if db.exists():
             try:
                 finished = [r for r in runs_by_kind(tracking_uri).get("job", []) if r.info.status == "FINISHED"]
-            except Exception:  # the store is still being created
+            except Exception:  # no experiment yet
                 continue
             if len(finished) >= 3:
                 break
@@ -189,3 +191,18 @@ def test_notebook_runs_headless_on_a_tiny_sweep(tmp_path, tracking_uri, monkeypa
     )
     assert "12 runs in 4 setups" in text and "Claim 2" in text
     assert any("image/png" in o.get("data", {}) for cell in notebook.cells for o in cell.get("outputs", []))
+
+
+def test_reproduction_report_on_a_small_grid(tmp_path, tracking_uri):
+    extra = ["seed=range(3)", "train.episodes=4", "replay.capacity=150,500", "agent.batch_size=10,50,150"]
+    out = subprocess.run(
+        [sys.executable, "-m", "src.reproduce", "--tracking-uri", tracking_uri, "--out", str(tmp_path),
+         "--extra", *extra],
+        cwd=ROOT, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:] + out.stdout[-3000:]
+    text = (tmp_path / "reproduction.md").read_text()
+    for heading in ("Our values beside the paper's", "The two claims tested", "Sensitivity", "confound"):
+        assert heading in text
+    assert "0.9545" in text and "| 150 |" in text and "sampling without replacement" in text
+    assert (tmp_path / "reproduction" / "learning_curves.png").exists()
