@@ -71,18 +71,21 @@ def run_sweep(uri: str, overrides: list[str]) -> float:
     return time.perf_counter() - start
 
 
-def sweep_tables(client, experiment_id: str, overrides: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
+def sweep_tables(client, experiment_id: str, overrides: list[str]) -> tuple[pd.DataFrame, pd.DataFrame, float]:
+    """The sweep's setups and jobs, and the span from its first job's start to its last job's end (s)."""
     task = " ".join(["experiment=paper_grid", f"mlflow.experiment={EXPERIMENT}", *overrides])
     sweeps = [
         r for r in search_all(client, experiment_id, "tags.run_kind = 'sweep'") if r.data.tags["overrides"] == task
     ]
     if not sweeps:
         raise SystemExit(f"no sweep for {task!r}")
-    jobs = job_table(client, experiment_id, sweeps[0].data.tags["sweep_id"])
+    sweep_id = sweeps[0].data.tags["sweep_id"]
+    jobs = job_table(client, experiment_id, sweep_id)
+    runs = search_all(client, experiment_id, f"tags.sweep_id = '{sweep_id}' and tags.run_kind = 'job'")
+    span = (max(r.info.end_time for r in runs) - min(r.info.start_time for r in runs)) / 1000
     table = analyze(jobs, 0.0, 200.0)
-    return table.assign(
-        capacity=table["replay.capacity"].astype(int), batch=table["agent.batch_size"].astype(int)
-    ), jobs
+    table = table.assign(capacity=table["replay.capacity"].astype(int), batch=table["agent.batch_size"].astype(int))
+    return table, jobs, span
 
 
 def ci(row: pd.Series, name: str, mean: str) -> str:
@@ -169,7 +172,9 @@ def main() -> None:
     variants = {name: [*overrides, *args.extra] for name, (_, overrides) in VARIANTS.items()}
     walls = {name: run_sweep(uri, overrides) for name, overrides in variants.items()}
     client, experiment_id = open_experiment(uri, EXPERIMENT)
-    results = {name: sweep_tables(client, experiment_id, overrides) for name, overrides in variants.items()}
+    found = {name: sweep_tables(client, experiment_id, overrides) for name, overrides in variants.items()}
+    results = {name: (table, jobs) for name, (table, jobs, _) in found.items()}
+    spans = {name: span for name, (_, _, span) in found.items()}
     table, jobs = results["paper defaults"]
     figures = args.out / "reproduction"
     shutil.rmtree(figures, ignore_errors=True)
@@ -189,9 +194,10 @@ def main() -> None:
         f"- Commit: `{git_commit()}`",
         f"- Machine: {os.cpu_count()} cores ({cpu}), {platform.system()} {platform.release()}, "
         f"Python {platform.python_version()}",
-        f"- Wall time: {total:.0f} s for {len(VARIANTS)} sweeps of the grid "
-        f"({', '.join(f'{name}: {w:.0f} s' for name, w in walls.items())}; a sweep already in the store is "
-        "skipped, so a rerun only re-reads and re-draws)",
+        f"- Wall time of each sweep, from its first job's start to its last job's end: "
+        f"{', '.join(f'{name} {w:.0f} s' for name, w in spans.items())}. Generating this document took "
+        f"{total:.0f} s ({', '.join(f'{w:.0f}' for w in walls.values())} s per sweep command; a sweep already "
+        "in the store is resumed, i.e. its jobs are skipped and only read back).",
         f"- The grid: `experiment=paper_grid` (19 capacities 50–950 × 4 minibatch sizes × 10 seeds × 50 episodes "
         f"of CartPole-v0){' with ' + ' '.join(args.extra) if args.extra else ''}: {len(jobs)} runs, MLflow "
         f"experiment `{EXPERIMENT}`.",
