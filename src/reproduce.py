@@ -120,6 +120,23 @@ def capacity_ranges(table: pd.DataFrame) -> list[str]:
     return lines
 
 
+def capacity_curves(table: pd.DataFrame) -> list[str]:
+    lines = ["| capacity | s_conv, minibatch 10 | s_exp, minibatch 10 | s_conv, minibatch 50 | s_exp, minibatch 50 |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    for capacity, group in table.groupby("capacity"):
+        cells = []
+        for batch in (10, 50):
+            row = group[group["batch"] == batch]
+            if row.empty:
+                cells += ["–", "–"]
+                continue
+            r = row.iloc[0]
+            cells += [ci(r, "convergence_stability", "convergence_stability_mean"),
+                      ci(r, "experiment_stability", "experiment_stability")]  # fmt: skip
+        lines.append(f"| {capacity} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def sensitivity(results: dict[str, tuple[pd.DataFrame, pd.DataFrame]]) -> list[str]:
     base = results["paper defaults"][0]
     lines = ["| variant | s_conv at capacity 500, minibatch 10 / 150 | s_exp at 500, 10 / 150 | Δ s_conv 10−150 | "
@@ -213,6 +230,10 @@ def main() -> None:
         "Figures 6 and 8: stability against capacity for minibatch 10 and 50.",
         "",
         *capacity_ranges(table),
+        "",
+        "Our capacity curves, with 95 % CIs:",
+        "",
+        *capacity_curves(table),
         "",
         "## The figures",
         "",
