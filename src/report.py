@@ -205,7 +205,8 @@ def draw_figures(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path) -> None:
     learning_curves(np.stack(seeds["returns"].to_list()), seeds["seed"].to_list(), folder / "learning_curves.png")
 
 
-def _fmt_ci(row: pd.Series, name: str, mean_column: str) -> str:
+def format_ci(row: pd.Series, name: str, mean_column: str) -> str:
+    """ "mean [low, high]", or the mean alone where the setup has no CI."""
     low, high = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
     if low is None or pd.isna(low):
         return f"{row[mean_column]:.4f}"
@@ -318,13 +319,13 @@ def markdown_report(table: pd.DataFrame, jobs: pd.DataFrame, params: list[str], 
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for _, row in table.iterrows():
         cells = [str(row[k]) for k in keys] + [f"{row['n_seeds']:.0f}"]
-        cells += [_fmt_ci(row, "convergence_stability", "convergence_stability_mean")]
+        cells += [format_ci(row, "convergence_stability", "convergence_stability_mean")]
         cells += [
-            _fmt_ci(row, "experiment_stability", "experiment_stability")
+            format_ci(row, "experiment_stability", "experiment_stability")
             if "experiment_stability" in row and pd.notna(row.get("experiment_stability"))
             else "n/a"
         ]
-        cells += [_fmt_ci(row, "learnings", "learnings_mean"), _fmt_ci(row, "final_return", "final_return_mean")]
+        cells += [format_ci(row, "learnings", "learnings_mean"), format_ci(row, "final_return", "final_return_mean")]
         cells += [
             f"{row.get(c, float('nan')):.3g}"
             for c in ("dispersion_across_time_mean", "short_term_risk_mean", "max_drawdown_mean", "risk_across_runs")

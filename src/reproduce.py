@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from src import metrics
-from src.report import analyze, draw_figures, job_table, verdict
+from src.report import analyze, draw_figures, format_ci, job_table, verdict
 from src.sweep import search_all
 from src.tracking import PROJECT_ROOT, git_commit, open_experiment, tracking_uri
 
@@ -88,10 +88,6 @@ def sweep_tables(client, experiment_id: str, overrides: list[str]) -> tuple[pd.D
     return table, jobs, span
 
 
-def ci(row: pd.Series, name: str, mean: str) -> str:
-    return f"{row[mean]:.4f} [{row[f'{name}_ci_low']:.4f}, {row[f'{name}_ci_high']:.4f}]"
-
-
 def by_batch_table(table: pd.DataFrame) -> list[str]:
     rows = table[table["capacity"] == 500].sort_values("batch")
     lines = ["| minibatch | s_conv ours [95 % CI] | s_conv paper | s_exp ours [95 % CI] | s_exp paper | learnings | "
@@ -101,8 +97,8 @@ def by_batch_table(table: pd.DataFrame) -> list[str]:
         p_conv = PAPER["fig5_s_conv_by_batch_at_500"].get(b)
         p_exp = PAPER["fig7_s_exp_by_batch_at_500"].get(b)
         lines.append(
-            f"| {b} | {ci(r, 'convergence_stability', 'convergence_stability_mean')} | "
-            f"{p_conv if p_conv else '–'} | {ci(r, 'experiment_stability', 'experiment_stability')} | "
+            f"| {b} | {format_ci(r, 'convergence_stability', 'convergence_stability_mean')} | "
+            f"{p_conv if p_conv else '–'} | {format_ci(r, 'experiment_stability', 'experiment_stability')} | "
             f"{p_exp if p_exp else '–'} | {r['learnings_mean']:.4f} | {r['mean_return']:.1f} |"
         )
     return lines
@@ -131,8 +127,8 @@ def capacity_curves(table: pd.DataFrame) -> list[str]:
                 cells += ["–", "–"]
                 continue
             r = row.iloc[0]
-            cells += [ci(r, "convergence_stability", "convergence_stability_mean"),
-                      ci(r, "experiment_stability", "experiment_stability")]  # fmt: skip
+            cells += [format_ci(r, "convergence_stability", "convergence_stability_mean"),
+                      format_ci(r, "experiment_stability", "experiment_stability")]  # fmt: skip
         lines.append(f"| {capacity} | " + " | ".join(cells) + " |")
     return lines
 
