@@ -14,7 +14,6 @@ import resource
 import time
 
 import numpy as np
-import torch
 
 from src.population import AgentSpec, SharedSpec, train_in_processes, train_population
 
@@ -44,7 +43,6 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--baseline-agents", type=int, default=8)
     args = parser.parse_args()
-    torch.set_num_threads(1)
     shared = SharedSpec(episodes=args.episodes)
     agents = grid(args.seeds)
 

@@ -15,7 +15,6 @@ seed: 0                 # seeds every random source: init, exploration, sampling
 
 train:
   episodes: 50          # paper, table 1
-  torch_threads: 1      # tiny networks run far slower on 2 threads
 
 hydra:
   job:

@@ -41,7 +41,6 @@ def validate(cfg: DictConfig) -> None:
 
     need("seed", lambda v: _is_int(v) and 0 <= v < 2**63, "an integer in [0, 2^63)")
     need("train.episodes", lambda v: _is_int(v) and v >= 2, "an integer >= 2 (stability needs two episodes)")
-    positive_int("train.torch_threads")
     positive_int("agent.batch_size")
     positive_int("replay.capacity")
     positive_int("agent.target_sync_episodes")

@@ -17,21 +17,22 @@ One lockstep step, for every agent still running:
 
 from __future__ import annotations
 
+import ctypes
 import math
 import multiprocessing
 import os
 import signal
 import traceback
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 from src.envs import PopulationEnv, check_env
-from src.rng import Stream, integers, random_bits, uniform
+from src.native import Population, library
+from src.rng import Stream, uniform
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -97,167 +98,131 @@ def exploration_schedule(spec: AgentSpec, episodes: int) -> NDArray[np.float64]:
     return start + (end - start) * fraction
 
 
-def layer_shapes(obs_size: int, hidden_sizes: Sequence[int], n_actions: int) -> list[tuple[int, int]]:
-    sizes = [obs_size, *hidden_sizes, n_actions]
-    return list(zip(sizes[:-1], sizes[1:], strict=True))
+def layer_sizes(obs_size: int, hidden_sizes: Sequence[int], n_actions: int) -> NDArray[np.int64]:
+    """Units per layer, input first (section 5.1: dense ReLU layers, linear output)."""
+    return np.array([obs_size, *hidden_sizes, n_actions], dtype=np.int64)
 
 
-def glorot_init(seeds: NDArray[np.uint64], shapes: list[tuple[int, int]]) -> torch.Tensor:
-    """Keras' defaults: glorot-uniform weights, zero biases; flat [agents, params], per layer W then b."""
+def n_params(sizes: NDArray[np.int64]) -> int:
+    return int(sum(fan_in * fan_out + fan_out for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True)))
+
+
+def glorot_init(seeds: NDArray[np.uint64], sizes: NDArray[np.int64]) -> NDArray[np.float32]:
+    """Keras' defaults: glorot-uniform weights, zero biases; [agents, params], per layer W[in, out] then b."""
     parts = []
-    for layer, (fan_in, fan_out) in enumerate(shapes):
+    for layer, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         limit = math.sqrt(6.0 / (fan_in + fan_out))
         parts.append((uniform(seeds, Stream.INIT, layer, fan_in * fan_out) * 2 - 1) * limit)
         parts.append(np.zeros((len(seeds), fan_out)))
-    return torch.from_numpy(np.concatenate(parts, axis=1).astype(np.float32))
-
-
-def unflatten(flat: torch.Tensor, shapes: list[tuple[int, int]]) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Views (W [n, in, out], b [n, 1, out]) into flat parameters [n, P]."""
-    layers, offset = [], 0
-    for fan_in, fan_out in shapes:
-        w = flat[:, offset : offset + fan_in * fan_out].view(-1, fan_in, fan_out)
-        offset += fan_in * fan_out
-        b = flat[:, offset : offset + fan_out].view(-1, 1, fan_out)
-        offset += fan_out
-        layers.append((w, b))
-    return layers
-
-
-def q_values(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor) -> torch.Tensor:
-    """Q-network forward, [n, B, obs] -> [n, B, actions]: relu hidden layers, linear output."""
-    for w, b in layers[:-1]:
-        x = torch.baddbmm(b, x, w).relu_()
-    w, b = layers[-1]
-    return torch.baddbmm(b, x, w)
+    return np.concatenate(parts, axis=1).astype(np.float32)
 
 
 def mse_gradient(
-    layers: list[tuple[torch.Tensor, torch.Tensor]],
-    x: torch.Tensor,
-    taken: torch.Tensor,
-    targets: torch.Tensor,
-    weights: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Gradient [n, P] (layout of ``unflatten``) of L = sum_j w_j (Q(x_j, a_j) - y_j)^2, and L per agent.
-
-    x [n, B, obs]; taken [n, B, actions] is one-hot in a_j; targets and weights are [n, B, 1].
-    """
-    inputs = [x]
-    for w, b in layers[:-1]:
-        inputs.append(torch.baddbmm(b, inputs[-1], w).relu_())
-    w, b = layers[-1]
-    error = (torch.baddbmm(b, inputs[-1], w) - targets) * taken
-    delta = error * (2 * weights)
-    loss = (error * delta).sum((1, 2)) / 2
-    grads: list[torch.Tensor] = []
-    for layer in reversed(range(len(layers))):
-        grads += [delta.sum(1), torch.bmm(inputs[layer].transpose(1, 2), delta).flatten(1)]  # b, then W
-        if layer:
-            delta = torch.ops.aten.threshold_backward(
-                torch.bmm(delta, layers[layer][0].transpose(1, 2)), inputs[layer], 0
-            )
-    return torch.cat(grads[::-1], dim=1), loss
+    sizes: NDArray[np.int64], params: NDArray[np.float32], x: NDArray, taken: NDArray, y: NDArray, weight: NDArray
+) -> tuple[NDArray[np.float32], float]:
+    """The kernels' gradient of L = sum_j weight_j (Q(x_j, a_j) - y_j)^2 for one agent, and L; x is [samples, obs]."""
+    params = np.ascontiguousarray(params, dtype=np.float32)
+    arrays = [np.ascontiguousarray(x.T, dtype=np.float32), np.ascontiguousarray(taken, dtype=np.int64)]
+    arrays += [np.ascontiguousarray(v, dtype=np.float32) for v in (y, weight)]
+    grad = np.empty_like(params)
+    pointers = [a.ctypes.data for a in (params, *arrays)]
+    loss = library().mse_gradient(sizes.ctypes.data, len(sizes) - 1, *pointers, len(y), grad.ctypes.data)
+    return grad, loss
 
 
-def sample_slots(
-    seeds: NDArray[np.uint64], step: int, capacity: NDArray[np.int64], size: int, with_replacement: bool
-) -> NDArray[np.int64]:
-    """Uniform minibatch slots [agents, size] of each agent's full memory; row i depends on seeds[i] and step only."""
-    if with_replacement:
-        return integers(random_bits(seeds, Stream.SAMPLE, step, size), capacity)
-    c_max = int(capacity.max())
-    keys = random_bits(seeds, Stream.SAMPLE, step, c_max).astype(np.int64)
-    keys[np.arange(c_max)[None, :] >= capacity[:, None]] = 1 << 40  # slots beyond an agent's capacity sort last
-    return np.argsort(keys, axis=1, kind="stable")[:, :size]
+def sample_slots(seed: int, step: int, capacity: int, batch: int, with_replacement: bool) -> NDArray[np.int64]:
+    """The kernels' minibatch of an agent at a step: uniform slots of its full memory."""
+    slots, scratch = np.empty(batch, dtype=np.int64), np.empty(capacity, dtype=np.int64)
+    library().sample_slots(seed, step, capacity, batch, with_replacement, scratch.ctypes.data, slots.ctypes.data)
+    return slots
 
 
-@dataclass
-class _Members:
-    """Per-agent state, row i = agent ``ids[i]``; rows are reordered and dropped together.
+class _Population:
+    """Per-agent state, row i = agent i, shared with the C kernels (``Population`` in population.c).
 
-    Rows are kept in order: agents in a training episode first, those with more fit
-    steps before those with fewer, so that the agents of fit step k are a prefix.
-    The replay memory is not reordered: ``memory_row`` says where an agent's is.
+    The arrays are allocated once and only ever updated in place, since the kernels hold their addresses.
     """
 
-    ids: NDArray[np.int64]
-    seeds: NDArray[np.uint64]
-    params: torch.Tensor  # [n, P]
-    twin: torch.Tensor  # [n, 2, P]: the online weights at the start of the step, the target network
-    adam_m: torch.Tensor
-    adam_v: torch.Tensor
-    adam_t: NDArray[np.float64]
-    lr: NDArray[np.float64]
-    gamma: torch.Tensor  # [n, 1, 1]
-    capacity: NDArray[np.int64]
-    batch_size: NDArray[np.int64]
-    fit_batch_size: NDArray[np.int64]
-    fit_steps: NDArray[np.int64]
-    sync_every: NDArray[np.int64]
-    truncation_as_terminal: NDArray[np.bool_]
-    schedule: NDArray[np.float64]  # [n, episodes]
-    memory_row: NDArray[np.int64]
-    write: NDArray[np.int64]  # next FIFO slot
-    stored: NDArray[np.int64]
-    learning: NDArray[np.bool_]  # memory filled and a training episode running
-    episode: NDArray[np.int64]  # training episodes finished
-    ep_return: NDArray[np.float64]
-    ep_length: NDArray[np.float64]
-    ep_loss: NDArray[np.float64]
-    ep_max_q: NDArray[np.float64]
-    ep_grad_steps: NDArray[np.float64]
+    def __init__(self, shared: SharedSpec, agents: Sequence[AgentSpec], obs_size: int, n_actions: int) -> None:
+        n, episodes = len(agents), shared.episodes
+        self.sizes = layer_sizes(obs_size, shared.hidden_sizes, n_actions)
+        self.seeds = np.array([a.seed for a in agents], dtype=np.uint64)
+        self.params = glorot_init(self.seeds, self.sizes)  # online network [n, P]
+        self.target = self.params.copy()  # the target network starts with the online weights
+        self.adam_m, self.adam_v = np.zeros_like(self.params), np.zeros_like(self.params)
+        self.adam_t = np.zeros(n, dtype=np.int64)
+        self.lr = np.array([a.lr for a in agents], dtype=np.float64)
+        self.gamma = np.array([a.gamma for a in agents], dtype=np.float32)
+        self.capacity = np.array([a.capacity for a in agents], dtype=np.int64)
+        self.batch_size = np.array([a.batch_size for a in agents], dtype=np.int64)
+        self.fit_batch_size = np.array([a.fit_batch_size or a.batch_size for a in agents], dtype=np.int64)
+        self.sync_every = np.array([a.target_sync_episodes for a in agents], dtype=np.int64)
+        self.truncation_as_terminal = np.array([a.truncation_as_terminal for a in agents], dtype=np.bool_)
+        self.schedule = np.stack([exploration_schedule(a, episodes) for a in agents])  # temperature or epsilon
+        # a transition: s, s', a, r, terminal, then Q_target(s', .), refreshed at every target sync
+        self.transition = 2 * obs_size + 3 + n_actions
+        self.memory = np.zeros((n, int(self.capacity.max()), self.transition), dtype=np.float32)
+        self.write = np.zeros(n, dtype=np.int64)  # next FIFO slot
+        self.stored = np.zeros(n, dtype=np.int64)
+        self.learning = np.zeros(n, dtype=np.bool_)  # memory filled and a training episode running
+        self.episode = np.zeros(n, dtype=np.int64)  # training episodes finished
+        for name in EPISODE_SUMS:
+            setattr(self, name, np.zeros(n))
+        # this step's inputs and outputs
+        self.running = np.arange(n, dtype=np.int64)
+        self.obs = np.zeros((n, obs_size), dtype=np.float32)
+        self.next_obs = np.zeros((n, obs_size), dtype=np.float32)
+        self.reward = np.zeros(n, dtype=np.float32)
+        self.terminated, self.truncated, self.reset_step = (np.zeros(n, dtype=np.bool_) for _ in range(3))
+        self.actions = np.zeros(n, dtype=np.int64)
+        self.max_q = np.zeros(n, dtype=np.float32)
 
-    def take(self, rows: NDArray[np.int64]) -> None:
-        index = torch.from_numpy(rows)
-        for f in fields(self):
-            value = getattr(self, f.name)
-            setattr(self, f.name, value[index] if isinstance(value, torch.Tensor) else value[rows])
-
-    def arrange(self) -> None:
-        self.take(np.lexsort((-self.fit_steps, ~self.learning)))
-
-
-@dataclass(frozen=True)
-class _FitStep:
-    """Fit step k of an env step: the first n agents (those with more than k chunks) fit their chunk k."""
-
-    n: int
-    sample_index: NDArray[np.int64]  # [n, width] into the flattened minibatch slots
-    weight: NDArray[np.float32]  # [n, width]: Keras' MSE, 1 / (samples * actions) for valid samples, else 0
-    has_samples: NDArray[np.bool_]
-    layers: list[tuple[torch.Tensor, torch.Tensor]]  # views of params[:n]
-    twin_layers: list[tuple[torch.Tensor, torch.Tensor]]  # views of twin[:n], agent-major
-    params: torch.Tensor
-    adam_m: torch.Tensor
-    adam_v: torch.Tensor
-
-
-def _fit_plan(
-    m: _Members, n_learning: int, b_max: int, shapes: list[tuple[int, int]], n_actions: int
-) -> list[_FitStep]:
-    plan = []
-    for k in range(int(m.fit_steps[:n_learning].max(initial=0))):
-        n = int((m.fit_steps[:n_learning] > k).sum())
-        chunk, batch = m.fit_batch_size[:n, None], m.batch_size[:n, None]
-        offset = np.arange(int(chunk.max()))[None, :]
-        position = k * chunk + offset
-        valid = (offset < chunk) & (position < batch)
-        count = valid.sum(1, keepdims=True)
-        plan.append(
-            _FitStep(
-                n=n,
-                sample_index=np.arange(n)[:, None] * b_max + np.minimum(position, batch - 1),
-                weight=(valid / (np.maximum(count, 1) * n_actions)).astype(np.float32),
-                has_samples=count[:, 0] > 0,
-                layers=unflatten(m.params[:n], shapes),
-                twin_layers=unflatten(m.twin[:n].view(2 * n, -1), shapes),
-                params=m.params[:n],
-                adam_m=m.adam_m[:n],
-                adam_v=m.adam_v[:n],
-            )
+        self.struct = Population(
+            n_layers=len(self.sizes) - 1,
+            n_params=self.params.shape[1],
+            n_units=int(self.sizes.sum()),
+            obs_size=obs_size,
+            n_actions=n_actions,
+            capacity_max=self.memory.shape[1],
+            transition=self.transition,
+            episodes=episodes,
+            n_running=n,
+            boltzmann=shared.exploration == "boltzmann",
+            with_replacement=shared.sample_with_replacement,
+            beta1=shared.adam_betas[0],
+            beta2=shared.adam_betas[1],
+            adam_eps=shared.adam_eps,
+            **{name: value.ctypes.data for name, value in vars(self).items() if isinstance(value, np.ndarray)},
         )
-    return plan
+
+    def act(self, step: int) -> None:
+        """1. Each running agent picks its action (``actions``) and records max_a Q(s, a)."""
+        self.struct.step = step
+        library().act(ctypes.byref(self.struct))
+
+    def remember_and_learn(self, step: int) -> None:
+        """2.-3. Store each running agent's transition; if it is learning, fit one epoch on its minibatch."""
+        self.struct.step = step
+        library().remember_and_learn(ctypes.byref(self.struct))
+
+    def sync_targets(self, agents: NDArray[np.int64]) -> None:
+        """Copy the online weights to the target networks of ``agents``, and refresh their cached Q_target."""
+        self.target[agents] = self.params[agents]
+        agents = np.ascontiguousarray(agents, dtype=np.int64)
+        library().refresh_target_q(ctypes.byref(self.struct), agents.ctypes.data, len(agents))
+
+    def keep_running(self, keep: NDArray[np.bool_]) -> None:
+        """Drop the agents of ``running`` where ``keep`` is False: they cost no compute from now on."""
+        kept = self.running_now[keep]
+        self.running[: len(kept)] = kept
+        self.struct.n_running = len(kept)
+
+    @property
+    def running_now(self) -> NDArray[np.int64]:
+        return self.running[: self.struct.n_running]
+
+
+EPISODE_SUMS = ("ep_return", "ep_length", "ep_max_q", "ep_loss", "ep_grad_steps")
 
 
 Progress = Callable[[int, int], None]  # (agents finished, agents in the population)
@@ -278,167 +243,59 @@ def train_population(
     is dropped at once, and its curves are NaN after its last episode.
     """
     obs_size, n_actions = check_env(shared.env_id)
-    shapes = layer_shapes(obs_size, shared.hidden_sizes, n_actions)
-    n_total, episodes = len(agents), shared.episodes
-    seeds = np.array([a.seed for a in agents], dtype=np.uint64)
-    c_max = max(a.capacity for a in agents)
-    # a transition: obs, next obs, one-hot action, reward, terminal
-    obs_cols, next_cols = slice(0, obs_size), slice(obs_size, 2 * obs_size)
-    action_cols = slice(2 * obs_size, 2 * obs_size + n_actions)
-    reward_col, terminal_col = slice(action_cols.stop, action_cols.stop + 1), slice(action_cols.stop + 1, None)
-    width = action_cols.stop + 2
-    memory = torch.zeros(n_total * c_max, width)
-    params = glorot_init(seeds, shapes)
-    zeros = np.zeros(n_total)
-    m = _Members(
-        ids=np.arange(n_total),
-        seeds=seeds,
-        params=params,
-        twin=torch.stack([params, params], dim=1),  # the target network starts with the online weights
-        adam_m=torch.zeros_like(params),
-        adam_v=torch.zeros_like(params),
-        adam_t=zeros.copy(),
-        lr=np.array([a.lr for a in agents]),
-        gamma=torch.tensor([a.gamma for a in agents], dtype=torch.float32)[:, None, None],
-        capacity=np.array([a.capacity for a in agents]),
-        batch_size=np.array([a.batch_size for a in agents]),
-        fit_batch_size=np.array([a.fit_batch_size or a.batch_size for a in agents]),
-        fit_steps=np.array([a.fit_steps for a in agents]),
-        sync_every=np.array([a.target_sync_episodes for a in agents]),
-        truncation_as_terminal=np.array([a.truncation_as_terminal for a in agents]),
-        schedule=np.stack([exploration_schedule(a, episodes) for a in agents]),
-        memory_row=np.arange(n_total),
-        write=np.zeros(n_total, dtype=np.int64),
-        stored=np.zeros(n_total, dtype=np.int64),
-        learning=np.zeros(n_total, dtype=np.bool_),
-        episode=np.zeros(n_total, dtype=np.int64),
-        **{name: zeros.copy() for name in ("ep_return", "ep_length", "ep_loss", "ep_max_q", "ep_grad_steps")},
-    )
-    n_learning, b_max, plan = 0, 0, []
-    curves = {name: np.zeros((n_total, episodes)) for name in CURVES}
-    results: list[AgentResult] = [None] * n_total  # type: ignore[list-item]
-    beta1, beta2 = shared.adam_betas
-    one_hot = np.eye(n_actions, dtype=np.float32)
-
-    env = PopulationEnv(shared.env_id, seeds)
-    env_obs = env.reset()
-    reset_step = np.zeros(n_total, dtype=np.bool_)  # by agent id: the previous step ended an episode
-    actions = np.zeros(n_total, dtype=np.int64)
-    n_done = 0
+    n, episodes = len(agents), shared.episodes
+    pop = _Population(shared, agents, obs_size, n_actions)
+    curves = {name: np.zeros((n, episodes)) for name in CURVES}
+    results: list[AgentResult] = [None] * n  # type: ignore[list-item]
+    env = PopulationEnv(shared.env_id, pop.seeds)
+    pop.obs[:] = env.reset()
     step = 0
-    while len(m.ids):
-        n = len(m.ids)
-        obs = env_obs[m.ids]
+    while pop.struct.n_running:
+        pop.act(step)
+        next_obs, reward, terminated, truncated = env.step(pop.actions, pop.reset_step)
+        pop.next_obs[:], pop.reward[:], pop.terminated[:], pop.truncated[:] = next_obs, reward, terminated, truncated
+        pop.remember_and_learn(step)
 
-        # 1. act: Boltzmann (softmax of Q / temperature) or epsilon-greedy
-        q = q_values(unflatten(m.params, shapes), torch.from_numpy(obs)[:, None, :])[:, 0, :]
-        explore = m.schedule[np.arange(n), np.minimum(m.episode, episodes - 1)]
-        u = uniform(m.seeds, Stream.EXPLORE, step, 2)
-        if shared.exploration == "boltzmann":
-            probs = torch.softmax(q / torch.from_numpy(explore.astype(np.float32))[:, None], dim=1)
-            act = (torch.from_numpy(u[:, :1].astype(np.float32)) > probs.cumsum(1)[:, :-1]).sum(1).numpy()
-        else:
-            random_action = np.minimum((u[:, 1] * n_actions).astype(np.int64), n_actions - 1)
-            act = np.where(u[:, 0] < explore, random_action, q.argmax(1).numpy())
-        actions[m.ids] = act
-
-        # 2. step the envs; store (s, a, r, s', terminal) unless this was a reset step
-        next_env_obs, reward_all, terminated_all, truncated_all = env.step(actions, reset_step)
-        was_reset = reset_step[m.ids]
-        reward, terminated, truncated = reward_all[m.ids], terminated_all[m.ids], truncated_all[m.ids]
-        terminal = terminated | (truncated & m.truncation_as_terminal)
-        stores = np.flatnonzero(~was_reset)
-        transition = np.concatenate(
-            [obs, next_env_obs[m.ids], one_hot[act], reward[:, None], terminal[:, None]], axis=1, dtype=np.float32
-        )
-        slots = m.memory_row[stores] * c_max + m.write[stores]
-        memory.index_copy_(0, torch.from_numpy(slots), torch.from_numpy(transition[stores]))
-        m.write[stores] = (m.write[stores] + 1) % m.capacity[stores]
-        m.stored[stores] += 1
-        learn = m.learning & ~was_reset
-        m.ep_return += np.where(learn, reward, 0.0)
-        m.ep_length += learn
-        m.ep_max_q += np.where(learn, q.max(1).values.numpy(), 0.0)
-
-        # 3. fit "one epoch" on the minibatch: one Adam step per chunk of fit_batch_size samples
-        if learn.any():
-            sample = sample_slots(
-                m.seeds[:n_learning], step, m.capacity[:n_learning], b_max, shared.sample_with_replacement
-            ).ravel()
-            memory_base = m.memory_row * c_max
-            m.twin[:n_learning, 0] = m.params[:n_learning]  # Keras predicts all targets before it fits
-            for fit in plan:
-                k = fit.n
-                active = learn[:k] & fit.has_samples
-                rows = memory_base[:k, None] + sample[fit.sample_index]
-                batch = memory.index_select(0, torch.from_numpy(rows.ravel())).view(k, -1, width)
-                # eq. 3: the online network picks a', the target network evaluates it
-                q_twin = q_values(fit.twin_layers, batch[:, :, next_cols].repeat_interleave(2, 0))
-                q_twin = q_twin.view(k, 2, -1, n_actions)
-                q_next = q_twin[:, 1].gather(2, q_twin[:, 0].argmax(2, keepdim=True))
-                y = batch[:, :, reward_col] + m.gamma[:k] * (1 - batch[:, :, terminal_col]) * q_next
-                weight = torch.from_numpy(fit.weight * active[:, None])[:, :, None]
-                grad, loss = mse_gradient(fit.layers, batch[:, :, obs_cols], batch[:, :, action_cols], y, weight)
-                m.ep_loss[:k] += loss.numpy()
-                # Keras' Adam per agent; an agent without samples in this fit step keeps its state untouched.
-                t = np.maximum(m.adam_t[:k] + active, 1)
-                alpha = active * m.lr[:k] * np.sqrt(1 - beta2**t) / (1 - beta1**t)
-                fit.adam_m.lerp_(grad, torch.from_numpy(((1 - beta1) * active).astype(np.float32))[:, None])
-                fit.adam_v.lerp_(grad * grad, torch.from_numpy(((1 - beta2) * active).astype(np.float32))[:, None])
-                step_size = torch.from_numpy(alpha.astype(np.float32))[:, None]
-                fit.params.addcdiv_(fit.adam_m * step_size, fit.adam_v.sqrt().add_(shared.adam_eps), value=-1)
-                m.adam_t[:k] += active
-                m.ep_grad_steps[:k] += active
-
-        # 4. episode ends: record the curves, sync the target network every sync_every episodes
-        done = ~was_reset & (terminated | truncated)
-        reset_step[m.ids] = done
-        ended = np.flatnonzero(learn & done)
+        # 4. episode ends: record the curves, sync the target network every target_sync_episodes episodes
+        running = pop.running_now
+        done = ~pop.reset_step & (terminated | truncated)
+        ended = running[pop.learning[running] & done[running]]
         if len(ended):
-            e, ids = m.episode[ended], m.ids[ended]
-            curves["episode_return"][ids, e] = m.ep_return[ended]
-            curves["episode_length"][ids, e] = m.ep_length[ended]
-            curves["loss"][ids, e] = m.ep_loss[ended] / np.maximum(m.ep_grad_steps[ended], 1)
-            curves["exploration"][ids, e] = m.schedule[ended, e]
-            curves["mean_max_q"][ids, e] = m.ep_max_q[ended] / m.ep_length[ended]
-            curves["grad_steps"][ids, e] = m.ep_grad_steps[ended]
-            for name in ("ep_return", "ep_length", "ep_loss", "ep_max_q", "ep_grad_steps"):
-                getattr(m, name)[ended] = 0.0
-            m.episode[ended] += 1
+            e = pop.episode[ended]
+            curves["episode_return"][ended, e] = pop.ep_return[ended]
+            curves["episode_length"][ended, e] = pop.ep_length[ended]
+            curves["loss"][ended, e] = pop.ep_loss[ended] / np.maximum(pop.ep_grad_steps[ended], 1)
+            curves["exploration"][ended, e] = pop.schedule[ended, e]
+            curves["mean_max_q"][ended, e] = pop.ep_max_q[ended] / pop.ep_length[ended]
+            curves["grad_steps"][ended, e] = pop.ep_grad_steps[ended]
+            for name in EPISODE_SUMS:
+                getattr(pop, name)[ended] = 0.0
+            pop.episode[ended] += 1
             if stop_early is not None:
-                for row in ended[m.episode[ended] < episodes]:
-                    i = m.ids[row]
-                    if stop_early(int(i), curves["episode_return"][i, : m.episode[row]]):
+                for i in ended[pop.episode[ended] < episodes]:
+                    if stop_early(int(i), curves["episode_return"][i, : pop.episode[i]]):
                         for curve in curves.values():
-                            curve[i, m.episode[row] :] = np.nan
-                        m.episode[row] = episodes
-            sync = torch.from_numpy(ended[m.episode[ended] % m.sync_every[ended] == 0])
-            m.twin[sync, 1] = m.params[sync]
-            done_training = ended[m.episode[ended] >= episodes]
-            m.learning[done_training] = False
-            for i in m.ids[done_training]:
-                results[i] = AgentResult(**{name: curve[i] for name, curve in curves.items()}, env_steps=step + 1)
-                if on_agent_done is not None:
-                    on_agent_done(int(i), results[i])
+                            curve[i, pop.episode[i] :] = np.nan
+                        pop.episode[i] = episodes
+            sync = ended[pop.episode[ended] % pop.sync_every[ended] == 0]
+            if len(sync):
+                pop.sync_targets(sync)
+            finished = ended[pop.episode[ended] >= episodes]
+            if len(finished):
+                pop.learning[finished] = False
+                pop.keep_running(pop.episode[running] < episodes)
+                for i in finished:
+                    results[i] = AgentResult(**{name: curve[i] for name, curve in curves.items()}, env_steps=step + 1)
+                    if on_agent_done is not None:
+                        on_agent_done(int(i), results[i])
+                if progress is not None:
+                    progress(n - pop.struct.n_running, n)
 
-        # 5. a training episode starts at the first reset once the memory is full; rearrange rows on any change
-        starts = was_reset & (m.stored >= m.capacity) & (m.episode < episodes) & ~m.learning
-        m.learning |= starts
-        finished = m.episode >= episodes
-        if starts.any() or len(ended) and finished.any():
-            if finished.sum() * 8 >= n:  # drop finished agents once they are an eighth: the copying stays amortised
-                kept = np.flatnonzero(~finished)
-                memory = memory.view(n, c_max, width)[torch.from_numpy(m.memory_row[kept])].view(-1, width)
-                m.take(kept)
-                m.memory_row = np.arange(len(kept))
-            m.arrange()
-            n_learning = int(m.learning.sum())
-            b_max = int(m.batch_size[:n_learning].max(initial=0))
-            plan = _fit_plan(m, n_learning, b_max, shapes, n_actions)
-            if progress is not None and int(finished.sum()) + n_total - n > n_done:
-                n_done = int(finished.sum()) + n_total - n
-                progress(n_done, n_total)
-        env_obs = next_env_obs
+        # 5. a training episode starts at the first reset once the memory is full
+        running = pop.running_now
+        pop.learning[running] |= pop.reset_step[running] & (pop.stored[running] >= pop.capacity[running])
+        pop.reset_step[:] = done
+        pop.obs[:] = next_obs
         step += 1
     env.close()
     return results
@@ -476,7 +333,6 @@ def run_forked(function: Callable[[T], R], arguments: Sequence[T]) -> list[R]:
     queue = context.SimpleQueue()
 
     def child(k: int) -> None:
-        torch.set_num_threads(1)
         try:
             queue.put((k, None, function(arguments[k])))
         except BaseException:  # noqa: BLE001  reported to the parent

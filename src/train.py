@@ -17,7 +17,6 @@ from itertools import groupby
 
 import hydra
 import numpy as np
-import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.plugins import Plugins
 from mlflow.entities import RunStatus
@@ -86,7 +85,6 @@ def train_jobs(
     """
     for cfg in cfgs:
         validate(cfg)
-    torch.set_num_threads(cfgs[0].train.torch_threads)
     summaries: list[dict[str, float] | None] = [None] * len(cfgs)
     resolved = [resolved_job(cfg) for cfg in cfgs]
     hashes = [config_hash(r) for r in resolved]

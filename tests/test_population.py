@@ -3,53 +3,89 @@
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from src.population import (
     AgentSpec,
     SharedSpec,
     exploration_schedule,
     glorot_init,
-    layer_shapes,
+    layer_sizes,
     mse_gradient,
-    q_values,
     sample_slots,
     split_agents,
     train_in_processes,
     train_population,
-    unflatten,
 )
+from src.rng import Stream, random_bits
 
 SHORT = SharedSpec(episodes=8)
 
 
-def test_gradient_matches_autograd():
-    torch.manual_seed(0)
-    shapes = layer_shapes(4, (16, 16), 2)
-    flat = glorot_init(np.arange(3, dtype=np.uint64), shapes).double()
-    flat[:, -2:] = torch.randn(3, 2, dtype=torch.float64)  # non-zero output bias
-    x = torch.randn(3, 7, 4, dtype=torch.float64)
-    actions = torch.randint(0, 2, (3, 7, 1))
-    taken = torch.zeros(3, 7, 2, dtype=torch.float64).scatter_(2, actions, 1.0)
-    targets = torch.randn(3, 7, 1, dtype=torch.float64)
-    weights = torch.rand(3, 7, 1, dtype=torch.float64)
-    grad, loss = mse_gradient(unflatten(flat, shapes), x, taken, targets, weights)
+def autograd_loss(sizes, params, x, taken, y, weight) -> torch.Tensor:
+    """The reference: the same network and loss in float64 PyTorch."""
+    h, offset = torch.as_tensor(x, dtype=torch.float64), 0
+    for layer, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        w = params[offset : offset + fan_in * fan_out].view(fan_in, fan_out)
+        offset += fan_in * fan_out
+        h = h @ w + params[offset : offset + fan_out]
+        offset += fan_out
+        if layer < len(sizes) - 2:
+            h = h.relu()
+    q = h[torch.arange(len(taken)), torch.as_tensor(taken)]
+    return (torch.as_tensor(weight, dtype=torch.float64) * (q - torch.as_tensor(y, dtype=torch.float64)) ** 2).sum()
 
-    leaf = flat.clone().requires_grad_(True)
-    q = q_values(unflatten(leaf, shapes), x).gather(2, actions)
-    expected_loss = (weights * (q - targets) ** 2).sum((1, 2))
-    expected_loss.sum().backward()
-    torch.testing.assert_close(grad, leaf.grad)
-    torch.testing.assert_close(loss, expected_loss.detach())
+
+@settings(max_examples=25, deadline=None)
+@given(
+    hidden=st.lists(st.integers(1, 24), min_size=1, max_size=3),
+    samples=st.integers(1, 40),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_gradient_matches_autograd(hidden, samples, seed):
+    """Any depth and width, any number of samples (partial vector blocks included)."""
+    rng = np.random.default_rng(seed)
+    sizes = layer_sizes(4, hidden, 3)
+    params = glorot_init(np.array([seed], dtype=np.uint64), sizes)[0]
+    params += rng.normal(scale=0.1, size=params.shape).astype(np.float32)  # non-zero biases too
+    x = rng.normal(size=(samples, 4)).astype(np.float32)
+    taken, y = rng.integers(0, 3, samples), rng.normal(size=samples).astype(np.float32)
+    weight = rng.random(samples).astype(np.float32)
+    grad, loss = mse_gradient(sizes, params, x, taken, y, weight)
+
+    leaf = torch.tensor(params, dtype=torch.float64, requires_grad=True)
+    expected = autograd_loss(sizes, leaf, x, taken, y, weight)
+    expected.backward()
+    np.testing.assert_allclose(loss, expected.item(), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(grad, leaf.grad.numpy(), rtol=1e-3, atol=1e-5)
 
 
 def test_glorot_uniform_limits_and_zero_biases():
-    shapes = layer_shapes(4, (16, 16), 2)
-    layers = unflatten(glorot_init(np.arange(50, dtype=np.uint64), shapes), shapes)
-    for (w, b), (fan_in, fan_out) in zip(layers, shapes, strict=True):
+    sizes = layer_sizes(4, (16, 16), 2)
+    params, offset = glorot_init(np.arange(50, dtype=np.uint64), sizes), 0
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+        w = params[:, offset : offset + fan_in * fan_out]
+        b = params[:, offset + fan_in * fan_out : offset + fan_in * fan_out + fan_out]
+        offset += fan_in * fan_out + fan_out
         limit = np.sqrt(6 / (fan_in + fan_out))
-        assert w.abs().max() <= limit and w.abs().max() > 0.9 * limit
+        assert np.abs(w).max() <= limit and np.abs(w).max() > 0.9 * limit
         assert float(w.mean()) == pytest.approx(0, abs=0.05 * limit)
-        assert torch.all(b == 0)
+        assert np.all(b == 0)
+
+
+def test_random_streams_are_pinned_and_per_seed():
+    """The generator's values are part of every result: they must not change between versions."""
+    seeds = np.array([0, 1, 2**63 + 5], dtype=np.uint64)
+    bits = random_bits(seeds, Stream.SAMPLE, 7, 4)
+    assert bits[0].tolist() == [3578883102, 2950323052, 4128121498, 440053069]
+    assert bits[2].tolist() == [2575175301, 366708508, 3170563501, 1373604369]
+    assert random_bits(np.array([3], dtype=np.uint64), Stream.RESET, 11, 3)[0].tolist() == [
+        3684864068,
+        430019502,
+        3557280477,
+    ]
+    np.testing.assert_array_equal(random_bits(seeds[1:2], Stream.SAMPLE, 7, 4)[0], bits[1])
 
 
 def test_schedules():
@@ -61,17 +97,26 @@ def test_schedules():
 
 
 def test_sampling():
-    seeds = np.arange(4, dtype=np.uint64)
-    capacity = np.array([5, 50, 100, 150])
-    with_replacement = sample_slots(seeds, 3, capacity, 150, True)
-    assert with_replacement.shape == (4, 150) and np.all(with_replacement < capacity[:, None])
-    assert len(set(with_replacement[0])) == 5  # 150 draws from 5 slots cover them all
-    without = sample_slots(seeds, 3, capacity, 5, False)
-    assert all(len(set(row)) == 5 for row in without) and np.all(without < capacity[:, None])
-    full = sample_slots(seeds[3:], 3, capacity[3:], 150, False)
-    assert sorted(full[0]) == list(range(150))
-    # row i depends on its own seed only, not on the other rows
-    np.testing.assert_array_equal(sample_slots(seeds[1:2], 3, capacity[1:2], 150, True)[0], with_replacement[1])
+    with_replacement = sample_slots(0, 3, 5, 150, True)
+    assert with_replacement.min() >= 0 and with_replacement.max() < 5
+    assert len(set(with_replacement)) == 5  # 150 draws from 5 slots cover them all
+    without = [sample_slots(seed, 3, capacity, 5, False) for seed in range(4) for capacity in (5, 50, 150)]
+    assert all(len(set(slots)) == 5 for slots in without)
+    assert sorted(sample_slots(1, 3, 150, 150, False)) == list(range(150))  # the whole memory, once each
+    assert not np.array_equal(sample_slots(1, 3, 150, 10, True), sample_slots(1, 4, 150, 10, True))
+
+
+@settings(max_examples=30, deadline=None)
+@given(capacity=st.integers(1, 300), draws=st.integers(1, 300), seed=st.integers(0, 2**63 - 1))
+def test_sampling_without_replacement_is_a_uniform_subset(capacity, draws, seed):
+    batch = min(capacity, draws)
+    slots = sample_slots(seed, 0, capacity, batch, False)
+    assert len(set(slots)) == batch and slots.min() >= 0 and slots.max() < capacity
+
+
+def test_sampling_is_uniform():
+    counts = np.bincount(np.concatenate([sample_slots(7, step, 10, 100, True) for step in range(200)]), minlength=10)
+    assert counts.min() > 1800 and counts.max() < 2200  # 20,000 draws, 2,000 expected per slot
 
 
 MIXED = [

@@ -29,7 +29,7 @@ def test_defaults_are_the_papers(make_cfg):
     assert list(cfg.agent.hidden_sizes) == [16, 16] and cfg.agent.lr == 0.001
     assert cfg.agent.target_sync_episodes == 10 and cfg.agent.fit_batch_size == 32
     assert cfg.exploration.kind == "boltzmann" and (cfg.exploration.start, cfg.exploration.end) == (10.0, 0.1)
-    assert cfg.train.torch_threads == 1 and cfg.seed == 0
+    assert cfg.seed == 0
 
 
 def only_run(client):
