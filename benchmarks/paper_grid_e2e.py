@@ -3,7 +3,7 @@ launcher on a slice of the grid, in the same run. Each uses a fresh temporary ML
 
     python benchmarks/paper_grid_e2e.py [--slice-seeds 2]
 
-Prints the wall time and its breakdown (compose / train / log / job dirs / aggregate), parsed from the
+Prints the wall time and its breakdown (compose / open runs / train / log and job dirs / aggregate), parsed from the
 command's own log lines, then the basic launcher's time per job and its estimate for the 760 jobs.
 """
 
@@ -47,15 +47,11 @@ def main() -> None:
     first = next(line for line in lines if "] sweep " in line)
     launch = next(line for line in lines if "Launching" in line)
     workers = [
-        re.search(r"in ([\d.]+)s: opening runs ([\d.]+)s, training ([\d.]+)s, logging finished runs ([\d.]+)s", x)
+        re.search(r"in ([\d.]+)s: opening runs ([\d.]+)s, training ([\d.]+)s, logging and finishing jobs ([\d.]+)s", x)
         for x in lines
         if "worker" in x and "jobs in" in x
     ]
-    train_log = next(
-        re.search(r"trained and logged in ([\d.]+)s, job dirs and callbacks in ([\d.]+)s", x)
-        for x in lines
-        if "trained and logged" in x
-    )
+    train_log = next(re.search(r"logged and finished in ([\d.]+)s", x) for x in lines if "and finished in" in x)
     report = next(re.search(r"jobs in ([\d.]+)s ->", x) for x in lines if "report of sweep" in x)
     compose = stamp(launch) - stamp(first)
     opening = max(float(w.group(2)) for w in workers)
@@ -64,9 +60,9 @@ def main() -> None:
     startup = wall - (stamp(lines[-1]) - stamp(first))
     print(
         f"population launcher  jobs=760 wall={wall:.1f}s startup={startup:.1f}s "
-        f"compose={compose:.1f}s train_and_log={float(train_log.group(1)):.1f}s "
-        f"(per worker: open_runs={opening:.1f}s train={training:.1f}s log={logging_time:.1f}s) "
-        f"job_dirs={float(train_log.group(2)):.1f}s aggregate={float(report.group(1)):.1f}s"
+        f"compose={compose:.1f}s train_log_finish={float(train_log.group(1)):.1f}s "
+        f"(per worker: open_runs={opening:.1f}s train={training:.1f}s log_and_job_dirs={logging_time:.1f}s) "
+        f"aggregate={float(report.group(1)):.1f}s"
     )
     slice_jobs = 2 * 2 * args.slice_seeds
     with tempfile.TemporaryDirectory() as folder:
@@ -74,7 +70,7 @@ def main() -> None:
             [
                 "-m",
                 "hydra/launcher=basic",
-                "replay.capacity=500",
+                "replay.capacity=450,500",
                 "agent.batch_size=10,150",
                 f"seed=range({args.slice_seeds})",
                 "mlflow.log_curve_png=false",

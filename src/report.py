@@ -159,10 +159,12 @@ def report(uri: str, experiment_id: str, sweep_id: str, out_dir: str | None = No
                 "mlflow.parentRunId": sweep_run.info.run_id,
             }
             run_id = retry(client.create_run, experiment_id, tags=tags).info.run_id
-            retry(client.log_batch, run_id, params=[Param(k, str(row[k])) for k in params0])
+            params = [Param(k, str(row[k])) for k in params0]
+        else:
+            params = []  # logged when the run was created; MLflow params cannot change
         now = int(time.time() * 1000)
         values = [Metric(k, float(row[k]), now, 0) for k in metric_columns if pd.notna(row[k])]
-        retry(client.log_batch, run_id, metrics=values)
+        retry(client.log_batch, run_id, metrics=values, params=params)
         retry(client.set_terminated, run_id, "FINISHED")
     folder = Path(out_dir or ".") / "report"
     write_outputs(table, jobs, folder, r_min, r_max)

@@ -13,7 +13,8 @@ from typing import Any, TypeVar
 
 import mlflow
 import numpy as np
-from mlflow.entities import Metric, Param
+from mlflow.entities import Metric, Param, RunInfo
+from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 from mlflow.tracking import MlflowClient
 from sqlalchemy import event
 
@@ -109,23 +110,26 @@ def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     raise AssertionError("unreachable")
 
 
-def open_run(client: MlflowClient, experiment_id: str, params: Mapping[str, str], tags: Mapping[str, str]) -> str:
+def open_run(client: MlflowClient, experiment_id: str, params: Mapping[str, str], tags: Mapping[str, str]) -> RunInfo:
     """A RUNNING run with its params and tags; the caller ends it FINISHED, FAILED or KILLED."""
-    run_id = retry(client.create_run, experiment_id, tags=dict(tags)).info.run_id
-    retry(client.log_batch, run_id, params=[Param(k, v) for k, v in params.items()])
-    return run_id
+    info = retry(client.create_run, experiment_id, tags=dict(tags)).info
+    retry(client.log_batch, info.run_id, params=[Param(k, v) for k, v in params.items()])
+    return info
 
 
 def log_result(
     client: MlflowClient,
-    run_id: str,
+    run: RunInfo,
     result: AgentResult,
     exploration_name: str,
     summary: Mapping[str, float],
     config_yaml: str,
     curve_png: bool,
 ) -> None:
-    """Per-episode curves (step = episode, 1-based) and the summary in one batch; config and figure as artifacts."""
+    """Per-episode curves (step = episode, 1-based) and the summary in one batch; config and figure as artifacts.
+
+    A local store's artifacts are written straight to the run's folder: no store query looks it up.
+    """
     now = int(time.time() * 1000)
     curves = {name: getattr(result, name) for name in CURVE_METRICS}
     curves[exploration_name] = result.exploration
@@ -136,14 +140,17 @@ def log_result(
         if np.isfinite(value)  # a pruned trial's agent stops early
     ]
     metrics += [Metric(name, float(value), now, 0) for name, value in summary.items()]
-    retry(client.log_batch, run_id, metrics=metrics)
+    retry(client.log_batch, run.run_id, metrics=metrics)
     with tempfile.TemporaryDirectory() as folder:
         (Path(folder) / "config.yaml").write_text(config_yaml)
         if curve_png:
             from src.figures import learning_curve
 
             learning_curve(result.episode_return, Path(folder) / "learning_curve.png", title=summary_title(summary))
-        retry(client.log_artifacts, run_id, folder)
+        if run.artifact_uri.startswith("file:"):  # a local store: write the files directly
+            get_artifact_repository(run.artifact_uri).log_artifacts(folder)
+        else:
+            retry(client.log_artifacts, run.run_id, folder)
 
 
 def summary_title(summary: Mapping[str, float]) -> str:

@@ -12,14 +12,15 @@ import json
 import logging
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from itertools import groupby
+from typing import Any
 
 import hydra
 import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.plugins import Plugins
-from mlflow.entities import RunStatus
+from mlflow.entities import RunInfo, RunStatus
 from omegaconf import DictConfig, OmegaConf
 
 from hydra_plugins.ddqn_stability.launcher import PopulationLauncher
@@ -72,20 +73,32 @@ def task_overrides(cfg: DictConfig) -> str:
 
 def resolved_job(cfg: DictConfig) -> dict:
     """The resolved config, without the hydra node a launcher's sweep config carries."""
-    return OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
+    return {
+        key: OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+        for key, value in cfg.items()
+        if key != "hydra"
+    }
 
 
 def train_jobs(
-    cfgs: Sequence[DictConfig], workers: int = 1, population_size: int = 0, progress: Progress | None = None
-) -> list[dict[str, float]]:
+    cfgs: Sequence[DictConfig],
+    workers: int = 1,
+    population_size: int = 0,
+    progress: Progress | None = None,
+    finish: Callable[[int, dict[str, float]], Any] | None = None,
+) -> list:
     """Validate every job, then train compatible jobs together, ``population_size`` agents at a time (0: all).
 
     Returns each job's summary, in order. A job whose config already has a FINISHED run in the
-    current sweep is not trained again: its logged summary is returned.
+    current sweep is not trained again: its logged summary is used. With ``finish``, returns
+    ``finish(job index, summary)`` instead, called in the worker process that trained the job
+    right after its run is logged (in this process for a skipped job).
     """
+    finish = finish or (lambda _i, summary: summary)
     for cfg in cfgs:
         validate(cfg)
     summaries: list[dict[str, float] | None] = [None] * len(cfgs)
+    finished: dict[int, Any] = {}
     resolved = [resolved_job(cfg) for cfg in cfgs]
     hashes = [config_hash(r) for r in resolved]
 
@@ -98,10 +111,11 @@ def train_jobs(
         sweep = current_sweep(experiment_id)
         todo = list(group)
         if sweep is not None:
-            done = sweep.finished_jobs(client)
+            logged = sweep.finished_jobs(client)
             for i in todo:
-                summaries[i] = done.get(hashes[i])
+                summaries[i] = logged.get(hashes[i])
             skipped = sum(summaries[i] is not None for i in todo)
+            finished |= {i: finish(i, summaries[i]) for i in todo if summaries[i] is not None}
             todo = [i for i in todo if summaries[i] is None]
             if skipped:
                 log.info("sweep %s: %d jobs already finished, %d to train", sweep.sweep_id, skipped, len(todo))
@@ -109,15 +123,19 @@ def train_jobs(
         for start in range(0, len(todo), step):
             batch = todo[start : start + step]
             jobs = [(cfgs[i], resolved[i], hashes[i]) for i in batch]
-            trained = _train_and_log(client, experiment_id, jobs, sweep, workers, progress)
-            for i, summary in zip(batch, trained, strict=True):
-                summaries[i] = summary
-    return summaries
+
+            def finish_in_batch(j: int, summary: dict[str, float], batch: list[int] = batch) -> Any:
+                return finish(batch[j], summary)
+
+            trained = _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish_in_batch)
+            finished |= dict(zip(batch, trained, strict=True))
+    return [finished[i] for i in range(len(cfgs))]
 
 
-def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> list[dict[str, float]]:
+def _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish) -> list:
     """One population, split over worker processes. Each worker opens a RUNNING run per job, trains,
-    and logs each job's curves, summary and artifacts as soon as its agent has finished."""
+    and logs each job's curves, summary and artifacts as soon as its agent has finished; then
+    ``finish(index in jobs, summary)``, whose results are returned in order."""
     uri = client.tracking_uri
     cfgs = [cfg for cfg, _, _ in jobs]
     shared, specs = shared_spec(cfgs[0]), [agent_spec(cfg) for cfg in cfgs]
@@ -134,8 +152,8 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
             stop_early = TrialMonitor(
                 plan, [trial_runs[i] for i in indices], lambda c: curves_objective(c, *bounds, plan.weights)
             )
-        runs: dict[int, str] = {}
-        summaries: dict[int, dict[str, float]] = {}
+        runs: dict[int, RunInfo] = {}
+        done: dict[int, Any] = {}  # finish results by job index
         logging_time = 0.0
 
         def log_job(j: int, result: AgentResult) -> None:
@@ -149,10 +167,10 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
             yaml_text = OmegaConf.to_yaml(resolved)
             log_result(part_client, runs[i], result, exploration, summary, yaml_text, cfg.mlflow.log_curve_png)
             if pruned:
-                retry(part_client.set_tag, runs[i], "pruned", "true")
+                retry(part_client.set_tag, runs[i].run_id, "pruned", "true")
             status = RunStatus.KILLED if pruned else RunStatus.FINISHED
-            retry(part_client.set_terminated, runs[i], RunStatus.to_string(status))
-            summaries[i] = summary
+            retry(part_client.set_terminated, runs[i].run_id, RunStatus.to_string(status))
+            done[i] = finish(i, summary)
             logging_time += time.perf_counter() - start
 
         try:
@@ -168,7 +186,7 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
             opened = time.perf_counter()
             train_population(shared, [specs[i] for i in indices], progress, log_job, stop_early)
             log.info(
-                "worker %d: %d jobs in %.1fs: opening runs %.1fs, training %.1fs, logging finished runs %.1fs",
+                "worker %d: %d jobs in %.1fs: opening runs %.1fs, training %.1fs, logging and finishing jobs %.1fs",
                 os.getpid(),
                 len(indices),
                 time.perf_counter() - start,
@@ -176,12 +194,12 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
                 time.perf_counter() - opened - logging_time,
                 logging_time,
             )
-            return summaries
+            return done
         except BaseException as error:
             status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
-            for i, run_id in runs.items():
-                if i not in summaries:
-                    retry(part_client.set_terminated, run_id, RunStatus.to_string(status))
+            for i, run in runs.items():
+                if i not in done:
+                    retry(part_client.set_terminated, run.run_id, RunStatus.to_string(status))
             raise
 
     try:
@@ -195,7 +213,7 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress) -> lis
             if run.data.tags.get("config_hash") in hashes:
                 retry(client.set_terminated, run.info.run_id, RunStatus.to_string(status))
         raise
-    merged = {i: summary for part in parts for i, summary in part.items()}
+    merged = {i: result for part in parts for i, result in part.items()}
     return [merged[i] for i in range(len(jobs))]
 
 

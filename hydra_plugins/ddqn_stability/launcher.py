@@ -43,7 +43,6 @@ class PopulationLauncher(Launcher):
         install(hydra_context.config_loader)  # fast job composition, for the sweeper's checks too
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        from src.population import run_forked
         from src.train import train_jobs
 
         setup_globals()
@@ -65,42 +64,26 @@ class PopulationLauncher(Launcher):
             self.workers,
             time.perf_counter() - start,
         )
-        progress = _Progress(len(configs))
+
+        def finish_job(i: int, summary: dict[str, float]) -> JobReturn:
+            """Hydra's part of a job, once it is trained and logged: its output dir, .hydra configs,
+            callbacks and JobReturn. It runs in the worker process that trained the job, so the
+            callbacks run there, as with the joblib launcher. Logging stays the sweep's: a job's own
+            log would hold nothing, since its agent trained in a population."""
+            overrides = " ".join(filter_overrides(configs[i].hydra.overrides.task))
+            log.debug("\t#%s : %s", configs[i].hydra.job.num, overrides)
+            return run_job(
+                hydra_context=self.hydra_context,
+                task_function=lambda _cfg: summary,
+                config=configs[i],
+                job_dir_key="hydra.sweep.dir",
+                job_subdir_key="hydra.sweep.subdir",
+                configure_logging=False,
+            )
+
         start = time.perf_counter()
-        summaries = train_jobs(configs, self.workers, self.population_size, progress)
-        trained = time.perf_counter()
-
-        def finish_jobs(indices: list[int]) -> list[JobReturn]:
-            """Hydra's part of each job: its output dir, .hydra configs, callbacks and JobReturn."""
-            returns = []
-            for i in indices:
-                log.debug(
-                    "\t#%s : %s", configs[i].hydra.job.num, " ".join(filter_overrides(configs[i].hydra.overrides.task))
-                )
-                returns.append(
-                    run_job(
-                        hydra_context=self.hydra_context,
-                        task_function=lambda _cfg, summary=summaries[i]: summary,
-                        config=configs[i],
-                        job_dir_key="hydra.sweep.dir",
-                        job_subdir_key="hydra.sweep.subdir",
-                    )
-                )
-            return returns
-
-        # Jobs' callbacks run in these worker processes, as with the joblib launcher.
-        chunks = [list(range(k, len(configs), self.workers)) for k in range(min(self.workers, len(configs)))]
-        returns: list[JobReturn] = [None] * len(configs)  # type: ignore[list-item]
-        for indices, chunk_returns in zip(chunks, run_forked(finish_jobs, chunks), strict=True):
-            for i, job_return in zip(indices, chunk_returns, strict=True):
-                returns[i] = job_return
-        configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
-        log.info(
-            "%d jobs: trained and logged in %.1fs, job dirs and callbacks in %.1fs",
-            len(configs),
-            trained - start,
-            time.perf_counter() - trained,
-        )
+        returns = train_jobs(configs, self.workers, self.population_size, _Progress(len(configs)), finish_job)
+        log.info("%d jobs trained, logged and finished in %.1fs", len(configs), time.perf_counter() - start)
         return returns
 
 
