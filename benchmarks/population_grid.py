@@ -1,7 +1,7 @@
 """Train the paper's grid (19 capacities x 4 minibatch sizes x 10 seeds = 760 agents) as populations,
 and, in the same run, the same trainer with one agent at a time on a sample of the grid points.
 
-    python benchmarks/population_grid.py [--seeds 10] [--workers 2] [--baseline-agents 8]
+    python benchmarks/population_grid.py [--seeds 10] [--workers 2] [--baseline-agents 32]
 
 Prints one result line per mode and the ratio. Agent-steps count every environment step an
 agent takes (memory prefill and training episodes); training steps count episode steps only.
@@ -41,7 +41,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--baseline-agents", type=int, default=8)
+    parser.add_argument("--baseline-agents", type=int, default=32)
     args = parser.parse_args()
     shared = SharedSpec(episodes=args.episodes)
     agents = grid(args.seeds)
