@@ -43,6 +43,7 @@ class Population(ctypes.Structure):
         ("with_replacement", _i64),
         *((name, _f64) for name in ("beta1", "beta2", "adam_eps")),
     ]
+    ARRAYS = frozenset(name for name, kind in _fields_ if kind is _p)  # each set to a numpy array's data
 
 
 def cache_dir() -> Path:

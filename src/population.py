@@ -1,9 +1,10 @@
 """Double DQN (Witte, section 3 and 5.1) for a population of independent agents, trained in lockstep.
 
-A single run is a population of one. Agent i's weights are row i of stacked tensors,
-so one batched matmul serves every agent. All per-agent state (replay memory, Adam
-moments and step counts, target network, episode counters, random streams) is kept
-apart, so a member's curve does not depend on the others.
+A single run is a population of one. Agent i's state is row i of arrays stacked along a
+leading agent dimension (weights, target network, Adam moments and step counts, replay
+memory, episode counters), which the C kernels of ``population.c`` update in place, one
+agent at a time with the same operations whatever the population, so a member's curve
+does not depend on the others. Python steps the envs together and keeps the episodes.
 
 One lockstep step, for every agent still running:
   1. act with Boltzmann (softmax of Q / temperature) or epsilon-greedy exploration;
@@ -103,10 +104,6 @@ def layer_sizes(obs_size: int, hidden_sizes: Sequence[int], n_actions: int) -> N
     return np.array([obs_size, *hidden_sizes, n_actions], dtype=np.int64)
 
 
-def n_params(sizes: NDArray[np.int64]) -> int:
-    return int(sum(fan_in * fan_out + fan_out for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True)))
-
-
 def glorot_init(seeds: NDArray[np.uint64], sizes: NDArray[np.int64]) -> NDArray[np.float32]:
     """Keras' defaults: glorot-uniform weights, zero biases; [agents, params], per layer W[in, out] then b."""
     parts = []
@@ -177,6 +174,8 @@ class _Population:
         self.actions = np.zeros(n, dtype=np.int64)
         self.max_q = np.zeros(n, dtype=np.float32)
 
+        arrays = {name: value for name, value in vars(self).items() if name in Population.ARRAYS}
+        assert arrays.keys() == Population.ARRAYS and all(a.flags.c_contiguous for a in arrays.values())
         self.struct = Population(
             n_layers=len(self.sizes) - 1,
             n_params=self.params.shape[1],
@@ -192,7 +191,7 @@ class _Population:
             beta1=shared.adam_betas[0],
             beta2=shared.adam_betas[1],
             adam_eps=shared.adam_eps,
-            **{name: value.ctypes.data for name, value in vars(self).items() if isinstance(value, np.ndarray)},
+            **{name: value.ctypes.data for name, value in arrays.items()},
         )
 
     def act(self, step: int) -> None:
