@@ -186,6 +186,14 @@ def test_a_config_that_learns_beats_random_play():
     assert last.mean() > 100, last  # measured: 149 to 188 for these four seeds
 
 
+def test_kernels_restore_the_callers_floating_point_state(mixed_population):
+    """The kernels flush denormals to zero while they run, and only then."""
+    tiny = np.array([1e-39], dtype=np.float32)  # a float32 denormal
+    assert tiny[0] != 0 and (tiny * np.float32(1.0))[0] == tiny[0]
+    train_population(SHORT, MIXED[:1])
+    assert (tiny * np.float32(1.0))[0] == tiny[0] and (tiny / np.float32(2.0))[0] != 0
+
+
 def test_split_keeps_groups_together_and_balances():
     agents = [AgentSpec(seed=s, batch_size=b) for s in range(4) for b in (10, 150)]
     parts = split_agents(agents, 2)
