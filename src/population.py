@@ -90,6 +90,25 @@ class AgentResult:
 CURVES = ("episode_return", "episode_length", "loss", "exploration", "mean_max_q", "grad_steps")
 
 
+def check_specs(shared: SharedSpec, agents: Sequence[AgentSpec]) -> None:
+    """Raise ValueError for specs the kernels cannot train (they index memory without bounds checks)."""
+    problems = []
+    if not agents:
+        problems.append("no agents")
+    if shared.episodes < 1 or not shared.hidden_sizes or min(shared.hidden_sizes) < 1:
+        problems.append(f"episodes and hidden sizes must be >= 1, got {shared.episodes}, {shared.hidden_sizes}")
+    for i, a in enumerate(agents):
+        fit_batch_size = a.batch_size if a.fit_batch_size is None else a.fit_batch_size
+        if min(a.capacity, a.batch_size, fit_batch_size, a.target_sync_episodes) < 1:
+            problems.append(f"agent {i}: capacity, batch_size, fit_batch_size and target_sync_episodes must be >= 1")
+        if not shared.sample_with_replacement and a.batch_size > a.capacity:
+            problems.append(f"agent {i}: batch_size {a.batch_size} > capacity {a.capacity} without replacement")
+        if min(a.explore_start, a.explore_end) <= 0 or a.lr <= 0 or not 0 <= a.gamma <= 1:
+            problems.append(f"agent {i}: exploration start/end and lr must be > 0 and gamma in [0, 1]")
+    if problems:
+        raise ValueError("cannot train this population: " + "; ".join(problems))
+
+
 def exploration_schedule(spec: AgentSpec, episodes: int) -> NDArray[np.float64]:
     """Temperature (or epsilon) per episode, annealed from explore_start to explore_end."""
     fraction = np.arange(episodes) / max(episodes - 1, 1)
@@ -129,6 +148,10 @@ def mse_gradient(
 
 def sample_slots(seed: int, step: int, capacity: int, batch: int, with_replacement: bool) -> NDArray[np.int64]:
     """The kernels' minibatch of an agent at a step: uniform slots of its full memory."""
+    if capacity < 1 or batch < 0 or (not with_replacement and batch > capacity):
+        raise ValueError(
+            f"cannot draw {batch} slots from {capacity} {'with' if with_replacement else 'without'} replacement"
+        )
     slots, scratch = np.empty(batch, dtype=np.int64), np.empty(capacity, dtype=np.int64)
     library().sample_slots(seed, step, capacity, batch, with_replacement, scratch.ctypes.data, slots.ctypes.data)
     return slots
@@ -242,6 +265,7 @@ def train_population(
     is dropped at once, and its curves are NaN after its last episode.
     """
     obs_size, n_actions = check_env(shared.env_id)
+    check_specs(shared, agents)
     n, episodes = len(agents), shared.episodes
     pop = _Population(shared, agents, obs_size, n_actions)
     curves = {name: np.zeros((n, episodes)) for name in CURVES}

@@ -171,6 +171,23 @@ def test_fit_steps_and_grad_steps(mixed_population):
     assert [s.fit_steps for s in MIXED] == [1, 5, 2, 1, 5]
 
 
+@pytest.mark.parametrize(
+    "shared, agent, message",
+    [
+        (SharedSpec(sample_with_replacement=False), AgentSpec(batch_size=150, capacity=50), "150 > capacity 50"),
+        (SHORT, AgentSpec(capacity=0), "must be >= 1"),
+        (SHORT, AgentSpec(fit_batch_size=0), "must be >= 1"),
+        (SharedSpec(hidden_sizes=(16, 0)), AgentSpec(), "hidden sizes"),
+        (SHORT, AgentSpec(explore_end=0.0), "exploration"),
+    ],
+)
+def test_specs_the_kernels_cannot_train_are_refused(shared, agent, message):
+    with pytest.raises(ValueError, match=message):
+        train_population(shared, [agent])
+    with pytest.raises(ValueError, match="without replacement"):
+        sample_slots(0, 0, 5, 6, False)
+
+
 def test_other_discrete_env_runs():
     (result,) = train_population(SharedSpec(env_id="Acrobot-v1", episodes=2), [AgentSpec(capacity=20)])
     assert np.all(result.episode_return >= -500) and np.all(result.episode_length > 0)
