@@ -260,8 +260,8 @@ void act(const Population *pop) {
     fp_state fp = flush_denormals();
     Net net = net_of(pop);
     int64_t n_actions = pop->n_actions;
-    float *buffer = malloc(sizeof(float) * (net.n_units * LANES + n_actions));
-    float *q = buffer + net.n_units * LANES;
+    float *buffer = malloc(sizeof(float) * (net.n_units + n_actions));
+    float *q = buffer + net.n_units;
     for (int64_t r = 0; r < pop->n_running; r++) {
         int64_t i = pop->running[r];
         q_of(&net, pop->params + i * pop->n_params, pop->obs + i * pop->obs_size, buffer, q);
@@ -322,10 +322,9 @@ void remember_and_learn(const Population *pop) {
     for (int64_t r = 0; r < pop->n_running; r++)
         if (pop->batch_size[pop->running[r]] > b_max) b_max = pop->batch_size[pop->running[r]];
     int64_t width = b_max + LANES;
-    float *act = calloc((size_t)(2 * net.n_units * width + net.n_units * LANES + pop->n_params + n_actions + width),
-                        sizeof(float));
-    float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units * LANES;
-    float *q = grad + pop->n_params, *y = q + n_actions;
+    float *act = calloc((size_t)(2 * net.n_units * width + net.n_units + pop->n_params + width), sizeof(float));
+    float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units;
+    float *y = grad + pop->n_params;
     int64_t *slots = malloc(sizeof(int64_t) * (size_t)(2 * width + pop->capacity_max));
     int64_t *taken = slots + width, *permutation = taken + width;
 
