@@ -2,7 +2,8 @@
 
 The shared library is cached under ``$DDQN_STABILITY_CACHE`` (default ``~/.cache/ddqn-stability``),
 named by a hash of the source, the compiler and its flags, so an edit or another machine
-builds anew. The compiler is ``$CC`` (default ``cc``).
+builds anew. The compiler is ``$CC`` (default ``cc``); it builds for this CPU
+(``-march=native``, else ``-mcpu=native`` as clang on arm64 wants, else generic).
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from functools import cache
 from pathlib import Path
 
 SOURCE = Path(__file__).with_name("population.c")
-FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared")
+FLAGS = ("-O3", "-fno-math-errno", "-fPIC", "-shared")
+CPU_FLAGS = (("-march=native",), ("-mcpu=native",), ())  # the first the compiler accepts
 
 _i64, _f64 = ctypes.c_int64, ctypes.c_double
 _p = ctypes.c_void_p
@@ -54,16 +56,20 @@ def _compile(compiler: str, target: Path) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         built = Path(tmp) / target.name
-        command = [compiler, *FLAGS, "-o", str(built), str(SOURCE), "-lm"]
-        try:
-            subprocess.run(command, check=True, capture_output=True, text=True)
-        except FileNotFoundError:
-            raise RuntimeError(
-                f"the training kernels need a C compiler: {compiler!r} was not found; install gcc or clang, "
-                "or set CC to one"
-            ) from None
-        except subprocess.CalledProcessError as error:
-            raise RuntimeError(f"compiling {SOURCE.name} failed ({' '.join(command)}):\n{error.stderr}") from None
+        for cpu in CPU_FLAGS:
+            command = [compiler, *FLAGS, *cpu, "-o", str(built), str(SOURCE), "-lm"]
+            try:
+                subprocess.run(command, check=True, capture_output=True, text=True)
+                break
+            except FileNotFoundError:
+                raise RuntimeError(
+                    f"the training kernels need a C compiler: {compiler!r} was not found; install gcc or clang, "
+                    "or set CC to one"
+                ) from None
+            except subprocess.CalledProcessError as error:
+                failure = f"compiling {SOURCE.name} failed ({' '.join(command)}):\n{error.stderr}"
+        else:
+            raise RuntimeError(failure)
         os.replace(built, target)  # atomic: processes compiling at once all load a complete library
 
 
