@@ -23,10 +23,11 @@ import math
 import multiprocessing
 import os
 import signal
+import time
 import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -344,39 +345,62 @@ def split_agents(agents: Sequence[AgentSpec], parts: int, groups: Sequence | Non
     return [sorted(chunk) for chunk in chunks]
 
 
-def run_forked(function: Callable[[T], R], arguments: Sequence[T]) -> list[R]:
+STOP_GRACE_SECONDS = 20.0
+
+
+def run_forked(
+    function: Callable[..., R], arguments: Sequence[T], on_item: Callable[[Any], None] | None = None
+) -> list[R]:
     """``function(argument)`` for each argument in a forked process of its own; the results in order.
 
-    With one argument it runs in this process. If this process is interrupted (Ctrl-C,
-    SIGTERM), the children get SIGTERM too, so that they can end their own work cleanly.
+    With ``on_item``, it is ``function(argument, send)``: each ``send(item)`` hands ``item`` to
+    ``on_item`` in this process while the children go on, so large results arrive (and are
+    unpickled) piece by piece instead of all at the end. With one argument it runs in this
+    process. If this process is interrupted (Ctrl-C, SIGTERM), the children get SIGTERM too,
+    so that they can end their own work cleanly.
     """
     if len(arguments) == 1:
-        return [function(arguments[0])]
+        return [function(arguments[0], on_item) if on_item else function(arguments[0])]
     context = multiprocessing.get_context("fork")
     queue = context.SimpleQueue()
 
     def child(k: int) -> None:
         try:
-            queue.put((k, None, function(arguments[k])))
+            extra = (lambda item: queue.put(("item", k, item)),) if on_item else ()
+            queue.put(("done", k, None, function(arguments[k], *extra)))
+        except KeyboardInterrupt:  # told to stop (Ctrl-C, or SIGTERM from the parent): nobody reads any more
+            pass
         except BaseException:  # noqa: BLE001  reported to the parent
-            queue.put((k, traceback.format_exc(), None))
+            queue.put(("done", k, traceback.format_exc(), None))
 
     processes = [context.Process(target=child, args=(k,), daemon=True) for k in range(len(arguments))]
     results: list = [None] * len(arguments)
     try:
         for process in processes:
             process.start()
-        for _ in processes:
-            k, error, result = queue.get()
+        running = len(processes)
+        while running:
+            message = queue.get()
+            if message[0] == "item":
+                on_item(message[2])
+                continue
+            _, k, error, result = message
             if error is not None:
                 raise RuntimeError(f"worker process {k} failed:\n{error}")
             results[k] = result
+            running -= 1
     except BaseException:
+        # The children end their own work (e.g. mark their runs KILLED); one still alive after the
+        # grace period is stuck (say, writing to the pipe nobody reads now) and is killed.
         for process in processes:
             if process.is_alive():
                 os.kill(process.pid, signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_SECONDS
         for process in processes:
-            process.join(timeout=60)
+            process.join(timeout=max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join()
         raise
     for process in processes:
         process.join()

@@ -143,7 +143,7 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish
 
     trial_runs = [cfg.mlflow.get("parent_run_id") for cfg in cfgs]  # an Optuna trial's seeds share one
 
-    def train_part(indices: list[int]) -> dict[int, dict[str, float]]:
+    def train_part(indices: list[int], send: Callable[[tuple[int, Any]], None]) -> None:
         part_client = client if os.getpid() == parent else forked_client(uri)
         plan = PruningPlan.current()
         bounds = (cfgs[0].env.r_min, cfgs[0].env.r_max)
@@ -153,7 +153,7 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish
                 plan, [trial_runs[i] for i in indices], lambda c: curves_objective(c, *bounds, plan.weights)
             )
         runs: dict[int, RunInfo] = {}
-        done: dict[int, Any] = {}  # finish results by job index
+        done: set[int] = set()  # jobs logged, finished and sent
         logging_time = 0.0
 
         def log_job(j: int, result: AgentResult) -> None:
@@ -170,7 +170,8 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish
                 retry(part_client.set_tag, runs[i].run_id, "pruned", "true")
             status = RunStatus.KILLED if pruned else RunStatus.FINISHED
             retry(part_client.set_terminated, runs[i].run_id, RunStatus.to_string(status))
-            done[i] = finish(i, summary)
+            send((i, finish(i, summary)))
+            done.add(i)
             logging_time += time.perf_counter() - start
 
         try:
@@ -194,7 +195,6 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish
                 time.perf_counter() - opened - logging_time,
                 logging_time,
             )
-            return done
         except BaseException as error:
             status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
             for i, run in runs.items():
@@ -202,8 +202,11 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish
                     retry(part_client.set_terminated, run.run_id, RunStatus.to_string(status))
             raise
 
+    finished: dict[int, Any] = {}
     try:
-        parts = run_forked(train_part, split_agents(specs, workers, groups=trial_runs))
+        run_forked(
+            train_part, split_agents(specs, workers, groups=trial_runs), on_item=lambda item: finished.update([item])
+        )
     except BaseException as error:
         # A run an interrupt hit between its creation and its bookkeeping is still RUNNING: end it.
         status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
@@ -213,8 +216,7 @@ def _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish
             if run.data.tags.get("config_hash") in hashes:
                 retry(client.set_terminated, run.info.run_id, RunStatus.to_string(status))
         raise
-    merged = {i: result for part in parts for i, result in part.items()}
-    return [merged[i] for i in range(len(jobs))]
+    return [finished[i] for i in range(len(jobs))]
 
 
 def train(cfg: DictConfig) -> dict[str, float]:

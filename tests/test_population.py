@@ -1,5 +1,8 @@
 """The population engine: gradients, equivalence with single runs, independence, determinism, learning."""
 
+import multiprocessing
+import signal
+
 import numpy as np
 import pytest
 import torch
@@ -13,6 +16,7 @@ from src.population import (
     glorot_init,
     layer_sizes,
     mse_gradient,
+    run_forked,
     sample_slots,
     split_agents,
     train_in_processes,
@@ -209,6 +213,28 @@ def test_kernels_restore_the_callers_floating_point_state(mixed_population):
     assert tiny[0] != 0 and (tiny * np.float32(1.0))[0] == tiny[0]
     train_population(SHORT, MIXED[:1])
     assert (tiny * np.float32(1.0))[0] == tiny[0] and (tiny / np.float32(2.0))[0] != 0
+
+
+def _send_forever(k: int, send) -> None:
+    """A worker that streams large items and, like a sweep's worker, turns SIGTERM into KeyboardInterrupt."""
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    while True:
+        send(b"x" * 100_000)  # more than a pipe holds
+
+
+def test_an_interrupted_parent_leaves_no_worker_behind():
+    """The parent stops reading; workers blocked on the full pipe must still get to exit."""
+
+    def stop(item):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_forked(_send_forever, [0, 1], on_item=stop)
+    assert multiprocessing.active_children() == []
 
 
 def test_split_keeps_groups_together_and_balances():
