@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import tempfile
 import time
@@ -98,16 +99,27 @@ def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     return flat
 
 
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+
 def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-    """Call an MLflow client method, retrying while another process holds the sqlite write lock."""
-    for attempt in range(40):
-        try:
-            return call(*args, **kwargs)
-        except Exception as error:  # MlflowException or sqlalchemy's OperationalError
-            if "database is locked" not in str(error) or attempt == 39:
-                raise
-            time.sleep(0.05 * (attempt + 1))
-    raise AssertionError("unreachable")
+    """Call an MLflow client method, retrying while another process holds the sqlite write lock.
+
+    Ctrl-C and SIGTERM wait until the call has returned: an interrupt inside a store transaction
+    would leave it open, holding the write lock that the cleanup (ending runs KILLED) then waits for.
+    """
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        for attempt in range(40):
+            try:
+                return call(*args, **kwargs)
+            except Exception as error:  # MlflowException or sqlalchemy's OperationalError
+                if "database is locked" not in str(error) or attempt == 39:
+                    raise
+                time.sleep(0.05 * (attempt + 1))
+        raise AssertionError("unreachable")
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def open_run(client: MlflowClient, experiment_id: str, params: Mapping[str, str], tags: Mapping[str, str]) -> RunInfo:
