@@ -97,7 +97,6 @@ def train_jobs(
     finish = finish or (lambda _i, summary: summary)
     for cfg in cfgs:
         validate(cfg)
-    summaries: list[dict[str, float] | None] = [None] * len(cfgs)
     finished: dict[int, Any] = {}
     resolved = [resolved_job(cfg) for cfg in cfgs]
     hashes = [config_hash(r) for r in resolved]
@@ -112,13 +111,11 @@ def train_jobs(
         todo = list(group)
         if sweep is not None:
             logged = sweep.finished_jobs(client)
-            for i in todo:
-                summaries[i] = logged.get(hashes[i])
-            skipped = sum(summaries[i] is not None for i in todo)
-            finished |= {i: finish(i, summaries[i]) for i in todo if summaries[i] is not None}
-            todo = [i for i in todo if summaries[i] is None]
+            skipped = [i for i in todo if hashes[i] in logged]
+            finished |= {i: finish(i, logged[hashes[i]]) for i in skipped}
+            todo = [i for i in todo if hashes[i] not in logged]
             if skipped:
-                log.info("sweep %s: %d jobs already finished, %d to train", sweep.sweep_id, skipped, len(todo))
+                log.info("sweep %s: %d jobs already finished, %d to train", sweep.sweep_id, len(skipped), len(todo))
         step = population_size or len(todo) or 1
         for start in range(0, len(todo), step):
             batch = todo[start : start + step]
