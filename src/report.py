@@ -17,13 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
 
 from src import metrics, stats
 from src.figures import learning_curves, learnings_vs_instability, stability_lines
-from src.sweep import search_all
-from src.tracking import open_experiment, retry, tracking_uri
+from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, tracking_uri
+from src.tracking.schema import RunKind, Tag, runs_filter
+from src.tracking.sqlstore import NewRun, metric_histories
+from src.tracking.sweep import Sweep
 
 log = logging.getLogger(__name__)
 NOT_SETUP = ("seed", "mlflow.")  # params that do not define a setup
@@ -31,41 +32,37 @@ GRID_KEYS = ("replay.capacity", "agent.batch_size")
 CURVE = "episode_return"
 
 
-def episode_returns(client: MlflowClient, run_ids: list[str]) -> dict[str, np.ndarray]:
-    """Each run's return curve, ordered by episode; in bulk where the store allows it."""
-    store = client._tracking_client.store
-    curves: dict[str, list[tuple[int, float]]] = {run_id: [] for run_id in run_ids}
-    if hasattr(store, "get_metric_history_bulk"):
-        for start in range(0, len(run_ids), 200):
-            chunk = run_ids[start : start + 200]
-            for row in store.get_metric_history_bulk(chunk, CURVE, max_results=10**9):
-                curves[row.run_id].append((row.step, row.value))
-    else:
-        for run_id in run_ids:
-            curves[run_id] = [(m.step, m.value) for m in client.get_metric_history(run_id, CURVE)]
-    return {run_id: np.array([v for _, v in sorted(points)]) for run_id, points in curves.items()}
+def setup_of(params: dict[str, str]) -> str:
+    """A setup's key: a hash of every param that defines it (all but the seed and the tracking keys)."""
+    setup = {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
+    return hashlib.sha1(repr(sorted(setup.items())).encode()).hexdigest()[:12]
+
+
+def _row(run_id: str, params: dict[str, str], returns: np.ndarray) -> dict:
+    setup = {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
+    return {
+        "run_id": run_id,
+        "seed": int(params["seed"]),
+        "setup": setup_of(params),
+        "params": setup,
+        "returns": returns,
+    }
+
+
+def outcome_table(outcomes: list) -> pd.DataFrame:
+    """One row per job outcome (``src.train.JobOutcome``) of a sweep, as ``job_table`` reads them from MLflow."""
+    return pd.DataFrame([_row(o.run_id, o.params, o.episode_return) for o in outcomes])
 
 
 def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.DataFrame:
     """One row per FINISHED job run of the sweep: its params, setup key and return curve."""
-    runs = search_all(client, experiment_id, f"tags.sweep_id = '{sweep_id}' and tags.run_kind = 'job'")
-    runs = [r for r in runs if r.info.status == "FINISHED"]
+    runs = search_all(client, experiment_id, runs_filter(RunKind.JOB, sweep_id, "FINISHED"))
     if not runs:
         raise ValueError(f"sweep {sweep_id} has no finished job runs in experiment {experiment_id}")
-    curves = episode_returns(client, [r.info.run_id for r in runs])
-    rows = []
-    for r in runs:
-        setup = {k: v for k, v in r.data.params.items() if not k.startswith(NOT_SETUP)}
-        rows.append(
-            {
-                "run_id": r.info.run_id,
-                "seed": int(r.data.params["seed"]),
-                "setup": hashlib.sha1(repr(sorted(setup.items())).encode()).hexdigest()[:12],
-                "params": setup,
-                "returns": curves[r.info.run_id],
-            }
-        )
-    return pd.DataFrame(rows)
+    points = metric_histories(client, [r.info.run_id for r in runs], CURVE)
+    return pd.DataFrame(
+        [_row(r.info.run_id, r.data.params, np.array([v for _, v in sorted(points[r.info.run_id])])) for r in runs]
+    )
 
 
 def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:
@@ -134,44 +131,46 @@ def write_outputs(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: 
     draw_figures(table, jobs, folder)
 
 
-def report(uri: str, experiment_id: str, sweep_id: str, out_dir: str | None = None) -> pd.DataFrame:
-    """Aggregate a sweep: a setup run per setup (child of the sweep run), setups.csv and the figures."""
+def report(
+    tracker: Tracker, sweep: Sweep, out_dir: str | None = None, jobs: pd.DataFrame | None = None
+) -> pd.DataFrame:
+    """Aggregate a sweep: a setup run per setup (child of the sweep run), setups.csv and the figures.
+
+    ``jobs`` is the sweep's job table from memory; without it, it is read from the sweep's job runs in MLflow.
+    """
     start = time.perf_counter()
-    client = MlflowClient(uri)
-    (sweep_run,) = search_all(client, experiment_id, f"tags.sweep_id = '{sweep_id}' and tags.run_kind = 'sweep'")
-    jobs = job_table(client, experiment_id, sweep_id)
+    client, experiment_id = tracker.client, tracker.experiment_id
+    if jobs is None:
+        jobs = job_table(client, experiment_id, sweep.sweep_id)
     existing = {
-        r.data.tags.get("setup"): r.info.run_id
-        for r in search_all(client, experiment_id, f"tags.sweep_id = '{sweep_id}' and tags.run_kind = 'setup'")
+        r.data.tags.get(Tag.SETUP): r.info.run_id
+        for r in search_all(client, experiment_id, runs_filter(RunKind.SETUP, sweep.sweep_id))
     }
     params0 = jobs["params"].iloc[0]
     r_min, r_max = float(params0["env.r_min"]), float(params0["env.r_max"])
     table = analyze(jobs, r_min, r_max)
     metric_columns = [c for c in table.columns if c not in ("setup", "seeds", *params0)]
-    for _, row in table.iterrows():
-        setup = row["setup"]
-        run_id = existing.get(setup)
-        if run_id is None:
-            tags = {
-                "run_kind": "setup",
-                "sweep_id": sweep_id,
-                "setup": setup,
-                "mlflow.parentRunId": sweep_run.info.run_id,
-            }
-            run_id = retry(client.create_run, experiment_id, tags=tags).info.run_id
-            params = [Param(k, str(row[k])) for k in params0]
-        else:
-            params = []  # logged when the run was created; MLflow params cannot change
-        now = int(time.time() * 1000)
-        values = [Metric(k, float(row[k]), now, 0) for k in metric_columns if pd.notna(row[k])]
-        retry(client.log_batch, run_id, metrics=values, params=params)
-        retry(client.set_terminated, run_id, "FINISHED")
+    rows = {row["setup"]: row for _, row in table.iterrows()}
+    new = [setup for setup in rows if setup not in existing]
+    tags = {setup: base_tags(RunKind.SETUP, setup=setup) | sweep.child_tags() for setup in new}
+    opened = tracker.open([NewRun(f"setup-{s}", tags[s], {k: str(rows[s][k]) for k in params0}) for s in new])
+    run_ids = dict(zip(new, opened, strict=True))
+    for setup in rows:
+        if setup in existing:  # a rerun of the report updates the setup's run (its params cannot change)
+            tracker.reopen(existing[setup])
+            run_ids[setup] = existing[setup]
+    tracker.finish(
+        {
+            run_ids[setup]: Record(metrics=summary_metrics({k: row[k] for k in metric_columns if pd.notna(row[k])}))
+            for setup, row in rows.items()
+        }
+    )
     folder = Path(out_dir or ".") / "report"
     write_outputs(table, jobs, folder, r_min, r_max)
-    retry(client.log_artifacts, sweep_run.info.run_id, str(folder), "report")
+    tracker.log_artifacts(sweep.run_id, str(folder), "report")
     log.info(
         "report of sweep %s: %d setups, %d jobs in %.1fs -> %s",
-        sweep_id,
+        sweep.sweep_id,
         len(table),
         len(jobs),
         time.perf_counter() - start,
@@ -394,17 +393,26 @@ def main() -> None:
         table = analyze(jobs, args.r_min, args.r_max)
         write_outputs(table, jobs, Path(args.out) / "report", args.r_min, args.r_max)
     else:
-        uri = tracking_uri(args.tracking_uri)
-        client, experiment_id = open_experiment(uri, args.experiment)
-        table = report(uri, experiment_id, args.sweep_id or latest_sweep(client, experiment_id), args.out)
+        tracker = Tracker(tracking_uri(args.tracking_uri), args.experiment)
+        sweep = find_sweep(tracker, args.sweep_id)
+        with tracker.ending_open_runs():
+            report(tracker, sweep, args.out)
     print((Path(args.out) / "report" / "report.md").read_text())
 
 
-def latest_sweep(client: MlflowClient, experiment_id: str) -> str:
-    sweeps = client.search_runs([experiment_id], "tags.run_kind = 'sweep'", order_by=["attributes.start_time DESC"])
-    if not sweeps:
-        raise SystemExit(f"no sweep in experiment {experiment_id}")
-    return sweeps[0].data.tags["sweep_id"]
+def find_sweep(tracker: Tracker, sweep_id: str | None) -> Sweep:
+    """The sweep ``sweep_id`` of the tracker's experiment, or its latest sweep."""
+    found = retry(
+        tracker.client.search_runs,
+        [tracker.experiment_id],
+        runs_filter(RunKind.SWEEP, sweep_id),
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
+    if not found:
+        raise SystemExit(f"no sweep {sweep_id or ''} in experiment {tracker.experiment_id}")
+    run = found[0]
+    return Sweep(tracker.uri, tracker.experiment_id, run.data.tags[Tag.SWEEP_ID], run.info.run_id)
 
 
 if __name__ == "__main__":

@@ -27,8 +27,8 @@ import pandas as pd
 
 from src import metrics
 from src.report import analyze, draw_figures, format_ci, job_table, verdict
-from src.sweep import search_all
-from src.tracking import PROJECT_ROOT, git_commit, open_experiment, tracking_uri
+from src.tracking.runs import PROJECT_ROOT, git_commit, open_experiment, search_all, tracking_uri
+from src.tracking.schema import RunKind, runs_filter
 
 EXPERIMENT = "reproduction"
 DOCS = PROJECT_ROOT / "docs"
@@ -75,13 +75,13 @@ def sweep_tables(client, experiment_id: str, overrides: list[str]) -> tuple[pd.D
     """The sweep's setups and jobs, and the span from its first job's start to its last job's end (s)."""
     task = " ".join(["experiment=paper_grid", f"mlflow.experiment={EXPERIMENT}", *overrides])
     sweeps = [
-        r for r in search_all(client, experiment_id, "tags.run_kind = 'sweep'") if r.data.tags["overrides"] == task
+        r for r in search_all(client, experiment_id, runs_filter(RunKind.SWEEP)) if r.data.tags["overrides"] == task
     ]
     if not sweeps:
         raise SystemExit(f"no sweep for {task!r}")
     sweep_id = sweeps[0].data.tags["sweep_id"]
     jobs = job_table(client, experiment_id, sweep_id)
-    runs = search_all(client, experiment_id, f"tags.sweep_id = '{sweep_id}' and tags.run_kind = 'job'")
+    runs = search_all(client, experiment_id, runs_filter(RunKind.JOB, sweep_id))
     span = (max(r.info.end_time for r in runs) - min(r.info.start_time for r in runs)) / 1000
     table = analyze(jobs, 0.0, 200.0)
     table = table.assign(capacity=table["replay.capacity"].astype(int), batch=table["agent.batch_size"].astype(int))

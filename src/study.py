@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -79,13 +78,14 @@ class PruningPlan:
 
 
 class TrialMonitor:
-    """A ``stop_early`` hook for one worker's agents; ``trial_of[j]`` is agent j's trial run id (or None)."""
+    """A ``stop_early`` hook for one part's agents; ``trial_of[j]`` is agent j's trial run id (or None).
 
-    def __init__(self, plan: PruningPlan, trial_of: list[str | None], objective: Callable[[np.ndarray], float]):
-        self.plan, self.trial_of, self.objective = plan, trial_of, objective
-        self.study = optuna.load_study(
-            study_name=plan.study_name, storage=plan.storage, pruner=make_pruner(plan.pruner, plan.pruner_args)
-        )
+    Plain data until first asked, so it travels to a worker process with its part; the study is loaded there.
+    """
+
+    def __init__(self, plan: PruningPlan, trial_of: list[str | None], r_min: float, r_max: float) -> None:
+        self.plan, self.trial_of, self.bounds = plan, trial_of, (r_min, r_max)
+        self.study: optuna.Study | None = None
         self.members: dict[str, list[int]] = {}
         for j, run_id in enumerate(trial_of):
             if run_id in plan.trials:
@@ -107,8 +107,12 @@ class TrialMonitor:
             return False
         self.reported[run_id] = block
         steps = block * self.plan.every
+        if self.study is None:
+            pruner = make_pruner(self.plan.pruner, self.plan.pruner_args)
+            self.study = optuna.load_study(study_name=self.plan.study_name, storage=self.plan.storage, pruner=pruner)
         trial = optuna.trial.Trial(self.study, self.plan.trials[run_id])
-        trial.report(self.objective(np.stack([self.returns[k][:steps] for k in seeds])), steps)
+        curves = np.stack([self.returns[k][:steps] for k in seeds])
+        trial.report(curves_objective(curves, *self.bounds, self.plan.weights), steps)
         if trial.should_prune():
             self.pruned.add(run_id)
             return True

@@ -1,56 +1,56 @@
 """Entry point: ``python -m src.train`` trains Double DQN and tracks it in MLflow.
 
-``train(cfg)`` trains one job; ``train_jobs(cfgs)`` trains many as populations (the
-population launcher's path). Both log one MLflow run per job; inside a sweep the runs
-are children of the sweep run, and jobs already finished in it are skipped.
+One path for every job: plan (validate, hash, group into populations), execute (train a population's
+parts on a backend, results streamed back), record (one MLflow run per job, opened before it trains
+and ended when its result arrives). ``train(cfg)`` runs it for one job; the population launcher calls
+``train_jobs`` (the task function's batched path) for a whole sweep.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
+import functools
 import logging
-import os
 import time
-from collections.abc import Callable, Sequence
-from itertools import groupby
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import hydra
 import numpy as np
+import yaml
 from hydra.core.hydra_config import HydraConfig
-from hydra.core.plugins import Plugins
-from mlflow.entities import RunInfo, RunStatus
-from omegaconf import DictConfig, OmegaConf
+from mlflow.entities import Metric
+from omegaconf import DictConfig
 
-from hydra_plugins.ddqn_stability.launcher import PopulationLauncher
-from hydra_plugins.ddqn_stability.optuna_sweeper import OptunaSweeper
 from src import metrics
-from src.config import agent_spec, shared_spec, validate
-from src.population import AgentResult, Progress, run_forked, split_agents, train_population
-from src.study import PruningPlan, TrialMonitor, curves_objective
-from src.sweep import current_sweep
-from src.tracking import (
-    flatten,
-    forked_client,
-    log_result,
-    open_experiment,
-    open_run,
-    retry,
-    run_tags,
-    tracking_uri,
-)
+from src.execution.backends import Backend, LocalBackend
+from src.execution.batch import JobHooks, NoHooks, batched
+from src.execution.execute import Part
+from src.execution.plan import Job, Population, parts, plan_jobs, populations
+from src.population import AgentResult
+from src.study import PruningPlan, TrialMonitor
+from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
+from src.tracking.schema import RunKind, Tag
+from src.tracking.sqlstore import NewRun, metric_histories
+from src.tracking.sweep import Sweep, current_sweep
 
 log = logging.getLogger(__name__)
-# Hydra finds plugins by scanning hydra_plugins/, which misses a setuptools editable install: register it here.
-Plugins.instance().register(PopulationLauncher)
-Plugins.instance().register(OptunaSweeper)
+CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")
 
 
-def summarize(cfg: DictConfig, result: AgentResult) -> dict[str, float]:
+@dataclass
+class JobOutcome:
+    """A job's result, as its ``JobReturn.return_value`` carries it to callbacks and sweepers."""
+
+    run_id: str
+    params: dict[str, str]  # the flattened resolved config, as logged
+    episode_return: np.ndarray  # the learning curve
+    summary: dict[str, float]  # empty for a pruned job
+    pruned: bool = False
+
+
+def summarize(cfg: DictConfig, returns: np.ndarray) -> dict[str, float]:
     """The run's paper metrics (eqs. 4-6 and Appendix A) and its mean return."""
     bounds = (cfg.env.r_min, cfg.env.r_max)
-    returns = result.episode_return
     return {
         "convergence_stability": metrics.convergence_stability(returns, *bounds),
         "learnings": metrics.learnings(returns, *bounds),
@@ -58,174 +58,155 @@ def summarize(cfg: DictConfig, result: AgentResult) -> dict[str, float]:
     }
 
 
-def config_hash(resolved: dict) -> str:
-    """Identity of a job: its resolved config without the tracking keys."""
-    job = {k: v for k, v in resolved.items() if k != "mlflow"}
-    return hashlib.sha1(json.dumps(job, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def task_overrides(cfg: DictConfig) -> str:
+def task_overrides(cfg: DictConfig) -> list[str]:
     """The job's Hydra overrides: from a launcher's sweep config, else from the running Hydra app."""
     if "hydra" in cfg:
-        return " ".join(cfg.hydra.overrides.task)
-    return " ".join(HydraConfig.get().overrides.task) if HydraConfig.initialized() else ""
+        return list(cfg.hydra.overrides.task)
+    return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
 
 
-def resolved_job(cfg: DictConfig) -> dict:
-    """The resolved config, without the hydra node a launcher's sweep config carries."""
-    return {
-        key: OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
-        for key, value in cfg.items()
-        if key != "hydra"
-    }
+def job_run(job: Job, sweep: Sweep | None) -> NewRun:
+    """A job's MLflow run: named by its overrides, tagged with its seed, identity and parents."""
+    overrides = task_overrides(job.cfg)
+    tags = base_tags(RunKind.JOB, seed=str(job.cfg.seed), overrides=" ".join(overrides), config_hash=job.config_hash)
+    if sweep is not None:
+        tags |= sweep.child_tags()
+    if job.trial_run:
+        tags[Tag.PARENT] = job.trial_run
+    name = ",".join(o for o in overrides if not o.startswith("mlflow.")) or f"seed={job.cfg.seed}"
+    return NewRun(name=name[:250], tags=tags, params=flatten(job.resolved))
 
 
-def train_jobs(
-    cfgs: Sequence[DictConfig],
-    workers: int = 1,
-    population_size: int = 0,
-    progress: Progress | None = None,
-    finish: Callable[[int, dict[str, float]], Any] | None = None,
-) -> list:
-    """Validate every job, then train compatible jobs together, ``population_size`` agents at a time (0: all).
+def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Record:
+    """Per-episode curves (step = episode, 1-based) and the summary (step 0); config and figure as artifacts."""
+    now = now_ms()
+    exploration = "temperature" if job.cfg.exploration.kind == "boltzmann" else "epsilon"
+    curves = {name: getattr(result, name) for name in CURVE_METRICS} | {exploration: result.exploration}
+    logged = [
+        Metric(name, float(value), now, episode)
+        for name, values in curves.items()
+        for episode, value in enumerate(values, start=1)
+        if np.isfinite(value)  # a pruned trial's agent stops early
+    ]
+    logged += [Metric(name, float(value), now, 0) for name, value in summary.items()]
+    artifacts: dict = {"config.yaml": yaml.dump(job.resolved, Dumper=yaml.CSafeDumper, sort_keys=False)}
+    if job.cfg.mlflow.log_curve_png and summary:
+        from src.figures import learning_curve
 
-    Returns each job's summary, in order. A job whose config already has a FINISHED run in the
-    current sweep is not trained again: its logged summary is used. With ``finish``, returns
-    ``finish(job index, summary)`` instead, called in the worker process that trained the job
-    right after its run is logged (in this process for a skipped job).
-    """
-    finish = finish or (lambda _i, summary: summary)
-    for cfg in cfgs:
-        validate(cfg)
-    finished: dict[int, Any] = {}
-    resolved = [resolved_job(cfg) for cfg in cfgs]
-    hashes = [config_hash(r) for r in resolved]
-
-    def group_key(i: int) -> tuple:
-        cfg = cfgs[i]
-        return tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment, repr(shared_spec(cfg))
-
-    for (uri, experiment, _), group in groupby(sorted(range(len(cfgs)), key=group_key), key=group_key):
-        client, experiment_id = open_experiment(uri, experiment)
-        sweep = current_sweep(experiment_id)
-        todo = list(group)
-        if sweep is not None:
-            logged = sweep.finished_jobs(client)
-            skipped = [i for i in todo if hashes[i] in logged]
-            finished |= {i: finish(i, logged[hashes[i]]) for i in skipped}
-            todo = [i for i in todo if hashes[i] not in logged]
-            if skipped:
-                log.info("sweep %s: %d jobs already finished, %d to train", sweep.sweep_id, len(skipped), len(todo))
-        step = population_size or len(todo) or 1
-        for start in range(0, len(todo), step):
-            batch = todo[start : start + step]
-            jobs = [(cfgs[i], resolved[i], hashes[i]) for i in batch]
-
-            def finish_in_batch(j: int, summary: dict[str, float], batch: list[int] = batch) -> Any:
-                return finish(batch[j], summary)
-
-            trained = _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish_in_batch)
-            finished |= dict(zip(batch, trained, strict=True))
-    return [finished[i] for i in range(len(cfgs))]
+        title = ", ".join(f"{k} = {v:.4f}" for k, v in summary.items())
+        artifacts["learning_curve.png"] = functools.partial(learning_curve, result.episode_return, title=title)
+    return Record(metrics=logged, artifacts=artifacts)
 
 
-def _train_and_log(client, experiment_id, jobs, sweep, workers, progress, finish) -> list:
-    """One population, split over worker processes. Each worker opens a RUNNING run per job, trains,
-    and logs each job's curves, summary and artifacts as soon as its agent has finished; then
-    ``finish(index in jobs, summary)``, whose results are returned in order."""
-    uri = client.tracking_uri
-    cfgs = [cfg for cfg, _, _ in jobs]
-    shared, specs = shared_spec(cfgs[0]), [agent_spec(cfg) for cfg in cfgs]
-    parent = os.getpid()
+class Progress:
+    """Logs jobs finished / total with an ETA, at most every 2 seconds."""
 
-    trial_runs = [cfg.mlflow.get("parent_run_id") for cfg in cfgs]  # an Optuna trial's seeds share one
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.start, self.last = total, 0, time.perf_counter(), 0.0
 
-    def train_part(indices: list[int], send: Callable[[tuple[int, Any]], None]) -> None:
-        part_client = client if os.getpid() == parent else forked_client(uri)
-        plan = PruningPlan.current()
-        bounds = (cfgs[0].env.r_min, cfgs[0].env.r_max)
-        stop_early = None
-        if plan is not None and any(trial_runs[i] in plan.trials for i in indices):
-            stop_early = TrialMonitor(
-                plan, [trial_runs[i] for i in indices], lambda c: curves_objective(c, *bounds, plan.weights)
-            )
-        runs: dict[int, RunInfo] = {}
-        done: set[int] = set()  # jobs logged, finished and sent
-        logging_time = 0.0
+    def __call__(self) -> None:
+        self.done += 1
+        now = time.perf_counter()
+        if now - self.last < 2 and self.done < self.total:
+            return
+        self.last = now
+        elapsed = now - self.start
+        eta = elapsed / self.done * (self.total - self.done)
+        log.info("jobs finished %d/%d, %.0fs elapsed, ETA %.0fs", self.done, self.total, elapsed, eta)
 
-        def log_job(j: int, result: AgentResult) -> None:
-            nonlocal logging_time
-            start = time.perf_counter()
-            i = indices[j]
-            cfg, resolved, _ = jobs[i]
+
+def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, population_size: int = 0) -> None:
+    """Plan every job (an invalid config stops here, before any run exists), then train each population."""
+    jobs = plan_jobs(cfgs)
+    pruning = PruningPlan.current()
+    for population in populations(jobs, population_size):
+        _train_population(population, hooks, backend, pruning)
+
+
+def _train_population(population: Population, hooks: JobHooks, backend: Backend, pruning: PruningPlan | None) -> None:
+    """Skip the jobs the current sweep has finished, open a run per job, execute the parts on the backend and
+    record each result as it arrives. On an interrupt or an error, the runs still open end KILLED or FAILED."""
+    start = time.perf_counter()
+    tracker = Tracker(population.uri, population.experiment)
+    sweep = current_sweep(tracker.experiment_id)
+    todo = _skip_finished(population.jobs, tracker, sweep, hooks)
+    if not todo:
+        return
+    by_index = {job.index: job for job in todo}
+    progress = Progress(len(todo))
+    recording = 0.0
+    with tracker.ending_open_runs():
+        run_ids = dict(zip(by_index, tracker.open([job_run(j, sweep) for j in todo]), strict=True))
+        opened = time.perf_counter()
+        for job in todo:
+            hooks.start(job.index)
+
+        def record(index: int, result: AgentResult) -> None:
+            nonlocal recording
+            begin = time.perf_counter()
+            job, run_id = by_index[index], run_ids[index]
             pruned = bool(np.isnan(result.episode_return).any())  # stopped early: its trial was pruned
-            summary = {"pruned": 1.0} if pruned else summarize(cfg, result)
-            exploration = "temperature" if cfg.exploration.kind == "boltzmann" else "epsilon"
-            yaml_text = OmegaConf.to_yaml(resolved)
-            log_result(part_client, runs[i], result, exploration, summary, yaml_text, cfg.mlflow.log_curve_png)
+            summary = {} if pruned else summarize(job.cfg, result.episode_return)
             if pruned:
-                retry(part_client.set_tag, runs[i].run_id, "pruned", "true")
-            status = RunStatus.KILLED if pruned else RunStatus.FINISHED
-            retry(part_client.set_terminated, runs[i].run_id, RunStatus.to_string(status))
-            send((i, finish(i, summary)))
-            done.add(i)
-            logging_time += time.perf_counter() - start
+                tracker.kill([run_id], pruned="true")
+            else:
+                tracker.finish({run_id: job_record(job, result, summary)})
+            hooks.end(index, JobOutcome(run_id, flatten(job.resolved), result.episode_return, summary, pruned))
+            progress()
+            recording += time.perf_counter() - begin
 
-        try:
-            start = time.perf_counter()
-            for i in indices:
-                cfg, resolved, job_hash = jobs[i]
-                tags = run_tags(cfg.seed, task_overrides(cfg)) | {"run_kind": "job", "config_hash": job_hash}
-                if sweep is not None:
-                    tags |= sweep.child_tags()
-                if cfg.mlflow.get("parent_run_id"):
-                    tags["mlflow.parentRunId"] = cfg.mlflow.parent_run_id
-                runs[i] = open_run(part_client, experiment_id, flatten(resolved), tags)
-            opened = time.perf_counter()
-            train_population(shared, [specs[i] for i in indices], progress, log_job, stop_early)
-            log.info(
-                "worker %d: %d jobs in %.1fs: opening runs %.1fs, training %.1fs, logging and finishing jobs %.1fs",
-                os.getpid(),
-                len(indices),
-                time.perf_counter() - start,
-                opened - start,
-                time.perf_counter() - opened - logging_time,
-                logging_time,
-            )
-        except BaseException as error:
-            status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
-            for i, run in runs.items():
-                if i not in done:
-                    retry(part_client.set_terminated, run.run_id, RunStatus.to_string(status))
-            raise
-
-    finished: dict[int, Any] = {}
-    try:
-        run_forked(
-            train_part, split_agents(specs, workers, groups=trial_runs), on_item=lambda item: finished.update([item])
-        )
-    except BaseException as error:
-        # A run an interrupt hit between its creation and its bookkeeping is still RUNNING: end it.
-        status = RunStatus.KILLED if isinstance(error, KeyboardInterrupt) else RunStatus.FAILED
-        hashes = {job_hash for _, _, job_hash in jobs}
-        running = retry(client.search_runs, [experiment_id], "attributes.status = 'RUNNING' and tags.run_kind = 'job'")
-        for run in running:
-            if run.data.tags.get("config_hash") in hashes:
-                retry(client.set_terminated, run.info.run_id, RunStatus.to_string(status))
-        raise
-    return [finished[i] for i in range(len(jobs))]
+        backend.run([_part(p, pruning) for p in parts(todo, backend.workers)], record)
+    log.info(
+        "%d jobs in %.1fs: opening runs %.1fs, training and recording %.1fs, of which recording and job ends %.1fs",
+        len(todo),
+        time.perf_counter() - start,
+        opened - start,
+        time.perf_counter() - opened,
+        recording,
+    )
 
 
-def train(cfg: DictConfig) -> dict[str, float]:
-    """Validate, train one agent, log it as one MLflow run; return its summary metrics."""
-    return train_jobs([cfg])[0]
+def _part(jobs: list[Job], pruning: PruningPlan | None) -> Part:
+    trial_of = [job.trial_run for job in jobs]
+    stop_early = None
+    if pruning is not None and any(t in pruning.trials for t in trial_of):
+        cfg = jobs[0].cfg
+        stop_early = TrialMonitor(pruning, trial_of, cfg.env.r_min, cfg.env.r_max)
+    return Part(jobs[0].shared, [j.agent for j in jobs], [j.index for j in jobs], stop_early)
+
+
+def _skip_finished(jobs: list[Job], tracker: Tracker, sweep: Sweep | None, hooks: JobHooks) -> list[Job]:
+    """The jobs to train: those without a FINISHED run in the current sweep. A finished one ends at once,
+    with the outcome of its logged run."""
+    if sweep is None:
+        return jobs
+    logged = sweep.finished_jobs(tracker.client)
+    skipped = [job for job in jobs if job.config_hash in logged]
+    if skipped:
+        todo = len(jobs) - len(skipped)
+        log.info("sweep %s: %d jobs already finished, %d to train", sweep.sweep_id, len(skipped), todo)
+        curves = metric_histories(tracker.client, [logged[j.config_hash][0] for j in skipped], "episode_return")
+        for job in skipped:
+            run_id, summary = logged[job.config_hash]
+            returns = np.array([v for _, v in sorted(curves[run_id])])
+            hooks.start(job.index)
+            hooks.end(job.index, JobOutcome(run_id, flatten(job.resolved), returns, summary))
+    return [job for job in jobs if job.config_hash not in logged]
+
+
+def train(cfg: DictConfig) -> JobOutcome:
+    """Validate, train one agent, log it as one MLflow run; return its outcome."""
+    hooks = NoHooks()
+    train_jobs([cfg], hooks, LocalBackend(workers=1))
+    return hooks.values[0]
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
-def main(cfg: DictConfig) -> dict[str, float]:
-    summary = train(cfg)
-    print(" ".join(f"{k}={v:.4f}" for k, v in summary.items()))
-    return summary
+@batched(train_jobs)
+def main(cfg: DictConfig) -> JobOutcome:
+    outcome = train(cfg)
+    print(" ".join(f"{k}={v:.4f}" for k, v in outcome.summary.items()))
+    return outcome
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import yaml
 
-from src import metrics, tracking
+from src import metrics
+from src.tracking import runs as tracking
 from src.config import ConfigError
 from src.train import train
 from tests.conftest import TINY
@@ -39,7 +40,7 @@ def only_run(client):
 
 
 def test_one_tracked_run(make_cfg, client):
-    summary = train(make_cfg(*TINY, "seed=3"))
+    summary = train(make_cfg(*TINY, "seed=3")).summary
     run = only_run(client)
     assert run.info.status == "FINISHED"
     for key in ("seed", "train.episodes", "agent.batch_size", "replay.capacity", "env.id", "mlflow.experiment"):
@@ -64,7 +65,7 @@ def test_one_tracked_run(make_cfg, client):
 
 
 def test_same_seed_same_curve(make_cfg, client):
-    first, second, other = (train(make_cfg(*TINY, f"seed={s}")) for s in (7, 7, 8))
+    first, second, other = (train(make_cfg(*TINY, f"seed={s}")).summary for s in (7, 7, 8))
     assert first == second
     runs = client.search_runs([only_experiment_id(client)], order_by=["attributes.start_time"])
     curves = [[m.value for m in client.get_metric_history(r.info.run_id, "episode_return")] for r in runs]
@@ -112,7 +113,7 @@ def test_failed_or_interrupted_run_is_not_left_running(make_cfg, client, monkeyp
     def broken(*args, **kwargs):
         raise error
 
-    monkeypatch.setattr("src.train.train_population", broken)
+    monkeypatch.setattr("src.execution.execute.train_population", broken)
     with pytest.raises(type(error)):
         train(make_cfg(*TINY))
     assert only_run(client).info.status == status
@@ -124,7 +125,7 @@ def test_alternatives_run(make_cfg, client):
         ["exploration.schedule=linear", "agent.fit_batch_size=null", "env.truncation_as_terminal=true"],
         ["replay.with_replacement=false", "agent.batch_size=50"],
     ):
-        summary = train(make_cfg(*TINY, *overrides))
+        summary = train(make_cfg(*TINY, *overrides)).summary
         assert 0 <= summary["convergence_stability"] <= 1
     epsilon_run = client.search_runs([only_experiment_id(client)], order_by=["attributes.start_time"])[0]
     assert [m.value for m in client.get_metric_history(epsilon_run.info.run_id, "epsilon")] == pytest.approx(

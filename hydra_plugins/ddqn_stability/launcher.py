@@ -1,22 +1,27 @@
 """``hydra/launcher=population``: train a sweep's jobs as populations, in lockstep, in a few processes.
 
-Each job still gets what Hydra gives it: its output dir with the ``.hydra`` configs,
-its callbacks and a ``JobReturn`` holding the task's return value (the job's summary).
+When the task function offers a batched path (``src.execution.batch``), the launcher hands it
+every job at once with a backend and keeps Hydra's per-job contract through hooks: each job
+gets its output dir with the ``.hydra`` configs and ``on_job_start`` before its agent trains,
+and its ``JobReturn`` and ``on_job_end`` once its run is recorded, all in this process. Any
+other task function runs one job at a time, through Hydra's own ``run_job``.
 """
 
 import logging
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 from hydra.core.config_store import ConfigStore
-from hydra.core.utils import JobReturn, configure_log, filter_overrides, run_job, setup_globals
+from hydra.core.utils import JobReturn, configure_log, run_job, setup_globals
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, open_dict
 
 from hydra_plugins.ddqn_stability.compose import install
+from hydra_plugins.ddqn_stability.jobs import HydraJobs
+from src.execution.backends import LocalBackend
+from src.execution.batch import batch_of
 
 log = logging.getLogger(__name__)
 
@@ -24,16 +29,18 @@ log = logging.getLogger(__name__)
 @dataclass
 class PopulationLauncherConf:
     _target_: str = "hydra_plugins.ddqn_stability.launcher.PopulationLauncher"
-    workers: int = 2  # processes per population
-    population_size: int = 0  # agents trained together at most (0: all); each run is logged when its agent finishes
+    workers: int = 2  # worker processes per population
+    population_size: int = 0  # agents trained together at most (0: all); each run is recorded when its agent finishes
+    start_method: str = "fork"  # of the worker processes: fork, spawn or forkserver
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="population", node=PopulationLauncherConf)
 
 
 class PopulationLauncher(Launcher):
-    def __init__(self, workers: int = 2, population_size: int = 0) -> None:
-        self.workers, self.population_size = workers, population_size
+    def __init__(self, workers: int = 2, population_size: int = 0, start_method: str = "fork") -> None:
+        self.backend = LocalBackend(workers, start_method)
+        self.population_size = population_size
         self.config: DictConfig | None = None
         self.hydra_context: HydraContext | None = None
         self.task_function: TaskFunction | None = None
@@ -43,12 +50,9 @@ class PopulationLauncher(Launcher):
         install(hydra_context.config_loader)  # fast job composition, for the sweeper's checks too
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        from src.train import train_jobs
-
         setup_globals()
-        assert self.config is not None and self.hydra_context is not None
+        assert self.config is not None and self.hydra_context is not None and self.task_function is not None
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
-        Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         start = time.perf_counter()
         configs = []
         for idx, overrides in enumerate(job_overrides, start=initial_job_idx):
@@ -57,54 +61,28 @@ class PopulationLauncher(Launcher):
                 config.hydra.job.id = idx
                 config.hydra.job.num = idx
             configs.append(config)
+        batch_task = batch_of(self.task_function)
         log.info(
-            "Launching %d jobs as populations of %s agents in %d processes (composed in %.1fs)",
+            "Launching %d jobs %s (composed in %.1fs)",
             len(configs),
-            f"up to {self.population_size}" if self.population_size else "all",
-            self.workers,
+            f"as populations of {self.population_size or 'all'} agents in {self.backend.workers} processes"
+            if batch_task
+            else "one at a time (the task function offers no batched path)",
             time.perf_counter() - start,
         )
-
-        def finish_job(i: int, summary: dict[str, float]) -> JobReturn:
-            """Hydra's part of a job, once it is trained and logged: its output dir, .hydra configs,
-            callbacks and JobReturn. It runs in the worker process that trained the job, so the
-            callbacks run there, as with the joblib launcher. Logging stays the sweep's: a job's own
-            log would hold nothing, since its agent trained in a population."""
-            overrides = " ".join(filter_overrides(configs[i].hydra.overrides.task))
-            log.debug("\t#%s : %s", configs[i].hydra.job.num, overrides)
-            return run_job(
-                hydra_context=self.hydra_context,
-                task_function=lambda _cfg: summary,
-                config=configs[i],
-                job_dir_key="hydra.sweep.dir",
-                job_subdir_key="hydra.sweep.subdir",
-                configure_logging=False,
-            )
-
+        if batch_task is None:
+            return [
+                run_job(
+                    hydra_context=self.hydra_context,
+                    task_function=self.task_function,
+                    config=config,
+                    job_dir_key="hydra.sweep.dir",
+                    job_subdir_key="hydra.sweep.subdir",
+                )
+                for config in configs
+            ]
         start = time.perf_counter()
-        returns = train_jobs(configs, self.workers, self.population_size, _Progress(len(configs)), finish_job)
-        log.info("%d jobs trained, logged and finished in %.1fs", len(configs), time.perf_counter() - start)
-        return returns
-
-
-class _Progress:
-    """Logs agents finished / total with an ETA, at most every 2 seconds."""
-
-    def __init__(self, jobs: int) -> None:
-        self.jobs, self.done_before, self.start, self.last = jobs, 0, time.perf_counter(), 0.0
-
-    def __call__(self, finished: int, total: int) -> None:
-        now = time.perf_counter()
-        if now - self.last < 2 and finished < total:
-            return
-        self.last = now
-        elapsed = now - self.start
-        eta = elapsed / finished * (total - finished) if finished else float("nan")
-        log.info(
-            "agents finished %d/%d in this population (%d still running), %.0fs elapsed, ETA %.0fs",
-            finished,
-            total,
-            total - finished,
-            elapsed,
-            eta,
-        )
+        hooks = HydraJobs(self.hydra_context, self.task_function, configs)
+        batch_task(configs, hooks, self.backend, self.population_size)
+        log.info("%d jobs trained, recorded and ended in %.1fs", len(configs), time.perf_counter() - start)
+        return hooks.returns()

@@ -2,13 +2,12 @@
 
 Every trial trains ``seeds_per_trial`` seeds; several trials are asked at once so that the
 population launcher trains them together. A trial's objective is computed from its seeds'
-curves as MLflow holds them. Search space syntax is Hydra's: ``choice(a,b)``,
+curves, which reach it in memory with their `JobReturn`s. Search space syntax is Hydra's: ``choice(a,b)``,
 ``range(start,stop,step)``, ``interval(low,high)``, ``tag(log, interval(low,high))``.
 """
 
 import logging
 import math
-import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +24,12 @@ from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
-from src.study import PruningPlan, make_pruner
+from src.report import setup_metrics
+from src.study import METRIC, PruningPlan, make_pruner, scalar_objective
+from src.tracking.runs import PROJECT_ROOT, Record, Tracker, base_tags, summary_metrics, tracking_uri
+from src.tracking.schema import RunKind
+from src.tracking.sqlstore import NewRun
+from src.tracking.sweep import Sweep, current_sweep
 
 log = logging.getLogger(__name__)
 
@@ -105,8 +109,6 @@ class OptunaSweeper(Sweeper):
         )
 
     def _study(self) -> optuna.Study:
-        from src.tracking import PROJECT_ROOT
-
         s = self.settings
         self.storage = s.storage or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'optuna.db'}"
         if s.sampler not in ("tpe", "nsga2", "random"):
@@ -131,9 +133,6 @@ class OptunaSweeper(Sweeper):
         )
 
     def sweep(self, arguments: list[str]) -> Any:
-        from src.sweep import current_sweep
-        from src.tracking import open_experiment, tracking_uri
-
         assert self.config is not None and self.launcher is not None
         s = self.settings
         parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
@@ -144,35 +143,26 @@ class OptunaSweeper(Sweeper):
         study = self._study()
         for stale in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
             study.tell(stale.number, state=optuna.trial.TrialState.FAIL)  # left RUNNING by an interrupted run
-        client, experiment_id = open_experiment(
-            tracking_uri(self.config.mlflow.tracking_uri), self.config.mlflow.experiment
-        )
-        sweep = current_sweep(experiment_id)
+        tracker = Tracker(tracking_uri(self.config.mlflow.tracking_uri), self.config.mlflow.experiment)
+        sweep = current_sweep(tracker.experiment_id)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         job_idx, asked = 0, 0
-        while asked < s.n_trials:
-            trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
-            asked += len(trials)
-            job_idx = self._run_batch(study, trials, arguments, client, experiment_id, sweep, job_idx)
-        self._summarize(study, client, sweep)
+        with tracker.ending_open_runs():
+            while asked < s.n_trials:
+                trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+                asked += len(trials)
+                job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
+        self._summarize(study, tracker, sweep)
         return study
 
-    def _trial_run(self, client, experiment_id, sweep, trial) -> str:
-        from mlflow.entities import Param
-
-        from src.tracking import retry
-
-        tags = {"run_kind": "trial", "trial_number": str(trial.number), "study_name": self.settings.study_name}
+    def _trial_run(self, sweep: Sweep | None, trial: optuna.Trial) -> NewRun:
+        tags = base_tags(RunKind.TRIAL, trial_number=str(trial.number), study_name=self.settings.study_name)
         if sweep is not None:
             tags |= sweep.child_tags()
-        run_id = retry(client.create_run, experiment_id, tags=tags, run_name=f"trial-{trial.number}").info.run_id
-        retry(client.log_batch, run_id, params=[Param(k, str(v)) for k, v in trial.params.items()])
-        return run_id
+        return NewRun(f"trial-{trial.number}", tags, {k: str(v) for k, v in trial.params.items()})
 
-    def _run_batch(self, study, trials, arguments, client, experiment_id, sweep, job_idx) -> int:
-        from src.tracking import retry
-
-        runs = [self._trial_run(client, experiment_id, sweep, t) for t in trials]
+    def _run_batch(self, study, trials, arguments, tracker: Tracker, sweep: Sweep | None, job_idx: int) -> int:
+        runs = tracker.open([self._trial_run(sweep, t) for t in trials])
         jobs = {
             t.number: [
                 [
@@ -215,39 +205,26 @@ class OptunaSweeper(Sweeper):
             if _pruned(results[t.number]):
                 study.tell(t, state=optuna.trial.TrialState.PRUNED)
                 log.info("trial %d pruned", t.number)
-                retry(client.set_tag, run_id, "pruned", "true")
-                retry(client.set_terminated, run_id, "KILLED")
+                tracker.kill([run_id], pruned="true")
                 continue
-            outcome = self._objective(results[t.number], client, experiment_id)
+            outcome = self._objective(results[t.number])
             if outcome is None:
                 study.tell(t, state=optuna.trial.TrialState.FAIL)
                 reason = results[t.number] if isinstance(results[t.number], Exception) else "a NaN objective"
                 log.info("trial %d failed: %s", t.number, reason)
+                tracker.fail([run_id])
             else:
                 study.tell(t, outcome[0])
-                self._log_values(client, run_id, *outcome)
-            retry(client.set_terminated, run_id, "FINISHED" if outcome is not None else "FAILED")
+                tracker.finish({run_id: Record(metrics=self._values(*outcome))})
         return job_idx + sum(len(j) for j in jobs.values())
 
-    def _objective(self, job_returns: Any, client, experiment_id) -> tuple[list[float], dict[str, float]] | None:
-        """The trial's objective value(s) and setup metrics from its seeds' curves in MLflow; None if it failed."""
-        from src.report import episode_returns, setup_metrics
-        from src.study import METRIC, scalar_objective
-        from src.sweep import search_all
-        from src.train import config_hash, resolved_job
-
+    def _objective(self, job_returns: Any) -> tuple[list[float], dict[str, float]] | None:
+        """The trial's objective value(s) and setup metrics from its seeds' outcomes; None if it failed."""
         if isinstance(job_returns, Exception) or any(r.status != JobStatus.COMPLETED for r in job_returns):
             return None
-        hashes = [config_hash(resolved_job(r.cfg)) for r in job_returns]
-        run_ids = []
-        for job_hash in hashes:  # by config, so that jobs skipped as already finished count too
-            (run, *_) = search_all(
-                client, experiment_id, f"tags.config_hash = '{job_hash}' and attributes.status = 'FINISHED'"
-            )
-            run_ids.append(run.info.run_id)
-        curves = episode_returns(client, run_ids)
+        curves = np.stack([r.return_value.episode_return for r in job_returns])
         cfg = job_returns[0].cfg
-        values = setup_metrics(np.stack(list(curves.values())), cfg.env.r_min, cfg.env.r_max)
+        values = setup_metrics(curves, cfg.env.r_min, cfg.env.r_max)
         s = self.settings
         if s.mode == "multi":
             out = [values.get(METRIC[name], math.nan) for name in s.directions]
@@ -255,21 +232,12 @@ class OptunaSweeper(Sweeper):
             out = [scalar_objective(values, s.weights)]
         return None if any(not math.isfinite(v) for v in out) else (out, values)
 
-    def _log_values(self, client, run_id: str, values: list[float], metrics_of_setup: dict[str, float]) -> None:
-        from mlflow.entities import Metric
-
-        from src.tracking import retry
-
-        now = int(time.time() * 1000)
+    def _values(self, values: list[float], metrics_of_setup: dict[str, float]) -> list:
         names = list(self.settings.directions) if self.settings.mode == "multi" else ["objective"]
-        metrics = [Metric(n, float(v), now, 0) for n, v in zip(names, values, strict=True)]
-        metrics += [Metric(k, float(v), now, 0) for k, v in metrics_of_setup.items()]
-        retry(client.log_batch, run_id, metrics=metrics)
+        return summary_metrics(dict(zip(names, values, strict=True)) | metrics_of_setup)
 
-    def _summarize(self, study: optuna.Study, client, sweep) -> None:
+    def _summarize(self, study: optuna.Study, tracker: Tracker, sweep: Sweep | None) -> None:
         """Best params as a reusable experiment config, the Pareto front, and Optuna's plots."""
-        from src.tracking import retry
-
         folder = Path(str(self.config.hydra.sweep.dir)) / "optuna"
         (folder / "conf" / "experiment").mkdir(parents=True, exist_ok=True)
         complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
@@ -300,7 +268,7 @@ class OptunaSweeper(Sweeper):
         log.info("best params of study %s (trial %d) -> %s", study.study_name, chosen.number, path)
         self._plots(study, folder)
         if sweep is not None:
-            retry(client.log_artifacts, sweep.run_id, str(folder), "optuna")
+            tracker.log_artifacts(sweep.run_id, str(folder), "optuna")
 
     def _plots(self, study: optuna.Study, folder: Path) -> None:
         import matplotlib
