@@ -119,19 +119,25 @@ def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, po
     """Plan every job (an invalid config stops here, before any run exists), then train each population."""
     jobs = plan_jobs(cfgs)
     pruning = PruningPlan.current()
-    for population in populations(jobs, population_size):
-        _train_population(population, hooks, backend, pruning)
+    trackers: dict[tuple[str, str], Tracker] = {}
+    todo = []
+    for population in populations(jobs):  # per store and experiment: skip what the current sweep has finished
+        store = (population.uri, population.experiment)
+        if store not in trackers:
+            trackers[store] = Tracker(*store)
+        todo += _skip_finished(population.jobs, trackers[store], hooks)
+    for population in populations(todo, population_size):
+        _train_population(population, trackers[population.uri, population.experiment], hooks, backend, pruning)
 
 
-def _train_population(population: Population, hooks: JobHooks, backend: Backend, pruning: PruningPlan | None) -> None:
-    """Skip the jobs the current sweep has finished, open a run per job, execute the parts on the backend and
-    record each result as it arrives. On an interrupt or an error, the runs still open end KILLED or FAILED."""
+def _train_population(
+    population: Population, tracker: Tracker, hooks: JobHooks, backend: Backend, pruning: PruningPlan | None
+) -> None:
+    """Open a run per job, execute the parts on the backend and record each result as it arrives.
+    On an interrupt or an error, the runs still open end KILLED or FAILED."""
     start = time.perf_counter()
-    tracker = Tracker(population.uri, population.experiment)
     sweep = current_sweep(tracker.experiment_id)
-    todo = _skip_finished(population.jobs, tracker, sweep, hooks)
-    if not todo:
-        return
+    todo = population.jobs
     by_index = {job.index: job for job in todo}
     progress = Progress(len(todo))
     recording = 0.0
@@ -175,9 +181,10 @@ def _part(jobs: list[Job], pruning: PruningPlan | None) -> Part:
     return Part(jobs[0].shared, [j.agent for j in jobs], [j.index for j in jobs], stop_early)
 
 
-def _skip_finished(jobs: list[Job], tracker: Tracker, sweep: Sweep | None, hooks: JobHooks) -> list[Job]:
+def _skip_finished(jobs: list[Job], tracker: Tracker, hooks: JobHooks) -> list[Job]:
     """The jobs to train: those without a FINISHED run in the current sweep. A finished one ends at once,
     with the outcome of its logged run."""
+    sweep = current_sweep(tracker.experiment_id)
     if sweep is None:
         return jobs
     logged = sweep.finished_jobs(tracker.client)

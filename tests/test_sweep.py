@@ -72,7 +72,7 @@ def test_paper_grid_preset_composes():
 
 def test_population_sweep(tmp_path, tracking_uri):
     out = multirun(tmp_path, tracking_uri)
-    assert "agents finished" in out
+    assert "jobs finished 12/12" in out
     kinds = runs_by_kind(tracking_uri)
     (sweep,) = kinds["sweep"]
     jobs, setups = kinds["job"], kinds["setup"]

@@ -91,7 +91,7 @@ def _hydra_value(value: Any) -> Any:
 def _pruned(job_returns: Any) -> bool:
     if isinstance(job_returns, Exception) or any(r.status != JobStatus.COMPLETED for r in job_returns):
         return False
-    return any(r.return_value.get("pruned") for r in job_returns)
+    return any(r.return_value.pruned for r in job_returns)
 
 
 class OptunaSweeper(Sweeper):
