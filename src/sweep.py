@@ -17,11 +17,11 @@ from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
+from src.execution.batch import JobOutcome
 from src.tracking.runs import Record, Tracker, base_tags, search_all, tracking_uri
 from src.tracking.schema import RunKind, runs_filter
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep, sweep_id_of
-from src.train import JobOutcome
 
 log = logging.getLogger(__name__)
 

@@ -12,7 +12,6 @@ import functools
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import hydra
 import numpy as np
@@ -23,7 +22,7 @@ from omegaconf import DictConfig
 
 from src import metrics
 from src.execution.backends import Backend, LocalBackend
-from src.execution.batch import JobHooks, NoHooks, batched
+from src.execution.batch import JobHooks, JobOutcome, NoHooks, batched
 from src.execution.execute import Part
 from src.execution.plan import Job, Population, parts, plan_jobs, populations
 from src.population import AgentResult
@@ -35,17 +34,6 @@ from src.tracking.sweep import Sweep, current_sweep
 
 log = logging.getLogger(__name__)
 CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")
-
-
-@dataclass
-class JobOutcome:
-    """A job's result, as its ``JobReturn.return_value`` carries it to callbacks and sweepers."""
-
-    run_id: str
-    params: dict[str, str]  # the flattened resolved config, as logged
-    episode_return: np.ndarray  # the learning curve
-    summary: dict[str, float]  # empty for a pruned job
-    pruned: bool = False
 
 
 def summarize(cfg: DictConfig, returns: np.ndarray) -> dict[str, float]:
@@ -104,8 +92,8 @@ class Progress:
     def __init__(self, total: int) -> None:
         self.total, self.done, self.start, self.last = total, 0, time.perf_counter(), 0.0
 
-    def __call__(self) -> None:
-        self.done += 1
+    def __call__(self, finished: int) -> None:
+        self.done += finished
         now = time.perf_counter()
         if now - self.last < 2 and self.done < self.total:
             return
@@ -144,26 +132,34 @@ def _train_population(
     with tracker.ending_open_runs():
         run_ids = dict(zip(by_index, tracker.open([job_run(j, sweep) for j in todo]), strict=True))
         opened = time.perf_counter()
-        for job in todo:
-            hooks.start(job.index)
 
-        def record(index: int, result: AgentResult) -> None:
+        def starting(part: Part) -> None:
+            for index in part.keys:
+                hooks.start(index)
+
+        def record(arrived: list[tuple[int, AgentResult]]) -> None:
             nonlocal recording
             begin = time.perf_counter()
-            job, run_id = by_index[index], run_ids[index]
-            pruned = bool(np.isnan(result.episode_return).any())  # stopped early: its trial was pruned
-            summary = {} if pruned else summarize(job.cfg, result.episode_return)
-            if pruned:
-                tracker.kill([run_id], pruned="true")
-            else:
-                tracker.finish({run_id: job_record(job, result, summary)})
-            hooks.end(index, JobOutcome(run_id, flatten(job.resolved), result.episode_return, summary, pruned))
-            progress()
+            outcomes, records = {}, {}
+            for index, result in arrived:
+                job, run_id = by_index[index], run_ids[index]
+                pruned = bool(np.isnan(result.episode_return).any())  # stopped early: its trial was pruned
+                summary = {} if pruned else summarize(job.cfg, result.episode_return)
+                if not pruned:
+                    records[run_id] = job_record(job, result, summary)
+                params = flatten(job.resolved)
+                outcomes[index] = JobOutcome(run_id, params, result.episode_return, summary, pruned)
+            tracker.finish(records)
+            tracker.kill([o.run_id for o in outcomes.values() if o.pruned], pruned="true")
+            for index, outcome in outcomes.items():
+                hooks.end(index, outcome)
+            progress(len(outcomes))
             recording += time.perf_counter() - begin
 
-        backend.run([_part(p, pruning) for p in parts(todo, backend.workers)], record)
+        backend.run([_part(p, pruning) for p in parts(todo, backend.workers)], record, starting)
     log.info(
-        "%d jobs in %.1fs: opening runs %.1fs, training and recording %.1fs, of which recording and job ends %.1fs",
+            "%d jobs in %.1fs: opening runs %.1fs, then job starts, training and recording %.1fs "
+        "(recording and job ends %.1fs)",
         len(todo),
         time.perf_counter() - start,
         opened - start,

@@ -6,7 +6,7 @@ from hydra.types import RunMode
 from omegaconf import OmegaConf
 
 import src.train  # noqa: F401  registers the plugins
-from hydra_plugins.ddqn_stability.compose import FastSweepComposer
+from hydra_plugins.ddqn_stability._compose import FastSweepComposer
 from tests.conftest import CONF
 
 

@@ -18,8 +18,8 @@ from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, open_dict
 
-from hydra_plugins.ddqn_stability.compose import install
-from hydra_plugins.ddqn_stability.jobs import HydraJobs
+from hydra_plugins.ddqn_stability._compose import install
+from hydra_plugins.ddqn_stability._jobs import HydraJobs
 from src.execution.backends import LocalBackend
 from src.execution.batch import batch_of
 

@@ -4,19 +4,25 @@ from __future__ import annotations
 
 import multiprocessing
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
-from src.execution.execute import Part, Send, execute
+from src.execution.execute import Part, execute
+from src.population import AgentResult
 
 START_METHODS = ("fork", "spawn", "forkserver")
+MOST_PER_DELIVERY = 64
+Receive = Callable[[list[tuple[int, AgentResult]]], None]  # results (key, result) that have arrived
+Starting = Callable[[Part], None]  # called in this process just before the part starts training
 
 
 class Backend(Protocol):
     workers: int
 
-    def run(self, parts: Sequence[Part], send: Send) -> None:
-        """Execute every part; ``send(key, result)`` in this process for each agent, as it finishes."""
+    def run(self, parts: Sequence[Part], receive: Receive, starting: Starting) -> None:
+        """Execute every part, calling ``starting(part)`` just before it starts; ``receive`` the agents' results
+        in this process as they finish: those that arrived while the previous ones were received come together,
+        so a slow receiver gets larger batches."""
 
 
 class LocalBackend:
@@ -31,25 +37,30 @@ class LocalBackend:
             raise ValueError(f"workers must be >= 1, got {workers}")
         self.workers, self.start_method = workers, start_method
 
-    def run(self, parts: Sequence[Part], send: Send) -> None:
+    def run(self, parts: Sequence[Part], receive: Receive, starting: Starting) -> None:
         if len(parts) == 1:
-            execute(parts[0], send)
+            starting(parts[0])
+            execute(parts[0], lambda key, result: receive([(key, result)]))
             return
         context = multiprocessing.get_context(self.start_method)
         queue = context.SimpleQueue()
         processes = [context.Process(target=_work, args=(part, queue), daemon=True) for part in parts]
         try:
-            for process in processes:
+            for part, process in zip(parts, processes, strict=True):
+                starting(part)
                 process.start()
             running = len(processes)
             while running:
-                kind, *payload = queue.get()
-                if kind == "result":
-                    send(*payload)
-                elif kind == "error":
-                    raise RuntimeError(f"a worker process failed:\n{payload[0]}")
-                else:
-                    running -= 1
+                arrived = [queue.get()]
+                while len(arrived) < MOST_PER_DELIVERY and not queue.empty():
+                    arrived.append(queue.get())
+                results = [(key, result) for kind, key, result in arrived if kind == "result"]
+                if results:
+                    receive(results)
+                for kind, *payload in arrived:
+                    if kind == "error":
+                        raise RuntimeError(f"a worker process failed:\n{payload[0]}")
+                    running -= kind == "done"
         finally:
             for process in processes:
                 if process.is_alive():
@@ -65,8 +76,8 @@ def _work(part: Part, queue) -> None:
     """A worker process: execute the part, send each result, then "done" (or the error)."""
     try:
         execute(part, lambda key, result: queue.put(("result", key, result)))
-        queue.put(("done",))
+        queue.put(("done", None, None))
     except KeyboardInterrupt:  # told to stop: nobody reads any more
         pass
     except BaseException:  # noqa: BLE001  reported to the driver
-        queue.put(("error", traceback.format_exc()))
+        queue.put(("error", traceback.format_exc(), None))

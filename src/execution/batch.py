@@ -10,11 +10,24 @@ function would have returned for it.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
+import numpy as np
 from omegaconf import DictConfig
 
 from src.execution.backends import Backend
+
+
+@dataclass
+class JobOutcome:
+    """A job's result, as its ``JobReturn.return_value`` carries it to callbacks and sweepers."""
+
+    run_id: str
+    params: dict[str, str]  # the flattened resolved config, as logged
+    episode_return: np.ndarray  # the learning curve
+    summary: dict[str, float]  # empty for a pruned job
+    pruned: bool = False
 
 
 class JobHooks(Protocol):

@@ -194,6 +194,8 @@ class Tracker:
         self._end({i: Record() for i in run_ids}, RunStatus.FAILED)
 
     def _end(self, records: Mapping[str, Record], status: int) -> None:
+        if not records:
+            return
         unknown = [i for i in records if i not in self.open_runs]
         if unknown:
             raise ValueError(f"runs {unknown} are not open in this tracker: only an open run can end")

@@ -3,9 +3,10 @@
 ``start`` sets the job's output dir, writes its ``.hydra`` configs and fires ``on_job_start``;
 ``end`` makes its ``JobReturn`` and fires ``on_job_end``; both with the job's ``HydraConfig``
 set and ``hydra.job.env_set`` applied, as in ``run_job``. A job's config is its own object (the
-launcher composes each), so the task config and Hydra config are views of it, not deep copies,
-and the YAML files are written with libyaml's emitter and OmegaConf's representation of strings
-(the same text as ``OmegaConf.to_yaml``, tested).
+launcher composes each), so ``HydraConfig`` and ``JobReturn.hydra_cfg`` are that config itself
+(``run_job`` deep-copies its hydra node for them; ``hydra_cfg.hydra`` is the same either way), and
+the YAML files are written with libyaml's emitter and OmegaConf's representation of strings (the
+same text as ``OmegaConf.to_yaml``, tested).
 """
 
 import os
@@ -32,10 +33,20 @@ def _fast_dumper() -> type:
 _DUMPER = _fast_dumper()
 
 
-def to_yaml(config: DictConfig | ListConfig) -> str:
-    """``OmegaConf.to_yaml(config)``, faster."""
-    container = OmegaConf.to_container(config, resolve=False, enum_to_str=True)
+def to_yaml(container: Any) -> str:
+    """``OmegaConf.to_yaml`` of a config given as ``OmegaConf.to_container(config, resolve=False)``, faster."""
     return yaml.dump(container, default_flow_style=False, allow_unicode=True, sort_keys=False, Dumper=_DUMPER)
+
+
+def _container(config: DictConfig | ListConfig) -> Any:
+    return OmegaConf.to_container(config, resolve=False, enum_to_str=True)
+
+
+def _set_hydra_config(config: DictConfig) -> None:
+    """``HydraConfig.instance().set_config(config)`` without its deep copy of the hydra node: the job's config
+    is its own object, so ``HydraConfig.get()`` can be its hydra node, read-only, as set_config leaves it."""
+    OmegaConf.set_readonly(config.hydra, True)
+    HydraConfig.instance().cfg = config
 
 
 class HydraJobs:
@@ -48,36 +59,36 @@ class HydraJobs:
         self.started: dict[int, tuple[JobReturn, DictConfig]] = {}
         self.ended: dict[int, JobReturn] = {}
 
-    def _use(self, config: DictConfig) -> None:
-        HydraConfig.instance().set_config(config)
-
     def start(self, index: int) -> None:
         config = self.configs[index]
         output_dir = os.path.join(str(config.hydra.sweep.dir), str(config.hydra.sweep.subdir))
         with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
             config.hydra.runtime.output_dir = os.path.abspath(output_dir)
-        self._use(config)
+        _set_hydra_config(config)
         task_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
-        hydra_cfg = HydraConfig.instance().cfg
-        ret = JobReturn(overrides=list(config.hydra.overrides.task), cfg=task_cfg, hydra_cfg=hydra_cfg)
+        ret = JobReturn(overrides=list(config.hydra.overrides.task), cfg=task_cfg, hydra_cfg=config)
         ret.working_dir = os.getcwd()
         Path(output_dir).mkdir(parents=True, exist_ok=True)
         if config.hydra.output_subdir is not None:
             folder = Path(config.hydra.runtime.output_dir) / str(config.hydra.output_subdir)
             folder.mkdir(parents=True, exist_ok=True)
-            for name, part in (("config.yaml", task_cfg), ("hydra.yaml", hydra_cfg), ("overrides.yaml", None)):
-                text = to_yaml(part) if part is not None else to_yaml(config.hydra.overrides.task)
-                (folder / name).write_text(text, encoding="utf-8")
-        with env_override(hydra_cfg.hydra.job.env_set):
+            files = {
+                "config.yaml": _container(task_cfg),
+                "hydra.yaml": {"hydra": _container(config.hydra)},
+                "overrides.yaml": _container(config.hydra.overrides.task),
+            }
+            for name, container in files.items():
+                (folder / name).write_text(to_yaml(container), encoding="utf-8")
+        with env_override(config.hydra.job.env_set):
             self.callbacks.on_job_start(config=config, task_function=self.task_function)
         self.started[index] = (ret, config)
 
     def end(self, index: int, value: Any) -> None:
         ret, config = self.started.pop(index)
-        self._use(config)
+        _set_hydra_config(config)
         ret.return_value, ret.status = value, JobStatus.COMPLETED
         ret.task_name = JobRuntime.instance().get("name")
-        with env_override(ret.hydra_cfg.hydra.job.env_set):
+        with env_override(config.hydra.job.env_set):
             self.callbacks.on_job_end(config=config, job_return=ret)
         self.ended[index] = ret
 
