@@ -15,7 +15,10 @@ import time
 
 import numpy as np
 
-from src.population import AgentSpec, SharedSpec, train_in_processes, train_population
+from src.execution.backends import LocalBackend
+from src.execution.execute import Part
+from src.execution.plan import balanced_split
+from src.population import AgentSpec, SharedSpec, train_population
 
 CAPACITIES = range(50, 1000, 50)
 BATCH_SIZES = (10, 50, 100, 150)
@@ -55,7 +58,9 @@ def main() -> None:
     base_rss = peak_rss_mb()
 
     start = time.perf_counter()
-    results = train_in_processes(shared, agents, args.workers)
+    results = [None] * len(agents)
+    parts = [Part(shared, [agents[i] for i in p], p) for p in balanced_split(agents, args.workers)]
+    LocalBackend(args.workers).run(parts, lambda arrived: [results.__setitem__(*r) for r in arrived], lambda _: None)
     pop_time = time.perf_counter() - start
     steps, training = env_steps(results)
     pop_rss = peak_rss_mb()

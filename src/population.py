@@ -20,14 +20,8 @@ from __future__ import annotations
 
 import ctypes
 import math
-import multiprocessing
-import os
-import signal
-import time
-import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,9 +29,6 @@ from numpy.typing import NDArray
 from src.envs import PopulationEnv, check_env
 from src.native import Population, library
 from src.rng import Stream, uniform
-
-T = TypeVar("T")
-R = TypeVar("R")
 
 
 @dataclass(frozen=True)
@@ -322,112 +313,4 @@ def train_population(
         pop.obs[:] = next_obs
         step += 1
     env.close()
-    return results
-
-
-def split_agents(agents: Sequence[AgentSpec], parts: int, groups: Sequence | None = None) -> list[list[int]]:
-    """Indices of ``agents`` in ``parts`` parts of about equal cost (fit steps), largest first to the lightest part.
-
-    Agents with the same ``groups`` entry (e.g. the seeds of one Optuna trial) stay in one part;
-    a None entry groups nothing.
-    """
-    keys = list(groups) if groups is not None else [None] * len(agents)
-    members: dict = {}
-    for i, key in enumerate(keys):
-        members.setdefault(("agent", i) if key is None else ("group", key), []).append(i)
-    cost = {key: sum(agents[i].fit_steps for i in group) for key, group in members.items()}
-    chunks: list[list[int]] = [[] for _ in range(max(1, min(parts, len(members))))]
-    loads = [0] * len(chunks)
-    for key in sorted(members, key=lambda k: -cost[k]):  # largest first, to the least loaded part
-        k = loads.index(min(loads))
-        chunks[k] += members[key]
-        loads[k] += cost[key]
-    return [sorted(chunk) for chunk in chunks]
-
-
-STOP_GRACE_SECONDS = 20.0
-
-
-def run_forked(
-    function: Callable[..., R], arguments: Sequence[T], on_item: Callable[[Any], None] | None = None
-) -> list[R]:
-    """``function(argument)`` for each argument in a forked process of its own; the results in order.
-
-    With ``on_item``, it is ``function(argument, send)``: each ``send(item)`` hands ``item`` to
-    ``on_item`` in this process while the children go on, so large results arrive (and are
-    unpickled) piece by piece instead of all at the end. With one argument it runs in this
-    process. If this process is interrupted (Ctrl-C, SIGTERM), the children get SIGTERM too,
-    so that they can end their own work cleanly.
-    """
-    if len(arguments) == 1:
-        return [function(arguments[0], on_item) if on_item else function(arguments[0])]
-    context = multiprocessing.get_context("fork")
-    queue = context.SimpleQueue()
-
-    def child(k: int) -> None:
-        try:
-            extra = (lambda item: queue.put(("item", k, item)),) if on_item else ()
-            queue.put(("done", k, None, function(arguments[k], *extra)))
-        except KeyboardInterrupt:  # told to stop (Ctrl-C, or SIGTERM from the parent): nobody reads any more
-            pass
-        except BaseException:  # noqa: BLE001  reported to the parent
-            queue.put(("done", k, traceback.format_exc(), None))
-
-    processes = [context.Process(target=child, args=(k,), daemon=True) for k in range(len(arguments))]
-    results: list = [None] * len(arguments)
-    try:
-        for process in processes:
-            process.start()
-        running = len(processes)
-        while running:
-            message = queue.get()
-            if message[0] == "item":
-                on_item(message[2])
-                continue
-            _, k, error, result = message
-            if error is not None:
-                raise RuntimeError(f"worker process {k} failed:\n{error}")
-            results[k] = result
-            running -= 1
-    except BaseException:
-        # The children end their own work (e.g. mark their runs KILLED); one still alive after the
-        # grace period is stuck (say, writing to the pipe nobody reads now) and is killed.
-        for process in processes:
-            if process.is_alive():
-                os.kill(process.pid, signal.SIGTERM)
-        deadline = time.monotonic() + STOP_GRACE_SECONDS
-        for process in processes:
-            process.join(timeout=max(0.0, deadline - time.monotonic()))
-            if process.is_alive():
-                process.kill()
-                process.join()
-        raise
-    for process in processes:
-        process.join()
-    return results
-
-
-def train_in_processes(
-    shared: SharedSpec,
-    agents: Sequence[AgentSpec],
-    workers: int,
-    progress: Progress | None = None,
-    on_agent_done: AgentDone | None = None,
-) -> list[AgentResult]:
-    """``train_population`` split over ``workers`` processes: the same results, since members are independent.
-
-    ``progress`` and ``on_agent_done`` run in the worker processes.
-    """
-
-    def part(indices: list[int]) -> list[AgentResult]:
-        def done(j: int, result: AgentResult) -> None:
-            on_agent_done(indices[j], result)
-
-        return train_population(shared, [agents[i] for i in indices], progress, done if on_agent_done else None)
-
-    parts = split_agents(agents, workers)
-    results: list[AgentResult] = [None] * len(agents)  # type: ignore[list-item]
-    for indices, part_results in zip(parts, run_forked(part, parts), strict=True):
-        for i, result in zip(indices, part_results, strict=True):
-            results[i] = result
     return results

@@ -1,8 +1,5 @@
 """The population engine: gradients, equivalence with single runs, independence, determinism, learning."""
 
-import multiprocessing
-import signal
-
 import numpy as np
 import pytest
 import torch
@@ -16,10 +13,7 @@ from src.population import (
     glorot_init,
     layer_sizes,
     mse_gradient,
-    run_forked,
     sample_slots,
-    split_agents,
-    train_in_processes,
     train_population,
 )
 from src.rng import Stream, random_bits
@@ -162,12 +156,6 @@ def test_changing_one_member_leaves_the_others(mixed_population):
     assert not np.array_equal(results[2].episode_return, mixed_population[2].episode_return)
 
 
-def test_processes_give_the_same_results(mixed_population):
-    split = train_in_processes(SHORT, MIXED, workers=2)
-    for a, b in zip(mixed_population, split, strict=True):
-        np.testing.assert_array_equal(a.episode_return, b.episode_return)
-
-
 def test_fit_steps_and_grad_steps(mixed_population):
     # Keras' fit: ceil(batch / 32) Adam steps per env step; null fit_batch_size: one
     for spec, result in zip(MIXED, mixed_population, strict=True):
@@ -213,34 +201,3 @@ def test_kernels_restore_the_callers_floating_point_state(mixed_population):
     assert tiny[0] != 0 and (tiny * np.float32(1.0))[0] == tiny[0]
     train_population(SHORT, MIXED[:1])
     assert (tiny * np.float32(1.0))[0] == tiny[0] and (tiny / np.float32(2.0))[0] != 0
-
-
-def _send_forever(k: int, send) -> None:
-    """A worker that streams large items and, like a sweep's worker, turns SIGTERM into KeyboardInterrupt."""
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, interrupt)
-    while True:
-        send(b"x" * 100_000)  # more than a pipe holds
-
-
-def test_an_interrupted_parent_leaves_no_worker_behind():
-    """The parent stops reading; workers blocked on the full pipe must still get to exit."""
-
-    def stop(item):
-        raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        run_forked(_send_forever, [0, 1], on_item=stop)
-    assert multiprocessing.active_children() == []
-
-
-def test_split_keeps_groups_together_and_balances():
-    agents = [AgentSpec(seed=s, batch_size=b) for s in range(4) for b in (10, 150)]
-    parts = split_agents(agents, 2)
-    assert sorted(i for p in parts for i in p) == list(range(8)) and [len(p) for p in parts] == [4, 4]
-    assert split_agents(agents, 2, groups=[None] * 8) == parts
-    grouped = split_agents(agents, 2, groups=["a", "a", "a", "b", "b", "b", "c", "c"])
-    assert sorted(map(sorted, grouped)) == [[0, 1, 2, 6, 7], [3, 4, 5]]

@@ -168,8 +168,7 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     jobs = runs_by_kind(tracking_uri)["job"]
     finished = Counter(r.data.tags["config_hash"] for r in jobs if r.info.status == "FINISHED")
     assert len(finished) == 12 and set(finished.values()) == {1}
-    # Interrupted runs end KILLED; rarely (about 1 in 12 here) one ends FAILED instead: under investigation.
-    assert all(r.info.status in ("FINISHED", "KILLED", "FAILED") for r in jobs), Counter(r.info.status for r in jobs)
+    assert all(r.info.status in ("FINISHED", "KILLED") for r in jobs), Counter(r.info.status for r in jobs)
     (sweep,) = runs_by_kind(tracking_uri)["sweep"]
     assert sweep.info.status == "FINISHED"
 

@@ -14,8 +14,8 @@ import pytest
 import yaml
 
 from src import metrics
-from src.tracking import runs as tracking
 from src.config import ConfigError
+from src.tracking import runs as tracking
 from src.train import train
 from tests.conftest import TINY
 

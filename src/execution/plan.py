@@ -11,7 +11,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from src.config import ConfigError, agent_spec, shared_spec, validate
-from src.population import AgentSpec, SharedSpec, split_agents
+from src.population import AgentSpec, SharedSpec
 from src.tracking.runs import tracking_uri
 
 
@@ -101,5 +101,25 @@ def chunks(jobs: list[Job], size: int) -> list[list[Job]]:
 
 def parts(jobs: Sequence[Job], workers: int) -> list[list[Job]]:
     """A population's jobs in ``workers`` parts of about equal cost; a trial's seeds stay in one part."""
-    split = split_agents([j.agent for j in jobs], workers, groups=[j.trial_run for j in jobs])
+    split = balanced_split([j.agent for j in jobs], workers, groups=[j.trial_run for j in jobs])
     return [[jobs[i] for i in indices] for indices in split]
+
+
+def balanced_split(agents: Sequence[AgentSpec], parts: int, groups: Sequence | None = None) -> list[list[int]]:
+    """Indices of ``agents`` in ``parts`` parts of about equal cost (fit steps), largest first to the lightest part.
+
+    Agents with the same ``groups`` entry (e.g. the seeds of one Optuna trial) stay in one part;
+    a None entry groups nothing.
+    """
+    keys = list(groups) if groups is not None else [None] * len(agents)
+    members: dict = {}
+    for i, key in enumerate(keys):
+        members.setdefault(("agent", i) if key is None else ("group", key), []).append(i)
+    cost = {key: sum(agents[i].fit_steps for i in group) for key, group in members.items()}
+    split: list[list[int]] = [[] for _ in range(max(1, min(parts, len(members))))]
+    loads = [0] * len(split)
+    for key in sorted(members, key=lambda k: -cost[k]):  # largest first, to the least loaded part
+        k = loads.index(min(loads))
+        split[k] += members[key]
+        loads[k] += cost[key]
+    return [sorted(part) for part in split]

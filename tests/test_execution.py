@@ -1,0 +1,93 @@
+"""Plan, execute and the local backend: results do not depend on where parts run; failures and interrupts stop
+the workers; bad jobs are refused together, before anything runs."""
+
+import multiprocessing
+
+import numpy as np
+import pytest
+
+from src.config import ConfigError
+from src.execution.backends import LocalBackend
+from src.execution.execute import Part, execute
+from src.execution.plan import balanced_split, chunks, plan_jobs, populations
+from src.population import AgentSpec, SharedSpec
+from tests.test_population import MIXED, SHORT
+
+
+def run(backend: LocalBackend, parts: list[Part]) -> tuple[dict[int, np.ndarray], list[int]]:
+    results, started = {}, []
+    backend.run(
+        parts,
+        lambda arrived: results.update((k, r.episode_return) for k, r in arrived),
+        lambda p: started.append(p.keys[0]),
+    )
+    return results, started
+
+
+@pytest.fixture(scope="module")
+def in_process() -> dict[int, np.ndarray]:
+    results = {}
+    execute(Part(SHORT, MIXED, list(range(len(MIXED)))), lambda k, r: results.__setitem__(k, r.episode_return))
+    return results
+
+
+@pytest.mark.parametrize("start_method", ["fork", "spawn", "forkserver"])
+def test_every_start_method_gives_the_same_results(in_process, start_method):
+    split = balanced_split(MIXED, 2)
+    parts = [Part(SHORT, [MIXED[i] for i in p], p) for p in split]
+    results, started = run(LocalBackend(2, start_method), parts)
+    assert sorted(results) == list(range(len(MIXED))) and started == [p[0] for p in split]
+    for k, returns in in_process.items():
+        np.testing.assert_array_equal(results[k], returns)
+
+
+def test_a_failing_worker_stops_the_run_with_its_traceback():
+    good = Part(SharedSpec(episodes=200), [AgentSpec()], [0])
+    bad = Part(SHORT, [AgentSpec(capacity=0)], [1])
+    with pytest.raises(RuntimeError, match="cannot train this population"):
+        run(LocalBackend(2), [good, bad])
+    assert multiprocessing.active_children() == []
+
+
+def test_an_interrupted_driver_leaves_no_worker_behind():
+    parts = [Part(SharedSpec(episodes=300), [AgentSpec(seed=s) for s in range(20)], list(range(20))) for _ in range(2)]
+
+    def interrupt(arrived):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        LocalBackend(2).run(parts, interrupt, lambda part: None)
+    assert multiprocessing.active_children() == []
+
+
+def test_backend_settings_are_checked():
+    with pytest.raises(ValueError, match="start_method"):
+        LocalBackend(2, "thread")
+    with pytest.raises(ValueError, match="workers"):
+        LocalBackend(0)
+
+
+def test_every_bad_job_is_reported_at_once(make_cfg, tracking_uri):
+    cfgs = [make_cfg("agent.batch_size=0"), make_cfg(), make_cfg("agent.lr=-1")]
+    with pytest.raises(ConfigError) as error:
+        plan_jobs(cfgs)
+    assert "job 0" in str(error.value) and "agent.batch_size" in str(error.value)
+    assert "job 2" in str(error.value) and "agent.lr" in str(error.value) and "job 1" not in str(error.value)
+
+
+def test_jobs_group_by_shared_spec_and_trial_seeds_stay_together(make_cfg):
+    cfgs = [make_cfg(f"seed={s}", f"mlflow.parent_run_id=trial{s // 3}") for s in range(6)]
+    cfgs.append(make_cfg("agent.hidden_sizes=[8]"))
+    jobs = plan_jobs(cfgs)
+    assert len({j.config_hash for j in jobs}) == 7
+    assert [len(p.jobs) for p in populations(jobs)] == [6, 1]
+    assert [[j.index for j in c] for c in chunks(jobs[:6], 2)] == [[0, 1, 2], [3, 4, 5]]
+
+
+def test_split_keeps_groups_together_and_balances():
+    agents = [AgentSpec(seed=s, batch_size=b) for s in range(4) for b in (10, 150)]
+    parts = balanced_split(agents, 2)
+    assert sorted(i for p in parts for i in p) == list(range(8)) and [len(p) for p in parts] == [4, 4]
+    assert balanced_split(agents, 2, groups=[None] * 8) == parts
+    grouped = balanced_split(agents, 2, groups=["a", "a", "a", "b", "b", "b", "c", "c"])
+    assert sorted(map(sorted, grouped)) == [[0, 1, 2, 6, 7], [3, 4, 5]]

@@ -1,0 +1,18 @@
+"""The population launcher keeps Hydra's launcher contract: Hydra's own launcher test suites, run on it."""
+
+import pytest
+from hydra.test_utils.launcher_common_tests import IntegrationTestSuite, LauncherTestSuite
+
+
+@pytest.mark.parametrize("launcher_name, overrides", [("population", [])])
+class TestPopulationLauncher(LauncherTestSuite):
+    pass
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "task_launcher_cfg, extra_flags",
+    [({}, ["-m", "hydra/job_logging=hydra_debug", "hydra/job_logging=disabled", "hydra/launcher=population"])],
+)
+class TestPopulationLauncherIntegration(IntegrationTestSuite):
+    pass

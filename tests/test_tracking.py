@@ -1,0 +1,137 @@
+"""The run lifecycle: interrupts held during store calls, the state machine, and the bulk writes to MLflow's
+SQL store, which must read back through MLflow's public API exactly as MLflow's own client writes."""
+
+import math
+import os
+import signal
+import threading
+import time
+
+import pytest
+from mlflow.entities import Metric
+
+from src.tracking.runs import Record, Tracker, interrupts_held
+from src.tracking.schema import RunKind, Tag, runs_filter
+from src.tracking.sqlstore import NewRun
+
+
+def busy(seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
+@pytest.fixture
+def sigterm_log():
+    """SIGTERM's handler notes where the program was when it ran."""
+    where = {"now": "before", "ran": []}
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: where["ran"].append(where["now"]))
+    yield where
+    signal.signal(signal.SIGTERM, previous)
+
+
+def test_interrupt_waits_for_the_held_block_while_another_thread_runs(sigterm_log):
+    """The cause of the rare FAILED job run: the old hold masked the signal in this thread only, another thread
+    (MLflow starts some) took it, and Python ran the handler here anyway, inside a store transaction."""
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        with interrupts_held():
+            sigterm_log["now"] = "inside"
+            signal.pthread_kill(other.ident, signal.SIGTERM)  # the kernel may hand a signal to any thread
+            busy(0.2)  # Python code runs on; a handler would have run by now
+            sigterm_log["now"] = "after"
+        busy(0.05)
+    finally:
+        stop.set()
+        other.join()
+    assert sigterm_log["ran"] == ["after"]
+
+
+def test_nested_holds_deliver_once_after_the_outer_block(sigterm_log):
+    with interrupts_held():
+        with interrupts_held():
+            sigterm_log["now"] = "inner"
+            os.kill(os.getpid(), signal.SIGTERM)
+            busy(0.05)
+            sigterm_log["now"] = "outer"
+        busy(0.05)
+        sigterm_log["now"] = "after"
+    busy(0.05)
+    assert sigterm_log["ran"] == ["after"]
+
+
+def curves_record(nan_at: int | None = None) -> Record:
+    now = int(time.time() * 1000)
+    values = [float(v) for v in range(1, 6)]
+    if nan_at is not None:
+        values[nan_at] = math.nan
+    metrics = [Metric("episode_return", v, now, step) for step, v in enumerate(values, start=1)]
+    metrics += [Metric("loss", math.inf, now, 1), Metric("convergence_stability", 0.9, now, 0)]
+    return Record(metrics=metrics, tags={"extra": "yes"})
+
+
+def run_view(client, run_id: str) -> dict:
+    run = client.get_run(run_id)
+    tags = {k: v for k, v in run.data.tags.items()}
+    history = [(m.step, m.value) for m in client.get_metric_history(run_id, "episode_return")]
+    return {
+        "status": run.info.status,
+        "name": run.info.run_name,
+        "lifecycle": run.info.lifecycle_stage,
+        "user": run.info.user_id,
+        "artifacts": run.info.artifact_uri.endswith(f"{run_id}/artifacts"),
+        "ended": run.info.end_time is not None and run.info.end_time >= run.info.start_time,
+        "tags": tags,
+        "params": run.data.params,
+        "metrics": run.data.metrics,
+        "history": [(s, "nan" if math.isnan(v) else v) for s, v in history],
+    }
+
+
+@pytest.mark.parametrize("nan_at", [None, 2])
+def test_bulk_writes_read_back_as_mlflows_own(tracking_uri, nan_at):
+    bulk, plain = Tracker(tracking_uri, "x"), Tracker(tracking_uri, "x")
+    plain.bulk = False  # MLflow's client: create_run, log_batch, set_terminated
+    assert bulk.bulk
+    new = NewRun("job-a", {Tag.KIND: RunKind.JOB, Tag.SEED: "3"}, {"agent.lr": "0.001", "seed": "3"})
+    (a,) = bulk.open([new])
+    (b,) = plain.open([new])
+    assert run_view(bulk.client, a)["status"] == "RUNNING"
+    bulk.finish({a: curves_record(nan_at)})
+    plain.finish({b: curves_record(nan_at)})
+    assert run_view(bulk.client, a) == run_view(plain.client, b)
+    found = bulk.client.search_runs([bulk.experiment_id], runs_filter(RunKind.JOB, status="FINISHED", seed="3"))
+    assert {r.info.run_id for r in found} == {a, b}
+
+
+def test_only_open_runs_end_and_an_interrupt_kills_the_open_ones(tracking_uri):
+    tracker = Tracker(tracking_uri, "x")
+    done, left = tracker.open([NewRun(n, {Tag.KIND: RunKind.JOB}, {}) for n in ("done", "left")])
+    with pytest.raises(KeyboardInterrupt), tracker.ending_open_runs():
+        tracker.finish({done: Record()})
+        raise KeyboardInterrupt
+    statuses = {i: tracker.client.get_run(i).info.status for i in (done, left)}
+    assert statuses == {done: "FINISHED", left: "KILLED"}
+    with pytest.raises(ValueError, match="not open"):
+        tracker.fail([done])
+    assert tracker.client.get_run(done).info.status == "FINISHED"
+
+
+def test_an_error_fails_the_open_runs(tracking_uri):
+    tracker = Tracker(tracking_uri, "x")
+    (run,) = tracker.open([NewRun("r", {Tag.KIND: RunKind.JOB}, {})])
+    with pytest.raises(RuntimeError), tracker.ending_open_runs():
+        raise RuntimeError("boom")
+    assert tracker.client.get_run(run).info.status == "FAILED" and not tracker.open_runs
+
+
+def test_reopened_run_is_updated_through_the_client(tracking_uri):
+    tracker = Tracker(tracking_uri, "x")
+    (run,) = tracker.open([NewRun("setup", {Tag.KIND: RunKind.SETUP}, {"a": "1"})])
+    tracker.finish({run: Record(metrics=[Metric("m", 1.0, 0, 0)])})
+    tracker.reopen(run)
+    tracker.finish({run: Record(metrics=[Metric("m", 2.0, 1, 0)])})
+    got = tracker.client.get_run(run)
+    assert got.info.status == "FINISHED" and got.data.metrics["m"] == 2.0
