@@ -33,7 +33,11 @@ class SweepCallback(Callback):
         self.outcomes: dict[str, JobOutcome] = {}
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        tracker = Tracker(tracking_uri(config.mlflow.tracking_uri), config.mlflow.experiment)
+        # `kill` (SIGTERM) unwinds like Ctrl-C, so runs end KILLED rather than RUNNING; and whatever is open at
+        # exit ends KILLED (the sweep run too, from the moment it exists).
+        signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+        atexit.register(self._close, None)
+        self.tracker = tracker = Tracker(tracking_uri(config.mlflow.tracking_uri), config.mlflow.experiment)
         sweep_id = sweep_id_of(config)
         existing = search_all(tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, sweep_id))
         if existing:
@@ -47,11 +51,8 @@ class SweepCallback(Callback):
             )
             (run_id,) = tracker.open([NewRun(f"sweep-{sweep_id}", tags, {})])
             log.info("sweep %s (MLflow run %s)", sweep_id, run_id)
-        self.tracker, self.sweep = tracker, Sweep(tracker.uri, tracker.experiment_id, sweep_id, run_id)
+        self.sweep = Sweep(tracker.uri, tracker.experiment_id, sweep_id, run_id)
         self.sweep.install()
-        # `kill` (SIGTERM) unwinds like Ctrl-C, so runs end KILLED rather than RUNNING.
-        signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
-        atexit.register(self._close, None)
 
     def on_job_end(self, config: DictConfig, job_return: JobReturn, **kwargs: Any) -> None:
         if job_return.status == JobStatus.COMPLETED and isinstance(job_return.return_value, JobOutcome):
@@ -64,16 +65,17 @@ class SweepCallback(Callback):
 
         assert self.sweep is not None and self.tracker is not None
         jobs = outcome_table(list(self.outcomes.values())) if self.outcomes else None
-        report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs)
+        with self.tracker.ending_open_runs():  # a report that fails fails the sweep run
+            report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs)
         self._close(Record())
 
     def _close(self, record: Record | None) -> None:
         """End the sweep run: FINISHED with ``record``, or (None, at exit after an interrupt) KILLED."""
-        if self.sweep is None or self.tracker is None:
+        if self.tracker is None:
             return
         if record is None:
             self.tracker.end_open_runs(None)
-        else:
+        elif self.sweep is not None:
             self.tracker.finish({self.sweep.run_id: record})
         Sweep.remove()
         self.sweep = None

@@ -1,6 +1,7 @@
 """The grid as a Hydra multirun through the real command line: runs, setups, report, launchers, resume."""
 
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -171,6 +172,34 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     assert all(r.info.status in ("FINISHED", "KILLED") for r in jobs), Counter(r.info.status for r in jobs)
     (sweep,) = runs_by_kind(tracking_uri)["sweep"]
     assert sweep.info.status == "FINISHED"
+
+
+@pytest.mark.parametrize("draw", range(4))
+def test_an_interrupt_at_a_random_moment_loses_nothing(tmp_path, tracking_uri, draw):
+    """Ctrl-C or SIGTERM at a random moment of a sweep (start-up, training, recording, the report): no run is left
+    RUNNING, a finished job's run stays FINISHED, and the same command then finishes each job exactly once."""
+    rng = random.Random(draw)
+    delay, stop = rng.uniform(0.5, 9.0), rng.choice([signal.SIGINT, signal.SIGTERM])
+    slow = ["train.episodes=40", "hydra.launcher.population_size=4"]
+    MlflowClient(tracking_uri).search_experiments()  # create the store first (MLflow's migrations race)
+    process = multirun(tmp_path, tracking_uri, *slow, wait=False)
+    time.sleep(delay)
+    process.send_signal(stop)
+    output, _ = process.communicate(timeout=120)
+    kinds = runs_by_kind(tracking_uri) if MlflowClient(tracking_uri).get_experiment_by_name("ddqn-stability") else {}
+    statuses = Counter((kind, r.info.status) for kind, runs in kinds.items() for r in runs)
+    where = f"{stop.name} after {delay:.1f}s (exit {process.returncode}), {dict(statuses)}:\n{output[-2000:]}"
+    assert not [r for runs in kinds.values() for r in runs if r.info.status == "RUNNING"], where
+    finished = {r.info.run_id for r in kinds.get("job", []) if r.info.status == "FINISHED"}
+
+    multirun(tmp_path, tracking_uri, *slow, name="again")
+    kinds = runs_by_kind(tracking_uri)
+    jobs = kinds["job"]
+    assert Counter(r.info.status for r in jobs) <= Counter(FINISHED=12, KILLED=12), where
+    once = Counter(r.data.tags["config_hash"] for r in jobs if r.info.status == "FINISHED")
+    assert len(once) == 12 and set(once.values()) == {1}, where
+    assert finished <= {r.info.run_id for r in jobs if r.info.status == "FINISHED"}, where
+    assert [r.info.status for r in kinds["sweep"]] == ["FINISHED"], where
 
 
 def test_notebook_runs_headless_on_a_tiny_sweep(tmp_path, tracking_uri, monkeypatch):
