@@ -12,6 +12,7 @@ import functools
 import logging
 import time
 from collections.abc import Sequence
+from contextlib import ExitStack
 
 import hydra
 import numpy as np
@@ -24,7 +25,7 @@ from src import metrics
 from src.execution.backends import Backend, LocalBackend
 from src.execution.batch import JobHooks, JobOutcome, NoHooks, batched
 from src.execution.execute import Part
-from src.execution.plan import Job, Population, parts, plan_jobs, populations
+from src.execution.plan import Job, parts, plan_jobs, populations
 from src.population import AgentResult
 from src.study import PruningPlan, TrialMonitor
 from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
@@ -104,33 +105,29 @@ class Progress:
 
 
 def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, population_size: int = 0) -> None:
-    """Plan every job (an invalid config stops here, before any run exists), then train each population."""
+    """Plan every job (an invalid config stops here, before any run exists); end at once the jobs the current
+    sweep has finished; open a run for each other job; execute every population's parts on the backend and
+    record each result as it arrives. On an interrupt or an error, the runs still open end KILLED or FAILED."""
     jobs = plan_jobs(cfgs)
-    pruning = PruningPlan.current()
-    trackers: dict[tuple[str, str], Tracker] = {}
-    todo = []
-    for population in populations(jobs):  # per store and experiment: skip what the current sweep has finished
-        store = (population.uri, population.experiment)
-        if store not in trackers:
-            trackers[store] = Tracker(*store)
-        todo += _skip_finished(population.jobs, trackers[store], hooks)
-    for population in populations(todo, population_size):
-        _train_population(population, trackers[population.uri, population.experiment], hooks, backend, pruning)
-
-
-def _train_population(
-    population: Population, tracker: Tracker, hooks: JobHooks, backend: Backend, pruning: PruningPlan | None
-) -> None:
-    """Open a run per job, execute the parts on the backend and record each result as it arrives.
-    On an interrupt or an error, the runs still open end KILLED or FAILED."""
+    trackers = {store: Tracker(*store) for store in dict.fromkeys(job.store for job in jobs)}
+    todo = [
+        job
+        for store, tracker in trackers.items()
+        for job in _skip_finished([j for j in jobs if j.store == store], tracker, hooks)
+    ]
+    if not todo:
+        return
     start = time.perf_counter()
-    sweep = current_sweep(tracker.experiment_id)
-    todo = population.jobs
     by_index = {job.index: job for job in todo}
     progress = Progress(len(todo))
     recording = 0.0
-    with tracker.ending_open_runs():
-        run_ids = dict(zip(by_index, tracker.open([job_run(j, sweep) for j in todo]), strict=True))
+    with ExitStack() as stack:
+        run_ids: dict[int, str] = {}
+        for store, tracker in trackers.items():
+            stack.enter_context(tracker.ending_open_runs())
+            mine = [job for job in todo if job.store == store]
+            sweep = current_sweep(tracker.experiment_id)
+            run_ids |= dict(zip((j.index for j in mine), tracker.open([job_run(j, sweep) for j in mine]), strict=True))
         opened = time.perf_counter()
 
         def starting(part: Part) -> None:
@@ -140,27 +137,35 @@ def _train_population(
         def record(arrived: list[tuple[int, AgentResult]]) -> None:
             nonlocal recording
             begin = time.perf_counter()
-            outcomes, records = {}, {}
+            outcomes = {}
             for index, result in arrived:
                 job, run_id = by_index[index], run_ids[index]
                 pruned = bool(np.isnan(result.episode_return).any())  # stopped early: its trial was pruned
                 summary = {} if pruned else summarize(job.cfg, result.episode_return)
-                if not pruned:
-                    records[run_id] = job_record(job, result, summary)
-                params = flatten(job.resolved)
-                outcomes[index] = JobOutcome(run_id, params, result.episode_return, summary, pruned)
-            tracker.finish(records)
-            tracker.kill([o.run_id for o in outcomes.values() if o.pruned], pruned="true")
+                outcomes[index] = JobOutcome(run_id, flatten(job.resolved), result.episode_return, summary, pruned)
+                if pruned:
+                    trackers[job.store].kill([run_id], pruned="true")
+            for store, tracker in trackers.items():
+                tracker.finish(
+                    {
+                        run_ids[i]: job_record(by_index[i], result, outcomes[i].summary)
+                        for i, result in arrived
+                        if by_index[i].store == store and not outcomes[i].pruned
+                    }
+                )
             for index, outcome in outcomes.items():
                 hooks.end(index, outcome)
             progress(len(outcomes))
             recording += time.perf_counter() - begin
 
-        backend.run([_part(p, pruning) for p in parts(todo, backend.workers)], record, starting)
+        pruning = PruningPlan.current()
+        planned = parts(populations(todo, population_size), backend.workers)
+        backend.run([_part(p, pruning) for p in planned], record, starting)
     log.info(
-            "%d jobs in %.1fs: opening runs %.1fs, then job starts, training and recording %.1fs "
+        "%d jobs in %d parts in %.1fs: opening runs %.1fs, then job starts, training and recording %.1fs "
         "(recording and job ends %.1fs)",
         len(todo),
+        len(planned),
         time.perf_counter() - start,
         opened - start,
         time.perf_counter() - opened,

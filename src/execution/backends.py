@@ -26,9 +26,10 @@ class Backend(Protocol):
 
 
 class LocalBackend:
-    """Parts in worker processes of this host (``start_method`` fork, spawn or forkserver); in this process
-    when there is only one part. A worker that fails stops the others and raises here with its traceback;
-    an interrupt here (Ctrl-C, SIGTERM) stops the workers."""
+    """Parts in worker processes of this host, ``workers`` at a time in the order given (callers put the
+    costliest first), each started when a worker is free; in this process, one after another, when
+    ``workers`` is 1 or there is one part. ``start_method`` is fork, spawn or forkserver. A worker that
+    fails stops the others and raises here with its traceback; an interrupt here stops the workers."""
 
     def __init__(self, workers: int = 2, start_method: str = "fork") -> None:
         if start_method not in START_METHODS:
@@ -38,17 +39,25 @@ class LocalBackend:
         self.workers, self.start_method = workers, start_method
 
     def run(self, parts: Sequence[Part], receive: Receive, starting: Starting) -> None:
-        if len(parts) == 1:
-            starting(parts[0])
-            execute(parts[0], lambda key, result: receive([(key, result)]))
+        if self.workers == 1 or len(parts) == 1:
+            for part in parts:
+                starting(part)
+                execute(part, lambda key, result: receive([(key, result)]))
             return
         context = multiprocessing.get_context(self.start_method)
         queue = context.SimpleQueue()
-        processes = [context.Process(target=_work, args=(part, queue), daemon=True) for part in parts]
+        waiting, processes = list(parts), []
+
+        def launch() -> None:
+            part = waiting.pop(0)
+            starting(part)
+            process = context.Process(target=_work, args=(part, queue), daemon=True)
+            process.start()
+            processes.append(process)
+
         try:
-            for part, process in zip(parts, processes, strict=True):
-                starting(part)
-                process.start()
+            while waiting and len(processes) < self.workers:
+                launch()
             running = len(processes)
             while running:
                 arrived = [queue.get()]
@@ -60,7 +69,11 @@ class LocalBackend:
                 for kind, *payload in arrived:
                     if kind == "error":
                         raise RuntimeError(f"a worker process failed:\n{payload[0]}")
-                    running -= kind == "done"
+                    if kind == "done":
+                        running -= 1
+                        if waiting:
+                            launch()
+                            running += 1
         finally:
             for process in processes:
                 if process.is_alive():

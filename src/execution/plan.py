@@ -35,6 +35,7 @@ class Job:
     """One job: index = its position in the planned list (Hydra's job order)."""
 
     index: int
+    store: tuple[str, str]  # (tracking URI, experiment) of its run
     cfg: DictConfig
     resolved: dict[str, Any]
     config_hash: str
@@ -67,7 +68,8 @@ def plan_jobs(cfgs: Sequence[DictConfig]) -> list[Job]:
     for index, cfg in enumerate(cfgs):
         resolved = resolved_job(cfg)
         trial = cfg.mlflow.get("parent_run_id")
-        jobs.append(Job(index, cfg, resolved, config_hash(resolved), shared_spec(cfg), agent_spec(cfg), trial))
+        store = (tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment)
+        jobs.append(Job(index, store, cfg, resolved, config_hash(resolved), shared_spec(cfg), agent_spec(cfg), trial))
     return jobs
 
 
@@ -76,8 +78,7 @@ def populations(jobs: Sequence[Job], population_size: int = 0) -> list[Populatio
     ``population_size`` agents each (0: no limit). An Optuna trial's seeds stay in one population."""
     groups: dict[tuple, list[Job]] = {}
     for job in jobs:
-        key = (tracking_uri(job.cfg.mlflow.tracking_uri), job.cfg.mlflow.experiment, job.shared)
-        groups.setdefault(key, []).append(job)
+        groups.setdefault((*job.store, job.shared), []).append(job)
     out = []
     for (uri, experiment, shared), members in groups.items():
         for chunk in chunks(members, population_size):
@@ -99,14 +100,31 @@ def chunks(jobs: list[Job], size: int) -> list[list[Job]]:
     return out
 
 
-def parts(jobs: Sequence[Job], workers: int) -> list[list[Job]]:
-    """A population's jobs in ``workers`` parts of about equal cost; a trial's seeds stay in one part."""
-    split = balanced_split([j.agent for j in jobs], workers, groups=[j.trial_run for j in jobs])
-    return [[jobs[i] for i in indices] for indices in split]
+def agent_cost(agent: AgentSpec) -> int:
+    """An agent's training cost per environment step, roughly: its minibatch, plus the state it acts on."""
+    return agent.batch_size + 1
+
+
+def population_cost(shared: SharedSpec, agents: Sequence[AgentSpec]) -> int:
+    """Roughly proportional to the time a population takes: episodes x weights x per-step cost of its agents."""
+    sizes = [4, *shared.hidden_sizes, 2]
+    weights = sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+    return shared.episodes * weights * sum(agent_cost(a) for a in agents)
+
+
+def parts(populations: Sequence[Population], workers: int) -> list[list[Job]]:
+    """Every population's jobs in ``workers`` parts of about equal cost, costliest part first (a pool of
+    workers then finishes them about together); a trial's seeds stay in one part."""
+    out = []
+    for population in populations:
+        jobs = population.jobs
+        split = balanced_split([j.agent for j in jobs], workers, groups=[j.trial_run for j in jobs])
+        out += [[jobs[i] for i in indices] for indices in split]
+    return sorted(out, key=lambda p: -population_cost(p[0].shared, [j.agent for j in p]))
 
 
 def balanced_split(agents: Sequence[AgentSpec], parts: int, groups: Sequence | None = None) -> list[list[int]]:
-    """Indices of ``agents`` in ``parts`` parts of about equal cost (fit steps), largest first to the lightest part.
+    """Indices of ``agents`` in ``parts`` parts of about equal cost, largest first to the lightest part.
 
     Agents with the same ``groups`` entry (e.g. the seeds of one Optuna trial) stay in one part;
     a None entry groups nothing.
@@ -115,7 +133,7 @@ def balanced_split(agents: Sequence[AgentSpec], parts: int, groups: Sequence | N
     members: dict = {}
     for i, key in enumerate(keys):
         members.setdefault(("agent", i) if key is None else ("group", key), []).append(i)
-    cost = {key: sum(agents[i].fit_steps for i in group) for key, group in members.items()}
+    cost = {key: sum(agent_cost(agents[i]) for i in group) for key, group in members.items()}
     split: list[list[int]] = [[] for _ in range(max(1, min(parts, len(members))))]
     loads = [0] * len(split)
     for key in sorted(members, key=lambda k: -cost[k]):  # largest first, to the least loaded part
