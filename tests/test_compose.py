@@ -1,12 +1,12 @@
 """The launcher's fast composition gives what Hydra's load_sweep_config gives."""
 
-from hydra import initialize_config_dir
+from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.types import RunMode
 from omegaconf import OmegaConf
 
-import src.train  # noqa: F401  registers the plugins
 from hydra_plugins.ddqn_stability._compose import FastSweepComposer
+from hydra_plugins.ddqn_stability._jobs import to_yaml
 from tests.conftest import CONF
 
 
@@ -28,3 +28,17 @@ def test_fast_composition_equals_hydras():
         assert len(fast.templates) == 2  # one composition per config-group choice
     assert configs[2].exploration.kind == "epsilon_greedy" and configs[2].exploration.end == 0.05
     assert configs[1].replay.capacity == 150 and configs[0].exploration.kind == "boltzmann"
+
+
+def test_job_files_are_omegaconfs_yaml():
+    """The population launcher writes each job's .hydra files with a faster emitter: the same text as Hydra's."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(
+            config_name="train",
+            overrides=["experiment=paper_grid", "env.id='yes: true # no'", "+extra=[1,'null',1e-7,'']"],
+            return_hydra_config=True,
+        )
+    hydra_node = OmegaConf.masked_copy(cfg, "hydra")
+    task = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    for node in (hydra_node, task, cfg.hydra.overrides.task):
+        assert to_yaml(OmegaConf.to_container(node, resolve=False, enum_to_str=True)) == OmegaConf.to_yaml(node)

@@ -72,10 +72,12 @@ class HydraJobs:
         if config.hydra.output_subdir is not None:
             folder = Path(config.hydra.runtime.output_dir) / str(config.hydra.output_subdir)
             folder.mkdir(parents=True, exist_ok=True)
+            full = _container(config)  # one traversal for the three files
+            hydra_node = full.pop("hydra")
             files = {
-                "config.yaml": _container(task_cfg),
-                "hydra.yaml": {"hydra": _container(config.hydra)},
-                "overrides.yaml": _container(config.hydra.overrides.task),
+                "config.yaml": full,
+                "hydra.yaml": {"hydra": hydra_node},
+                "overrides.yaml": hydra_node["overrides"]["task"],
             }
             for name, container in files.items():
                 (folder / name).write_text(to_yaml(container), encoding="utf-8")

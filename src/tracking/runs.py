@@ -106,12 +106,19 @@ def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     raise AssertionError("unreachable")
 
 
-def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
-    """A client and the id of experiment ``name``, created if missing; artifacts go beside a sqlite db."""
+@cache
+def client_for(uri: str) -> MlflowClient:
+    """One client per store in this process: a database store is opened (and its schema checked) once."""
     if uri.startswith("sqlite:///"):
         Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     client = MlflowClient(tracking_uri=uri)
     sqlstore.use_wal(client)
+    return client
+
+
+def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
+    """A client and the id of experiment ``name``, created if missing; artifacts go beside a sqlite db."""
+    client = client_for(uri)
     experiment = retry(client.get_experiment_by_name, name)
     if experiment is not None:
         return client, experiment.experiment_id
