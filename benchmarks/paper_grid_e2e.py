@@ -1,35 +1,26 @@
-"""The paper's full grid end to end, ``python -m src.train experiment=paper_grid``, against Hydra's basic
-launcher on a slice of the grid, in the same run. Each uses a fresh temporary MLflow store.
+"""The paper's full grid end to end, ``python -m src.train experiment=paper_grid`` (760 jobs, a fresh MLflow store),
+on this checkout and, with ``--against REF``, on commit REF in the same run; and Hydra's basic launcher on a slice
+of the grid. Checks that every job's run holds its 50 per-episode returns and that every job has its output dir.
 
-    python benchmarks/paper_grid_e2e.py [--slice-seeds 2]
+    python benchmarks/paper_grid_e2e.py [--against 8eb8f8c] [--slice-seeds 2]
 
-Prints the wall time and its breakdown (compose / open runs / train / log and job dirs / aggregate), parsed from the
-command's own log lines, then the basic launcher's time per job and its estimate for the 760 jobs.
+Prints one line per run (wall time; for this checkout its breakdown from the command's own log lines).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import re
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-
-def run(arguments: list[str], store: Path) -> tuple[float, str]:
-    env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{store / 'mlflow.db'}"}
-    command = [sys.executable, "-m", "src.train", *arguments, f"hydra.sweep.dir={store / 'multirun'}"]
-    start = time.perf_counter()
-    out = subprocess.run(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    wall = time.perf_counter() - start
-    if out.returncode != 0:
-        raise SystemExit(out.stdout[-3000:])
-    return wall, out.stdout
+from benchmarks.checkouts import ROOT, checkout, run_train  # noqa: E402
+from src.tracking.runs import client_for, search_all  # noqa: E402
+from src.tracking.schema import RunKind, runs_filter  # noqa: E402
+from src.tracking.sqlstore import metric_histories  # noqa: E402
 
 
 def stamp(line: str) -> float:
@@ -37,51 +28,58 @@ def stamp(line: str) -> float:
     return int(h) * 3600 + int(m) * 60 + float(s.replace(",", "."))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--slice-seeds", type=int, default=2)
-    args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as folder:
-        wall, log = run(["experiment=paper_grid"], Path(folder) / "population")
+def check(store: Path, jobs: int, episodes: int) -> str:
+    """What the sweep left: finished job runs with all their per-episode returns, and job output dirs."""
+    client = client_for(f"sqlite:///{store / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    runs = search_all(client, experiment, runs_filter(RunKind.JOB, status="FINISHED"))
+    curves = metric_histories(client, [r.info.run_id for r in runs], "episode_return")
+    complete = sum(len(points) == episodes for points in curves.values())
+    dirs = len(list((store / "multirun").glob("*/.hydra/config.yaml")))
+    if not (len(runs) == complete == dirs == jobs):
+        raise SystemExit(f"incomplete sweep: {len(runs)} finished runs, {complete} full curves, {dirs} job dirs")
+    return f"runs={len(runs)} curves={complete}x{episodes} job_dirs={dirs}"
+
+
+def breakdown(log: str, wall: float) -> str:
     lines = log.splitlines()
     first = next(line for line in lines if "] sweep " in line)
     launch = next(line for line in lines if "Launching" in line)
-    workers = [
-        re.search(r"in ([\d.]+)s: opening runs ([\d.]+)s, training ([\d.]+)s, logging and finishing jobs ([\d.]+)s", x)
-        for x in lines
-        if "worker" in x and "jobs in" in x
-    ]
-    train_log = next(re.search(r"logged and finished in ([\d.]+)s", x) for x in lines if "and finished in" in x)
+    pattern = r"opening runs ([\d.]+)s, .* ([\d.]+)s \(recording and job ends ([\d.]+)s\)"
+    jobs = next(re.search(pattern, x) for x in lines if "opening runs" in x)
     report = next(re.search(r"jobs in ([\d.]+)s ->", x) for x in lines if "report of sweep" in x)
-    compose = stamp(launch) - stamp(first)
-    opening = max(float(w.group(2)) for w in workers)
-    training = max(float(w.group(3)) for w in workers)
-    logging_time = max(float(w.group(4)) for w in workers)
     startup = wall - (stamp(lines[-1]) - stamp(first))
-    print(
-        f"population launcher  jobs=760 wall={wall:.1f}s startup={startup:.1f}s "
-        f"compose={compose:.1f}s train_log_finish={float(train_log.group(1)):.1f}s "
-        f"(per worker: open_runs={opening:.1f}s train={training:.1f}s log_and_job_dirs={logging_time:.1f}s) "
-        f"aggregate={float(report.group(1)):.1f}s"
+    return (
+        f"startup={startup:.1f}s compose={stamp(launch) - stamp(first):.1f}s open_runs={jobs.group(1)}s "
+        f"job_starts_train_record={jobs.group(2)}s (recording_and_job_ends={jobs.group(3)}s) report={report.group(1)}s"
     )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--against", help="a git ref to measure in the same run, e.g. the main this change left")
+    parser.add_argument("--slice-seeds", type=int, default=2)
+    args = parser.parse_args()
+    walls = {}
+    for ref in ([args.against] if args.against else []) + [None]:
+        name = ref or "this checkout"
+        with checkout(ref) as root, tempfile.TemporaryDirectory() as folder:
+            wall, log = run_train(root, ["experiment=paper_grid"], Path(folder))
+            walls[name] = wall
+            detail = breakdown(log, wall) if ref is None else ""
+            print(f"{name:<16} jobs=760 wall={wall:.1f}s {check(Path(folder), 760, 50)} {detail}")
+    if args.against:
+        print(f"speed-up against {args.against}: {walls[args.against] / walls['this checkout']:.2f}x")
     slice_jobs = 2 * 2 * args.slice_seeds
     with tempfile.TemporaryDirectory() as folder:
-        slice_wall, _ = run(
-            [
-                "-m",
-                "hydra/launcher=basic",
-                "replay.capacity=450,500",
-                "agent.batch_size=10,150",
-                f"seed=range({args.slice_seeds})",
-                "mlflow.log_curve_png=false",
-            ],
-            Path(folder) / "basic",
-        )
+        slice_args = ["-m", "hydra/launcher=basic", "replay.capacity=450,500", "agent.batch_size=10,150",
+                      f"seed=range({args.slice_seeds})", "mlflow.log_curve_png=false"]  # fmt: skip
+        slice_wall, _ = run_train(ROOT, slice_args, Path(folder))
+    estimate = 760 * slice_wall / slice_jobs
     print(
-        f"basic launcher       jobs={slice_jobs} wall={slice_wall:.1f}s per_job={slice_wall / slice_jobs:.2f}s "
-        f"grid_estimate={760 * slice_wall / slice_jobs:.0f}s"
+        f"basic launcher   jobs={slice_jobs} wall={slice_wall:.1f}s per_job={slice_wall / slice_jobs:.2f}s "
+        f"grid_estimate={estimate:.0f}s ({estimate / walls['this checkout']:.0f}x this checkout)"
     )
-    print(f"ratio basic/population for the grid: {760 * slice_wall / slice_jobs / wall:.1f}x")
 
 
 if __name__ == "__main__":
