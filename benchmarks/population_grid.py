@@ -17,7 +17,7 @@ import numpy as np
 
 from src.execution.backends import LocalBackend
 from src.execution.execute import Part
-from src.execution.plan import balanced_split
+from src.execution.split import balanced_split
 from src.population import AgentSpec, SharedSpec, train_population
 
 CAPACITIES = range(50, 1000, 50)
