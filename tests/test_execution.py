@@ -9,7 +9,8 @@ import pytest
 from src.config import ConfigError
 from src.execution.backends import LocalBackend
 from src.execution.execute import Part, execute
-from src.execution.split import balanced_split, chunks, plan_jobs, populations
+from src.execution.plan import chunks, plan_jobs, populations
+from src.execution.split import balanced_split
 from src.population import AgentSpec, SharedSpec
 from tests.test_population import MIXED, SHORT
 
