@@ -57,3 +57,14 @@ def test_batched_jobs_start_before_training_and_end_after_their_run_is_recorded(
         )
         hydra_yaml = (tmp_path / str(k) / ".hydra" / "hydra.yaml").read_text()
         assert f"num: {k}" in hydra_yaml and "override_dirname: agent.batch_size=" in hydra_yaml
+
+
+def test_each_plugin_is_listed_once(tmp_path):
+    """Hydra's plugin scan finds the plugins (no registration by the app), from any working directory."""
+    out = subprocess.run(
+        [sys.executable, "-m", "src.train", "--info", "plugins"], cwd=tmp_path, capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    listed = [line.strip() for line in out.stdout.splitlines()]
+    assert listed.count("PopulationLauncher") == 1 and listed.count("OptunaSweeper") == 1, out.stdout
