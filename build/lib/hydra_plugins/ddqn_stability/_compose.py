@@ -1,0 +1,69 @@
+"""Compose many sweep jobs fast: once per distinct set of config-group overrides, then copy and set values.
+
+Hydra's ``load_sweep_config`` composes every job from scratch (about 70 ms here), and a
+sweeper composes each job twice (once to check it, once to launch it): two minutes for the
+paper's 760 jobs. Value overrides (``key=value``) never change the defaults list, so a job is
+its config-group template plus its values, with the override bookkeeping set as
+``load_sweep_config`` sets it. A template is kept pickled: unpickling copies it about six
+times faster than ``copy.deepcopy``. The population launcher installs this on Hydra's config loader,
+so whichever sweeper runs (basic, Optuna) gets the fast path.
+"""
+
+import pickle
+
+from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import Override
+from omegaconf import DictConfig, open_dict
+
+
+class FastSweepComposer:
+    """A drop-in ``load_sweep_config`` for one config loader; same result as Hydra's (tested)."""
+
+    def __init__(self, config_loader) -> None:
+        self.config_loader = config_loader
+        self.compose = config_loader.load_sweep_config  # Hydra's own
+        self.parser = OverridesParser.create(config_loader=config_loader)
+        self.templates: dict[tuple, tuple[DictConfig, bytes]] = {}
+        self.parsed: dict[str, Override] = {}  # a grid repeats each value override many times
+        self.structural: dict[tuple[int, str], bool] = {}
+
+    def _changes_defaults(self, override: Override, master: DictConfig) -> bool:
+        key = override.key_or_group
+        if override.is_hydra_override() or override.package is not None or key in master.hydra.runtime.choices:
+            return True
+        repository = getattr(self.config_loader, "repository", None)
+        return repository is not None and repository.group_exists(key)
+
+    def _parse(self, line: str, master: DictConfig) -> tuple[Override, bool]:
+        if line not in self.parsed:
+            (self.parsed[line],) = self.parser.parse_overrides([line])
+        override = self.parsed[line]
+        if (id(master), line) not in self.structural:
+            self.structural[id(master), line] = self._changes_defaults(override, master)
+        return override, self.structural[id(master), line]
+
+    def load_sweep_config(self, master_config: DictConfig, sweep_overrides: list[str]) -> DictConfig:
+        parsed_lines = [self._parse(line, master_config) for line in sweep_overrides]
+        parsed = [override for override, _ in parsed_lines]
+        structural = tuple(o.input_line for o, changes in parsed_lines if changes)
+        key = (id(master_config), structural)
+        if key not in self.templates:  # the master is kept with its template, so its id stays unique
+            template = self.compose(master_config, list(structural))
+            self.templates[key] = (master_config, pickle.dumps(template, protocol=pickle.HIGHEST_PROTOCOL))
+        config = pickle.loads(self.templates[key][1])
+        ConfigLoaderImpl._apply_overrides_to_config([o for o in parsed if o.input_line not in structural], config)
+        task = [o for o in parsed if not o.is_hydra_override()]
+        dirname = config.hydra.job.config.override_dirname
+        with open_dict(config):
+            config.hydra.overrides.task = [o.input_line for o in task]
+            config.hydra.job.override_dirname = get_overrides_dirname(
+                overrides=task, kv_sep=dirname.kv_sep, item_sep=dirname.item_sep, exclude_keys=dirname.exclude_keys
+            )
+        return config
+
+
+def install(config_loader) -> None:
+    """Make ``config_loader.load_sweep_config`` the fast one (once)."""
+    if not isinstance(getattr(config_loader.load_sweep_config, "__self__", None), FastSweepComposer):
+        config_loader.load_sweep_config = FastSweepComposer(config_loader).load_sweep_config

@@ -1,0 +1,271 @@
+"""The study behind ``hydra/sweeper=optuna`` (``optuna_sweeper.py``): Optuna 5 over ``hydra.sweeper.params``.
+
+Every trial trains ``seeds_per_trial`` seeds; several trials are asked at once so that the
+population launcher trains them together. A trial's objective is computed from its seeds'
+curves, which reach it in memory with their `JobReturn`s. Search space syntax is Hydra's: ``choice(a,b)``,
+``range(start,stop,step)``, ``interval(low,high)``, ``tag(log, interval(low,high))``.
+"""
+
+import logging
+import math
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+import yaml
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import ChoiceSweep, IntervalSweep, RangeSweep
+from hydra.core.utils import JobStatus
+from hydra.types import HydraContext, TaskFunction
+from omegaconf import DictConfig, OmegaConf
+
+from src.report import setup_metrics
+from src.study import METRIC, PruningPlan, make_pruner, scalar_objective
+from src.tracking.runs import PROJECT_ROOT, Record, Tracker, base_tags, summary_metrics, tracking_uri
+from src.tracking.schema import RunKind
+from src.tracking.sqlstore import NewRun
+from src.tracking.sweep import Sweep, current_sweep
+
+log = logging.getLogger(__name__)
+
+
+def distribution(sweep: Any) -> optuna.distributions.BaseDistribution:
+    """An Optuna distribution for a parsed Hydra sweep value."""
+    if isinstance(sweep, ChoiceSweep):
+        return optuna.distributions.CategoricalDistribution([_hydra_value(v) for v in sweep.list])
+    if isinstance(sweep, RangeSweep):
+        values = list(sweep.range())
+        if all(isinstance(v, int) for v in values):
+            return optuna.distributions.IntDistribution(values[0], values[-1], step=sweep.step)
+        return optuna.distributions.CategoricalDistribution(values)
+    if isinstance(sweep, IntervalSweep):
+        log_scale = "log" in sweep.tags
+        if isinstance(sweep.start, int) and isinstance(sweep.end, int):
+            return optuna.distributions.IntDistribution(sweep.start, sweep.end, log=log_scale)
+        return optuna.distributions.FloatDistribution(float(sweep.start), float(sweep.end), log=log_scale)
+    raise ValueError(f"unsupported search space value {sweep!r}: use choice, range or interval")
+
+
+def _hydra_value(value: Any) -> Any:
+    """Optuna categories must be primitives: lists become their Hydra override text, e.g. [16,16]."""
+    if isinstance(value, list):
+        return "[" + ",".join(str(_hydra_value(v)) for v in value) + "]"
+    return value
+
+
+def _pruned(job_returns: Any) -> bool:
+    if isinstance(job_returns, Exception) or any(r.status != JobStatus.COMPLETED for r in job_returns):
+        return False
+    return any(r.return_value.pruned for r in job_returns)
+
+
+class OptunaStudySweeper:
+    """The implementation behind ``hydra/sweeper=optuna``."""
+
+    def __init__(self, settings: Any) -> None:  # an optuna_sweeper.OptunaSweeperConf
+        self.settings = settings
+        self.config: DictConfig | None = None
+        self.launcher = None
+
+    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        from hydra.core.plugins import Plugins
+
+        self.config, self.hydra_context = config, hydra_context
+        self.launcher = Plugins.instance().instantiate_launcher(
+            hydra_context=hydra_context, task_function=task_function, config=config
+        )
+
+    def _study(self) -> optuna.Study:
+        s = self.settings
+        self.storage = s.storage or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'optuna.db'}"
+        if s.sampler not in ("tpe", "nsga2", "random"):
+            raise ValueError(f"hydra.sweeper.sampler must be tpe, nsga2 or random, got {s.sampler!r}")
+        if s.mode not in ("scalar", "multi"):
+            raise ValueError(f"hydra.sweeper.mode must be scalar or multi, got {s.mode!r}")
+        sampler = {
+            "tpe": optuna.samplers.TPESampler,
+            "nsga2": optuna.samplers.NSGAIISampler,
+            "random": optuna.samplers.RandomSampler,
+        }[s.sampler](seed=s.sampler_seed)
+        directions = list(s.directions.values()) if s.mode == "multi" else ["maximize"]
+        # Optuna prunes single-objective studies only.
+        pruner = make_pruner(s.pruner, dict(s.pruner_args)) if s.mode == "scalar" else optuna.pruners.NopPruner()
+        return optuna.create_study(
+            study_name=s.study_name,
+            storage=self.storage,
+            sampler=sampler,
+            pruner=pruner,
+            directions=directions,
+            load_if_exists=True,
+        )
+
+    def sweep(self, arguments: list[str]) -> Any:
+        assert self.config is not None and self.launcher is not None
+        s = self.settings
+        parser = OverridesParser.create(config_loader=self.hydra_context.config_loader)
+        space = {
+            o.key_or_group: distribution(o.value())
+            for o in parser.parse_overrides([f"{k}={v}" for k, v in s.params.items()])
+        }
+        study = self._study()
+        for stale in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+            study.tell(stale.number, state=optuna.trial.TrialState.FAIL)  # left RUNNING by an interrupted run
+        tracker = Tracker(tracking_uri(self.config.mlflow.tracking_uri), self.config.mlflow.experiment)
+        sweep = current_sweep(tracker.experiment_id)
+        Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
+        job_idx, asked = 0, 0
+        with tracker.ending_open_runs():
+            while asked < s.n_trials:
+                trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+                asked += len(trials)
+                job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
+        self._summarize(study, tracker, sweep)
+        return study
+
+    def _trial_run(self, sweep: Sweep | None, trial: optuna.Trial) -> NewRun:
+        tags = base_tags(RunKind.TRIAL, trial_number=str(trial.number), study_name=self.settings.study_name)
+        if sweep is not None:
+            tags |= sweep.child_tags()
+        return NewRun(f"trial-{trial.number}", tags, {k: str(v) for k, v in trial.params.items()})
+
+    def _run_batch(self, study, trials, arguments, tracker: Tracker, sweep: Sweep | None, job_idx: int) -> int:
+        runs = tracker.open([self._trial_run(sweep, t) for t in trials])
+        jobs = {
+            t.number: [
+                [
+                    *arguments,
+                    *(f"{k}={v}" for k, v in t.params.items()),
+                    f"seed={seed}",
+                    f"mlflow.parent_run_id={run_id}",
+                ]
+                for seed in range(self.settings.seeds_per_trial)
+            ]
+            for t, run_id in zip(trials, runs, strict=True)
+        }
+        results: dict[int, Any] = {}
+        s = self.settings
+        if s.mode == "scalar" and s.pruner != "none":
+            PruningPlan(
+                self.storage,
+                s.study_name,
+                s.pruner,
+                dict(s.pruner_args),
+                s.prune_every,
+                dict(s.weights),
+                {run_id: t._trial_id for t, run_id in zip(trials, runs, strict=True)},
+            ).install()
+        try:
+            returns = self.launcher.launch([j for t in trials for j in jobs[t.number]], initial_job_idx=job_idx)
+            k = self.settings.seeds_per_trial
+            for n, t in enumerate(trials):
+                results[t.number] = returns[n * k : (n + 1) * k]
+        except Exception as error:  # one bad trial fails the whole population: run the trials one by one
+            log.warning("batch of %d trials failed (%s); running them one by one", len(trials), error)
+            for t in trials:
+                try:
+                    results[t.number] = self.launcher.launch(jobs[t.number], initial_job_idx=job_idx)
+                except Exception as trial_error:
+                    results[t.number] = trial_error
+        finally:
+            PruningPlan.remove()
+        for t, run_id in zip(trials, runs, strict=True):
+            if _pruned(results[t.number]):
+                study.tell(t, state=optuna.trial.TrialState.PRUNED)
+                log.info("trial %d pruned", t.number)
+                tracker.kill([run_id], pruned="true")
+                continue
+            outcome = self._objective(results[t.number])
+            if outcome is None:
+                study.tell(t, state=optuna.trial.TrialState.FAIL)
+                reason = results[t.number] if isinstance(results[t.number], Exception) else "a NaN objective"
+                log.info("trial %d failed: %s", t.number, reason)
+                tracker.fail([run_id])
+            else:
+                study.tell(t, outcome[0])
+                tracker.finish({run_id: Record(metrics=self._values(*outcome))})
+        return job_idx + sum(len(j) for j in jobs.values())
+
+    def _objective(self, job_returns: Any) -> tuple[list[float], dict[str, float]] | None:
+        """The trial's objective value(s) and setup metrics from its seeds' outcomes; None if it failed."""
+        if isinstance(job_returns, Exception) or any(r.status != JobStatus.COMPLETED for r in job_returns):
+            return None
+        curves = np.stack([r.return_value.episode_return for r in job_returns])
+        cfg = job_returns[0].cfg
+        values = setup_metrics(curves, cfg.env.r_min, cfg.env.r_max)
+        s = self.settings
+        if s.mode == "multi":
+            out = [values.get(METRIC[name], math.nan) for name in s.directions]
+        else:
+            out = [scalar_objective(values, s.weights)]
+        return None if any(not math.isfinite(v) for v in out) else (out, values)
+
+    def _values(self, values: list[float], metrics_of_setup: dict[str, float]) -> list:
+        names = list(self.settings.directions) if self.settings.mode == "multi" else ["objective"]
+        return summary_metrics(dict(zip(names, values, strict=True)) | metrics_of_setup)
+
+    def _summarize(self, study: optuna.Study, tracker: Tracker, sweep: Sweep | None) -> None:
+        """Best params as a reusable experiment config, the Pareto front, and Optuna's plots."""
+        folder = Path(str(self.config.hydra.sweep.dir)) / "optuna"
+        (folder / "conf" / "experiment").mkdir(parents=True, exist_ok=True)
+        complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+        if not complete:
+            log.warning("study %s has no complete trial", study.study_name)
+            return
+        best = study.best_trials if self.settings.mode == "multi" else [study.best_trial]
+        if self.settings.mode == "multi":
+            front = [{"trial": t.number, "values": list(t.values), "params": t.params} for t in best]
+            (folder / "pareto_front.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(front)))
+            log.info("Pareto front of study %s: trials %s", study.study_name, [t.number for t in best])
+        chosen = max(best, key=lambda t: sum(t.values))
+        nested: dict = {}
+        for key, value in chosen.params.items():
+            node = nested
+            *parents, leaf = key.split(".")
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[leaf] = yaml.safe_load(value) if isinstance(value, str) and value.startswith("[") else value
+        name = f"{self.settings.study_name}_best"
+        header = (
+            f"# @package _global_\n# Best trial {chosen.number} of Optuna study {study.study_name!r}, values "
+            f"{list(chosen.values)}.\n# python -m src.train hydra.searchpath=[file://{folder / 'conf'}] "
+            f"experiment={name}\n"
+        )
+        path = folder / "conf" / "experiment" / f"{name}.yaml"
+        path.write_text(header + OmegaConf.to_yaml(OmegaConf.create(nested)))
+        log.info("best params of study %s (trial %d) -> %s", study.study_name, chosen.number, path)
+        self._plots(study, folder)
+        if sweep is not None:
+            tracker.log_artifacts(sweep.run_id, str(folder), "optuna")
+
+    def _plots(self, study: optuna.Study, folder: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        from optuna.visualization import matplotlib as ov
+
+        multi = self.settings.mode == "multi"
+        names = list(self.settings.directions) if multi else ["objective"]
+        plots: dict[str, Any] = {}
+        for k, name in enumerate(names):
+            target = (lambda t, k=k: t.values[k]) if multi else None
+            plots[f"history_{name}"] = lambda target=target, name=name: ov.plot_optimization_history(
+                study, target=target, target_name=name
+            )
+            plots[f"importances_{name}"] = lambda target=target, name=name: ov.plot_param_importances(
+                study, target=target, target_name=name
+            )
+        if multi and len(names) in (2, 3):
+            plots["pareto_front"] = lambda: ov.plot_pareto_front(study, target_names=names)
+        for filename, make in plots.items():
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    ax = make()
+                figure = ax.figure if hasattr(ax, "figure") else ax[0].figure
+                figure.savefig(folder / f"{filename}.png", dpi=100, bbox_inches="tight")
+                plt.close(figure)
+            except (ValueError, RuntimeError) as error:  # e.g. importances need 2 complete trials
+                log.info("no %s plot: %s", filename, error)

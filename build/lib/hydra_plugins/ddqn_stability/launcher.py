@@ -1,0 +1,88 @@
+"""``hydra/launcher=population``: train a sweep's jobs as populations, in lockstep, in a few processes.
+
+When the task function offers a batched path (``src.execution.batch``), the launcher hands it
+every job at once with a backend and keeps Hydra's per-job contract through hooks: each job
+gets its output dir with the ``.hydra`` configs and ``on_job_start`` before its agent trains,
+and its ``JobReturn`` and ``on_job_end`` once its run is recorded, all in this process. Any
+other task function runs one job at a time, through Hydra's own ``run_job``.
+"""
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from hydra.core.config_store import ConfigStore
+from hydra.core.utils import JobReturn, configure_log, run_job, setup_globals
+from hydra.plugins.launcher import Launcher
+from hydra.types import HydraContext, TaskFunction
+from omegaconf import DictConfig, open_dict
+
+from hydra_plugins.ddqn_stability._compose import install
+from hydra_plugins.ddqn_stability._jobs import HydraJobs
+from src.execution.backends import LocalBackend
+from src.execution.batch import batch_of
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PopulationLauncherConf:
+    _target_: str = "hydra_plugins.ddqn_stability.launcher.PopulationLauncher"
+    workers: int = 2  # worker processes per population
+    population_size: int = 0  # agents trained together at most (0: all); each run is recorded when its agent finishes
+    start_method: str = "fork"  # of the worker processes: fork, spawn or forkserver
+
+
+ConfigStore.instance().store(group="hydra/launcher", name="population", node=PopulationLauncherConf)
+
+
+class PopulationLauncher(Launcher):
+    def __init__(self, workers: int = 2, population_size: int = 0, start_method: str = "fork") -> None:
+        self.backend = LocalBackend(workers, start_method)
+        self.population_size = population_size
+        self.config: DictConfig | None = None
+        self.hydra_context: HydraContext | None = None
+        self.task_function: TaskFunction | None = None
+
+    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        self.config, self.hydra_context, self.task_function = config, hydra_context, task_function
+        install(hydra_context.config_loader)  # fast job composition, for the sweeper's checks too
+
+    def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+        setup_globals()
+        assert self.config is not None and self.hydra_context is not None and self.task_function is not None
+        configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+        start = time.perf_counter()
+        configs = []
+        for idx, overrides in enumerate(job_overrides, start=initial_job_idx):
+            config = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
+            with open_dict(config):
+                config.hydra.job.id = idx
+                config.hydra.job.num = idx
+            configs.append(config)
+        batch_task = batch_of(self.task_function)
+        log.info(
+            "Launching %d jobs %s (composed in %.1fs)",
+            len(configs),
+            f"as populations of {self.population_size or 'all'} agents in {self.backend.workers} processes"
+            if batch_task
+            else "one at a time (the task function offers no batched path)",
+            time.perf_counter() - start,
+        )
+        if batch_task is None:
+            return [
+                run_job(
+                    hydra_context=self.hydra_context,
+                    task_function=self.task_function,
+                    config=config,
+                    job_dir_key="hydra.sweep.dir",
+                    job_subdir_key="hydra.sweep.subdir",
+                )
+                for config in configs
+            ]
+        start = time.perf_counter()
+        hooks = HydraJobs(self.hydra_context, self.task_function, configs)
+        batch_task(configs, hooks, self.backend, self.population_size)
+        log.info("%d jobs trained, recorded and ended in %.1fs", len(configs), time.perf_counter() - start)
+        return hooks.returns()

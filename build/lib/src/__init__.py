@@ -1,0 +1,1 @@
+"""ddqn-stability: Double DQN stability studies after Witte's paper."""

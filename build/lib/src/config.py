@@ -1,0 +1,120 @@
+"""Check a composed config and turn it into the engine's specs."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from src.envs import check_env
+from src.population import AgentSpec, SharedSpec
+
+
+class ConfigError(ValueError):
+    """An invalid config; the message names every offending key and its allowed values."""
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def validate(cfg: DictConfig) -> None:
+    """Raise ConfigError, before anything is trained or tracked, if a key has a value the trainer cannot use."""
+    problems: list[str] = []
+
+    def need(key: str, ok: Callable[[Any], bool], allowed: str) -> None:
+        value = OmegaConf.select(cfg, key)
+        try:
+            good = ok(value)
+        except (TypeError, ValueError):
+            good = False
+        if not good:
+            problems.append(f"{key} must be {allowed}, got {value!r}")
+
+    def positive_int(key: str) -> None:
+        need(key, lambda v: _is_int(v) and v >= 1, "an integer >= 1")
+
+    need("seed", lambda v: _is_int(v) and 0 <= v < 2**63, "an integer in [0, 2^63)")
+    need("train.episodes", lambda v: _is_int(v) and v >= 2, "an integer >= 2 (stability needs two episodes)")
+    positive_int("agent.batch_size")
+    positive_int("replay.capacity")
+    positive_int("agent.target_sync_episodes")
+    need("agent.fit_batch_size", lambda v: v is None or (_is_int(v) and v >= 1), "null or an integer >= 1")
+    need("agent.hidden_sizes", lambda v: all(_is_int(h) and h >= 1 for h in v), "a list of integers >= 1")
+    need("agent.lr", lambda v: _is_number(v) and v > 0, "a number > 0")
+    need("agent.gamma", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
+    need(
+        "agent.adam_betas",
+        lambda v: len(v) == 2 and all(_is_number(b) and 0 <= b < 1 for b in v),
+        "two numbers in [0, 1)",
+    )
+    need("agent.adam_eps", lambda v: _is_number(v) and v > 0, "a number > 0")
+    need("replay.with_replacement", lambda v: isinstance(v, bool), "true or false")
+    need("env.truncation_as_terminal", lambda v: isinstance(v, bool), "true or false")
+    need("env.r_min", _is_number, "a number")
+    need("env.r_max", lambda v: _is_number(v) and v > cfg.env.r_min, "a number > env.r_min")
+    need("exploration.kind", lambda v: v in ("boltzmann", "epsilon_greedy"), "'boltzmann' or 'epsilon_greedy'")
+    need("exploration.schedule", lambda v: v in ("exponential", "linear"), "'exponential' or 'linear'")
+    kind, schedule = OmegaConf.select(cfg, "exploration.kind"), OmegaConf.select(cfg, "exploration.schedule")
+    for key in ("exploration.start", "exploration.end"):
+        if kind == "boltzmann":
+            need(key, lambda v: _is_number(v) and v > 0, "a temperature > 0")
+        elif schedule == "exponential":
+            need(key, lambda v: _is_number(v) and 0 < v <= 1, "an epsilon in (0, 1] for the exponential schedule")
+        else:
+            need(key, lambda v: _is_number(v) and 0 <= v <= 1, "an epsilon in [0, 1]")
+    capacity, batch = OmegaConf.select(cfg, "replay.capacity"), OmegaConf.select(cfg, "agent.batch_size")
+    if (
+        OmegaConf.select(cfg, "replay.with_replacement") is False
+        and _is_int(capacity)
+        and _is_int(batch)
+        and batch > capacity
+    ):
+        problems.append(
+            f"agent.batch_size must be <= replay.capacity ({capacity}) when replay.with_replacement=false, got {batch}"
+        )
+    env_id = OmegaConf.select(cfg, "env.id")
+    if not isinstance(env_id, str):
+        problems.append(f"env.id must be a gymnasium environment id, got {env_id!r}")
+    else:
+        try:
+            check_env(env_id)
+        except ValueError as error:
+            problems.append(str(error))
+    if problems:
+        raise ConfigError("invalid config:\n  " + "\n  ".join(problems))
+
+
+def shared_spec(cfg: DictConfig) -> SharedSpec:
+    """The part of the config that members of one population must share."""
+    return SharedSpec(
+        env_id=cfg.env.id,
+        hidden_sizes=tuple(cfg.agent.hidden_sizes),
+        episodes=cfg.train.episodes,
+        exploration=cfg.exploration.kind,
+        sample_with_replacement=cfg.replay.with_replacement,
+        adam_betas=tuple(cfg.agent.adam_betas),
+        adam_eps=cfg.agent.adam_eps,
+    )
+
+
+def agent_spec(cfg: DictConfig) -> AgentSpec:
+    """The part of the config that may differ between members of one population."""
+    return AgentSpec(
+        seed=cfg.seed,
+        capacity=cfg.replay.capacity,
+        batch_size=cfg.agent.batch_size,
+        fit_batch_size=cfg.agent.fit_batch_size,
+        lr=cfg.agent.lr,
+        gamma=cfg.agent.gamma,
+        target_sync_episodes=cfg.agent.target_sync_episodes,
+        explore_start=cfg.exploration.start,
+        explore_end=cfg.exploration.end,
+        explore_schedule=cfg.exploration.schedule,
+        truncation_as_terminal=cfg.env.truncation_as_terminal,
+    )

@@ -1,0 +1,96 @@
+"""Backends run population parts and hand their agents' results back to this process as they arrive."""
+
+from __future__ import annotations
+
+import multiprocessing
+import traceback
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+from src.execution.execute import Part, execute
+from src.population import AgentResult
+
+START_METHODS = ("fork", "spawn", "forkserver")
+MOST_PER_DELIVERY = 64
+Receive = Callable[[list[tuple[int, AgentResult]]], None]  # results (key, result) that have arrived
+Starting = Callable[[Part], None]  # called in this process just before the part starts training
+
+
+class Backend(Protocol):
+    workers: int
+
+    def run(self, parts: Sequence[Part], receive: Receive, starting: Starting) -> None:
+        """Execute every part, calling ``starting(part)`` just before it starts; ``receive`` the agents' results
+        in this process as they finish: those that arrived while the previous ones were received come together,
+        so a slow receiver gets larger batches."""
+
+
+class LocalBackend:
+    """Parts in worker processes of this host, ``workers`` at a time in the order given (callers put the
+    costliest first), each started when a worker is free; in this process, one after another, when
+    ``workers`` is 1 or there is one part. ``start_method`` is fork, spawn or forkserver. A worker that
+    fails stops the others and raises here with its traceback; an interrupt here stops the workers."""
+
+    def __init__(self, workers: int = 2, start_method: str = "fork") -> None:
+        if start_method not in START_METHODS:
+            raise ValueError(f"start_method must be one of {', '.join(START_METHODS)}, got {start_method!r}")
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers, self.start_method = workers, start_method
+
+    def run(self, parts: Sequence[Part], receive: Receive, starting: Starting) -> None:
+        if self.workers == 1 or len(parts) == 1:
+            for part in parts:
+                starting(part)
+                execute(part, lambda key, result: receive([(key, result)]))
+            return
+        context = multiprocessing.get_context(self.start_method)
+        queue = context.SimpleQueue()
+        waiting, processes = list(parts), []
+
+        def launch() -> None:
+            part = waiting.pop(0)
+            starting(part)
+            process = context.Process(target=_work, args=(part, queue), daemon=True)
+            process.start()
+            processes.append(process)
+
+        try:
+            while waiting and len(processes) < self.workers:
+                launch()
+            running = len(processes)
+            while running:
+                arrived = [queue.get()]
+                while len(arrived) < MOST_PER_DELIVERY and not queue.empty():
+                    arrived.append(queue.get())
+                results = [(key, result) for kind, key, result in arrived if kind == "result"]
+                if results:
+                    receive(results)
+                for kind, *payload in arrived:
+                    if kind == "error":
+                        raise RuntimeError(f"a worker process failed:\n{payload[0]}")
+                    if kind == "done":
+                        running -= 1
+                        if waiting:
+                            launch()
+                            running += 1
+        finally:
+            for process in processes:
+                if process.is_alive():
+                    process.terminate()
+            for process in processes:
+                process.join(timeout=10)
+                if process.is_alive():
+                    process.kill()
+                    process.join()
+
+
+def _work(part: Part, queue) -> None:
+    """A worker process: execute the part, send each result, then "done" (or the error)."""
+    try:
+        execute(part, lambda key, result: queue.put(("result", key, result)))
+        queue.put(("done", None, None))
+    except KeyboardInterrupt:  # told to stop: nobody reads any more
+        pass
+    except BaseException:  # noqa: BLE001  reported to the driver
+        queue.put(("error", traceback.format_exc(), None))

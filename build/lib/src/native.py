@@ -1,0 +1,98 @@
+"""The C kernels of ``population.c``, compiled for this machine on first use and loaded with ctypes.
+
+The shared library is cached under ``$DDQN_STABILITY_CACHE`` (default ``~/.cache/ddqn-stability``),
+named by a hash of the source, the compiler and its flags, so an edit or another machine
+builds anew. The compiler is ``$CC`` (default ``cc``); it builds for this CPU
+(``-march=native``, else ``-mcpu=native`` as clang on arm64 wants, else generic).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from functools import cache
+from pathlib import Path
+
+SOURCE = Path(__file__).with_name("population.c")
+FLAGS = ("-O3", "-fno-math-errno", "-fPIC", "-shared")
+CPU_FLAGS = (("-march=native",), ("-mcpu=native",), ())  # the first the compiler accepts
+
+_i64, _f64 = ctypes.c_int64, ctypes.c_double
+_p = ctypes.c_void_p
+
+
+class Population(ctypes.Structure):
+    """Mirror of ``Population`` in population.c: sizes, then pointers to numpy arrays, then this step's inputs."""
+
+    _fields_ = [
+        *((name, _i64) for name in ("n_layers", "n_params", "n_units", "obs_size", "n_actions", "capacity_max")),
+        *((name, _i64) for name in ("transition", "episodes")),
+        *((name, _p) for name in ("sizes", "seeds", "params", "target", "adam_m", "adam_v", "adam_t", "lr", "gamma")),
+        *((name, _p) for name in ("capacity", "batch_size", "fit_batch_size", "truncation_as_terminal", "schedule")),
+        *((name, _p) for name in ("memory", "write", "stored", "learning", "episode")),
+        *((name, _p) for name in ("ep_return", "ep_length", "ep_max_q", "ep_loss", "ep_grad_steps")),
+        ("running", _p),
+        ("n_running", _i64),
+        ("step", _i64),
+        *((name, _p) for name in ("obs", "next_obs", "reward", "terminated", "truncated", "reset_step")),
+        *((name, _p) for name in ("actions", "max_q")),
+        ("boltzmann", _i64),
+        ("with_replacement", _i64),
+        *((name, _f64) for name in ("beta1", "beta2", "adam_eps")),
+    ]
+    ARRAYS = frozenset(name for name, kind in _fields_ if kind is _p)  # each set to a numpy array's data
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("DDQN_STABILITY_CACHE", Path.home() / ".cache" / "ddqn-stability"))
+
+
+def _compile(compiler: str, target: Path) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        built = Path(tmp) / target.name
+        for cpu in CPU_FLAGS:
+            command = [compiler, *FLAGS, *cpu, "-o", str(built), str(SOURCE), "-lm"]
+            try:
+                subprocess.run(command, check=True, capture_output=True, text=True)
+                break
+            except FileNotFoundError:
+                raise RuntimeError(
+                    f"the training kernels need a C compiler: {compiler!r} was not found; install gcc or clang, "
+                    "or set CC to one"
+                ) from None
+            except subprocess.CalledProcessError as error:
+                failure = f"compiling {SOURCE.name} failed ({' '.join(command)}):\n{error.stderr}"
+        else:
+            raise RuntimeError(failure)
+        os.replace(built, target)  # atomic: processes compiling at once all load a complete library
+
+
+@cache
+def library() -> ctypes.CDLL:
+    """The compiled kernels, built first if this source, compiler and machine have no library yet."""
+    compiler = os.environ.get("CC", "cc")
+    resolved = shutil.which(compiler) or compiler
+    key = hashlib.sha256(
+        "\0".join([SOURCE.read_text(), resolved, *FLAGS, platform.machine(), platform.node()]).encode()
+    ).hexdigest()[:16]
+    target = cache_dir() / f"population-{key}.so"
+    if not target.exists():
+        _compile(compiler, target)
+    lib = ctypes.CDLL(str(target))
+    population = ctypes.POINTER(Population)
+    lib.act.argtypes = [population]
+    lib.remember_and_learn.argtypes = [population]
+    lib.refresh_target_q.argtypes = [population, _p, _i64]
+    lib.random_bits.argtypes = [_p, _i64, _i64, _p, _i64, _p]
+    lib.sample_slots.argtypes = [ctypes.c_uint64, _i64, _i64, _i64, _i64, _p, _p]
+    lib.mse_gradient.argtypes = [_p, _i64, _p, _p, _p, _p, _p, _i64, _p]
+    lib.mse_gradient.restype = _f64
+    for name in ("act", "remember_and_learn", "refresh_target_q", "random_bits", "sample_slots"):
+        getattr(lib, name).restype = None
+    return lib

@@ -1,0 +1,418 @@
+/* Double DQN (Witte, sections 3 and 5.1) for each agent of a population: the per-step kernels of
+ * src/population.py, which owns the loop over steps, the environments and the episode bookkeeping.
+ *
+ * Each kernel loops over the running agents and works on agent i's rows only, with the same
+ * operations in the same order whatever the population, so an agent's numbers do not depend on
+ * the other members. Activations are feature-major, act[feature * width + sample], and samples
+ * are processed in blocks of LANES, one vector value each.
+ *
+ * Compiled on first use by src/native.py.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define LANES 16
+
+/* Denormals are flushed to zero, as in TensorFlow's CPU kernels (and far faster than microcode assists);
+ * each kernel sets the flag on entry and restores the caller's on exit. */
+#if defined(__x86_64__) || defined(__i386__)
+#include <xmmintrin.h>
+typedef unsigned int fp_state;
+static inline fp_state flush_denormals(void) {
+    fp_state saved = _mm_getcsr();
+    _mm_setcsr(saved | 0x8040); /* FTZ | DAZ */
+    return saved;
+}
+static inline void restore_fp(fp_state saved) { _mm_setcsr(saved); }
+#elif defined(__aarch64__)
+typedef uint64_t fp_state;
+static inline fp_state flush_denormals(void) {
+    fp_state saved;
+    __asm__ volatile("mrs %0, fpcr" : "=r"(saved));
+    __asm__ volatile("msr fpcr, %0" : : "r"(saved | (1ull << 24))); /* FZ */
+    return saved;
+}
+static inline void restore_fp(fp_state saved) { __asm__ volatile("msr fpcr, %0" : : "r"(saved)); }
+#else
+typedef int fp_state;
+static inline fp_state flush_denormals(void) { return 0; }
+static inline void restore_fp(fp_state saved) { (void)saved; }
+#endif
+
+/* ---- counter-based random numbers: a value depends only on (seed, stream, counter, index) ---- */
+
+static inline uint64_t splitmix64(uint64_t x) {
+    x += 0x9E3779B97F4A7C15ull;
+    x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+    x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
+    return x ^ (x >> 31);
+}
+
+/* The 32-bit key of one (seed, stream, counter). */
+static inline uint32_t stream_key(uint64_t seed, uint64_t stream, uint64_t counter) {
+    return (uint32_t)splitmix64(splitmix64(seed ^ (stream << 56)) ^ counter);
+}
+
+/* Number `index` of a key: Wellons' lowbias32 of key + index * golden ratio. */
+static inline uint32_t bits32(uint32_t key, uint64_t index) {
+    uint32_t x = key + (uint32_t)index * 0x9E3779B9u;
+    x ^= x >> 16;
+    x *= 0x7FEB352Du;
+    x ^= x >> 15;
+    x *= 0x846CA68Bu;
+    return x ^ (x >> 16);
+}
+
+/* An integer in [0, high): multiply-shift, bias at most 2^-32. */
+static inline int64_t below(uint32_t key, uint64_t index, int64_t high) {
+    return (int64_t)(((uint64_t)bits32(key, index) * (uint64_t)high) >> 32);
+}
+
+static inline double unit(uint32_t key, uint64_t index) { return bits32(key, index) * 0x1p-32; }
+
+void random_bits(const uint64_t *seeds, int64_t n, int64_t stream, const int64_t *counters, int64_t size,
+                 uint32_t *out) {
+    for (int64_t row = 0; row < n; row++) {
+        uint32_t key = stream_key(seeds[row], (uint64_t)stream, (uint64_t)counters[row]);
+        for (int64_t index = 0; index < size; index++) out[row * size + index] = bits32(key, (uint64_t)index);
+    }
+}
+
+/* ---- the Q-network: dense ReLU layers, linear output; per layer W[in][out] row-major, then b[out] ---- */
+
+typedef struct {
+    int64_t n_layers;
+    const int64_t *sizes; /* units per layer, input first: n_layers + 1 */
+    int64_t n_params;
+    int64_t n_units; /* sum of sizes: the rows of an activation buffer */
+} Net;
+
+/* LANES floats as one vector value (GCC and clang vector extensions), loaded from any float address. */
+typedef float lanes __attribute__((vector_size(4 * LANES), aligned(4)));
+typedef int32_t lane_mask __attribute__((vector_size(4 * LANES), aligned(4)));
+
+static inline lanes load(const float *p) { return *(const lanes *)p; }
+static inline void store(float *p, lanes v) { *(lanes *)p = v; }
+static inline lanes broadcast(float x) { return (lanes){0} + x; }
+static inline lanes where_positive(lanes x, lanes v) { return (lanes)((lane_mask)v & (x > 0.0f)); }
+
+/* The sum of a vector's lanes: halves added until four lanes are left. */
+_Static_assert(LANES == 16, "lane_sum adds 16 lanes");
+typedef float lanes8 __attribute__((vector_size(32)));
+typedef float lanes4 __attribute__((vector_size(16)));
+static inline float lane_sum(lanes v) {
+    lanes8 low8, high8;
+    memcpy(&low8, &v, sizeof low8);
+    memcpy(&high8, (const char *)&v + sizeof low8, sizeof high8);
+    lanes8 sum8 = low8 + high8;
+    lanes4 low4, high4;
+    memcpy(&low4, &sum8, sizeof low4);
+    memcpy(&high4, (const char *)&sum8 + sizeof low4, sizeof high4);
+    lanes4 sum4 = low4 + high4;
+    return (sum4[0] + sum4[2]) + (sum4[1] + sum4[3]);
+}
+
+/* Every layer's rows of act for the blocks of LANES samples from lo that cover lo:hi. */
+static void forward(const Net *net, const float *params, float *act, int64_t width, int64_t lo, int64_t hi) {
+    for (int64_t start = lo; start < hi; start += LANES) {
+        const float *w = params;
+        int64_t row_in = 0;
+        for (int64_t layer = 0; layer < net->n_layers; layer++) {
+            int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1], row_out = row_in + fan_in;
+            const float *b = w + fan_in * fan_out;
+            for (int64_t j = 0; j < fan_out; j++) {
+                lanes y = broadcast(b[j]);
+                for (int64_t i = 0; i < fan_in; i++) y += w[i * fan_out + j] * load(act + (row_in + i) * width + start);
+                store(act + (row_out + j) * width + start, layer < net->n_layers - 1 ? where_positive(y, y) : y);
+            }
+            w = b + fan_out;
+            row_in = row_out;
+        }
+    }
+}
+
+/* Backpropagate dL/dQ (the output rows of delta, samples lo:hi, zero elsewhere in their blocks)
+ * into grad, laid out as params. act holds the forward pass; the hidden rows of delta are overwritten. */
+static void backward(const Net *net, const float *params, const float *act, float *delta, float *grad, int64_t width,
+                     int64_t lo, int64_t hi) {
+    int64_t blocks = (hi - lo + LANES - 1) / LANES, w_at = net->n_params, row_out = net->n_units;
+    for (int64_t layer = net->n_layers - 1; layer >= 0; layer--) {
+        int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1];
+        int64_t row_in = row_out - fan_out - fan_in;
+        row_out -= fan_out;
+        w_at -= fan_in * fan_out + fan_out;
+        const float *w = params + w_at;
+        float *gw = grad + w_at, *gb = gw + fan_in * fan_out;
+        for (int64_t j = 0; j < fan_out; j++) {
+            const float *d = delta + (row_out + j) * width + lo;
+            lanes sum = {0};
+            for (int64_t k = 0; k < blocks; k++) sum += load(d + k * LANES);
+            gb[j] = lane_sum(sum);
+            for (int64_t i = 0; i < fan_in; i++) {
+                const float *x = act + (row_in + i) * width + lo;
+                lanes dot = {0};
+                for (int64_t k = 0; k < blocks; k++) dot += load(x + k * LANES) * load(d + k * LANES);
+                gw[i * fan_out + j] = lane_sum(dot);
+            }
+        }
+        if (layer == 0) break;
+        for (int64_t start = lo; start < hi; start += LANES) /* through the weights, then the ReLU below */
+            for (int64_t i = 0; i < fan_in; i++) {
+                lanes d_in = {0};
+                for (int64_t j = 0; j < fan_out; j++) d_in += w[i * fan_out + j] * load(delta + (row_out + j) * width + start);
+                store(delta + (row_in + i) * width + start, where_positive(load(act + (row_in + i) * width + start), d_in));
+            }
+    }
+}
+
+/* One step of Keras' Adam (t counts from 1): eps is added to sqrt(v), the bias correction goes into the rate. */
+static void adam_step(float *restrict params, float *restrict m, float *restrict v, const float *restrict grad,
+                      int64_t n, int64_t t, double lr, double beta1, double beta2, double eps) {
+    const float rate = (float)(lr * sqrt(1.0 - pow(beta2, (double)t)) / (1.0 - pow(beta1, (double)t)));
+    const float b1 = (float)beta1, b2 = (float)beta2, e = (float)eps;
+    for (int64_t k = 0; k < n; k++) {
+        float g = grad[k];
+        m[k] = b1 * m[k] + (1.0f - b1) * g;
+        v[k] = b2 * v[k] + (1.0f - b2) * g * g;
+        params[k] -= rate * m[k] / (sqrtf(v[k]) + e);
+    }
+}
+
+/* ---- the population: row i of every array is agent i (mirrored by _Population in population.py) ---- */
+
+typedef struct {
+    int64_t n_layers, n_params, n_units, obs_size, n_actions, capacity_max, transition, episodes;
+    const int64_t *sizes;
+    const uint64_t *seeds;
+    float *params, *target, *adam_m, *adam_v; /* [n, n_params] */
+    int64_t *adam_t;
+    const double *lr;
+    const float *gamma;
+    const int64_t *capacity, *batch_size, *fit_batch_size;
+    const uint8_t *truncation_as_terminal;
+    const double *schedule; /* [n, episodes]: temperature or epsilon */
+    float *memory;          /* [n, capacity_max, transition]: s, s', a, r, terminal, Q_target(s', .) */
+    int64_t *write, *stored;
+    const uint8_t *learning;
+    const int64_t *episode;
+    double *ep_return, *ep_length, *ep_max_q, *ep_loss, *ep_grad_steps;
+    /* this step */
+    const int64_t *running;
+    int64_t n_running, step;
+    const float *obs, *next_obs, *reward; /* [n, obs_size], [n, obs_size], [n] */
+    const uint8_t *terminated, *truncated, *reset_step;
+    int64_t *actions;
+    float *max_q;
+    int64_t boltzmann, with_replacement;
+    double beta1, beta2, adam_eps;
+} Population;
+
+enum { STREAM_EXPLORE = 2, STREAM_SAMPLE = 3 };
+
+/* An agent's minibatch at a step: uniform slots of its full memory, with or without replacement
+ * (partial Fisher-Yates; permutation: capacity entries of scratch). */
+void sample_slots(uint64_t seed, int64_t step, int64_t capacity, int64_t batch, int64_t with_replacement,
+                  int64_t *permutation, int64_t *slots) {
+    uint32_t key = stream_key(seed, STREAM_SAMPLE, (uint64_t)step);
+    if (with_replacement) {
+        for (int64_t s = 0; s < batch; s++) slots[s] = below(key, (uint64_t)s, capacity);
+        return;
+    }
+    for (int64_t s = 0; s < capacity; s++) permutation[s] = s;
+    for (int64_t s = 0; s < batch; s++) {
+        int64_t j = s + below(key, (uint64_t)s, capacity - s), swap = permutation[s];
+        permutation[s] = permutation[j];
+        permutation[j] = swap;
+        slots[s] = permutation[s];
+    }
+}
+
+static Net net_of(const Population *pop) {
+    Net net = {pop->n_layers, pop->sizes, pop->n_params, pop->n_units};
+    return net;
+}
+
+/* Q(x, .) of one input, into q[n_actions]; buffer: n_units floats. Vectorised over a layer's units. */
+static void q_of(const Net *net, const float *params, const float *x, float *buffer, float *q) {
+    const float *w = params;
+    memcpy(buffer, x, sizeof(float) * net->sizes[0]);
+    float *in = buffer;
+    for (int64_t layer = 0; layer < net->n_layers; layer++) {
+        int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1];
+        const float *b = w + fan_in * fan_out;
+        float *restrict y = layer == net->n_layers - 1 ? q : in + fan_in;
+        for (int64_t j = 0; j < fan_out; j++) y[j] = b[j];
+        for (int64_t i = 0; i < fan_in; i++) {
+            const float xi = in[i], *restrict row = w + i * fan_out;
+            for (int64_t j = 0; j < fan_out; j++) y[j] += xi * row[j];
+        }
+        if (layer < net->n_layers - 1)
+            for (int64_t j = 0; j < fan_out; j++) y[j] = y[j] < 0.0f ? 0.0f : y[j];
+        w = b + fan_out;
+        in = y;
+    }
+}
+
+/* 1. Each running agent picks its action: Boltzmann (softmax of Q / temperature) or epsilon-greedy. */
+void act(const Population *pop) {
+    fp_state fp = flush_denormals();
+    Net net = net_of(pop);
+    int64_t n_actions = pop->n_actions;
+    float *buffer = malloc(sizeof(float) * (net.n_units + n_actions));
+    float *q = buffer + net.n_units;
+    for (int64_t r = 0; r < pop->n_running; r++) {
+        int64_t i = pop->running[r];
+        q_of(&net, pop->params + i * pop->n_params, pop->obs + i * pop->obs_size, buffer, q);
+        int64_t best = 0;
+        for (int64_t a = 1; a < n_actions; a++)
+            if (q[a] > q[best]) best = a;
+        pop->max_q[i] = q[best];
+        int64_t e = pop->episode[i] < pop->episodes ? pop->episode[i] : pop->episodes - 1;
+        double explore = pop->schedule[i * pop->episodes + e];
+        uint32_t key = stream_key(pop->seeds[i], STREAM_EXPLORE, (uint64_t)pop->step);
+        if (pop->boltzmann) { /* inverse CDF of softmax(q / T) */
+            double total = 0.0, cumulative = 0.0;
+            for (int64_t a = 0; a < n_actions; a++) total += exp(((double)q[a] - q[best]) / explore);
+            double threshold = unit(key, 0) * total;
+            int64_t choice = 0;
+            for (int64_t a = 0; a < n_actions - 1; a++) {
+                cumulative += exp(((double)q[a] - q[best]) / explore);
+                choice += threshold > cumulative;
+            }
+            pop->actions[i] = choice;
+        } else {
+            pop->actions[i] = unit(key, 0) < explore ? below(key, 1, n_actions) : best;
+        }
+    }
+    free(buffer);
+    restore_fp(fp);
+}
+
+/* Q_target(s', .) of every stored transition of the given agents, after their target networks changed. */
+void refresh_target_q(const Population *pop, const int64_t *agents, int64_t n_agents) {
+    fp_state fp = flush_denormals();
+    Net net = net_of(pop);
+    int64_t width = pop->capacity_max + LANES, next_col = pop->obs_size, q_col = 2 * pop->obs_size + 3;
+    int64_t out = net.n_units - pop->n_actions;
+    float *act = calloc((size_t)(net.n_units * width), sizeof(float));
+    for (int64_t k = 0; k < n_agents; k++) {
+        int64_t i = agents[k], count = pop->stored[i] < pop->capacity[i] ? pop->stored[i] : pop->capacity[i];
+        float *memory = pop->memory + i * pop->capacity_max * pop->transition;
+        for (int64_t s = 0; s < count; s++)
+            for (int64_t f = 0; f < pop->obs_size; f++) act[f * width + s] = memory[s * pop->transition + next_col + f];
+        forward(&net, pop->target + i * pop->n_params, act, width, 0, count);
+        for (int64_t s = 0; s < count; s++)
+            for (int64_t a = 0; a < pop->n_actions; a++)
+                memory[s * pop->transition + q_col + a] = act[(out + a) * width + s];
+    }
+    free(act);
+    restore_fp(fp);
+}
+
+/* 2.-3. Store each running agent's transition; if it is learning, fit "one epoch" on its minibatch. */
+void remember_and_learn(const Population *pop) {
+    fp_state fp = flush_denormals();
+    Net net = net_of(pop);
+    int64_t n_obs = pop->obs_size, n_actions = pop->n_actions, T = pop->transition;
+    int64_t obs_col = 0, next_col = n_obs, action_col = 2 * n_obs, reward_col = action_col + 1,
+            terminal_col = action_col + 2, q_col = action_col + 3, out = net.n_units - n_actions;
+    int64_t b_max = 1;
+    for (int64_t r = 0; r < pop->n_running; r++)
+        if (pop->batch_size[pop->running[r]] > b_max) b_max = pop->batch_size[pop->running[r]];
+    int64_t width = b_max + LANES;
+    float *act = calloc((size_t)(2 * net.n_units * width + net.n_units + pop->n_params + width), sizeof(float));
+    float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units;
+    float *y = grad + pop->n_params;
+    int64_t *slots = malloc(sizeof(int64_t) * (size_t)(2 * width + pop->capacity_max));
+    int64_t *taken = slots + width, *permutation = taken + width;
+
+    for (int64_t r = 0; r < pop->n_running; r++) {
+        int64_t i = pop->running[r];
+        if (pop->reset_step[i]) continue; /* the step after an episode's end returns the next first observation */
+        float *memory = pop->memory + i * pop->capacity_max * T, *row = memory + pop->write[i] * T;
+        const float *next_obs = pop->next_obs + i * n_obs;
+        memcpy(row + obs_col, pop->obs + i * n_obs, sizeof(float) * n_obs);
+        memcpy(row + next_col, next_obs, sizeof(float) * n_obs);
+        row[action_col] = (float)pop->actions[i];
+        row[reward_col] = pop->reward[i];
+        row[terminal_col] = pop->terminated[i] || (pop->truncated[i] && pop->truncation_as_terminal[i]);
+        q_of(&net, pop->target + i * pop->n_params, next_obs, one, row + q_col);
+        pop->write[i] = (pop->write[i] + 1) % pop->capacity[i];
+        pop->stored[i] += 1;
+        if (!pop->learning[i]) continue;
+        pop->ep_return[i] += pop->reward[i];
+        pop->ep_length[i] += 1;
+        pop->ep_max_q[i] += pop->max_q[i];
+
+        int64_t batch = pop->batch_size[i];
+        sample_slots(pop->seeds[i], pop->step, pop->capacity[i], batch, pop->with_replacement, permutation, slots);
+
+        /* eq. 3, with the weights before this step (Keras predicts every target before it fits):
+         * the online network picks a', the target network (cached Q_target(s', .)) evaluates it */
+        float *params = pop->params + i * pop->n_params;
+        for (int64_t f = 0; f < n_obs; f++) {
+            for (int64_t s = 0; s < batch; s++) act[f * width + s] = memory[slots[s] * T + next_col + f];
+            memset(act + f * width + batch, 0, sizeof(float) * LANES); /* padding lanes stay finite */
+        }
+        forward(&net, params, act, width, 0, batch);
+        for (int64_t s = 0; s < batch; s++) {
+            const float *sample = memory + slots[s] * T;
+            int64_t best = 0;
+            for (int64_t a = 1; a < n_actions; a++)
+                if (act[(out + a) * width + s] > act[(out + best) * width + s]) best = a;
+            y[s] = sample[reward_col] + pop->gamma[i] * (1.0f - sample[terminal_col]) * sample[q_col + best];
+            taken[s] = (int64_t)sample[action_col];
+            for (int64_t f = 0; f < n_obs; f++) act[f * width + s] = sample[obs_col + f];
+        }
+
+        /* "one epoch": one Adam step per chunk of fit_batch_size samples, Keras' MSE over all outputs */
+        for (int64_t lo = 0; lo < batch; lo += pop->fit_batch_size[i]) {
+            int64_t hi = lo + pop->fit_batch_size[i] < batch ? lo + pop->fit_batch_size[i] : batch;
+            int64_t end = lo + (hi - lo + LANES - 1) / LANES * LANES;
+            forward(&net, params, act, width, lo, hi);
+            float weight = 1.0f / (float)((hi - lo) * n_actions);
+            double loss = 0.0;
+            for (int64_t a = 0; a < n_actions; a++) memset(delta + (out + a) * width + lo, 0, sizeof(float) * (end - lo));
+            for (int64_t s = lo; s < hi; s++) {
+                float error = act[(out + taken[s]) * width + s] - y[s];
+                loss += weight * error * error;
+                delta[(out + taken[s]) * width + s] = 2.0f * weight * error;
+            }
+            backward(&net, params, act, delta, grad, width, lo, hi);
+            pop->adam_t[i] += 1;
+            adam_step(params, pop->adam_m + i * pop->n_params, pop->adam_v + i * pop->n_params, grad, pop->n_params,
+                      pop->adam_t[i], pop->lr[i], pop->beta1, pop->beta2, pop->adam_eps);
+            pop->ep_loss[i] += loss;
+            pop->ep_grad_steps[i] += 1;
+        }
+    }
+    free(slots);
+    free(act);
+    restore_fp(fp);
+}
+
+/* The gradient of L = sum_s weight[s] (Q(x_s, a_s) - y_s)^2 for tests: x [obs][n], grad [n_params]; returns L. */
+double mse_gradient(const int64_t *sizes, int64_t n_layers, const float *params, const float *x, const int64_t *taken,
+                    const float *y, const float *weight, int64_t n, float *grad) {
+    fp_state fp = flush_denormals();
+    int64_t n_units = 0, n_params = 0;
+    for (int64_t l = 0; l <= n_layers; l++) n_units += sizes[l];
+    for (int64_t l = 0; l < n_layers; l++) n_params += sizes[l] * sizes[l + 1] + sizes[l + 1];
+    Net net = {n_layers, sizes, n_params, n_units};
+    int64_t width = n + LANES, out = n_units - sizes[n_layers];
+    float *act = calloc((size_t)(2 * n_units * width), sizeof(float)), *delta = act + n_units * width;
+    for (int64_t f = 0; f < sizes[0]; f++) memcpy(act + f * width, x + f * n, sizeof(float) * n);
+    forward(&net, params, act, width, 0, n);
+    double loss = 0.0;
+    for (int64_t s = 0; s < n; s++) {
+        float error = act[(out + taken[s]) * width + s] - y[s];
+        loss += weight[s] * error * error;
+        delta[(out + taken[s]) * width + s] = 2.0f * weight[s] * error;
+    }
+    backward(&net, params, act, delta, grad, width, 0, n);
+    free(act);
+    restore_fp(fp);
+    return loss;
+}

@@ -1,0 +1,85 @@
+"""``SweepCallback`` (a Hydra callback, on by default): a multirun is one MLflow sweep run with a report at the end.
+
+It opens the sweep run at the start of a multirun (or reopens it: the same command resumes its
+sweep), lets every job find it through the environment, collects each job's outcome from its
+``JobReturn`` and at the end writes the setup report from them (from the job runs in MLflow when
+the jobs ended in other processes, as joblib's do), then ends the sweep run.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import signal
+from typing import Any
+
+from hydra.core.utils import JobReturn, JobStatus
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig
+
+from src.execution.batch import JobOutcome
+from src.tracking.runs import Record, Tracker, base_tags, search_all, tracking_uri
+from src.tracking.schema import RunKind, runs_filter
+from src.tracking.sqlstore import NewRun
+from src.tracking.sweep import Sweep, sweep_id_of
+
+log = logging.getLogger(__name__)
+
+
+class SweepCallback(Callback):
+    def __init__(self) -> None:
+        self.sweep: Sweep | None = None
+        self.tracker: Tracker | None = None
+        self.outcomes: dict[str, JobOutcome] = {}
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        # `kill` (SIGTERM) unwinds like Ctrl-C, so runs end KILLED rather than RUNNING; and whatever is open at
+        # exit ends KILLED (the sweep run too, from the moment it exists).
+        signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+        atexit.register(self._close, None)
+        self.tracker = tracker = Tracker(tracking_uri(config.mlflow.tracking_uri), config.mlflow.experiment)
+        sweep_id = sweep_id_of(config)
+        existing = search_all(tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, sweep_id))
+        if existing:
+            run_id = existing[0].info.run_id
+            tracker.reopen(run_id)
+            log.info("resuming sweep %s (MLflow run %s)", sweep_id, run_id)
+        else:
+            overrides = " ".join(config.hydra.overrides.task)
+            tags = base_tags(
+                RunKind.SWEEP, sweep_id=sweep_id, overrides=overrides, sweep_dir=str(config.hydra.sweep.dir)
+            )
+            (run_id,) = tracker.open([NewRun(f"sweep-{sweep_id}", tags, {})])
+            log.info("sweep %s (MLflow run %s)", sweep_id, run_id)
+        self.sweep = Sweep(tracker.uri, tracker.experiment_id, sweep_id, run_id)
+        self.sweep.install()
+
+    def on_job_end(self, config: DictConfig, job_return: JobReturn, **kwargs: Any) -> None:
+        if job_return.status == JobStatus.COMPLETED and isinstance(job_return.return_value, JobOutcome):
+            outcome = job_return.return_value
+            if not outcome.pruned:
+                self.outcomes[outcome.run_id] = outcome
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        from src.report import outcome_table, report
+
+        assert self.sweep is not None and self.tracker is not None
+        jobs = outcome_table(list(self.outcomes.values())) if self.outcomes else None
+        with self.tracker.ending_open_runs():  # a report that fails fails the sweep run
+            report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs)
+        self._close(Record())
+
+    def _close(self, record: Record | None) -> None:
+        """End the sweep run: FINISHED with ``record``, or (None, at exit after an interrupt) KILLED."""
+        if self.tracker is None:
+            return
+        if record is None:
+            self.tracker.end_open_runs(None)
+        elif self.sweep is not None:
+            self.tracker.finish({self.sweep.run_id: record})
+        Sweep.remove()
+        self.sweep = None
+
+
+def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")

@@ -1,0 +1,272 @@
+"""The run lifecycle: every MLflow run of this project is opened, recorded and ended here.
+
+A run is RUNNING from ``open`` until one of ``finish``, ``kill`` or ``fail`` ends it; nothing else
+changes a run's status. Each store call holds off Ctrl-C and SIGTERM until it returns and the
+tracker's list of open runs is updated, so that at any moment the runs this process left RUNNING
+are exactly ``Tracker.open_runs``: ``ending_open_runs`` ends them KILLED on an interrupt (FAILED on
+an error) and never touches a run that has ended. On a database store, runs are created and
+ended many at a time in one transaction (``src.tracking.sqlstore``); on other stores (a tracking
+server), through MLflow's client.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any, TypeVar
+
+import mlflow
+from mlflow.entities import Metric, Param, RunStatus
+from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+from mlflow.tracking import MlflowClient
+
+from src.tracking import sqlstore
+from src.tracking.schema import RunKind, Tag
+from src.tracking.sqlstore import NewRun
+
+T = TypeVar("T")
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+METRICS_PER_CALL = 1000  # MLflow's limit for one log_batch
+
+
+def tracking_uri(configured: str | None = None) -> str:
+    """The configured URI, else MLFLOW_TRACKING_URI, else the project's sqlite store under mlruns/."""
+    if configured:
+        return configured
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'mlflow.db'}"
+
+
+@cache
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=10)
+    except OSError:
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 else "unknown"
+
+
+def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested config -> {"a.b": "value"}, as MLflow params."""
+    flat: dict[str, str] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, f"{name}."))
+        else:
+            flat[name] = str(value)
+    return flat
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextmanager
+def interrupts_held() -> Iterator[None]:
+    """Ctrl-C and SIGTERM wait until the block has run: an interrupt inside a store transaction would leave
+    it open, holding the write lock that the cleanup then waits for, or lose track of a run it created.
+
+    Python runs signal handlers in the main thread, whichever thread the kernel hands the signal to, so
+    masking the signal in this thread (``pthread_sigmask``) holds nothing while another thread (MLflow
+    starts some) can take it. The handlers are swapped for one that notes the signal, which is raised
+    again once the block is over. Only the main thread can be interrupted, and only it swaps handlers.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    noted: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: noted.append(signum)) for s in _STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if noted:
+            signal.raise_signal(noted[0])
+
+
+def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """Call a store method with interrupts held, retrying while another process holds the sqlite write lock."""
+    with interrupts_held():
+        for attempt in range(40):
+            try:
+                return call(*args, **kwargs)
+            except Exception as error:  # MlflowException or sqlalchemy's OperationalError
+                if "database is locked" not in str(error) or attempt == 39:
+                    raise
+                time.sleep(0.05 * (attempt + 1))
+    raise AssertionError("unreachable")
+
+
+@cache
+def client_for(uri: str) -> MlflowClient:
+    """One client per store in this process: a database store is opened (and its schema checked) once."""
+    if uri.startswith("sqlite:///"):
+        Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    client = MlflowClient(tracking_uri=uri)
+    sqlstore.use_wal(client)
+    return client
+
+
+def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
+    """A client and the id of experiment ``name``, created if missing; artifacts go beside a sqlite db."""
+    client = client_for(uri)
+    experiment = retry(client.get_experiment_by_name, name)
+    if experiment is not None:
+        return client, experiment.experiment_id
+    location = None
+    if uri.startswith("sqlite:///"):
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+        location = (Path(uri.removeprefix("sqlite:///")).parent / safe).as_uri()
+    try:
+        return client, retry(client.create_experiment, name, artifact_location=location)
+    except mlflow.exceptions.MlflowException:  # created meanwhile by another process
+        return client, retry(client.get_experiment_by_name, name).experiment_id
+
+
+def search_all(client: MlflowClient, experiment_id: str, filter_string: str) -> list:
+    """Every run of the experiment that matches the filter (all pages)."""
+    runs, token = [], None
+    while True:
+        page = retry(client.search_runs, [experiment_id], filter_string, max_results=1000, page_token=token)
+        runs += list(page)
+        token = page.token
+        if not token:
+            return runs
+
+
+def base_tags(kind: RunKind, **tags: str | None) -> dict[str, str]:
+    """The tags every run of ``kind`` carries, with the given ones (None values left out)."""
+    named = {str(Tag(name)): value for name, value in tags.items() if value is not None}
+    return {Tag.KIND: str(kind), Tag.GIT_COMMIT: git_commit(), **named}
+
+
+@dataclass
+class Record:
+    """What a run gets when it ends: metrics, extra tags and artifact files (name -> text, or a writer)."""
+
+    metrics: list[Metric] = field(default_factory=list)
+    tags: dict[str, str] = field(default_factory=dict)
+    artifacts: dict[str, str | Callable[[Path], None]] = field(default_factory=dict)
+
+
+def now_ms() -> int:
+    return int(time.time() * 1000)
+
+
+def summary_metrics(values: Mapping[str, float], step: int = 0) -> list[Metric]:
+    now = now_ms()
+    return [Metric(name, float(value), now, step) for name, value in values.items()]
+
+
+class Tracker:
+    """The runs of one experiment that this process opens; the only code that changes a run's status."""
+
+    def __init__(self, uri: str, experiment: str) -> None:
+        self.uri = uri
+        self.client, self.experiment_id = open_experiment(uri, experiment)
+        self.bulk = sqlstore.sql_engine(self.client) is not None
+        self.open_runs: dict[str, str] = {}  # run id -> artifact uri
+        self.fresh: set[str] = set()  # open runs created in bulk that logged no metric yet
+
+    def open(self, runs: Sequence[NewRun]) -> list[str]:
+        """Create ``runs`` RUNNING (one transaction on a database store); their ids, in order."""
+        if not runs:
+            return []
+        with interrupts_held():
+            if self.bulk:
+                created = retry(sqlstore.create_runs, self.client, self.experiment_id, runs, now_ms())
+                self.open_runs |= dict(created)
+                self.fresh |= {run_id for run_id, _ in created}
+                return [run_id for run_id, _ in created]
+            ids = []
+            for run in runs:
+                info = retry(self.client.create_run, self.experiment_id, tags=dict(run.tags), run_name=run.name).info
+                self.open_runs[info.run_id] = info.artifact_uri
+                ids.append(info.run_id)
+                params = [Param(k, v) for k, v in run.params.items()]
+                for start in range(0, len(params), 100):
+                    retry(self.client.log_batch, info.run_id, params=params[start : start + 100])
+            return ids
+
+    def reopen(self, run_id: str) -> None:
+        """An ended run (a sweep being resumed) RUNNING again."""
+        with interrupts_held():
+            retry(self.client.update_run, run_id, status="RUNNING")
+            self.open_runs[run_id] = retry(self.client.get_run, run_id).info.artifact_uri
+
+    def finish(self, records: Mapping[str, Record]) -> None:
+        """Log each run's record and end it FINISHED."""
+        self._end(records, RunStatus.FINISHED)
+
+    def kill(self, run_ids: Sequence[str], **tags: str) -> None:
+        """End the runs KILLED (interrupted, or stopped early as a pruned trial's are), with extra tags."""
+        self._end({i: Record(tags=dict(tags)) for i in run_ids}, RunStatus.KILLED)
+
+    def fail(self, run_ids: Sequence[str]) -> None:
+        self._end({i: Record() for i in run_ids}, RunStatus.FAILED)
+
+    def _end(self, records: Mapping[str, Record], status: int) -> None:
+        if not records:
+            return
+        unknown = [i for i in records if i not in self.open_runs]
+        if unknown:
+            raise ValueError(f"runs {unknown} are not open in this tracker: only an open run can end")
+        for run_id, record in records.items():
+            if record.artifacts:
+                self._write_artifacts(run_id, record.artifacts)
+        end = now_ms()
+        with interrupts_held():
+            rows = [(i, r.metrics, r.tags) for i, r in records.items() if i in self.fresh]
+            if rows:
+                retry(sqlstore.finish_runs, self.client, rows, status, end)
+            for run_id, record in records.items():
+                if run_id not in self.fresh:
+                    tags = [mlflow.entities.RunTag(k, v) for k, v in record.tags.items()]
+                    for start in range(0, max(len(record.metrics), 1), METRICS_PER_CALL):
+                        chunk = record.metrics[start : start + METRICS_PER_CALL]
+                        retry(self.client.log_batch, run_id, metrics=chunk, tags=tags if start == 0 else [])
+                    retry(self.client.set_terminated, run_id, RunStatus.to_string(status), end)
+            for run_id in records:
+                del self.open_runs[run_id]
+                self.fresh.discard(run_id)
+
+    def _write_artifacts(self, run_id: str, artifacts: Mapping[str, str | Callable[[Path], None]]) -> None:
+        with tempfile.TemporaryDirectory() as folder:
+            for name, content in artifacts.items():
+                path = Path(folder) / name
+                if callable(content):
+                    content(path)
+                else:
+                    path.write_text(content)
+            uri = self.open_runs[run_id]
+            if uri.startswith("file:"):  # a local store: write the files directly, no store query
+                get_artifact_repository(uri).log_artifacts(folder)
+            else:
+                retry(self.client.log_artifacts, run_id, folder)
+
+    def log_artifacts(self, run_id: str, folder: str, path: str | None = None) -> None:
+        retry(self.client.log_artifacts, run_id, folder, path)
+
+    def end_open_runs(self, error: BaseException | None) -> None:
+        """End every run still open here: KILLED after an interrupt, FAILED after an error."""
+        if self.open_runs:
+            interrupted = error is None or isinstance(error, KeyboardInterrupt)
+            (self.kill if interrupted else self.fail)(list(self.open_runs))
+
+    @contextmanager
+    def ending_open_runs(self) -> Iterator[Tracker]:
+        """On the way out of the block by an exception, end the runs left open (see ``end_open_runs``)."""
+        try:
+            yield self
+        except BaseException as error:
+            self.end_open_runs(error)
+            raise

@@ -1,0 +1,41 @@
+"""The MLflow schema of this project: run kinds, tag names and the filter strings that select runs."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+
+class RunKind(StrEnum):
+    """What an MLflow run stands for (tag ``run_kind``)."""
+
+    SWEEP = "sweep"  # one multirun; its jobs, setups and trials are its children
+    JOB = "job"  # one trained agent
+    SETUP = "setup"  # the seeds of one config of a sweep, aggregated
+    TRIAL = "trial"  # one Optuna trial; its seeds' job runs are its children
+
+
+class Tag(StrEnum):
+    KIND = "run_kind"
+    SWEEP_ID = "sweep_id"
+    SWEEP_DIR = "sweep_dir"
+    CONFIG_HASH = "config_hash"
+    SETUP = "setup"
+    SEED = "seed"
+    OVERRIDES = "overrides"
+    PRUNED = "pruned"
+    TRIAL_NUMBER = "trial_number"
+    STUDY_NAME = "study_name"
+    PARENT = "mlflow.parentRunId"
+    RUN_NAME = "mlflow.runName"
+    GIT_COMMIT = "mlflow.source.git.commit"
+
+
+def runs_filter(kind: RunKind, sweep_id: str | None = None, status: str | None = None, **tags: str) -> str:
+    """An MLflow search filter: runs of ``kind``, optionally of one sweep, one status and with these tag values."""
+    clauses = [f"tags.{Tag.KIND} = '{kind}'"]
+    if sweep_id is not None:
+        clauses.append(f"tags.{Tag.SWEEP_ID} = '{sweep_id}'")
+    clauses += [f"tags.{Tag(name)} = '{value}'" for name, value in tags.items()]
+    if status is not None:
+        clauses.append(f"attributes.status = '{status}'")
+    return " and ".join(clauses)

@@ -1,0 +1,187 @@
+"""The one module that reaches into MLflow's SQLAlchemy store (sqlite, PostgreSQL, ...).
+
+MLflow's client writes one run at a time, and its ORM builds an object per metric value: about
+30 ms for a job's 300 per-episode values on sqlite, which dominated a 760-job grid. Here many
+runs are written in one transaction with SQLAlchemy Core, into MLflow's own tables (its ORM
+models name them), exactly as ``create_run``, ``log_batch`` and ``set_terminated`` would write
+them. ``tests/test_tracking.py`` checks that runs written here read back through MLflow's public
+API exactly as runs written by MLflow's client; it fails loudly if MLflow changes its schema.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import sqlalchemy
+from mlflow.entities import Metric, RunStatus
+from mlflow.store.tracking.dbmodels.models import SqlLatestMetric, SqlMetric, SqlParam, SqlRun, SqlTag
+from mlflow.store.tracking.sqlalchemy_store import SqlAlchemyStore
+from mlflow.tracking import MlflowClient
+from mlflow.utils.uri import append_to_uri_path
+
+
+def store_of(client: MlflowClient) -> Any:
+    """The client's tracking store (MLflow keeps it behind a private attribute)."""
+    return client._tracking_client.store
+
+
+def sql_engine(client: MlflowClient) -> sqlalchemy.Engine | None:
+    """The SQLAlchemy engine of a database-backed store, else None (e.g. a tracking server over REST)."""
+    store = store_of(client)
+    return store.engine if isinstance(store, SqlAlchemyStore) else None
+
+
+def _sqlite_pragmas(connection: Any, record: Any) -> None:
+    cursor = connection.cursor()
+    cursor.execute("PRAGMA journal_mode=WAL")
+    cursor.execute("PRAGMA synchronous=NORMAL")
+    cursor.close()
+
+
+def use_wal(client: MlflowClient) -> None:
+    """sqlite in WAL mode: readers do not block the writer, and a commit need not wait for a full fsync."""
+    engine = sql_engine(client)
+    if (
+        engine is None
+        or engine.dialect.name != "sqlite"
+        or sqlalchemy.event.contains(engine, "connect", _sqlite_pragmas)
+    ):
+        return
+    sqlalchemy.event.listen(engine, "connect", _sqlite_pragmas)
+    engine.dispose()
+
+
+@dataclass(frozen=True)
+class NewRun:
+    """A run to create, RUNNING, with its tags and params."""
+
+    name: str
+    tags: Mapping[str, str]
+    params: Mapping[str, str]
+
+
+def create_runs(
+    client: MlflowClient, experiment_id: str, runs: Sequence[NewRun], start_time: int
+) -> list[tuple[str, str]]:
+    """Create ``runs`` RUNNING in one transaction, as ``MlflowClient.create_run`` then ``log_batch(params)``;
+    their ids and artifact URIs."""
+    engine = sql_engine(client)
+    assert engine is not None
+    location = client.get_experiment(experiment_id).artifact_location
+    ids = [uuid.uuid4().hex for _ in runs]
+    uris = [append_to_uri_path(location, run_id, SqlAlchemyStore.ARTIFACTS_FOLDER_NAME) for run_id in ids]
+    rows = [
+        {
+            "run_uuid": run_id,
+            "name": run.name,
+            "artifact_uri": uri,
+            "experiment_id": int(experiment_id),
+            "source_type": "UNKNOWN",
+            "source_name": "",
+            "entry_point_name": "",
+            "user_id": run.tags.get("mlflow.user", "unknown"),
+            "status": RunStatus.to_string(RunStatus.RUNNING),
+            "start_time": start_time,
+            "end_time": None,
+            "deleted_time": None,
+            "source_version": "",
+            "lifecycle_stage": "active",
+        }
+        for run_id, uri, run in zip(ids, uris, runs, strict=True)
+    ]
+    tags = [
+        {"run_uuid": run_id, "key": key, "value": value}
+        for run_id, run in zip(ids, runs, strict=True)
+        for key, value in {**run.tags, "mlflow.runName": run.name}.items()
+    ]
+    params = [
+        {"run_uuid": run_id, "key": key, "value": value}
+        for run_id, run in zip(ids, runs, strict=True)
+        for key, value in run.params.items()
+    ]
+    with engine.begin() as connection:
+        connection.execute(sqlalchemy.insert(SqlRun.__table__), rows)
+        _insert(connection, SqlTag, tags)
+        _insert(connection, SqlParam, params)
+    return list(zip(ids, uris, strict=True))
+
+
+def finish_runs(
+    client: MlflowClient,
+    records: Sequence[tuple[str, Sequence[Metric], Mapping[str, str]]],
+    status: int,
+    end_time: int,
+) -> None:
+    """For each (run id, metrics, tags) of runs created by ``create_runs`` that logged no metric yet: log the
+    metrics and tags, and end the run with ``status``, all in one transaction (``log_batch``, ``set_terminated``)."""
+    engine = sql_engine(client)
+    assert engine is not None
+    store = store_of(client)
+    metric_rows, latest, tags = [], {}, []
+    for run_id, metrics, run_tags in records:
+        for metric in metrics:
+            is_nan, value = store.sanitize_metric_value(float(metric.value))
+            row = {
+                "run_uuid": run_id,
+                "key": metric.key,
+                "value": value,
+                "timestamp": metric.timestamp,
+                "step": metric.step,
+                "is_nan": is_nan,
+            }
+            metric_rows.append(row)
+            best = latest.get((run_id, metric.key))
+            if best is None or (row["step"], row["timestamp"], row["value"]) > (
+                best["step"],
+                best["timestamp"],
+                best["value"],
+            ):
+                latest[run_id, metric.key] = row
+        tags += [{"run_uuid": run_id, "key": key, "value": value} for key, value in run_tags.items()]
+    run_ids = [run_id for run_id, _, _ in records]
+    with engine.begin() as connection:
+        _insert(connection, SqlMetric, metric_rows)
+        _insert(connection, SqlLatestMetric, list(latest.values()))
+        _insert(connection, SqlTag, tags)
+        _end(connection, run_ids, status, end_time)
+
+
+def end_runs(client: MlflowClient, run_ids: Iterable[str], status: int, end_time: int) -> None:
+    """End the RUNNING runs among ``run_ids`` with ``status``, in one transaction (``set_terminated``)."""
+    engine = sql_engine(client)
+    assert engine is not None
+    with engine.begin() as connection:
+        _end(connection, list(run_ids), status, end_time)
+
+
+def _insert(connection: sqlalchemy.Connection, model: Any, rows: list[dict]) -> None:
+    if rows:
+        connection.execute(sqlalchemy.insert(model.__table__), rows)
+
+
+def _end(connection: sqlalchemy.Connection, run_ids: list[str], status: int, end_time: int) -> None:
+    table = SqlRun.__table__
+    for start in range(0, len(run_ids), 500):  # bound the parameters of one statement
+        chunk = run_ids[start : start + 500]
+        connection.execute(
+            sqlalchemy.update(table)
+            .where(table.c.run_uuid.in_(chunk), table.c.status == RunStatus.to_string(RunStatus.RUNNING))
+            .values(status=RunStatus.to_string(status), end_time=end_time)
+        )
+
+
+def metric_histories(client: MlflowClient, run_ids: list[str], key: str) -> dict[str, list[tuple[int, float]]]:
+    """(step, value) of metric ``key`` per run, in bulk where the store allows it."""
+    store = store_of(client)
+    points: dict[str, list[tuple[int, float]]] = {run_id: [] for run_id in run_ids}
+    if not hasattr(store, "get_metric_history_bulk"):
+        for run_id in run_ids:
+            points[run_id] = [(m.step, m.value) for m in client.get_metric_history(run_id, key)]
+        return points
+    for start in range(0, len(run_ids), 200):
+        for row in store.get_metric_history_bulk(run_ids[start : start + 200], key, max_results=10**9):
+            points[row.run_id].append((row.step, row.value))
+    return points

@@ -1,0 +1,221 @@
+"""Entry point: ``python -m src.train`` trains Double DQN and tracks it in MLflow.
+
+One path for every job: plan (validate, hash, group into populations), execute (train a population's
+parts on a backend, results streamed back), record (one MLflow run per job, opened before it trains
+and ended when its result arrives). ``train(cfg)`` runs it for one job; the population launcher calls
+``train_jobs`` (the task function's batched path) for a whole sweep.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import time
+from collections.abc import Sequence
+from contextlib import ExitStack
+
+import hydra
+import numpy as np
+import yaml
+from hydra.core.hydra_config import HydraConfig
+from mlflow.entities import Metric
+from omegaconf import DictConfig
+
+from src import metrics
+from src.execution.backends import Backend, LocalBackend
+from src.execution.batch import JobHooks, JobOutcome, NoHooks, batched
+from src.execution.execute import Part
+from src.execution.plan import Job, parts, plan_jobs, populations
+from src.population import AgentResult
+from src.study import PruningPlan, TrialMonitor
+from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
+from src.tracking.schema import RunKind, Tag
+from src.tracking.sqlstore import NewRun, metric_histories
+from src.tracking.sweep import Sweep, current_sweep
+
+log = logging.getLogger(__name__)
+CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")
+
+
+def summarize(cfg: DictConfig, returns: np.ndarray) -> dict[str, float]:
+    """The run's paper metrics (eqs. 4-6 and Appendix A) and its mean return."""
+    bounds = (cfg.env.r_min, cfg.env.r_max)
+    return {
+        "convergence_stability": metrics.convergence_stability(returns, *bounds),
+        "learnings": metrics.learnings(returns, *bounds),
+        "mean_return": float(returns.mean()),
+    }
+
+
+def task_overrides(cfg: DictConfig) -> list[str]:
+    """The job's Hydra overrides: from a launcher's sweep config, else from the running Hydra app."""
+    if "hydra" in cfg:
+        return list(cfg.hydra.overrides.task)
+    return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
+
+
+def job_run(job: Job, sweep: Sweep | None) -> NewRun:
+    """A job's MLflow run: named by its overrides, tagged with its seed, identity and parents."""
+    overrides = task_overrides(job.cfg)
+    tags = base_tags(RunKind.JOB, seed=str(job.cfg.seed), overrides=" ".join(overrides), config_hash=job.config_hash)
+    if sweep is not None:
+        tags |= sweep.child_tags()
+    if job.trial_run:
+        tags[Tag.PARENT] = job.trial_run
+    name = ",".join(o for o in overrides if not o.startswith("mlflow.")) or f"seed={job.cfg.seed}"
+    return NewRun(name=name[:250], tags=tags, params=flatten(job.resolved))
+
+
+def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Record:
+    """Per-episode curves (step = episode, 1-based) and the summary (step 0); config and figure as artifacts."""
+    now = now_ms()
+    exploration = "temperature" if job.cfg.exploration.kind == "boltzmann" else "epsilon"
+    curves = {name: getattr(result, name) for name in CURVE_METRICS} | {exploration: result.exploration}
+    logged = [
+        Metric(name, float(value), now, episode)
+        for name, values in curves.items()
+        for episode, value in enumerate(values, start=1)
+        if np.isfinite(value)  # a pruned trial's agent stops early
+    ]
+    logged += [Metric(name, float(value), now, 0) for name, value in summary.items()]
+    artifacts: dict = {"config.yaml": yaml.dump(job.resolved, Dumper=yaml.CSafeDumper, sort_keys=False)}
+    if job.cfg.mlflow.log_curve_png and summary:
+        from src.figures import learning_curve
+
+        title = ", ".join(f"{k} = {v:.4f}" for k, v in summary.items())
+        artifacts["learning_curve.png"] = functools.partial(learning_curve, result.episode_return, title=title)
+    return Record(metrics=logged, artifacts=artifacts)
+
+
+class Progress:
+    """Logs jobs finished / total with an ETA, at most every 2 seconds."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.start, self.last = total, 0, time.perf_counter(), 0.0
+
+    def __call__(self, finished: int) -> None:
+        self.done += finished
+        now = time.perf_counter()
+        if now - self.last < 2 and self.done < self.total:
+            return
+        self.last = now
+        elapsed = now - self.start
+        eta = elapsed / self.done * (self.total - self.done)
+        log.info("jobs finished %d/%d, %.0fs elapsed, ETA %.0fs", self.done, self.total, elapsed, eta)
+
+
+def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, population_size: int = 0) -> None:
+    """Plan every job (an invalid config stops here, before any run exists); end at once the jobs the current
+    sweep has finished; open a run for each other job; execute every population's parts on the backend and
+    record each result as it arrives. On an interrupt or an error, the runs still open end KILLED or FAILED."""
+    jobs = plan_jobs(cfgs)
+    trackers = {store: Tracker(*store) for store in dict.fromkeys(job.store for job in jobs)}
+    todo = [
+        job
+        for store, tracker in trackers.items()
+        for job in _skip_finished([j for j in jobs if j.store == store], tracker, hooks)
+    ]
+    if not todo:
+        return
+    start = time.perf_counter()
+    by_index = {job.index: job for job in todo}
+    progress = Progress(len(todo))
+    recording = 0.0
+    with ExitStack() as stack:
+        run_ids: dict[int, str] = {}
+        for store, tracker in trackers.items():
+            stack.enter_context(tracker.ending_open_runs())
+            mine = [job for job in todo if job.store == store]
+            sweep = current_sweep(tracker.experiment_id)
+            run_ids |= dict(zip((j.index for j in mine), tracker.open([job_run(j, sweep) for j in mine]), strict=True))
+        opened = time.perf_counter()
+
+        def starting(part: Part) -> None:
+            for index in part.keys:
+                hooks.start(index)
+
+        def record(arrived: list[tuple[int, AgentResult]]) -> None:
+            nonlocal recording
+            begin = time.perf_counter()
+            outcomes = {}
+            for index, result in arrived:
+                job, run_id = by_index[index], run_ids[index]
+                pruned = bool(np.isnan(result.episode_return).any())  # stopped early: its trial was pruned
+                summary = {} if pruned else summarize(job.cfg, result.episode_return)
+                outcomes[index] = JobOutcome(run_id, flatten(job.resolved), result.episode_return, summary, pruned)
+                if pruned:
+                    trackers[job.store].kill([run_id], pruned="true")
+            for store, tracker in trackers.items():
+                tracker.finish(
+                    {
+                        run_ids[i]: job_record(by_index[i], result, outcomes[i].summary)
+                        for i, result in arrived
+                        if by_index[i].store == store and not outcomes[i].pruned
+                    }
+                )
+            for index, outcome in outcomes.items():
+                hooks.end(index, outcome)
+            progress(len(outcomes))
+            recording += time.perf_counter() - begin
+
+        pruning = PruningPlan.current()
+        planned = parts(populations(todo, population_size), backend.workers)
+        backend.run([_part(p, pruning) for p in planned], record, starting)
+    log.info(
+        "%d jobs in %d parts in %.1fs: opening runs %.1fs, then job starts, training and recording %.1fs "
+        "(recording and job ends %.1fs)",
+        len(todo),
+        len(planned),
+        time.perf_counter() - start,
+        opened - start,
+        time.perf_counter() - opened,
+        recording,
+    )
+
+
+def _part(jobs: list[Job], pruning: PruningPlan | None) -> Part:
+    trial_of = [job.trial_run for job in jobs]
+    stop_early = None
+    if pruning is not None and any(t in pruning.trials for t in trial_of):
+        cfg = jobs[0].cfg
+        stop_early = TrialMonitor(pruning, trial_of, cfg.env.r_min, cfg.env.r_max)
+    return Part(jobs[0].shared, [j.agent for j in jobs], [j.index for j in jobs], stop_early)
+
+
+def _skip_finished(jobs: list[Job], tracker: Tracker, hooks: JobHooks) -> list[Job]:
+    """The jobs to train: those without a FINISHED run in the current sweep. A finished one ends at once,
+    with the outcome of its logged run."""
+    sweep = current_sweep(tracker.experiment_id)
+    if sweep is None:
+        return jobs
+    logged = sweep.finished_jobs(tracker.client)
+    skipped = [job for job in jobs if job.config_hash in logged]
+    if skipped:
+        todo = len(jobs) - len(skipped)
+        log.info("sweep %s: %d jobs already finished, %d to train", sweep.sweep_id, len(skipped), todo)
+        curves = metric_histories(tracker.client, [logged[j.config_hash][0] for j in skipped], "episode_return")
+        for job in skipped:
+            run_id, summary = logged[job.config_hash]
+            returns = np.array([v for _, v in sorted(curves[run_id])])
+            hooks.start(job.index)
+            hooks.end(job.index, JobOutcome(run_id, flatten(job.resolved), returns, summary))
+    return [job for job in jobs if job.config_hash not in logged]
+
+
+def train(cfg: DictConfig) -> JobOutcome:
+    """Validate, train one agent, log it as one MLflow run; return its outcome."""
+    hooks = NoHooks()
+    train_jobs([cfg], hooks, LocalBackend(workers=1))
+    return hooks.values[0]
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+@batched(train_jobs)
+def main(cfg: DictConfig) -> JobOutcome:
+    outcome = train(cfg)
+    print(" ".join(f"{k}={v:.4f}" for k, v in outcome.summary.items()))
+    return outcome
+
+
+if __name__ == "__main__":
+    main()
