@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.checkouts import ROOT, checkout, run_train  # noqa: E402
 from src.tracking.runs import client_for, search_all  # noqa: E402
 from src.tracking.schema import RunKind, runs_filter  # noqa: E402
-from src.tracking.sqlstore import metric_histories  # noqa: E402
+from src.tracking.sqlstore import metric_curves  # noqa: E402
 
 
 def stamp(line: str) -> float:
@@ -33,7 +33,7 @@ def check(store: Path, jobs: int, episodes: int) -> str:
     client = client_for(f"sqlite:///{store / 'mlflow.db'}")
     experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
     runs = search_all(client, experiment, runs_filter(RunKind.JOB, status="FINISHED"))
-    curves = metric_histories(client, [r.info.run_id for r in runs], "episode_return")
+    curves = metric_curves(client, [r.info.run_id for r in runs], "episode_return")
     complete = sum(len(points) == episodes for points in curves.values())
     dirs = len(list((store / "multirun").glob("*/.hydra/config.yaml")))
     if not (len(runs) == complete == dirs == jobs):

@@ -23,7 +23,7 @@ from src import metrics, stats
 from src.figures import learning_curves, learnings_vs_instability, stability_lines
 from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, tracking_uri
 from src.tracking.schema import RunKind, Tag, runs_filter
-from src.tracking.sqlstore import NewRun, metric_histories
+from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep
 
 log = logging.getLogger(__name__)
@@ -59,10 +59,8 @@ def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.Dat
     runs = search_all(client, experiment_id, runs_filter(RunKind.JOB, sweep_id, "FINISHED"))
     if not runs:
         raise ValueError(f"sweep {sweep_id} has no finished job runs in experiment {experiment_id}")
-    points = metric_histories(client, [r.info.run_id for r in runs], CURVE)
-    return pd.DataFrame(
-        [_row(r.info.run_id, r.data.params, np.array([v for _, v in sorted(points[r.info.run_id])])) for r in runs]
-    )
+    curves = metric_curves(client, [r.info.run_id for r in runs], CURVE)
+    return pd.DataFrame([_row(r.info.run_id, r.data.params, curves[r.info.run_id]) for r in runs])
 
 
 def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:

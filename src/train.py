@@ -30,7 +30,7 @@ from src.population import AgentResult
 from src.study import PruningPlan, TrialMonitor
 from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
 from src.tracking.schema import RunKind, Tag
-from src.tracking.sqlstore import NewRun, metric_histories
+from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep, current_sweep
 
 log = logging.getLogger(__name__)
@@ -193,12 +193,11 @@ def _skip_finished(jobs: list[Job], tracker: Tracker, hooks: JobHooks) -> list[J
     if skipped:
         todo = len(jobs) - len(skipped)
         log.info("sweep %s: %d jobs already finished, %d to train", sweep.sweep_id, len(skipped), todo)
-        curves = metric_histories(tracker.client, [logged[j.config_hash][0] for j in skipped], "episode_return")
+        curves = metric_curves(tracker.client, [logged[j.config_hash][0] for j in skipped], "episode_return")
         for job in skipped:
             run_id, summary = logged[job.config_hash]
-            returns = np.array([v for _, v in sorted(curves[run_id])])
             hooks.start(job.index)
-            hooks.end(job.index, JobOutcome(run_id, flatten(job.resolved), returns, summary))
+            hooks.end(job.index, JobOutcome(run_id, flatten(job.resolved), curves[run_id], summary))
     return [job for job in jobs if job.config_hash not in logged]
 
 

@@ -15,6 +15,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import sqlalchemy
 from mlflow.entities import Metric, RunStatus
 from mlflow.store.tracking.dbmodels.models import SqlLatestMetric, SqlMetric, SqlParam, SqlRun, SqlTag
@@ -173,15 +174,15 @@ def _end(connection: sqlalchemy.Connection, run_ids: list[str], status: int, end
         )
 
 
-def metric_histories(client: MlflowClient, run_ids: list[str], key: str) -> dict[str, list[tuple[int, float]]]:
-    """(step, value) of metric ``key`` per run, in bulk where the store allows it."""
+def metric_curves(client: MlflowClient, run_ids: list[str], key: str) -> dict[str, np.ndarray]:
+    """Metric ``key`` of each run as an array ordered by step, read in bulk where the store allows it."""
     store = store_of(client)
     points: dict[str, list[tuple[int, float]]] = {run_id: [] for run_id in run_ids}
     if not hasattr(store, "get_metric_history_bulk"):
         for run_id in run_ids:
             points[run_id] = [(m.step, m.value) for m in client.get_metric_history(run_id, key)]
-        return points
-    for start in range(0, len(run_ids), 200):
-        for row in store.get_metric_history_bulk(run_ids[start : start + 200], key, max_results=10**9):
-            points[row.run_id].append((row.step, row.value))
-    return points
+    else:
+        for start in range(0, len(run_ids), 200):
+            for row in store.get_metric_history_bulk(run_ids[start : start + 200], key, max_results=10**9):
+                points[row.run_id].append((row.step, row.value))
+    return {run_id: np.array([value for _, value in sorted(steps)]) for run_id, steps in points.items()}

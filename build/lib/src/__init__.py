@@ -1,1 +1,0 @@
-"""ddqn-stability: Double DQN stability studies after Witte's paper."""
