@@ -10,7 +10,7 @@ other task function runs one job at a time, through Hydra's own ``run_job``.
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.utils import JobReturn, configure_log, run_job, setup_globals
@@ -20,26 +20,47 @@ from omegaconf import DictConfig, open_dict
 
 from hydra_plugins.ddqn_stability._compose import install
 from hydra_plugins.ddqn_stability._jobs import HydraJobs
-from src.execution.backends import LocalBackend
+from src.execution.backends import Backend, LocalBackend
 from src.execution.batch import batch_of
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
+class RayConf:
+    address: str | None = None  # null: a local Ray with `workers` CPUs; auto or ray://host:port: a running cluster
+
+
+@dataclass
 class PopulationLauncherConf:
     _target_: str = "hydra_plugins.ddqn_stability.launcher.PopulationLauncher"
-    workers: int = 2  # worker processes per population
+    workers: int = 2  # worker processes (local), or CPUs of a local Ray
     population_size: int = 0  # agents trained together at most (0: all); each run is recorded when its agent finishes
-    start_method: str = "fork"  # of the worker processes: fork, spawn or forkserver
+    start_method: str = "fork"  # of the local worker processes: fork, spawn or forkserver
+    backend: str = "local"  # local (processes of this host) or ray (tasks on a Ray cluster: pip install '.[ray]')
+    ray: RayConf = field(default_factory=RayConf)
 
 
 ConfigStore.instance().store(group="hydra/launcher", name="population", node=PopulationLauncherConf)
 
 
 class PopulationLauncher(Launcher):
-    def __init__(self, workers: int = 2, population_size: int = 0, start_method: str = "fork") -> None:
-        self.backend = LocalBackend(workers, start_method)
+    def __init__(
+        self,
+        workers: int = 2,
+        population_size: int = 0,
+        start_method: str = "fork",
+        backend: str = "local",
+        ray: DictConfig | None = None,
+    ) -> None:
+        if backend == "ray":
+            from src.execution.ray_backend import RayBackend  # Ray is an optional extra
+
+            self.backend: Backend = RayBackend(workers, (ray or {}).get("address"))
+        elif backend == "local":
+            self.backend = LocalBackend(workers, start_method)
+        else:
+            raise ValueError(f"hydra.launcher.backend must be local or ray, got {backend!r}")
         self.population_size = population_size
         self.config: DictConfig | None = None
         self.hydra_context: HydraContext | None = None
@@ -65,7 +86,8 @@ class PopulationLauncher(Launcher):
         log.info(
             "Launching %d jobs %s (composed in %.1fs)",
             len(configs),
-            f"as populations of {self.population_size or 'all'} agents in {self.backend.workers} processes"
+            f"as populations of {self.population_size or 'all'} agents on {type(self.backend).__name__}"
+            f"({self.backend.workers} workers)"
             if batch_task
             else "one at a time (the task function offers no batched path)",
             time.perf_counter() - start,
