@@ -6,7 +6,8 @@ import pytest
 
 from src.execution.execute import Part, execute
 from src.execution.split import balanced_split
-from tests.test_population import MIXED, SHORT
+from src.population import SharedSpec
+from tests.test_population import MIXED
 from tests.test_sweep import curves_by_job, multirun
 
 ray = pytest.importorskip("ray")
@@ -31,9 +32,10 @@ def two_nodes(monkeypatch):
 def test_parts_run_on_both_nodes_with_the_local_results(two_nodes):
     from src.execution.ray_backend import RayBackend
 
+    shared = SharedSpec(episodes=60)  # long enough for both parts to run at once
     expected = {}
-    execute(Part(SHORT, MIXED, list(range(len(MIXED)))), lambda k, r: expected.__setitem__(k, r.episode_return))
-    parts = [Part(SHORT, [MIXED[i] for i in p], p) for p in balanced_split(MIXED, 2)]
+    execute(Part(shared, MIXED, list(range(len(MIXED)))), lambda k, r: expected.__setitem__(k, r.episode_return))
+    parts = [Part(shared, [MIXED[i] for i in p], p) for p in balanced_split(MIXED, 2)]
     backend, results, started = RayBackend(2, two_nodes.address), {}, []
     backend.run(parts, lambda arrived: results.update((k, r.episode_return) for k, r in arrived), started.append)
     assert started == parts and len(backend.nodes) == 2

@@ -1,15 +1,17 @@
 """Parts as Ray tasks (``hydra.launcher.backend=ray``): a local Ray sized to the workers, or a running cluster.
 
 Ray is an optional extra (``pip install -e '.[ray]'``); this module is imported only when the Ray backend
-is chosen. Each part is one task (one CPU) running ``execute``; its agents' results come back when the
-task ends, and the driver receives them as tasks finish. Workers import this project as installed on
+is chosen. Each part is one streaming task (one CPU) running ``execute``; each agent's result streams
+back to the driver as the agent finishes. Workers import this project as installed on
 their node (on a remote cluster, install it there or ship it with a Ray ``runtime_env``).
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+import queue
+import threading
+from collections.abc import Iterator, Sequence
 
 import ray
 
@@ -20,12 +22,30 @@ from src.population import AgentResult
 log = logging.getLogger(__name__)
 
 
-@ray.remote(num_cpus=1)
-def _execute(part: Part) -> tuple[str, list[tuple[int, AgentResult]]]:
-    """One part on a Ray worker: its node's id and every agent's (key, result)."""
-    results: list[tuple[int, AgentResult]] = []
-    execute(part, lambda key, result: results.append((key, result)))
-    return ray.get_runtime_context().get_node_id(), results
+_END = None
+
+
+@ray.remote(num_cpus=1, num_returns="streaming")
+def _execute(part: Part) -> Iterator[tuple[str, int, AgentResult]]:
+    """One part on a Ray worker, as a streaming task: (node id, key, result) for each agent as it finishes.
+
+    ``execute`` calls back per agent; it runs in a thread of the task so that the task can yield meanwhile.
+    """
+    node = ray.get_runtime_context().get_node_id()
+    arrived: queue.SimpleQueue = queue.SimpleQueue()
+
+    def work() -> None:
+        try:
+            execute(part, lambda key, result: arrived.put((key, result)))
+        except BaseException as error:  # noqa: BLE001  raised again in the task below
+            arrived.put(error)
+        arrived.put(_END)
+
+    threading.Thread(target=work, daemon=True).start()
+    while (item := arrived.get()) is not _END:
+        if isinstance(item, BaseException):
+            raise item
+        yield node, *item
 
 
 class RayBackend:
@@ -49,16 +69,20 @@ class RayBackend:
 
     def run(self, parts: Sequence[Part], receive: Receive, starting: Starting) -> None:
         self._connect()
-        pending = []
+        streams = []
         try:
             for part in parts:  # submitted costliest first; each starts when the cluster has a free CPU
                 starting(part)
-                pending.append(_execute.remote(part))
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                node, results = ray.get(done[0])
+                streams.append(_execute.remote(part))
+            while streams:
+                (ready, *_), _ = ray.wait(streams, num_returns=1)
+                try:
+                    node, key, result = ray.get(next(ready))
+                except StopIteration:
+                    streams.remove(ready)
+                    continue
                 self.nodes.add(node)
-                receive(results)
+                receive([(key, result)])
         finally:
-            for ref in pending:
-                ray.cancel(ref, force=True)
+            for stream in streams:
+                ray.cancel(stream, force=True)
