@@ -56,6 +56,7 @@ def validate(cfg: DictConfig) -> None:
     need("agent.adam_eps", lambda v: _is_number(v) and v > 0, "a number > 0")
     need("replay.with_replacement", lambda v: isinstance(v, bool), "true or false")
     need("env.truncation_as_terminal", lambda v: isinstance(v, bool), "true or false")
+    need("mlflow.resume", lambda v: isinstance(v, bool), "true or false")
     need("env.r_min", _is_number, "a number")
     need("env.r_max", lambda v: _is_number(v) and v > cfg.env.r_min, "a number > env.r_min")
     need("exploration.kind", lambda v: v in ("boltzmann", "epsilon_greedy"), "'boltzmann' or 'epsilon_greedy'")

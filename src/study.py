@@ -43,11 +43,13 @@ PRUNERS = ("none", "median", "hyperband", "threshold")
 
 
 def make_pruner(kind: str, args: dict) -> optuna.pruners.BasePruner:
-    """An Optuna pruner by name: none, median, hyperband or threshold, with keyword arguments."""
+    """An Optuna pruner by name: none (which ignores ``args``), median, hyperband or threshold, with keyword
+    arguments."""
     if kind not in PRUNERS:
         raise ValueError(f"hydra.sweeper.pruner must be one of {', '.join(PRUNERS)}, got {kind!r}")
+    if kind == "none":
+        return optuna.pruners.NopPruner()
     return {
-        "none": optuna.pruners.NopPruner,
         "median": optuna.pruners.MedianPruner,
         "hyperband": optuna.pruners.HyperbandPruner,
         "threshold": optuna.pruners.ThresholdPruner,

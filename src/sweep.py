@@ -11,6 +11,7 @@ from __future__ import annotations
 import atexit
 import logging
 import signal
+import uuid
 from typing import Any
 
 from hydra.core.utils import JobReturn, JobStatus
@@ -39,12 +40,19 @@ class SweepCallback(Callback):
         atexit.register(self._close, None)
         self.tracker = tracker = Tracker(tracking_uri(config.mlflow.tracking_uri), config.mlflow.experiment)
         sweep_id = sweep_id_of(config)
-        existing = search_all(tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, sweep_id))
-        if existing:
-            run_id = existing[0].info.run_id
+        # A sweep run still RUNNING belongs to another live process of the same command: never share it.
+        ended = [
+            r
+            for r in search_all(tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, sweep_id))
+            if r.info.status != "RUNNING"
+        ]
+        if config.mlflow.resume and ended:
+            run_id = max(ended, key=lambda r: r.info.start_time).info.run_id
             tracker.reopen(run_id)
             log.info("resuming sweep %s (MLflow run %s)", sweep_id, run_id)
         else:
+            if not config.mlflow.resume:  # a fresh replicate: its own identity, so that no job is skipped
+                sweep_id = f"{sweep_id}-{uuid.uuid4().hex[:8]}"
             overrides = " ".join(config.hydra.overrides.task)
             tags = base_tags(
                 RunKind.SWEEP, sweep_id=sweep_id, overrides=overrides, sweep_dir=str(config.hydra.sweep.dir)

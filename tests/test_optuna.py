@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import optuna
@@ -108,3 +109,71 @@ def test_pruned_trials_stop_training(tmp_path, tracking_uri):
     assert len(jobs) == 8 and all(r.info.status == "KILLED" and r.data.tags["pruned"] == "true" for r in jobs)
     # a pruned seed stops at the next episode end after the report: well before episode 8
     assert all(len(client.get_metric_history(r.info.run_id, "episode_return")) < 8 for r in jobs)
+
+
+def study_process(tmp_path: Path, uri: str, name: str, *overrides: str) -> subprocess.Popen:
+    command = [
+        sys.executable, "-m", "src.train", "-m", "hparams_search=stability", "hydra.sweeper.seeds_per_trial=2",
+        f"hydra.sweeper.storage=sqlite:///{tmp_path / 'optuna.db'}", f"hydra.sweep.dir={tmp_path / name}", *overrides,
+    ]  # fmt: skip
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    return subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)  # fmt: skip
+
+
+def create_stores(tmp_path: Path, uri: str) -> None:
+    """Both stores exist before the workers start (their schema migrations would race)."""
+    MlflowClient(uri).search_experiments()
+    optuna.create_study(study_name="other", storage=f"sqlite:///{tmp_path / 'optuna.db'}")
+
+
+def test_two_workers_at_once_share_the_study(tmp_path, tracking_uri):
+    create_stores(tmp_path, tracking_uri)
+    small = ["hydra.sweeper.n_trials=4", "hydra.sweeper.trials_per_batch=2", "train.episodes=4"]
+    workers = [study_process(tmp_path, tracking_uri, f"worker{k}", *small) for k in range(2)]
+    outputs = [w.communicate(timeout=600)[0] for w in workers]
+    assert [w.returncode for w in workers] == [0, 0], [o[-2000:] for o in outputs]
+    trials = load(tmp_path).trials
+    assert len(trials) == 8 and all(t.state == optuna.trial.TrialState.COMPLETE for t in trials), trials
+    assert len({tuple(sorted(t.params.items())) for t in trials}) == 8  # no param set twice
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    runs = client.search_runs([experiment], max_results=1000)
+    assert not [r for r in runs if r.info.status == "RUNNING"]
+    sweeps = [r for r in runs if r.data.tags["run_kind"] == "sweep"]
+    assert len(sweeps) == 2 and all(r.info.status == "FINISHED" and r.data.tags["study_name"] == "stability"
+                                    for r in sweeps)  # fmt: skip
+    for trial in trials:
+        run = client.get_run(trial.user_attrs["mlflow_run_id"])
+        assert run.data.tags["trial_number"] == str(trial.number) and run.data.tags["study_name"] == "stability"
+
+
+def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
+    create_stores(tmp_path, tracking_uri)
+    beat = ["hydra.sweeper.n_trials=2", "hydra.sweeper.trials_per_batch=2", "hydra.sweeper.heartbeat_interval=1",
+            "hydra.sweeper.grace_period=3", "hydra.sweeper.pruner=none"]  # fmt: skip
+    doomed = study_process(tmp_path, tracking_uri, "doomed", *beat, "train.episodes=400")
+    deadline = time.time() + 120
+    while time.time() < deadline and doomed.poll() is None:
+        time.sleep(0.5)
+        running = [t for t in load_or_none(tmp_path) if t.state == optuna.trial.TrialState.RUNNING]
+        if len(running) == 2:
+            break
+    doomed.kill()  # SIGKILL: no cleanup, its trials stay RUNNING with a stale heartbeat
+    doomed.communicate(timeout=60)
+    time.sleep(3.5)
+    survivor = study_process(tmp_path, tracking_uri, "survivor", *beat, "train.episodes=4")
+    output = survivor.communicate(timeout=600)[0]
+    assert survivor.returncode == 0, output[-3000:]
+    trials = load(tmp_path).trials
+    failed = [t for t in trials if t.state == optuna.trial.TrialState.FAIL]
+    retried = [optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(t) for t in trials]
+    assert len(failed) == 2 and sorted(n for n in retried if n is not None) == sorted(t.number for t in failed)
+    assert all(t.state == optuna.trial.TrialState.COMPLETE for t in trials if t not in failed), trials
+
+
+def load_or_none(tmp_path: Path) -> list:
+    try:
+        return load(tmp_path).trials
+    except KeyError:  # the study does not exist yet
+        return []

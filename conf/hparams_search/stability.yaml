@@ -43,3 +43,4 @@ hydra:
 
 mlflow:
   log_curve_png: false
+  resume: false               # each run of this command is a new MLflow sweep run (one per worker); the study resumes

@@ -2,3 +2,5 @@ tracking_uri: null          # null: MLFLOW_TRACKING_URI if set, else sqlite:///<
 experiment: ddqn-stability
 log_curve_png: true         # the learning-curve figure of each run
 parent_run_id: null         # set by the Optuna sweeper: a trial's seed runs are children of its trial run
+resume: true                # a multirun resumes the sweep run of the same command (finished jobs are skipped);
+                            # false: a fresh replicate, a new sweep run that trains every job again

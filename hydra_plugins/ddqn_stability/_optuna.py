@@ -8,6 +8,8 @@ curves, which reach it in memory with their `JobReturn`s. Search space syntax is
 
 import logging
 import math
+import threading
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -23,8 +25,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from src.report import setup_metrics
 from src.study import METRIC, PruningPlan, make_pruner, scalar_objective
-from src.tracking.runs import PROJECT_ROOT, Record, Tracker, base_tags, summary_metrics, tracking_uri
-from src.tracking.schema import RunKind
+from src.tracking.runs import PROJECT_ROOT, Record, Tracker, base_tags, search_all, summary_metrics, tracking_uri
+from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep, current_sweep
 
@@ -77,9 +79,23 @@ class OptunaStudySweeper:
             hydra_context=hydra_context, task_function=task_function, config=config
         )
 
-    def _study(self) -> optuna.Study:
+    def _study(self, seed_offset: int) -> optuna.Study:
+        """The study, loaded if it exists. On a database storage, trials send heartbeats: a trial whose worker
+        died is failed once its heartbeat is ``grace_period`` s old, and retried (``RetryFailedTrialCallback``)."""
         s = self.settings
         self.storage = s.storage or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'optuna.db'}"
+        storage: Any = self.storage
+        self.heartbeats: optuna.storages.RDBStorage | None = None
+        if "://" in self.storage and not self.storage.startswith(("redis", "file")):
+            with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=s.retries)
+                storage = self.heartbeats = optuna.storages.RDBStorage(
+                    self.storage,
+                    heartbeat_interval=s.heartbeat_interval,
+                    grace_period=s.grace_period,
+                    heartbeat_stale_trial_callback=retry,
+                )
         if s.sampler not in ("tpe", "nsga2", "random"):
             raise ValueError(f"hydra.sweeper.sampler must be tpe, nsga2 or random, got {s.sampler!r}")
         if s.mode not in ("scalar", "multi"):
@@ -88,13 +104,13 @@ class OptunaStudySweeper:
             "tpe": optuna.samplers.TPESampler,
             "nsga2": optuna.samplers.NSGAIISampler,
             "random": optuna.samplers.RandomSampler,
-        }[s.sampler](seed=s.sampler_seed)
+        }[s.sampler](seed=s.sampler_seed + seed_offset)
         directions = list(s.directions.values()) if s.mode == "multi" else ["maximize"]
         # Optuna prunes single-objective studies only.
         pruner = make_pruner(s.pruner, dict(s.pruner_args)) if s.mode == "scalar" else optuna.pruners.NopPruner()
         return optuna.create_study(
             study_name=s.study_name,
-            storage=self.storage,
+            storage=storage,
             sampler=sampler,
             pruner=pruner,
             directions=directions,
@@ -109,20 +125,40 @@ class OptunaStudySweeper:
             o.key_or_group: distribution(o.value())
             for o in parser.parse_overrides([f"{k}={v}" for k, v in s.params.items()])
         }
-        study = self._study()
-        for stale in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
-            study.tell(stale.number, state=optuna.trial.TrialState.FAIL)  # left RUNNING by an interrupted run
         tracker = Tracker(tracking_uri(self.config.mlflow.tracking_uri), self.config.mlflow.experiment)
         sweep = current_sweep(tracker.experiment_id)
+        rank = self._worker_rank(tracker, sweep)
+        study = self._study(seed_offset=rank)
+        log.info("study %s: worker %d, sampler seed %d", s.study_name, rank, s.sampler_seed + rank)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         job_idx, asked = 0, 0
         with tracker.ending_open_runs():
             while asked < s.n_trials:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    optuna.storages.fail_stale_trials(study)  # a dead worker's trials: failed, and queued again
                 trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
                 asked += len(trials)
-                job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
+                with _Heartbeats(self.heartbeats, trials, s.heartbeat_interval):
+                    job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
         self._summarize(study, tracker, sweep)
         return study
+
+    def _worker_rank(self, tracker: Tracker, sweep: Sweep | None) -> int:
+        """This worker's place among the study's live workers (their RUNNING sweep runs, in the order they joined):
+        each worker seeds its sampler with ``sampler_seed + rank``, so that workers started together draw
+        different params. Ranks are distinct: a worker notes when it joins before it looks at the others, so a
+        worker that sees fewer of them joined earlier (on one host's clock; across hosts, up to clock skew)."""
+        if sweep is None:
+            return 0
+        tracker.set_tags(sweep.run_id, {Tag.STUDY_NAME: self.settings.study_name, Tag.JOINED: str(time.time_ns())})
+        workers = search_all(
+            tracker.client,
+            tracker.experiment_id,
+            runs_filter(RunKind.SWEEP, status="RUNNING", study_name=self.settings.study_name),
+        )
+        order = sorted(workers, key=lambda r: (int(r.data.tags.get(Tag.JOINED, 0)), r.info.run_id))
+        return [r.info.run_id for r in order].index(sweep.run_id)
 
     def _trial_run(self, sweep: Sweep | None, trial: optuna.Trial) -> NewRun:
         tags = base_tags(RunKind.TRIAL, trial_number=str(trial.number), study_name=self.settings.study_name)
@@ -132,6 +168,8 @@ class OptunaStudySweeper:
 
     def _run_batch(self, study, trials, arguments, tracker: Tracker, sweep: Sweep | None, job_idx: int) -> int:
         runs = tracker.open([self._trial_run(sweep, t) for t in trials])
+        for trial, run_id in zip(trials, runs, strict=True):
+            trial.set_user_attr("mlflow_run_id", run_id)
         jobs = {
             t.number: [
                 [
@@ -269,3 +307,30 @@ class OptunaStudySweeper:
                 plt.close(figure)
             except (ValueError, RuntimeError) as error:  # e.g. importances need 2 complete trials
                 log.info("no %s plot: %s", filename, error)
+
+
+class _Heartbeats:
+    """While its block runs, a thread records a heartbeat for each trial every ``interval`` seconds
+    (Optuna's ``optimize`` does this for its own trials; ask-and-tell leaves it to the caller)."""
+
+    def __init__(self, storage: optuna.storages.RDBStorage | None, trials: list, interval: int) -> None:
+        self.storage, self.trials, self.interval = storage, trials, interval
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._beat, daemon=True)
+
+    def _beat(self) -> None:
+        if self.storage is None:  # a storage without heartbeats
+            return
+        while True:
+            for trial in self.trials:
+                self.storage.record_heartbeat(trial._trial_id)
+            if self.stop.wait(self.interval):
+                return
+
+    def __enter__(self) -> "_Heartbeats":
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join()

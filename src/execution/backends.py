@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
+import signal
+import sys
 import traceback
 from collections.abc import Callable, Sequence
 from typing import Protocol
@@ -11,6 +14,7 @@ from src.execution.execute import Part, execute
 from src.population import AgentResult
 
 START_METHODS = ("fork", "spawn", "forkserver")
+PR_SET_PDEATHSIG = 1  # prctl(2)
 MOST_PER_DELIVERY = 64
 Receive = Callable[[list[tuple[int, AgentResult]]], None]  # results (key, result) that have arrived
 Starting = Callable[[Part], None]  # called in this process just before the part starts training
@@ -85,8 +89,16 @@ class LocalBackend:
                     process.join()
 
 
+def _die_with_the_driver() -> None:
+    """Linux: the kernel kills this worker if the driver dies (SIGKILL leaves it no time to stop its workers,
+    which would train on, then block on the full pipe nobody reads)."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
 def _work(part: Part, queue) -> None:
     """A worker process: execute the part, send each result, then "done" (or the error)."""
+    _die_with_the_driver()
     try:
         execute(part, lambda key, result: queue.put(("result", key, result)))
         queue.put(("done", None, None))

@@ -253,6 +253,11 @@ class Tracker:
             else:
                 retry(self.client.log_artifacts, run_id, folder)
 
+    def set_tags(self, run_id: str, tags: Mapping[str, str]) -> None:
+        """Tags on a run (its status unchanged)."""
+        for key, value in tags.items():
+            retry(self.client.set_tag, run_id, key, value)
+
     def log_artifacts(self, run_id: str, folder: str, path: str | None = None) -> None:
         retry(self.client.log_artifacts, run_id, folder, path)
 
