@@ -18,6 +18,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cache
@@ -36,6 +37,7 @@ from src.tracking.sqlstore import NewRun
 T = TypeVar("T")
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 METRICS_PER_CALL = 1000  # MLflow's limit for one log_batch
+CLIENT_THREADS = 8
 
 
 def tracking_uri(configured: str | None = None) -> str:
@@ -176,6 +178,7 @@ class Tracker:
         self.bulk = sqlstore.sql_engine(self.client) is not None
         self.open_runs: dict[str, str] = {}  # run id -> artifact uri
         self.fresh: set[str] = set()  # open runs created in bulk that logged no metric yet
+        self.pool: ThreadPoolExecutor | None = None
 
     def open(self, runs: Sequence[NewRun]) -> list[str]:
         """Create ``runs`` RUNNING (one transaction on a database store); their ids, in order."""
@@ -187,15 +190,22 @@ class Tracker:
                 self.open_runs |= dict(created)
                 self.fresh |= {run_id for run_id, _ in created}
                 return [run_id for run_id, _ in created]
-            ids = []
-            for run in runs:
-                info = retry(self.client.create_run, self.experiment_id, tags=dict(run.tags), run_name=run.name).info
-                self.open_runs[info.run_id] = info.artifact_uri
-                ids.append(info.run_id)
-                params = [Param(k, v) for k, v in run.params.items()]
-                for start in range(0, len(params), 100):
-                    retry(self.client.log_batch, info.run_id, params=params[start : start + 100])
-            return ids
+            created = list(self._calls().map(self._create, runs))
+            self.open_runs |= dict(created)
+            return [run_id for run_id, _ in created]
+
+    def _calls(self) -> ThreadPoolExecutor:
+        """Threads for the client's calls, one run each: on a tracking server they wait on the network."""
+        if self.pool is None:
+            self.pool = ThreadPoolExecutor(CLIENT_THREADS, thread_name_prefix="mlflow-client")
+        return self.pool
+
+    def _create(self, run: NewRun) -> tuple[str, str]:
+        info = retry(self.client.create_run, self.experiment_id, tags=dict(run.tags), run_name=run.name).info
+        params = [Param(k, v) for k, v in run.params.items()]
+        for start in range(0, len(params), 100):
+            retry(self.client.log_batch, info.run_id, params=params[start : start + 100])
+        return info.run_id, info.artifact_uri
 
     def reopen(self, run_id: str) -> None:
         """An ended run (a sweep being resumed) RUNNING again."""
@@ -220,38 +230,50 @@ class Tracker:
         unknown = [i for i in records if i not in self.open_runs]
         if unknown:
             raise ValueError(f"runs {unknown} are not open in this tracker: only an open run can end")
-        for run_id, record in records.items():
-            if record.artifacts:
-                self._write_artifacts(run_id, record.artifacts)
+        with tempfile.TemporaryDirectory() as staging:
+            folders = {i: self._stage(r.artifacts, Path(staging) / i) for i, r in records.items() if r.artifacts}
+            self._end_staged(records, folders, status)
+
+    def _end_staged(self, records: Mapping[str, Record], folders: Mapping[str, Path], status: int) -> None:
+        """Runs created in bulk end in one transaction; the others through the client, a pool thread each."""
+        fresh = {i: r for i, r in records.items() if i in self.fresh}
+        for run_id in fresh.keys() & folders.keys():  # a local store: files straight into the run's folder
+            get_artifact_repository(self.open_runs[run_id]).log_artifacts(str(folders[run_id]))
         end = now_ms()
         with interrupts_held():
-            rows = [(i, r.metrics, r.tags) for i, r in records.items() if i in self.fresh]
-            if rows:
+            if fresh:
+                rows = [(i, r.metrics, r.tags) for i, r in fresh.items()]
                 retry(sqlstore.finish_runs, self.client, rows, status, end)
-            for run_id, record in records.items():
-                if run_id not in self.fresh:
-                    tags = [mlflow.entities.RunTag(k, v) for k, v in record.tags.items()]
-                    for start in range(0, max(len(record.metrics), 1), METRICS_PER_CALL):
-                        chunk = record.metrics[start : start + METRICS_PER_CALL]
-                        retry(self.client.log_batch, run_id, metrics=chunk, tags=tags if start == 0 else [])
-                    retry(self.client.set_terminated, run_id, RunStatus.to_string(status), end)
+            others = [(i, r, folders.get(i)) for i, r in records.items() if i not in self.fresh]
+            list(self._calls().map(lambda item: self._end_one(*item, status, end), others))
             for run_id in records:
                 del self.open_runs[run_id]
                 self.fresh.discard(run_id)
 
-    def _write_artifacts(self, run_id: str, artifacts: Mapping[str, str | Callable[[Path], None]]) -> None:
-        with tempfile.TemporaryDirectory() as folder:
-            for name, content in artifacts.items():
-                path = Path(folder) / name
-                if callable(content):
-                    content(path)
-                else:
-                    path.write_text(content)
+    def _end_one(self, run_id: str, record: Record, folder: Path | None, status: int, end: int) -> None:
+        """Through the client (in a pool thread): the staged artifacts, metrics and tags, then the status."""
+        if folder is not None:
             uri = self.open_runs[run_id]
-            if uri.startswith("file:"):  # a local store: write the files directly, no store query
-                get_artifact_repository(uri).log_artifacts(folder)
+            if uri.startswith("file:"):
+                get_artifact_repository(uri).log_artifacts(str(folder))
             else:
-                retry(self.client.log_artifacts, run_id, folder)
+                retry(self.client.log_artifacts, run_id, str(folder))
+        tags = [mlflow.entities.RunTag(k, v) for k, v in record.tags.items()]
+        for start in range(0, max(len(record.metrics), 1), METRICS_PER_CALL):
+            chunk = record.metrics[start : start + METRICS_PER_CALL]
+            retry(self.client.log_batch, run_id, metrics=chunk, tags=tags if start == 0 else [])
+        retry(self.client.set_terminated, run_id, RunStatus.to_string(status), end)
+
+    @staticmethod
+    def _stage(artifacts: Mapping[str, str | Callable[[Path], None]], folder: Path) -> Path:
+        """The artifact files in ``folder``, made in this thread (matplotlib's pyplot is not thread-safe)."""
+        folder.mkdir(parents=True)
+        for name, content in artifacts.items():
+            if callable(content):
+                content(folder / name)
+            else:
+                (folder / name).write_text(content)
+        return folder
 
     def set_tags(self, run_id: str, tags: Mapping[str, str]) -> None:
         """Tags on a run (its status unchanged)."""

@@ -1,0 +1,64 @@
+"""A sweep on Ray recorded on a real ``mlflow server`` (a database backend, artifacts through the server)."""
+
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from tests.test_sweep import curves_by_job, multirun
+
+pytest.importorskip("ray")
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture
+def mlflow_server(tmp_path):
+    """``mlflow server`` on 127.0.0.1 with a sqlite database backend and its own artifact destination."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    artifacts = tmp_path / "server-artifacts"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
+         "--artifacts-destination", artifacts.as_uri(), "--host", "127.0.0.1", "--port", str(port)],
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    url = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(120):
+            try:
+                urllib.request.urlopen(f"{url}/health", timeout=2)
+                break
+            except OSError:
+                time.sleep(0.5)
+        else:
+            raise RuntimeError("mlflow server did not start")
+        yield url, artifacts
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
+def test_a_sweep_on_ray_records_every_run_on_a_tracking_server(tmp_path, mlflow_server, monkeypatch):
+    url, artifacts = mlflow_server
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    local = f"sqlite:///{tmp_path / 'local' / 'mlflow.db'}"
+    multirun(tmp_path, local, name="local")
+    multirun(tmp_path, url, "hydra.launcher.backend=ray", name="server")
+    client = MlflowClient(url)
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    runs = client.search_runs([experiment.experiment_id], max_results=1000)
+    assert Counter((r.data.tags["run_kind"], r.info.status) for r in runs) == {
+        ("job", "FINISHED"): 12, ("setup", "FINISHED"): 4, ("sweep", "FINISHED"): 1,
+    }  # fmt: skip
+    assert curves_by_job(url) == curves_by_job(local)
+    job = next(r for r in runs if r.data.tags["run_kind"] == "job")
+    assert job.info.artifact_uri.startswith("mlflow-artifacts:")  # through the server, no shared filesystem
+    assert {a.path for a in client.list_artifacts(job.info.run_id)} == {"config.yaml", "learning_curve.png"}
+    assert len(list(Path(artifacts).rglob("config.yaml"))) == 12
