@@ -135,3 +135,19 @@ def test_reopened_run_is_updated_through_the_client(tracking_uri):
     tracker.finish({run: Record(metrics=[Metric("m", 2.0, 1, 0)])})
     got = tracker.client.get_run(run)
     assert got.info.status == "FINISHED" and got.data.metrics["m"] == 2.0
+
+
+def test_no_password_reaches_a_run(tracking_uri):
+    secret = "postgresql://ddqn:s3cret@db.example:5432/optuna"
+    tracker = Tracker(tracking_uri, "x")
+    (run,) = tracker.open(
+        [
+            NewRun(
+                f"storage={secret}", {Tag.OVERRIDES: f"hydra.sweeper.storage={secret}"}, {"mlflow.tracking_uri": secret}
+            )
+        ]
+    )
+    got = tracker.client.get_run(run)
+    logged = [got.info.run_name, *got.data.tags.values(), *got.data.params.values()]
+    assert not [v for v in logged if "s3cret" in v]
+    assert got.data.params["mlflow.tracking_uri"] == "postgresql://ddqn:***@db.example:5432/optuna"

@@ -12,6 +12,7 @@ server), through MLflow's client.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import tempfile
@@ -45,6 +46,23 @@ def tracking_uri(configured: str | None = None) -> str:
     if configured:
         return configured
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'mlflow.db'}"
+
+
+_CREDENTIALS = re.compile(r"(?P<scheme>[a-zA-Z][a-zA-Z0-9+.-]*://)(?P<user>[^:/@\s]*):(?P<password>[^@/\s]+)@")
+
+
+def redact(text: str) -> str:
+    """``text`` with the password of every URL in it replaced by ``***`` (``postgresql://user:***@host/db``)."""
+    return _CREDENTIALS.sub(r"\g<scheme>\g<user>:***@", text)
+
+
+def redacted(run: NewRun) -> NewRun:
+    """A run whose name, tags and params hold no password: every run is opened through this."""
+    return NewRun(
+        redact(run.name),
+        {k: redact(v) for k, v in run.tags.items()},
+        {k: redact(v) for k, v in run.params.items()},
+    )
 
 
 @cache
@@ -184,6 +202,7 @@ class Tracker:
         """Create ``runs`` RUNNING (one transaction on a database store); their ids, in order."""
         if not runs:
             return []
+        runs = [redacted(run) for run in runs]
         with interrupts_held():
             if self.bulk:
                 created = retry(sqlstore.create_runs, self.client, self.experiment_id, runs, now_ms())
