@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 _END = None
 
 
-@ray.remote(num_cpus=1, num_returns="streaming")
+@ray.remote(num_cpus=1, num_returns="streaming", scheduling_strategy="SPREAD")
 def _execute(part: Part) -> Iterator[tuple[str, int, AgentResult]]:
     """One part on a Ray worker, as a streaming task: (node id, key, result) for each agent as it finishes.
 
