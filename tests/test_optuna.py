@@ -1,6 +1,7 @@
 """Tiny Optuna studies through the real command line."""
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -121,6 +122,15 @@ def study_process(tmp_path: Path, uri: str, name: str, *overrides: str) -> subpr
                             start_new_session=True)  # fmt: skip
 
 
+def finish(process: subprocess.Popen) -> str:
+    """The process's output once it has ended; its whole session is killed if it runs too long."""
+    try:
+        return process.communicate(timeout=600)[0]
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+
+
 def create_stores(tmp_path: Path, uri: str) -> None:
     """Both stores exist before the workers start (their schema migrations would race)."""
     MlflowClient(uri).search_experiments()
@@ -131,7 +141,7 @@ def test_two_workers_at_once_share_the_study(tmp_path, tracking_uri):
     create_stores(tmp_path, tracking_uri)
     small = ["hydra.sweeper.n_trials=4", "hydra.sweeper.trials_per_batch=2", "train.episodes=4"]
     workers = [study_process(tmp_path, tracking_uri, f"worker{k}", *small) for k in range(2)]
-    outputs = [w.communicate(timeout=600)[0] for w in workers]
+    outputs = [finish(w) for w in workers]
     assert [w.returncode for w in workers] == [0, 0], [o[-2000:] for o in outputs]
     trials = load(tmp_path).trials
     assert len(trials) == 8 and all(t.state == optuna.trial.TrialState.COMPLETE for t in trials), trials
@@ -160,10 +170,10 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
         if len(running) == 2:
             break
     doomed.kill()  # SIGKILL: no cleanup, its trials stay RUNNING with a stale heartbeat
-    doomed.communicate(timeout=60)
+    finish(doomed)
     time.sleep(3.5)
     survivor = study_process(tmp_path, tracking_uri, "survivor", *beat, "train.episodes=4")
-    output = survivor.communicate(timeout=600)[0]
+    output = finish(survivor)
     assert survivor.returncode == 0, output[-3000:]
     trials = load(tmp_path).trials
     failed = [t for t in trials if t.state == optuna.trial.TrialState.FAIL]

@@ -1,5 +1,7 @@
 """A sweep on Ray recorded on a real ``mlflow server`` (a database backend, artifacts through the server)."""
 
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -27,7 +29,7 @@ def mlflow_server(tmp_path):
     server = subprocess.Popen(
         [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
          "--artifacts-destination", artifacts.as_uri(), "--host", "127.0.0.1", "--port", str(port)],
-        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     url = f"http://127.0.0.1:{port}"
     try:
@@ -40,9 +42,12 @@ def mlflow_server(tmp_path):
         else:
             raise RuntimeError("mlflow server did not start")
         yield url, artifacts
-    finally:
-        server.terminate()
-        server.wait(timeout=30)
+    finally:  # the server and the job consumers it starts
+        os.killpg(server.pid, signal.SIGTERM)
+        try:
+            server.wait(timeout=30)
+        finally:
+            os.killpg(server.pid, signal.SIGKILL)
 
 
 def test_a_sweep_on_ray_records_every_run_on_a_tracking_server(tmp_path, mlflow_server, monkeypatch):
