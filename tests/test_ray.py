@@ -32,7 +32,7 @@ def two_nodes(monkeypatch):
 def test_parts_run_on_both_nodes_with_the_local_results(two_nodes):
     from src.execution.ray_backend import RayBackend
 
-    shared = SharedSpec(episodes=60)  # long enough for both parts to run at once
+    shared = SharedSpec(episodes=300)  # long enough for both parts to run at once, even on a loaded machine
     expected = {}
     execute(Part(shared, MIXED, list(range(len(MIXED)))), lambda k, r: expected.__setitem__(k, r.episode_return))
     parts = [Part(shared, [MIXED[i] for i in p], p) for p in balanced_split(MIXED, 2)]

@@ -145,17 +145,16 @@ class OptunaStudySweeper:
         return study
 
     def _worker_rank(self, tracker: Tracker, sweep: Sweep | None) -> int:
-        """This worker's place among the study's live workers (their RUNNING sweep runs, in the order they joined):
-        each worker seeds its sampler with ``sampler_seed + rank``, so that workers started together draw
-        different params. Ranks are distinct: a worker notes when it joins before it looks at the others, so a
-        worker that sees fewer of them joined earlier (on one host's clock; across hosts, up to clock skew)."""
+        """This worker's index among every worker the study has had (their sweep runs, in the order they joined):
+        each worker seeds its sampler with ``sampler_seed + index``, so that neither workers started together
+        nor a study resumed later draw the params of another worker again; the first worker keeps the seed as
+        given. Indices are distinct: a worker notes when it joins before it looks at the others, so a worker
+        that sees fewer of them joined earlier (on one host's clock; across hosts, up to clock skew)."""
         if sweep is None:
             return 0
         tracker.set_tags(sweep.run_id, {Tag.STUDY_NAME: self.settings.study_name, Tag.JOINED: str(time.time_ns())})
         workers = search_all(
-            tracker.client,
-            tracker.experiment_id,
-            runs_filter(RunKind.SWEEP, status="RUNNING", study_name=self.settings.study_name),
+            tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, study_name=self.settings.study_name)
         )
         order = sorted(workers, key=lambda r: (int(r.data.tags.get(Tag.JOINED, 0)), r.info.run_id))
         return [r.info.run_id for r in order].index(sweep.run_id)
