@@ -11,7 +11,7 @@ API exactly as runs written by MLflow's client; it fails loudly if MLflow change
 from __future__ import annotations
 
 import uuid
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -148,14 +148,6 @@ def finish_runs(
         _insert(connection, SqlLatestMetric, list(latest.values()))
         _insert(connection, SqlTag, tags)
         _end(connection, run_ids, status, end_time)
-
-
-def end_runs(client: MlflowClient, run_ids: Iterable[str], status: int, end_time: int) -> None:
-    """End the RUNNING runs among ``run_ids`` with ``status``, in one transaction (``set_terminated``)."""
-    engine = sql_engine(client)
-    assert engine is not None
-    with engine.begin() as connection:
-        _end(connection, list(run_ids), status, end_time)
 
 
 def _insert(connection: sqlalchemy.Connection, model: Any, rows: list[dict]) -> None:
