@@ -141,20 +141,21 @@ def test_basic_and_joblib_launchers_give_the_same_jobs(tmp_path):
 
 
 def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
-    slow = ["train.episodes=80", "hydra.launcher.population_size=2", "hydra.launcher.workers=1"]
+    # ≈ 9 s of training in 6 parts one after another: the interrupt lands with most of it still to do.
+    slow = ["train.episodes=250", "hydra.launcher.population_size=2", "hydra.launcher.workers=1"]
     # Create the store first: two processes creating one sqlite store race in MLflow's migrations.
     MlflowClient(tracking_uri).search_experiments()
     process = multirun(tmp_path, tracking_uri, *slow, wait=False)
     db = Path(tracking_uri.removeprefix("sqlite:///"))
     deadline = time.time() + 300
     while time.time() < deadline and process.poll() is None:
-        time.sleep(0.5)
+        time.sleep(0.2)
         if db.exists():
             try:
                 finished = [r for r in runs_by_kind(tracking_uri).get("job", []) if r.info.status == "FINISHED"]
             except Exception:  # no experiment yet
                 continue
-            if len(finished) >= 3:
+            if len(finished) >= 2:
                 break
     process.send_signal(signal.SIGTERM)
     output, _ = process.communicate(timeout=120)
@@ -162,7 +163,7 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     statuses = Counter(r.info.status for runs in kinds.values() for r in runs)
     assert statuses["RUNNING"] == 0, (statuses, output[-3000:])
     finished_before = sum(r.info.status == "FINISHED" for r in kinds["job"])
-    assert 3 <= finished_before < 12, (statuses, output[-3000:])
+    assert 2 <= finished_before < 12, (statuses, output[-3000:])
 
     out = multirun(tmp_path, tracking_uri, *slow, name="again")
     assert f"{finished_before} jobs already finished" in out
