@@ -1,6 +1,13 @@
-"""Shared fixtures: configs composed with Hydra's compose API, and a temporary MLflow store."""
+"""Shared fixtures: configs composed with Hydra's compose API, a temporary MLflow store, a PostgreSQL server."""
 
-from collections.abc import Callable
+import glob
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import uuid
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -10,6 +17,7 @@ from omegaconf import DictConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 TINY = ["train.episodes=3", "replay.capacity=50"]
+POSTGRES_PASSWORD = "s3cret-pw"
 
 
 @pytest.fixture
@@ -32,3 +40,50 @@ def make_cfg(tracking_uri: str) -> Callable[..., DictConfig]:
 @pytest.fixture
 def client(tracking_uri: str) -> MlflowClient:
     return MlflowClient(tracking_uri)
+
+
+def _as_postgres(*command: str) -> list[str]:
+    """PostgreSQL refuses to run as root: its tools then run as the postgres user."""
+    return ["runuser", "-u", "postgres", "--", *command] if os.geteuid() == 0 else list(command)
+
+
+@pytest.fixture(scope="session")
+def postgres_server() -> Iterator[tuple[Path, str]]:
+    """A real PostgreSQL server on 127.0.0.1 (Debian's ``postgresql``; ``.ci/run`` installs it): its bin folder
+    and base URL. The URL holds a password that trust authentication ignores, so tests can check it is never
+    recorded."""
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
+    assert found, "PostgreSQL is not installed: apt-get install -y postgresql (.ci/run does)"
+    bin_dir = Path(found[-1]).parent
+    data = Path(tempfile.mkdtemp(prefix="ddqn-postgres-"))  # outside pytest's root-only folders
+    if os.geteuid() == 0:
+        shutil.chown(data, "postgres")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    quiet = {"check": True, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    subprocess.run(_as_postgres(str(bin_dir / "initdb"), "-D", str(data), "-A", "trust", "-U", "postgres"), **quiet)
+    # The server gets its own log file: a server holding the caller's pipes would keep ``run`` waiting forever.
+    options = f"-p {port} -k {data} -c listen_addresses=127.0.0.1"
+    start = [str(bin_dir / "pg_ctl"), "-D", str(data), "-l", str(data / "server.log"), "-o", options, "-w"]
+    subprocess.run(_as_postgres(*start, "start"), **quiet)
+    try:
+        yield bin_dir, f"postgresql://postgres:{POSTGRES_PASSWORD}@127.0.0.1:{port}"
+    finally:
+        subprocess.run(_as_postgres(str(bin_dir / "pg_ctl"), "-D", str(data), "-m", "fast", "stop"), **quiet)
+        shutil.rmtree(data, ignore_errors=True)
+
+
+@pytest.fixture
+def postgres_url(postgres_server: tuple[Path, str]) -> Callable[[str], str]:
+    """Makes a fresh database on the test server and returns its URL."""
+    bin_dir, base = postgres_server
+    port = base.rsplit(":", 1)[1]
+
+    def database(name: str) -> str:
+        unique = f"{name}_{uuid.uuid4().hex[:8]}"
+        command = [str(bin_dir / "createdb"), "-h", "127.0.0.1", "-p", port, "-U", "postgres", unique]
+        subprocess.run(_as_postgres(*command), check=True, capture_output=True)
+        return f"{base}/{unique}"
+
+    return database

@@ -90,9 +90,11 @@ def run_view(client, run_id: str) -> dict:
     }
 
 
+@pytest.mark.parametrize("store", ["sqlite", pytest.param("postgres", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("nan_at", [None, 2])
-def test_bulk_writes_read_back_as_mlflows_own(tracking_uri, nan_at):
-    bulk, plain = Tracker(tracking_uri, "x"), Tracker(tracking_uri, "x")
+def test_bulk_writes_read_back_as_mlflows_own(request, tracking_uri, nan_at, store):
+    uri = request.getfixturevalue("postgres_url")("mlflow") if store == "postgres" else tracking_uri
+    bulk, plain = Tracker(uri, "x"), Tracker(uri, "x")
     plain.bulk = False  # MLflow's client: create_run, log_batch, set_terminated
     assert bulk.bulk
     new = NewRun("job-a", {Tag.KIND: RunKind.JOB, Tag.SEED: "3"}, {"agent.lr": "0.001", "seed": "3"})

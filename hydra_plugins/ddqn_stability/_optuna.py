@@ -68,6 +68,7 @@ class OptunaStudySweeper:
 
     def __init__(self, settings: Any) -> None:  # an optuna_sweeper.OptunaSweeperConf
         self.settings = settings
+        self.storage: str = settings.storage or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'optuna.db'}"
         self.config: DictConfig | None = None
         self.launcher = None
 
@@ -83,7 +84,6 @@ class OptunaStudySweeper:
         """The study, loaded if it exists. On a database storage, trials send heartbeats: a trial whose worker
         died is failed once its heartbeat is ``grace_period`` s old, and retried (``RetryFailedTrialCallback``)."""
         s = self.settings
-        self.storage = s.storage or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'optuna.db'}"
         storage: Any = self.storage
         self.heartbeats: optuna.storages.RDBStorage | None = None
         if "://" in self.storage and not self.storage.startswith(("redis", "file")):
@@ -152,7 +152,8 @@ class OptunaStudySweeper:
         that sees fewer of them joined earlier (on one host's clock; across hosts, up to clock skew)."""
         if sweep is None:
             return 0
-        tracker.set_tags(sweep.run_id, {Tag.STUDY_NAME: self.settings.study_name, Tag.JOINED: str(time.time_ns())})
+        study = {Tag.STUDY_NAME: self.settings.study_name, Tag.STUDY_STORAGE: self.storage}
+        tracker.set_tags(sweep.run_id, {**study, Tag.JOINED: str(time.time_ns())})
         workers = search_all(
             tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, study_name=self.settings.study_name)
         )

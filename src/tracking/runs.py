@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import mlflow
-from mlflow.entities import Metric, Param, RunStatus
+from mlflow.entities import Metric, Param, RunStatus, RunTag
 from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 from mlflow.tracking import MlflowClient
 
@@ -295,9 +295,8 @@ class Tracker:
         return folder
 
     def set_tags(self, run_id: str, tags: Mapping[str, str]) -> None:
-        """Tags on a run (its status unchanged)."""
-        for key, value in tags.items():
-            retry(self.client.set_tag, run_id, key, value)
+        """Tags on a run (its status unchanged), in one call, with any password redacted."""
+        retry(self.client.log_batch, run_id, tags=[RunTag(key, redact(value)) for key, value in tags.items()])
 
     def log_artifacts(self, run_id: str, folder: str, path: str | None = None) -> None:
         retry(self.client.log_artifacts, run_id, folder, path)

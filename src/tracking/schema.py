@@ -25,6 +25,7 @@ class Tag(StrEnum):
     PRUNED = "pruned"
     TRIAL_NUMBER = "trial_number"
     STUDY_NAME = "study_name"
+    STUDY_STORAGE = "study_storage"  # redacted of any password
     JOINED = "study_joined"  # when an Optuna worker's sweep run joined its study (ns since the epoch)
     PARENT = "mlflow.parentRunId"
     RUN_NAME = "mlflow.runName"
