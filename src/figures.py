@@ -66,10 +66,12 @@ def learning_curves(curves: np.ndarray, seeds: list[int], path: Path) -> Path:
     """Figures 1-2: the learning curves of one setup's seeds."""
     fig, ax = plt.subplots(figsize=(6, 3.5))
     episodes = np.arange(1, curves.shape[1] + 1)
+    labelled = len(seeds) <= 12  # more seeds than that: a legend would hide the curves
     for seed, curve in zip(seeds, curves, strict=True):
-        ax.plot(episodes, curve, lw=1, label=f"seed {seed}")
-    ax.set(xlabel="episode", ylabel="return")
-    ax.legend(fontsize=6, ncol=2)
+        ax.plot(episodes, curve, lw=1 if labelled else 0.6, alpha=1 if labelled else 0.4, label=f"seed {seed}")
+    ax.set(xlabel="episode", ylabel="return", title=None if labelled else f"{len(seeds)} seeds")
+    if labelled:
+        ax.legend(fontsize=6, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -7,10 +7,10 @@ Every function takes returns normalised by the paper's bounds ``[r_min, r_max]``
 from __future__ import annotations
 
 from collections.abc import Sequence
-from itertools import combinations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.distance import pdist
 
 
 def _check_bounds(r_min: float, r_max: float) -> None:
@@ -77,8 +77,7 @@ def pairwise_experiment_stability(curves: ArrayLike, r_min: float, r_max: float)
     if array.shape[0] < 2:
         raise ValueError(f"experiment stability needs at least 2 runs, got {array.shape[0]}")
     d_max = array.shape[1] * (r_max - r_min)
-    pairs = combinations(range(len(array)), 2)
-    return np.array([1.0 - np.abs(array[a] - array[b]).sum() / d_max for a, b in pairs])
+    return 1.0 - pdist(array, metric="cityblock") / d_max  # sum_e |R_k,e - R_l,e| for k < l, combinations order
 
 
 def experiment_stability(curves: ArrayLike, r_min: float, r_max: float) -> float:

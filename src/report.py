@@ -22,13 +22,13 @@ from mlflow.tracking import MlflowClient
 from src import metrics, stats
 from src.figures import learning_curves, learnings_vs_instability, stability_lines
 from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, tracking_uri
-from src.tracking.schema import RunKind, Tag, runs_filter
+from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
 from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep
 
 log = logging.getLogger(__name__)
 NOT_SETUP = ("seed", "mlflow.")  # params that do not define a setup
-GRID_KEYS = ("replay.capacity", "agent.batch_size")
+
 CURVE = "episode_return"
 
 
@@ -120,7 +120,7 @@ def write_outputs(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: 
     """setups.csv (tidy: the params that vary, and the metrics), report.md (CIs and the verdict), figures."""
     folder.mkdir(parents=True, exist_ok=True)
     params = list(jobs["params"].iloc[0])
-    constant = [c for c in params if c not in GRID_KEYS and table[c].nunique() == 1 and len(table) > 1]
+    constant = [c for c in params if c not in NAMED_ALWAYS and table[c].nunique() == 1 and len(table) > 1]
     tidy = table.drop(columns=constant)
     tidy.to_csv(folder / "setups.csv", index=False)
     (folder / "report.md").write_text(
@@ -151,7 +151,13 @@ def report(
     rows = {row["setup"]: row for _, row in table.iterrows()}
     new = [setup for setup in rows if setup not in existing]
     tags = {setup: base_tags(RunKind.SETUP, setup=setup) | sweep.child_tags() for setup in new}
-    opened = tracker.open([NewRun(f"setup-{s}", tags[s], {k: str(rows[s][k]) for k in params0}) for s in new])
+    named = [
+        *(k for k in NAMED_ALWAYS if k in params0),
+        *(k for k in params0 if k not in NAMED_ALWAYS and table[k].nunique() > 1),
+    ]
+    opened = tracker.open(
+        [NewRun(run_name({k: rows[s][k] for k in named}), tags[s], {k: str(rows[s][k]) for k in params0}) for s in new]
+    )
     run_ids = dict(zip(new, opened, strict=True))
     for setup in rows:
         if setup in existing:  # a rerun of the report updates the setup's run (its params cannot change)
@@ -179,8 +185,8 @@ def report(
 
 def draw_figures(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path) -> None:
     """Figures 5 and 7 (vs minibatch at capacity 500), 6 and 8 (vs capacity at minibatch 10 and 50), 9, 1-2."""
-    if all(key in table for key in GRID_KEYS):
-        table = table.assign(capacity=table[GRID_KEYS[0]].astype(int), batch=table[GRID_KEYS[1]].astype(int))
+    if all(key in table for key in NAMED_ALWAYS):
+        table = table.assign(capacity=table[NAMED_ALWAYS[0]].astype(int), batch=table[NAMED_ALWAYS[1]].astype(int))
         for name, mean_column in [
             ("convergence_stability", "convergence_stability_mean"),
             ("experiment_stability",) * 2,
@@ -214,10 +220,10 @@ def format_ci(row: pd.Series, name: str, mean_column: str) -> str:
 
 def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float) -> list[str]:
     """Test the paper's two claims on this sweep; markdown lines."""
-    if not all(key in table for key in GRID_KEYS) or table[GRID_KEYS[1]].nunique() < 2:
+    if not all(key in table for key in NAMED_ALWAYS) or table[NAMED_ALWAYS[1]].nunique() < 2:
         return ["The sweep does not vary minibatch size, so the paper's claims cannot be tested on it."]
-    batch_of = {row["setup"]: int(row[GRID_KEYS[1]]) for _, row in table.iterrows()}
-    capacity_of = {row["setup"]: int(row[GRID_KEYS[0]]) for _, row in table.iterrows()}
+    batch_of = {row["setup"]: int(row[NAMED_ALWAYS[1]]) for _, row in table.iterrows()}
+    capacity_of = {row["setup"]: int(row[NAMED_ALWAYS[0]]) for _, row in table.iterrows()}
     per_job = jobs.assign(
         batch=jobs["setup"].map(batch_of),
         capacity=jobs["setup"].map(capacity_of),
@@ -231,7 +237,7 @@ def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float)
         ("convergence stability", per_job, "s_conv"),
         (
             "experiment stability",
-            table.assign(batch=table[GRID_KEYS[1]], capacity=table[GRID_KEYS[0]]),
+            table.assign(batch=table[NAMED_ALWAYS[1]], capacity=table[NAMED_ALWAYS[0]]),
             "experiment_stability",
         ),
     ]:
@@ -265,8 +271,8 @@ def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float)
         )
         for b in others
     ]
-    if "experiment_stability" in table and table[GRID_KEYS[0]].nunique() >= 2:
-        setups = table.assign(batch=table[GRID_KEYS[1]].astype(int))
+    if "experiment_stability" in table and table[NAMED_ALWAYS[0]].nunique() >= 2:
+        setups = table.assign(batch=table[NAMED_ALWAYS[1]].astype(int))
         pairs += [
             (
                 f"s_exp, minibatch 10 vs {b} (per capacity)",
@@ -295,7 +301,7 @@ def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float)
 
 
 def markdown_report(table: pd.DataFrame, jobs: pd.DataFrame, params: list[str], r_min: float, r_max: float) -> str:
-    keys = [p for p in params if p in table and (p in GRID_KEYS or table[p].nunique() > 1)]
+    keys = [p for p in params if p in table and (p in NAMED_ALWAYS or table[p].nunique() > 1)]
     lines = [
         "# Stability report",
         "",

@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 from hydra.core.hydra_config import HydraConfig
 from mlflow.entities import Metric
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from src import metrics
 from src.execution.backends import Backend, LocalBackend
@@ -29,7 +29,7 @@ from src.execution.plan import Job, parts, plan_jobs, populations
 from src.population import AgentResult
 from src.study import PruningPlan, TrialMonitor
 from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
-from src.tracking.schema import RunKind, Tag
+from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name
 from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep, current_sweep
 
@@ -62,8 +62,22 @@ def job_run(job: Job, sweep: Sweep | None) -> NewRun:
         tags |= sweep.child_tags()
     if job.trial_run:
         tags[Tag.PARENT] = job.trial_run
-    name = ",".join(o for o in overrides if not o.startswith("mlflow.")) or f"seed={job.cfg.seed}"
-    return NewRun(name=name[:250], tags=tags, params=flatten(job.resolved))
+    return NewRun(name=job_name(job.cfg, overrides)[:250], tags=tags, params=job_params(job.resolved))
+
+
+def job_params(resolved: dict) -> dict[str, str]:
+    """The job's settings as MLflow params: its resolved config without the tracking keys (``mlflow.*``)."""
+    return flatten({key: value for key, value in resolved.items() if key != "mlflow"})
+
+
+def job_name(cfg: DictConfig, overrides: list[str]) -> str:
+    """``cap500-b10-s3``: the grid axes, any other setting the job overrides, and the seed."""
+    settings: dict[str, object] = {key: OmegaConf.select(cfg, key) for key in NAMED_ALWAYS}
+    for override in overrides:
+        key, _, value = override.lstrip("+~").partition("=")
+        if key not in settings and key != "seed" and not key.startswith(("mlflow.", "hydra.", "hydra/")):
+            settings[key] = value
+    return run_name(settings | {"seed": cfg.seed})
 
 
 def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Record:
@@ -142,7 +156,7 @@ def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, po
                 job, run_id = by_index[index], run_ids[index]
                 pruned = bool(np.isnan(result.episode_return).any())  # stopped early: its trial was pruned
                 summary = {} if pruned else summarize(job.cfg, result.episode_return)
-                outcomes[index] = JobOutcome(run_id, flatten(job.resolved), result.episode_return, summary, pruned)
+                outcomes[index] = JobOutcome(run_id, job_params(job.resolved), result.episode_return, summary, pruned)
                 if pruned:
                     trackers[job.store].kill([run_id], pruned="true")
             for store, tracker in trackers.items():
@@ -197,7 +211,7 @@ def _skip_finished(jobs: list[Job], tracker: Tracker, hooks: JobHooks) -> list[J
         for job in skipped:
             run_id, summary = logged[job.config_hash]
             hooks.start(job.index)
-            hooks.end(job.index, JobOutcome(run_id, flatten(job.resolved), curves[run_id], summary))
+            hooks.end(job.index, JobOutcome(run_id, job_params(job.resolved), curves[run_id], summary))
     return [job for job in jobs if job.config_hash not in logged]
 
 
@@ -208,7 +222,7 @@ def train(cfg: DictConfig) -> JobOutcome:
     return hooks.values[0]
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+@hydra.main(version_base="1.3", config_path="conf", config_name="train")
 @batched(train_jobs)
 def main(cfg: DictConfig) -> JobOutcome:
     outcome = train(cfg)

@@ -15,7 +15,7 @@ from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[1] / "src" / "conf"
 TINY = ["train.episodes=3", "replay.capacity=50"]
 POSTGRES_PASSWORD = "s3cret-pw"
 

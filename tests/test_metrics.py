@@ -1,5 +1,7 @@
 """The paper's metrics against its own numbers, hand-computed cases and properties."""
 
+from itertools import combinations
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -94,6 +96,13 @@ def test_properties(curves, shift):
     np.testing.assert_allclose(shifted, values, atol=1e-9)
     i_max = max_instability(len(curve), 0, 200)
     assert values[1] - (1 - values[0]) == pytest.approx((curve[-1] - curve[0]) / i_max, abs=1e-9)
+
+
+@given(curves_2d)
+def test_pairs_are_eq_9_for_each_pair_in_combinations_order(curves):
+    d_max = curves.shape[1] * 200
+    by_pair = [1 - np.abs(curves[k] - curves[j]).sum() / d_max for k, j in combinations(range(len(curves)), 2)]
+    np.testing.assert_allclose(pairwise_experiment_stability(curves, 0, 200), by_pair, atol=1e-12)
 
 
 @pytest.mark.parametrize(

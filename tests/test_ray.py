@@ -36,7 +36,8 @@ def test_parts_run_on_both_nodes_with_the_local_results(two_nodes):
     expected = {}
     execute(Part(shared, MIXED, list(range(len(MIXED)))), lambda k, r: expected.__setitem__(k, r.episode_return))
     parts = [Part(shared, [MIXED[i] for i in p], p) for p in balanced_split(MIXED, 2)]
-    backend, results, started = RayBackend(2, two_nodes.address), {}, []
+    backend, results, started = RayBackend(5, two_nodes.address), {}, []
+    assert backend.workers == 2  # a joined cluster's CPUs
     backend.run(parts, lambda arrived: results.update((k, r.episode_return) for k, r in arrived), started.append)
     assert started == parts and len(backend.nodes) == 2
     assert sorted(results) == sorted(expected)

@@ -9,8 +9,9 @@ import time
 
 import pytest
 from mlflow.entities import Metric
+from mlflow.tracking import MlflowClient
 
-from src.tracking.runs import Record, Tracker, interrupts_held
+from src.tracking.runs import Record, Tracker, interrupts_held, open_experiment
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
 
@@ -153,3 +154,11 @@ def test_no_password_reaches_a_run(tracking_uri):
     logged = [got.info.run_name, *got.data.tags.values(), *got.data.params.values()]
     assert not [v for v in logged if "s3cret" in v]
     assert got.data.params["mlflow.tracking_uri"] == "postgresql://ddqn:***@db.example:5432/optuna"
+
+
+def test_an_experiment_made_elsewhere_is_tagged_for_the_ui(tracking_uri):
+    plain = MlflowClient(tracking_uri)
+    made = plain.create_experiment("made-by-mlflow")  # no kind: MLflow's UI would open it as GenAI
+    client, experiment_id = open_experiment(tracking_uri, "made-by-mlflow")
+    assert experiment_id == made
+    assert client.get_experiment(made).tags["mlflow.experimentKind"] == "custom_model_development"

@@ -43,10 +43,16 @@ def test_one_tracked_run(make_cfg, client):
     summary = train(make_cfg(*TINY, "seed=3")).summary
     run = only_run(client)
     assert run.info.status == "FINISHED"
-    for key in ("seed", "train.episodes", "agent.batch_size", "replay.capacity", "env.id", "mlflow.experiment"):
+    for key in ("seed", "train.episodes", "agent.batch_size", "replay.capacity", "env.id"):
         assert key in run.data.params
+    assert not [key for key in run.data.params if key.startswith("mlflow.")]  # settings only, no plumbing
     assert run.data.params["seed"] == "3" and run.data.tags["seed"] == "3"
-    assert "mlflow.source.git.commit" in run.data.tags
+    assert run.data.params["replay.with_replacement"] == "true" and run.data.params["agent.fit_batch_size"] == "32"
+    assert run.info.run_name == "cap50-b10-s3"
+    for key in ("mlflow.source.git.commit", "mlflow.user", "mlflow.source.name", "mlflow.source.type"):
+        assert run.data.tags[key]
+    kind = client.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"]
+    assert kind == "custom_model_development"  # the UI opens it on its runs, not as GenAI
     history = {
         name: client.get_metric_history(run.info.run_id, name)
         for name in ("episode_return", "loss", "temperature", "mean_max_q", "grad_steps")

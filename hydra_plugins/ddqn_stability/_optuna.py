@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from src.report import setup_metrics
 from src.study import METRIC, PruningPlan, make_pruner, scalar_objective
-from src.tracking.runs import PROJECT_ROOT, Record, Tracker, base_tags, search_all, summary_metrics, tracking_uri
+from src.tracking.runs import Record, Tracker, base_tags, search_all, summary_metrics, tracking_uri
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep, current_sweep
@@ -68,7 +68,7 @@ class OptunaStudySweeper:
 
     def __init__(self, settings: Any) -> None:  # an optuna_sweeper.OptunaSweeperConf
         self.settings = settings
-        self.storage: str = settings.storage or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'optuna.db'}"
+        self.storage: str = settings.storage or f"sqlite:///{Path.cwd() / 'mlruns' / 'optuna.db'}"
         self.config: DictConfig | None = None
         self.launcher = None
 

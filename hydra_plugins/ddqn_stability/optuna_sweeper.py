@@ -20,7 +20,7 @@ class OptunaSweeperConf:
     n_trials: int = 20  # trials added by this command; running it again adds as many more
     trials_per_batch: int = 10  # trials asked at once and trained together
     seeds_per_trial: int = 10
-    storage: str | None = None  # null: sqlite:///<project>/mlruns/optuna.db
+    storage: str | None = None  # null: sqlite:///./mlruns/optuna.db (the working folder)
     heartbeat_interval: int = 10  # s between a running trial's heartbeats (database storages)
     grace_period: int = 60  # s without a heartbeat after which a trial's worker counts as dead: failed and retried
     retries: int = 2  # times a dead worker's trial is queued again

@@ -50,19 +50,27 @@ def _execute(part: Part) -> Iterator[tuple[str, int, AgentResult]]:
 
 class RayBackend:
     """``address`` None starts a local Ray with ``workers`` CPUs (once per process); ``auto`` or
-    ``ray://host:port`` joins a running cluster, whose CPUs then bound how many parts run at once."""
+    ``ray://host:port`` joins a running cluster, and then ``workers`` is the cluster's CPU count: each
+    population is split into that many parts, so that the whole cluster trains it."""
 
     def __init__(self, workers: int = 2, address: str | None = None) -> None:
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
-        self.workers, self.address = workers, address
+        self.local_workers, self.address = workers, address
         self.nodes: set[str] = set()  # the nodes that ran parts
+
+    @property
+    def workers(self) -> int:
+        if self.address is None:
+            return self.local_workers
+        self._connect()
+        return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
     def _connect(self) -> None:
         if ray.is_initialized():
             return
         if self.address is None:
-            ray.init(num_cpus=self.workers, include_dashboard=False, logging_level=logging.WARNING)
+            ray.init(num_cpus=self.local_workers, include_dashboard=False, logging_level=logging.WARNING)
         else:
             ray.init(address=self.address, logging_level=logging.WARNING)
         log.info("Ray: %s CPUs on %d nodes", ray.cluster_resources().get("CPU"), len(ray.nodes()))

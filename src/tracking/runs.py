@@ -30,9 +30,10 @@ import mlflow
 from mlflow.entities import Metric, Param, RunStatus, RunTag
 from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 from mlflow.tracking import MlflowClient
+from mlflow.tracking.context.registry import resolve_tags
 
 from src.tracking import sqlstore
-from src.tracking.schema import RunKind, Tag
+from src.tracking.schema import EXPERIMENT_TAGS, RunKind, Tag
 from src.tracking.sqlstore import NewRun
 
 T = TypeVar("T")
@@ -42,10 +43,10 @@ CLIENT_THREADS = 8
 
 
 def tracking_uri(configured: str | None = None) -> str:
-    """The configured URI, else MLFLOW_TRACKING_URI, else the project's sqlite store under mlruns/."""
+    """The configured URI, else MLFLOW_TRACKING_URI, else a sqlite store in ./mlruns/ of the working folder."""
     if configured:
         return configured
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{PROJECT_ROOT / 'mlruns' / 'mlflow.db'}"
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path.cwd() / 'mlruns' / 'mlflow.db'}"
 
 
 _CREDENTIALS = re.compile(r"(?P<scheme>[a-zA-Z][a-zA-Z0-9+.-]*://)(?P<user>[^:/@\s]*):(?P<password>[^@/\s]+)@")
@@ -75,14 +76,14 @@ def git_commit() -> str:
 
 
 def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
-    """Nested config -> {"a.b": "value"}, as MLflow params."""
+    """Nested config -> {"a.b": "value"}, as MLflow params; booleans and None as in YAML (true, null)."""
     flat: dict[str, str] = {}
     for key, value in config.items():
         name = f"{prefix}{key}"
         if isinstance(value, Mapping):
             flat.update(flatten(value, f"{name}."))
         else:
-            flat[name] = str(value)
+            flat[name] = "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
     return flat
 
 
@@ -137,19 +138,23 @@ def client_for(uri: str) -> MlflowClient:
 
 
 def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
-    """A client and the id of experiment ``name``, created if missing; artifacts go beside a sqlite db."""
+    """A client and the id of experiment ``name``, created if missing; artifacts go beside a sqlite db. The
+    experiment is tagged a model-training one, so that MLflow's UI opens it on its runs (not as GenAI)."""
     client = client_for(uri)
     experiment = retry(client.get_experiment_by_name, name)
-    if experiment is not None:
-        return client, experiment.experiment_id
-    location = None
-    if uri.startswith("sqlite:///"):
-        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
-        location = (Path(uri.removeprefix("sqlite:///")).parent / safe).as_uri()
-    try:
-        return client, retry(client.create_experiment, name, artifact_location=location)
-    except mlflow.exceptions.MlflowException:  # created meanwhile by another process
-        return client, retry(client.get_experiment_by_name, name).experiment_id
+    if experiment is None:
+        location = None
+        if uri.startswith("sqlite:///"):
+            safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+            location = (Path(uri.removeprefix("sqlite:///")).parent / safe).as_uri()
+        try:
+            return client, retry(client.create_experiment, name, artifact_location=location, tags=EXPERIMENT_TAGS)
+        except mlflow.exceptions.MlflowException:  # created meanwhile by another process
+            experiment = retry(client.get_experiment_by_name, name)
+    for key, value in EXPERIMENT_TAGS.items():
+        if experiment.tags.get(key) != value:  # an experiment made before the tag existed, or by another tool
+            retry(client.set_experiment_tag, experiment.experiment_id, key, value)
+    return client, experiment.experiment_id
 
 
 def search_all(client: MlflowClient, experiment_id: str, filter_string: str) -> list:
@@ -166,7 +171,15 @@ def search_all(client: MlflowClient, experiment_id: str, filter_string: str) -> 
 def base_tags(kind: RunKind, **tags: str | None) -> dict[str, str]:
     """The tags every run of ``kind`` carries, with the given ones (None values left out)."""
     named = {str(Tag(name)): value for name, value in tags.items() if value is not None}
-    return {Tag.KIND: str(kind), Tag.GIT_COMMIT: git_commit(), **named}
+    return {**system_tags(), Tag.KIND: str(kind), **named}
+
+
+@cache
+def system_tags() -> dict[str, str]:
+    """MLflow's standard tags for runs started by this process (user, source name and type, as its fluent
+    ``start_run`` sets them) and the project's git commit where it is a checkout."""
+    commit = git_commit()
+    return resolve_tags() | ({Tag.GIT_COMMIT: commit} if commit != "unknown" else {})
 
 
 @dataclass

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from enum import StrEnum
 
 
@@ -30,6 +31,23 @@ class Tag(StrEnum):
     PARENT = "mlflow.parentRunId"
     RUN_NAME = "mlflow.runName"
     GIT_COMMIT = "mlflow.source.git.commit"
+
+
+# Run names: the paper's grid axes always, then any other setting that varies, then the seed.
+NAMED_ALWAYS = ("replay.capacity", "agent.batch_size")
+SHORT_NAMES = {"replay.capacity": "cap", "agent.batch_size": "b", "seed": "s"}
+
+
+def run_name(settings: Mapping[str, object]) -> str:
+    """A run named after its settings, in order: ``cap500-b10-s3``; other keys by their last part, ``lr=0.01``."""
+    return "-".join(
+        f"{SHORT_NAMES[key]}{value}" if key in SHORT_NAMES else f"{key.rsplit('.', 1)[-1]}={value}"
+        for key, value in settings.items()
+    )
+
+
+# MLflow's UI treats an experiment without a kind as GenAI and opens it on traces.
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
 
 
 def runs_filter(kind: RunKind, sweep_id: str | None = None, status: str | None = None, **tags: str) -> str:

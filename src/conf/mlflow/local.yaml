@@ -1,4 +1,4 @@
-tracking_uri: null          # null: MLFLOW_TRACKING_URI if set, else sqlite:///<project>/mlruns/mlflow.db
+tracking_uri: null          # null: MLFLOW_TRACKING_URI if set, else sqlite:///./mlruns/mlflow.db (the working folder)
 experiment: ddqn-stability
 log_curve_png: true         # the learning-curve figure of each run
 parent_run_id: null         # set by the Optuna sweeper: a trial's seed runs are children of its trial run
