@@ -57,6 +57,7 @@ def validate(cfg: DictConfig) -> None:
     need("replay.with_replacement", lambda v: isinstance(v, bool), "true or false")
     need("env.truncation_as_terminal", lambda v: isinstance(v, bool), "true or false")
     need("mlflow.resume", lambda v: isinstance(v, bool), "true or false")
+    need("env.max_episode_steps", lambda v: v is None or (_is_int(v) and v >= 1), "null or an integer >= 1")
     need("env.r_min", _is_number, "a number")
     need("env.r_max", lambda v: _is_number(v) and v > cfg.env.r_min, "a number > env.r_min")
     need("exploration.kind", lambda v: v in ("boltzmann", "epsilon_greedy"), "'boltzmann' or 'epsilon_greedy'")
@@ -95,6 +96,7 @@ def shared_spec(cfg: DictConfig) -> SharedSpec:
     """The part of the config that members of one population must share."""
     return SharedSpec(
         env_id=cfg.env.id,
+        max_episode_steps=OmegaConf.select(cfg, "env.max_episode_steps"),
         hidden_sizes=tuple(cfg.agent.hidden_sizes),
         episodes=cfg.train.episodes,
         exploration=cfg.exploration.kind,

@@ -53,14 +53,15 @@ def check_env(env_id: str) -> tuple[int, int]:
 class PopulationEnv:
     """Environments for agents with the given seeds. Agent i's episodes depend only on seeds[i]."""
 
-    def __init__(self, env_id: str, seeds: NDArray[np.uint64]) -> None:
+    def __init__(self, env_id: str, seeds: NDArray[np.uint64], max_episode_steps: int | None = None) -> None:
         self.seeds = seeds
         self.resets = np.zeros(len(seeds), dtype=np.int64)
+        limit = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
         with _quiet_versions():
             if gym.spec(env_id).vector_entry_point is not None and "CartPole" in env_id:
-                self.env = gym.make_vec(env_id, num_envs=len(seeds), vectorization_mode="vector_entry_point")
+                self.env = gym.make_vec(env_id, num_envs=len(seeds), vectorization_mode="vector_entry_point", **limit)
             else:
-                self.env = gym.vector.SyncVectorEnv([lambda: gym.make(env_id)] * len(seeds))
+                self.env = gym.vector.SyncVectorEnv([lambda: gym.make(env_id, **limit)] * len(seeds))
         self._cartpole = isinstance(self.env.unwrapped, CartPoleVectorEnv)
 
     def _draw_cartpole_starts(self, agents: NDArray[np.int64]) -> NDArray[np.float32]:

@@ -38,6 +38,17 @@ def _as_curves(curves: ArrayLike | Sequence[ArrayLike], ndim: int, r_min: float,
     return array
 
 
+def clip_to_bounds(returns: ArrayLike, r_min: float, r_max: float) -> tuple[NDArray[np.float64], int]:
+    """Returns clipped to ``[r_min, r_max]`` and how many lay outside. For envs without hard return bounds
+    (LunarLander's shaping is unbounded) the metrics use the clipped curve, and runs record the count."""
+    _check_bounds(r_min, r_max)
+    array = np.asarray(returns, dtype=np.float64)
+    if np.isnan(array).any():
+        raise ValueError("returns must not be NaN")
+    outside = int(np.count_nonzero((array < r_min) | (array > r_max)))
+    return np.clip(array, r_min, r_max), outside
+
+
 def max_instability(n_episodes: int, r_min: float, r_max: float) -> float:
     """Eq. 5: i_max = floor(n / 2) * (R_max - R_min), reached when R_max and R_min alternate."""
     return (n_episodes // 2) * (r_max - r_min)

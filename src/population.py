@@ -36,6 +36,7 @@ class SharedSpec:
     """What every member of one population shares."""
 
     env_id: str = "CartPole-v0"
+    max_episode_steps: int | None = None  # None: the env's registered limit
     hidden_sizes: tuple[int, ...] = (16, 16)
     episodes: int = 50
     exploration: str = "boltzmann"  # or "epsilon_greedy"
@@ -262,7 +263,7 @@ def train_population(
     pop = _Population(shared, agents, obs_size, n_actions)
     curves = {name: np.zeros((n, episodes)) for name in CURVES}
     results: list[AgentResult] = [None] * n  # type: ignore[list-item]
-    env = PopulationEnv(shared.env_id, pop.seeds)
+    env = PopulationEnv(shared.env_id, pop.seeds, shared.max_episode_steps)
     pop.obs[:] = env.reset()
     step = 0
     while pop.struct.n_running:

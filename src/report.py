@@ -45,7 +45,7 @@ def _row(run_id: str, params: dict[str, str], returns: np.ndarray) -> dict:
         "seed": int(params["seed"]),
         "setup": setup_of(params),
         "params": setup,
-        "returns": returns,
+        "returns": metrics.clip_to_bounds(returns, float(params["env.r_min"]), float(params["env.r_max"]))[0],
     }
 
 

@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import optuna
 
+from src import metrics
+
 ENV = "DDQN_STABILITY_PRUNING"
 # the setup metric (src.report.setup_metrics) behind each objective name
 METRIC = {
@@ -36,7 +38,7 @@ def scalar_objective(values: dict[str, float], weights: dict[str, float]) -> flo
 def curves_objective(curves: np.ndarray, r_min: float, r_max: float, weights: dict[str, float]) -> float:
     from src.report import setup_metrics
 
-    return scalar_objective(setup_metrics(curves, r_min, r_max), weights)
+    return scalar_objective(setup_metrics(metrics.clip_to_bounds(curves, r_min, r_max)[0], r_min, r_max), weights)
 
 
 PRUNERS = ("none", "median", "hyperband", "threshold")

@@ -38,12 +38,17 @@ CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad
 
 
 def summarize(cfg: DictConfig, returns: np.ndarray) -> dict[str, float]:
-    """The run's paper metrics (eqs. 4-6 and Appendix A) and its mean return."""
+    """The run's paper metrics (eqs. 4-6 and Appendix A, on the returns clipped to the env's bounds), its mean
+    return, and how many episodes' returns lay outside the bounds."""
     bounds = (cfg.env.r_min, cfg.env.r_max)
+    clipped, outside = metrics.clip_to_bounds(returns, *bounds)
+    if outside:
+        log.warning("%d episodes' returns lie outside env.r_min, env.r_max = %s: clipped for the metrics", outside, bounds)
     return {
-        "convergence_stability": metrics.convergence_stability(returns, *bounds),
-        "learnings": metrics.learnings(returns, *bounds),
+        "convergence_stability": metrics.convergence_stability(clipped, *bounds),
+        "learnings": metrics.learnings(clipped, *bounds),
         "mean_return": float(returns.mean()),
+        "episodes_out_of_bounds": float(outside),
     }
 
 

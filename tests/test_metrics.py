@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from src.metrics import (
+    clip_to_bounds,
     convergence_stability,
     experiment_stability,
     learnings,
@@ -103,6 +104,23 @@ def test_pairs_are_eq_9_for_each_pair_in_combinations_order(curves):
     d_max = curves.shape[1] * 200
     by_pair = [1 - np.abs(curves[k] - curves[j]).sum() / d_max for k, j in combinations(range(len(curves)), 2)]
     np.testing.assert_allclose(pairwise_experiment_stability(curves, 0, 200), by_pair, atol=1e-12)
+
+
+def test_clip_to_bounds_by_hand():
+    clipped, outside = clip_to_bounds([-5.0, 0.0, 150.0, 250.0], 0, 200)
+    np.testing.assert_array_equal(clipped, [0.0, 0.0, 150.0, 200.0])
+    assert outside == 2
+    with pytest.raises(ValueError, match="NaN"):
+        clip_to_bounds([1.0, np.nan], 0, 200)
+
+
+@given(arrays(np.float64, st.integers(2, 40), elements=st.floats(-1e4, 1e4, allow_nan=False)))
+def test_clipped_returns_lie_within_and_in_bounds_ones_are_unchanged(returns):
+    clipped, outside = clip_to_bounds(returns, 0, 200)
+    inside = (returns >= 0) & (returns <= 200)
+    assert clipped.min() >= 0 and clipped.max() <= 200 and outside == int((~inside).sum())
+    np.testing.assert_array_equal(clipped[inside], returns[inside])
+    assert 0 <= convergence_stability(clipped, 0, 200) <= 1
 
 
 @pytest.mark.parametrize(

@@ -125,6 +125,40 @@ def test_failed_or_interrupted_run_is_not_left_running(make_cfg, client, monkeyp
     assert only_run(client).info.status == status
 
 
+@pytest.mark.parametrize(
+    "preset, env_id, limit",
+    [
+        ("cartpole", "CartPole-v0", 200),
+        ("cartpole_v1", "CartPole-v1", 500),
+        ("acrobot", "Acrobot-v1", 500),
+        ("mountaincar", "MountainCar-v0", 200),
+        ("lunarlander", "LunarLander-v3", 1000),
+    ],
+)
+def test_env_presets_train_to_a_finished_run(make_cfg, client, preset, env_id, limit):
+    outcome = train(make_cfg(f"env={preset}", "train.episodes=2", "replay.capacity=50"))
+    run = only_run(client)
+    assert run.info.status == "FINISHED" and run.data.params["env.id"] == env_id
+    assert run.data.params["env.max_episode_steps"] == str(limit)
+    lengths = [m.value for m in client.get_metric_history(run.info.run_id, "episode_length")]
+    assert len(lengths) == 2 and max(lengths) <= limit
+    assert outcome.summary["episodes_out_of_bounds"] == 0
+
+
+def test_a_shorter_episode_limit_is_applied(make_cfg, client):
+    train(make_cfg("env=mountaincar", "env.max_episode_steps=30", "train.episodes=2", "replay.capacity=50"))
+    lengths = [m.value for m in client.get_metric_history(only_run(client).info.run_id, "episode_length")]
+    assert lengths == [30, 30]  # MountainCar is never solved by chance in 30 steps
+
+
+def test_returns_outside_the_bounds_are_clipped_for_the_metrics_and_counted(make_cfg, client):
+    outcome = train(make_cfg(*TINY, "env.r_max=5"))  # every CartPole episode lasts more than 5 steps
+    run = only_run(client)
+    assert run.info.status == "FINISHED" and run.data.metrics["episodes_out_of_bounds"] == 3
+    assert outcome.summary["convergence_stability"] == 1.0  # all three clipped to 5: a flat curve
+    assert min(m.value for m in client.get_metric_history(run.info.run_id, "episode_return")) > 5  # logged as is
+
+
 def test_alternatives_run(make_cfg, client):
     for overrides in (
         ["exploration=epsilon_greedy"],
