@@ -43,7 +43,7 @@ def summarize(cfg: DictConfig, returns: np.ndarray) -> dict[str, float]:
     bounds = (cfg.env.r_min, cfg.env.r_max)
     clipped, outside = metrics.clip_to_bounds(returns, *bounds)
     if outside:
-        log.warning("%d episodes' returns lie outside env.r_min, env.r_max = %s: clipped for the metrics", outside, bounds)
+        log.warning("%d episodes' returns outside env.r_min, env.r_max = %s: clipped for the metrics", outside, bounds)
     return {
         "convergence_stability": metrics.convergence_stability(clipped, *bounds),
         "learnings": metrics.learnings(clipped, *bounds),
