@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 import optuna
@@ -41,29 +42,27 @@ def curves_objective(curves: np.ndarray, r_min: float, r_max: float, weights: di
     return scalar_objective(setup_metrics(metrics.clip_to_bounds(curves, r_min, r_max)[0], r_min, r_max), weights)
 
 
-PRUNERS = ("none", "median", "hyperband", "threshold")
+def make_pruner(config: dict) -> optuna.pruners.BasePruner:
+    """An Optuna pruner from its ``_target_`` config (``hydra.sweeper.pruner``)."""
+    return from_target(config, "hydra.sweeper.pruner")
 
 
-def make_pruner(kind: str, args: dict) -> optuna.pruners.BasePruner:
-    """An Optuna pruner by name: none (which ignores ``args``), median, hyperband or threshold, with keyword
-    arguments."""
-    if kind not in PRUNERS:
-        raise ValueError(f"hydra.sweeper.pruner must be one of {', '.join(PRUNERS)}, got {kind!r}")
-    if kind == "none":
-        return optuna.pruners.NopPruner()
-    return {
-        "median": optuna.pruners.MedianPruner,
-        "hyperband": optuna.pruners.HyperbandPruner,
-        "threshold": optuna.pruners.ThresholdPruner,
-    }[kind](**args)
+def from_target(config: dict, key: str) -> Any:
+    from hydra.utils import instantiate
+
+    if "_target_" not in config:
+        raise ValueError(f"{key} needs a _target_ (e.g. an optuna.samplers or optuna.pruners class), got {config}")
+    try:
+        return instantiate(config)
+    except Exception as error:  # Hydra wraps the cause: keep the message short and name the key
+        raise ValueError(f"{key}: cannot make {config['_target_']}: {error.__cause__ or error}") from error
 
 
 @dataclass
 class PruningPlan:
     storage: str
     study_name: str
-    pruner: str
-    pruner_args: dict
+    pruner: dict  # its _target_ config
     every: int  # episodes per reported block
     weights: dict[str, float]
     trials: dict[str, int] = field(default_factory=dict)  # trial run id -> Optuna trial id
@@ -112,7 +111,7 @@ class TrialMonitor:
         self.reported[run_id] = block
         steps = block * self.plan.every
         if self.study is None:
-            pruner = make_pruner(self.plan.pruner, self.plan.pruner_args)
+            pruner = make_pruner(self.plan.pruner)
             self.study = optuna.load_study(study_name=self.plan.study_name, storage=self.plan.storage, pruner=pruner)
         trial = optuna.trial.Trial(self.study, self.plan.trials[run_id])
         curves = np.stack([self.returns[k][:steps] for k in seeds])

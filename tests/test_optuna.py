@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
 
-def study_command(tmp_path: Path, uri: str, *overrides: str, name: str = "study") -> str:
+def study_command(tmp_path: Path, uri: str, *overrides: str, name: str = "study", exit_code: int = 0) -> str:
     command = [
         sys.executable, "-m", "src.train", "-m", "hparams_search=stability",
         "hydra.sweeper.n_trials=4", "hydra.sweeper.trials_per_batch=4", "hydra.sweeper.seeds_per_trial=2",
@@ -28,12 +28,24 @@ def study_command(tmp_path: Path, uri: str, *overrides: str, name: str = "study"
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     out = subprocess.run(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                          timeout=600)  # fmt: skip
-    assert out.returncode == 0, out.stdout[-3000:]
+    assert out.returncode == exit_code, out.stdout[-3000:]
     return out.stdout
 
 
 def load(tmp_path: Path) -> optuna.Study:
     return optuna.load_study(study_name="stability", storage=f"sqlite:///{tmp_path / 'optuna.db'}")
+
+
+def search_preset(tmp_path: Path, sampler: str, param: str) -> list[str]:
+    """A search preset of one param with the given sampler, in a config folder of its own: its overrides."""
+    conf = tmp_path / "conf" / "hparams_search"
+    conf.mkdir(parents=True)
+    (conf / "custom.yaml").write_text(
+        "# @package _global_\n"
+        f"defaults:\n  - override /hydra/sweeper: optuna\n  - override /hydra/sweeper/sampler: {sampler}\n"
+        f"hydra:\n  mode: MULTIRUN\n  sweeper:\n    params:\n      {param}\n"
+    )
+    return [f"hydra.searchpath=[file://{tmp_path / 'conf'}]", "hparams_search=custom"]
 
 
 def test_study_trials_runs_resume_and_best_params(tmp_path, tracking_uri):
@@ -67,39 +79,44 @@ def test_study_trials_runs_resume_and_best_params(tmp_path, tracking_uri):
 
 
 def test_multi_objective_pareto_front(tmp_path, tracking_uri):
-    study_command(tmp_path, tracking_uri, "hydra.sweeper.mode=multi", "hydra.sweeper.sampler=nsga2")
+    study_command(tmp_path, tracking_uri, "hydra.sweeper.mode=multi", "hydra/sweeper/sampler=nsga2")
     study = load(tmp_path)
     assert len(study.directions) == 3 and study.best_trials
     assert (tmp_path / "study" / "optuna" / "pareto_front.yaml").exists()
 
 
 def test_failing_trial_is_recorded_and_the_study_goes_on(tmp_path, tracking_uri):
-    conf = tmp_path / "conf" / "hparams_search"
-    conf.mkdir(parents=True)
-    (conf / "failing.yaml").write_text(
-        "# @package _global_\n"
-        "defaults:\n  - override /hydra/sweeper: optuna\n"
-        "hydra:\n  mode: MULTIRUN\n  sweeper:\n    sampler: random\n    params:\n"
-        "      agent.lr: choice(0.001,-1.0)\n"
-    )
-    out = study_command(
-        tmp_path,
-        tracking_uri,
-        f"hydra.searchpath=[file://{tmp_path / 'conf'}]",
-        "hparams_search=failing",
-        "hydra.sweeper.n_trials=6",
-        "hydra.sweeper.trials_per_batch=3",
-    )
+    search = search_preset(tmp_path, "random", "agent.lr: choice(0.001,-1.0)")
+    out = study_command(tmp_path, tracking_uri, *search, "hydra.sweeper.n_trials=6", "hydra.sweeper.trials_per_batch=3")
     states = [t.state for t in load(tmp_path).trials]
     assert len(states) == 6
     assert optuna.trial.TrialState.FAIL in states and optuna.trial.TrialState.COMPLETE in states, states
     assert "agent.lr must be a number > 0" in out
 
 
+def test_command_line_sweeps_join_the_space_and_samplers_come_by_target(tmp_path, tracking_uri):
+    search = search_preset(tmp_path, "grid", "agent.batch_size: choice(10,50)")
+    out = study_command(tmp_path, tracking_uri, *search, "replay.capacity=50,100", "agent.lr=0.002")
+    assert "sampler GridSampler" in out
+    study = load(tmp_path)
+    grid = sorted((t.params["agent.batch_size"], t.params["replay.capacity"]) for t in study.trials)
+    assert grid == [(10, 50), (10, 100), (50, 50), (50, 100)]  # the grid over both, the CLI sweep included
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    jobs = client.search_runs([experiment.experiment_id], "tags.run_kind = 'job'")
+    assert len(jobs) == 8 and {r.data.params["agent.lr"] for r in jobs} == {"0.002"}  # a plain override holds
+
+
+def test_a_study_whose_trials_all_fail_exits_non_zero(tmp_path, tracking_uri):
+    out = study_command(tmp_path, tracking_uri, "hydra.sweeper.n_trials=2", "agent.lr=-1", exit_code=1)
+    assert "every trial of this worker failed" in out
+    assert {t.state for t in load(tmp_path).trials} == {optuna.trial.TrialState.FAIL}
+
+
 def test_pruned_trials_stop_training(tmp_path, tracking_uri):
     # every trial's first intermediate objective is below 0.99: all are pruned after 2 of 8 episodes
-    study_command(tmp_path, tracking_uri, "train.episodes=8", "hydra.sweeper.pruner=threshold",
-                  "~hydra.sweeper.pruner_args.n_startup_trials", "+hydra.sweeper.pruner_args.lower=0.99",
+    study_command(tmp_path, tracking_uri, "train.episodes=8", "hydra/sweeper/pruner=threshold",
+                  "hydra.sweeper.pruner.lower=0.99",
                   "hydra.sweeper.prune_every=2")  # fmt: skip
     trials = load(tmp_path).trials
     assert [t.state for t in trials] == [optuna.trial.TrialState.PRUNED] * 4
@@ -161,7 +178,7 @@ def test_two_workers_at_once_share_the_study(tmp_path, tracking_uri):
 def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     create_stores(tmp_path, tracking_uri)
     beat = ["hydra.sweeper.n_trials=2", "hydra.sweeper.trials_per_batch=2", "hydra.sweeper.heartbeat_interval=1",
-            "hydra.sweeper.grace_period=3", "hydra.sweeper.pruner=none"]  # fmt: skip
+            "hydra.sweeper.grace_period=3", "hydra/sweeper/pruner=none"]  # fmt: skip
     doomed = study_process(tmp_path, tracking_uri, "doomed", *beat, "train.episodes=400")
     deadline = time.time() + 120
     while time.time() < deadline and doomed.poll() is None:

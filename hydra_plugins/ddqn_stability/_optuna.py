@@ -24,7 +24,7 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
 from src.report import setup_metrics
-from src.study import METRIC, PruningPlan, make_pruner, scalar_objective
+from src.study import METRIC, PruningPlan, from_target, make_pruner, scalar_objective
 from src.tracking.runs import Record, Tracker, base_tags, search_all, summary_metrics, tracking_uri
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
@@ -63,11 +63,36 @@ def _pruned(job_returns: Any) -> bool:
     return any(r.return_value.pruned for r in job_returns)
 
 
+def _plain(node: Any) -> dict:
+    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node)
+
+
+def make_sampler(config: dict, seed_offset: int, space: dict) -> optuna.samplers.BaseSampler:
+    """A sampler from its ``_target_`` config; its ``seed`` offset by the worker's index in the study, and the
+    grid sampler's ``search_space`` filled in from the search space (choice and range params only)."""
+    config = dict(config)
+    if config.get("seed") is not None:
+        config["seed"] += seed_offset
+    if config.get("_target_") == "optuna.samplers.GridSampler" and "search_space" not in config:
+        config["search_space"] = {key: grid_values(key, d) for key, d in space.items()}
+    return from_target(config, "hydra.sweeper.sampler")
+
+
+def grid_values(key: str, dist: optuna.distributions.BaseDistribution) -> list:
+    if isinstance(dist, optuna.distributions.CategoricalDistribution):
+        return list(dist.choices)
+    if isinstance(dist, optuna.distributions.IntDistribution) and not dist.log:
+        return list(range(dist.low, dist.high + 1, dist.step))
+    raise ValueError(f"the grid sampler needs choice or range params; {key} is {dist}")
+
+
 class OptunaStudySweeper:
     """The implementation behind ``hydra/sweeper=optuna``."""
 
     def __init__(self, settings: Any) -> None:  # an optuna_sweeper.OptunaSweeperConf
         self.settings = settings
+        self.completed = self.failed = 0  # this worker's trials
+        self.exhausted = False  # the sampler ended the study (a finished grid)
         self.storage: str = settings.storage or f"sqlite:///{Path.cwd() / 'mlruns' / 'optuna.db'}"
         self.config: DictConfig | None = None
         self.launcher = None
@@ -80,7 +105,7 @@ class OptunaStudySweeper:
             hydra_context=hydra_context, task_function=task_function, config=config
         )
 
-    def _study(self, seed_offset: int) -> optuna.Study:
+    def _study(self, seed_offset: int, space: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Study:
         """The study, loaded if it exists. On a database storage, trials send heartbeats: a trial whose worker
         died is failed once its heartbeat is ``grace_period`` s old, and retried (``RetryFailedTrialCallback``)."""
         s = self.settings
@@ -96,18 +121,12 @@ class OptunaStudySweeper:
                     grace_period=s.grace_period,
                     heartbeat_stale_trial_callback=retry,
                 )
-        if s.sampler not in ("tpe", "nsga2", "random"):
-            raise ValueError(f"hydra.sweeper.sampler must be tpe, nsga2 or random, got {s.sampler!r}")
         if s.mode not in ("scalar", "multi"):
             raise ValueError(f"hydra.sweeper.mode must be scalar or multi, got {s.mode!r}")
-        sampler = {
-            "tpe": optuna.samplers.TPESampler,
-            "nsga2": optuna.samplers.NSGAIISampler,
-            "random": optuna.samplers.RandomSampler,
-        }[s.sampler](seed=s.sampler_seed + seed_offset)
+        sampler = make_sampler(_plain(s.sampler), seed_offset, space)
         directions = list(s.directions.values()) if s.mode == "multi" else ["maximize"]
         # Optuna prunes single-objective studies only.
-        pruner = make_pruner(s.pruner, dict(s.pruner_args)) if s.mode == "scalar" else optuna.pruners.NopPruner()
+        pruner = make_pruner(_plain(s.pruner)) if s.mode == "scalar" else optuna.pruners.NopPruner()
         return optuna.create_study(
             study_name=s.study_name,
             storage=storage,
@@ -125,28 +144,40 @@ class OptunaStudySweeper:
             o.key_or_group: distribution(o.value())
             for o in parser.parse_overrides([f"{k}={v}" for k, v in s.params.items()])
         }
+        # Sweeps on the command line join the search space (replacing params of the same key), as in Hydra's
+        # Optuna sweeper; the other overrides hold for every trial, and take their keys out of the space.
+        overrides = parser.parse_overrides(arguments)
+        space |= {o.key_or_group: distribution(o.value()) for o in overrides if o.is_sweep_override()}
+        fixed = [o for o in overrides if not o.is_sweep_override()]
+        space = {key: d for key, d in space.items() if key not in {o.key_or_group for o in fixed}}
+        arguments = [o.input_line for o in fixed]
         tracker = Tracker(tracking_uri(self.config.mlflow.tracking_uri), self.config.mlflow.experiment)
         sweep = current_sweep(tracker.experiment_id)
         rank = self._worker_rank(tracker, sweep)
-        study = self._study(seed_offset=rank)
-        log.info("study %s: worker %d, sampler seed %d", s.study_name, rank, s.sampler_seed + rank)
+        study = self._study(rank, space)
+        log.info("study %s: worker %d, sampler %s", s.study_name, rank, type(study.sampler).__name__)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         job_idx, asked = 0, 0
         with tracker.ending_open_runs():
-            while asked < s.n_trials:
+            while asked < s.n_trials and not self.exhausted:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    warnings.filterwarnings("ignore", message="Heartbeat of storage")  # _Heartbeats beats for ask
                     optuna.storages.fail_stale_trials(study)  # a dead worker's trials: failed, and queued again
-                trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+                    trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
                 asked += len(trials)
                 with _Heartbeats(self.heartbeats, trials, s.heartbeat_interval):
                     job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
         self._summarize(study, tracker, sweep)
+        if self.completed == 0 and self.failed > 0:
+            raise RuntimeError(
+                f"every trial of this worker failed ({self.failed} of study {s.study_name!r}); see the log above"
+            )
         return study
 
     def _worker_rank(self, tracker: Tracker, sweep: Sweep | None) -> int:
         """This worker's index among every worker the study has had (their sweep runs, in the order they joined):
-        each worker seeds its sampler with ``sampler_seed + index``, so that neither workers started together
+        each worker seeds its sampler with its ``seed + index``, so that neither workers started together
         nor a study resumed later draw the params of another worker again; the first worker keeps the seed as
         given. Indices are distinct: a worker notes when it joins before it looks at the others, so a worker
         that sees fewer of them joined earlier (on one host's clock; across hosts, up to clock skew)."""
@@ -184,12 +215,11 @@ class OptunaStudySweeper:
         }
         results: dict[int, Any] = {}
         s = self.settings
-        if s.mode == "scalar" and s.pruner != "none":
+        if s.mode == "scalar" and not isinstance(study.pruner, optuna.pruners.NopPruner):
             PruningPlan(
                 self.storage,
                 s.study_name,
-                s.pruner,
-                dict(s.pruner_args),
+                _plain(s.pruner),
                 s.prune_every,
                 dict(s.weights),
                 {run_id: t._trial_id for t, run_id in zip(trials, runs, strict=True)},
@@ -210,20 +240,32 @@ class OptunaStudySweeper:
             PruningPlan.remove()
         for t, run_id in zip(trials, runs, strict=True):
             if _pruned(results[t.number]):
-                study.tell(t, state=optuna.trial.TrialState.PRUNED)
+                self._tell(study, t, state=optuna.trial.TrialState.PRUNED)
                 log.info("trial %d pruned", t.number)
                 tracker.kill([run_id], pruned="true")
                 continue
             outcome = self._objective(results[t.number])
             if outcome is None:
-                study.tell(t, state=optuna.trial.TrialState.FAIL)
+                self.failed += 1
+                self._tell(study, t, state=optuna.trial.TrialState.FAIL)
                 reason = results[t.number] if isinstance(results[t.number], Exception) else "a NaN objective"
                 log.info("trial %d failed: %s", t.number, reason)
                 tracker.fail([run_id])
             else:
-                study.tell(t, outcome[0])
+                self.completed += 1
+                self._tell(study, t, outcome[0])
                 tracker.finish({run_id: Record(metrics=self._values(*outcome))})
         return job_idx + sum(len(j) for j in jobs.values())
+
+    def _tell(self, study: optuna.Study, trial: optuna.Trial, *args: Any, **kwargs: Any) -> None:
+        """``study.tell``; a sampler that ends the study (the grid sampler, once its grid is done) calls
+        ``study.stop``, which raises outside ``optimize``: the trial is stored all the same, and no more are asked."""
+        try:
+            study.tell(trial, *args, **kwargs)
+        except RuntimeError as error:
+            if "Study.stop" not in str(error):
+                raise
+            self.exhausted = True
 
     def _objective(self, job_returns: Any) -> tuple[list[float], dict[str, float]] | None:
         """The trial's objective value(s) and setup metrics from its seeds' outcomes; None if it failed."""

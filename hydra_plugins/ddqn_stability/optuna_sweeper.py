@@ -11,12 +11,36 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig
+from omegaconf import MISSING, DictConfig
+
+# Samplers and pruners are config groups of ``_target_`` nodes, as in Hydra's own Optuna sweeper:
+# ``hydra/sweeper/sampler=cmaes``, ``hydra.sweeper.sampler.n_startup_trials=5``, or any Optuna sampler
+# by ``hydra.sweeper.sampler._target_=...``. A sampler's ``seed`` is offset by each worker's index in the
+# study; the grid sampler's ``search_space`` is filled in from ``params``.
+SAMPLERS = {
+    "tpe": "optuna.samplers.TPESampler",
+    "random": "optuna.samplers.RandomSampler",
+    "nsga2": "optuna.samplers.NSGAIISampler",
+    "cmaes": "optuna.samplers.CmaEsSampler",  # needs the cmaes package
+    "gp": "optuna.samplers.GPSampler",  # needs torch
+    "qmc": "optuna.samplers.QMCSampler",
+    "grid": "optuna.samplers.GridSampler",
+}
+PRUNERS = {
+    "none": {"_target_": "optuna.pruners.NopPruner"},
+    "median": {"_target_": "optuna.pruners.MedianPruner", "n_startup_trials": 5},
+    "percentile": {"_target_": "optuna.pruners.PercentilePruner", "percentile": 25.0, "n_startup_trials": 5},
+    "hyperband": {"_target_": "optuna.pruners.HyperbandPruner"},
+    "successive_halving": {"_target_": "optuna.pruners.SuccessiveHalvingPruner"},
+    "threshold": {"_target_": "optuna.pruners.ThresholdPruner", "lower": 0.0},
+}
 
 
 @dataclass
 class OptunaSweeperConf:
     _target_: str = "hydra_plugins.ddqn_stability.optuna_sweeper.OptunaSweeper"
+    _recursive_: bool = False  # the sampler and pruner stay configs: the study makes them (worker seeds)
+    defaults: list[Any] = field(default_factory=lambda: ["_self_", {"sampler": "tpe"}, {"pruner": "median"}])
     n_trials: int = 20  # trials added by this command; running it again adds as many more
     trials_per_batch: int = 10  # trials asked at once and trained together
     seeds_per_trial: int = 10
@@ -25,8 +49,7 @@ class OptunaSweeperConf:
     grace_period: int = 60  # s without a heartbeat after which a trial's worker counts as dead: failed and retried
     retries: int = 2  # times a dead worker's trial is queued again
     study_name: str = "stability"
-    sampler: str = "tpe"  # tpe, nsga2 or random
-    sampler_seed: int = 0
+    sampler: Any = MISSING  # a _target_ node: hydra/sweeper/sampler=tpe (default), random, nsga2, cmaes, gp, ...
     mode: str = "scalar"  # scalar: one weighted objective; multi: one objective per entry of directions
     weights: dict[str, float] = field(
         default_factory=lambda: {"convergence_stability": 1.0, "experiment_stability": 1.0, "normalized_auc": 1.0}
@@ -38,12 +61,15 @@ class OptunaSweeperConf:
             "normalized_auc": "maximize",
         }
     )
-    pruner: str = "median"  # none, median, hyperband or threshold (scalar mode only)
-    pruner_args: dict[str, Any] = field(default_factory=dict)  # keyword arguments of the pruner
+    pruner: Any = MISSING  # a _target_ node: hydra/sweeper/pruner=median (default), none, hyperband, ... (scalar mode)
     prune_every: int = 10  # episodes per reported block of the intermediate objective
     params: dict[str, str] = field(default_factory=dict)
 
 
+for _name, _target in SAMPLERS.items():
+    ConfigStore.instance().store(group="hydra/sweeper/sampler", name=_name, node={"_target_": _target, "seed": 0})
+for _name, _node in PRUNERS.items():
+    ConfigStore.instance().store(group="hydra/sweeper/pruner", name=_name, node=_node)
 ConfigStore.instance().store(group="hydra/sweeper", name="optuna", node=OptunaSweeperConf)
 
 
@@ -51,7 +77,7 @@ class OptunaSweeper(Sweeper):
     def __init__(self, **settings: Any) -> None:
         from hydra_plugins.ddqn_stability._optuna import OptunaStudySweeper
 
-        conf = OptunaSweeperConf(**{k: v for k, v in settings.items() if k != "_target_"})
+        conf = OptunaSweeperConf(**{k: v for k, v in settings.items() if k not in ("_target_", "_recursive_")})
         self.study = OptunaStudySweeper(conf)
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:

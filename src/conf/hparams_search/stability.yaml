@@ -4,6 +4,10 @@
 # Running the same command again resumes the study and adds n_trials more.
 defaults:
   - override /hydra/sweeper: optuna
+  - override /hydra/sweeper/sampler: tpe    # seed 0 (+ each further worker's index); or random, nsga2, cmaes,
+                                            # gp, qmc, grid; any Optuna sampler by hydra.sweeper.sampler._target_
+  - override /hydra/sweeper/pruner: median  # n_startup_trials 5; or none, percentile, hyperband,
+                                            # successive_halving, threshold (scalar mode only)
 
 hydra:
   mode: MULTIRUN
@@ -11,10 +15,8 @@ hydra:
     n_trials: 20
     trials_per_batch: 10          # trials asked at once, trained together as one population
     seeds_per_trial: 10
-    storage: null                 # null: sqlite:///<project>/mlruns/optuna.db
+    storage: null                 # null: sqlite:///./mlruns/optuna.db (the working folder)
     study_name: stability
-    sampler: tpe                  # tpe, nsga2 or random
-    sampler_seed: 0
     mode: scalar                  # scalar: weighted mean of `weights`; multi: one objective per `directions` entry
     # Stability alone rewards flat curves (a curve that never learns is "stable"), and
     # s_conv + learnings is only net progress (their difference telescopes). So the default
@@ -28,9 +30,6 @@ hydra:
       convergence_stability: maximize
       experiment_stability: maximize
       normalized_auc: maximize
-    pruner: median                # none, median, hyperband or threshold (scalar mode only)
-    pruner_args:
-      n_startup_trials: 5
     prune_every: 10               # report the intermediate objective every 10 episodes
     params:
       replay.capacity: range(50,1000,50)
