@@ -26,6 +26,7 @@ from src.execution.backends import Backend, LocalBackend
 from src.execution.batch import JobHooks, JobOutcome, NoHooks, batched
 from src.execution.execute import Part
 from src.execution.plan import Job, parts, plan_jobs, populations
+from src.execution.progress import Progress
 from src.population import AgentResult
 from src.study import PruningPlan, TrialMonitor
 from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
@@ -106,23 +107,6 @@ def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Reco
     return Record(metrics=logged, artifacts=artifacts)
 
 
-class Progress:
-    """Logs jobs finished / total with an ETA, at most every 2 seconds."""
-
-    def __init__(self, total: int) -> None:
-        self.total, self.done, self.start, self.last = total, 0, time.perf_counter(), 0.0
-
-    def __call__(self, finished: int) -> None:
-        self.done += finished
-        now = time.perf_counter()
-        if now - self.last < 2 and self.done < self.total:
-            return
-        self.last = now
-        elapsed = now - self.start
-        eta = elapsed / self.done * (self.total - self.done)
-        log.info("jobs finished %d/%d, %.0fs elapsed, ETA %.0fs", self.done, self.total, elapsed, eta)
-
-
 def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, population_size: int = 0) -> None:
     """Plan every job (an invalid config stops here, before any run exists); end at once the jobs the current
     sweep has finished; open a run for each other job; execute every population's parts on the backend and
@@ -138,7 +122,8 @@ def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, po
         return
     start = time.perf_counter()
     by_index = {job.index: job for job in todo}
-    progress = Progress(len(todo))
+    progress = Progress(len(todo), "jobs", log)
+    training = 0  # agents started and not yet finished
     recording = 0.0
     with ExitStack() as stack:
         run_ids: dict[int, str] = {}
@@ -150,11 +135,14 @@ def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, po
         opened = time.perf_counter()
 
         def starting(part: Part) -> None:
+            nonlocal training
             for index in part.keys:
                 hooks.start(index)
+            training += len(part.keys)
+            progress.update(counts={"agents training": training})
 
         def record(arrived: list[tuple[int, AgentResult]]) -> None:
-            nonlocal recording
+            nonlocal recording, training
             begin = time.perf_counter()
             outcomes = {}
             for index, result in arrived:
@@ -174,12 +162,14 @@ def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, po
                 )
             for index, outcome in outcomes.items():
                 hooks.end(index, outcome)
-            progress(len(outcomes))
+            training -= len(outcomes)
+            progress.update(len(outcomes), {"agents training": training})
             recording += time.perf_counter() - begin
 
         pruning = PruningPlan.current()
         planned = parts(populations(todo, population_size), backend.workers)
-        backend.run([_part(p, pruning) for p in planned], record, starting)
+        with progress:
+            backend.run([_part(p, pruning) for p in planned], record, starting)
     log.info(
         "%d jobs in %d parts in %.1fs: opening runs %.1fs, then job starts, training and recording %.1fs "
         "(recording and job ends %.1fs)",

@@ -23,6 +23,7 @@ from hydra.core.utils import JobStatus
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
+from src.execution.progress import Progress
 from src.report import setup_metrics
 from src.study import METRIC, PruningPlan, from_target, make_pruner, scalar_objective
 from src.tracking.runs import Record, Tracker, base_tags, search_all, summary_metrics, tracking_uri
@@ -91,7 +92,7 @@ class OptunaStudySweeper:
 
     def __init__(self, settings: Any) -> None:  # an optuna_sweeper.OptunaSweeperConf
         self.settings = settings
-        self.completed = self.failed = 0  # this worker's trials
+        self.completed = self.pruned = self.failed = 0  # this worker's trials
         self.exhausted = False  # the sampler ended the study (a finished grid)
         self.storage: str = settings.storage or f"sqlite:///{Path.cwd() / 'mlruns' / 'optuna.db'}"
         self.config: DictConfig | None = None
@@ -158,7 +159,7 @@ class OptunaStudySweeper:
         log.info("study %s: worker %d, sampler %s", s.study_name, rank, type(study.sampler).__name__)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         job_idx, asked = 0, 0
-        with tracker.ending_open_runs():
+        with tracker.ending_open_runs(), Progress(s.n_trials, "trials", log, every=0) as progress:
             while asked < s.n_trials and not self.exhausted:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
@@ -168,6 +169,8 @@ class OptunaStudySweeper:
                 asked += len(trials)
                 with _Heartbeats(self.heartbeats, trials, s.heartbeat_interval):
                     job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
+                counts = {"complete": self.completed, "pruned": self.pruned, "failed": self.failed}
+                progress.update(len(trials), counts | self._best(study))
         self._summarize(study, tracker, sweep)
         if self.completed == 0 and self.failed > 0:
             raise RuntimeError(
@@ -240,6 +243,7 @@ class OptunaStudySweeper:
             PruningPlan.remove()
         for t, run_id in zip(trials, runs, strict=True):
             if _pruned(results[t.number]):
+                self.pruned += 1
                 self._tell(study, t, state=optuna.trial.TrialState.PRUNED)
                 log.info("trial %d pruned", t.number)
                 tracker.kill([run_id], pruned="true")
@@ -256,6 +260,15 @@ class OptunaStudySweeper:
                 self._tell(study, t, outcome[0])
                 tracker.finish({run_id: Record(metrics=self._values(*outcome))})
         return job_idx + sum(len(j) for j in jobs.values())
+
+    def _best(self, study: optuna.Study) -> dict[str, Any]:
+        """The study's best objective so far (scalar mode), for the progress line."""
+        if self.settings.mode != "scalar":
+            return {}
+        try:
+            return {"best": round(study.best_value, 4)}
+        except ValueError:  # no complete trial yet
+            return {}
 
     def _tell(self, study: optuna.Study, trial: optuna.Trial, *args: Any, **kwargs: Any) -> None:
         """``study.tell``; a sampler that ends the study (the grid sampler, once its grid is done) calls
