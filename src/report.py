@@ -21,7 +21,7 @@ from mlflow.tracking import MlflowClient
 
 from src import metrics, stats
 from src.figures import learning_curves, learnings_vs_instability, stability_lines
-from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, tracking_uri
+from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, tracking_uri, ui_link
 from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
 from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep
@@ -173,12 +173,13 @@ def report(
     write_outputs(table, jobs, folder, r_min, r_max)
     tracker.log_artifacts(sweep.run_id, str(folder), "report")
     log.info(
-        "report of sweep %s: %d setups, %d jobs in %.1fs -> %s",
+        "report of sweep %s: %d setups, %d jobs in %.1fs -> %s; in MLflow's UI: %s",
         sweep.sweep_id,
         len(table),
         len(jobs),
         time.perf_counter() - start,
         folder,
+        ui_link(tracker.uri, tracker.experiment_id),
     )
     return table
 

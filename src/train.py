@@ -60,15 +60,20 @@ def task_overrides(cfg: DictConfig) -> list[str]:
     return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
 
 
-def job_run(job: Job, sweep: Sweep | None) -> NewRun:
-    """A job's MLflow run: named by its overrides, tagged with its seed, identity and parents."""
-    overrides = task_overrides(job.cfg)
-    tags = base_tags(RunKind.JOB, seed=str(job.cfg.seed), overrides=" ".join(overrides), config_hash=job.config_hash)
-    if sweep is not None:
-        tags |= sweep.child_tags()
-    if job.trial_run:
-        tags[Tag.PARENT] = job.trial_run
-    return NewRun(name=job_name(job.cfg, overrides)[:250], tags=tags, params=job_params(job.resolved))
+def job_runs(jobs: Sequence[Job], sweep: Sweep | None) -> list[NewRun]:
+    """The jobs' MLflow runs: named after their settings, tagged with their seed, identity and parents."""
+    overrides = [task_overrides(job.cfg) for job in jobs]
+    names = job_names(jobs, overrides)
+    runs = []
+    for job, name, own in zip(jobs, names, overrides, strict=True):
+        seed = str(job.cfg.seed)
+        tags = base_tags(RunKind.JOB, seed=seed, overrides=" ".join(own), config_hash=job.config_hash)
+        if sweep is not None:
+            tags |= sweep.child_tags()
+        if job.trial_run:
+            tags[Tag.PARENT] = job.trial_run
+        runs.append(NewRun(name=name[:250], tags=tags, params=job_params(job.resolved)))
+    return runs
 
 
 def job_params(resolved: dict) -> dict[str, str]:
@@ -76,14 +81,22 @@ def job_params(resolved: dict) -> dict[str, str]:
     return flatten({key: value for key, value in resolved.items() if key != "mlflow"})
 
 
-def job_name(cfg: DictConfig, overrides: list[str]) -> str:
-    """``cap500-b10-s3``: the grid axes, any other setting the job overrides, and the seed."""
-    settings: dict[str, object] = {key: OmegaConf.select(cfg, key) for key in NAMED_ALWAYS}
-    for override in overrides:
-        key, _, value = override.lstrip("+~").partition("=")
-        if key not in settings and key != "seed" and not key.startswith(("mlflow.", "hydra.", "hydra/")):
-            settings[key] = value
-    return run_name(settings | {"seed": cfg.seed})
+def job_names(jobs: Sequence[Job], overrides: Sequence[list[str]]) -> list[str]:
+    """``cap500-b10-s3``: the grid axes, each other overridden setting that differs between the jobs, the seed."""
+    settings = []
+    for own in overrides:
+        pairs = (o.lstrip("+~").partition("=") for o in own)
+        settings.append({k: v for k, _, v in pairs if k != "seed" and not k.startswith(("mlflow.", "hydra"))})
+    keys = dict.fromkeys(k for own in settings for k in own if k not in NAMED_ALWAYS)
+    varying = [k for k in keys if len({own.get(k) for own in settings}) > 1]
+    return [
+        run_name(
+            {key: OmegaConf.select(job.cfg, key) for key in NAMED_ALWAYS}
+            | {key: own[key] for key in varying if key in own}
+            | {"seed": job.cfg.seed}
+        )
+        for job, own in zip(jobs, settings, strict=True)
+    ]
 
 
 def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Record:
@@ -131,7 +144,7 @@ def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, po
             stack.enter_context(tracker.ending_open_runs())
             mine = [job for job in todo if job.store == store]
             sweep = current_sweep(tracker.experiment_id)
-            run_ids |= dict(zip((j.index for j in mine), tracker.open([job_run(j, sweep) for j in mine]), strict=True))
+            run_ids |= dict(zip((j.index for j in mine), tracker.open(job_runs(mine, sweep)), strict=True))
         opened = time.perf_counter()
 
         def starting(part: Part) -> None:

@@ -3,11 +3,15 @@
 import glob
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
+import time
+import urllib.request
 import uuid
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -87,3 +91,41 @@ def postgres_url(postgres_server: tuple[Path, str]) -> Callable[[str], str]:
         return f"{base}/{unique}"
 
     return database
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def serving(command: list[str], health_url: str, cwd: Path) -> Iterator[None]:
+    """A server started in a session of its own, once ``health_url`` answers; then it and every process it
+    started (``mlflow server`` starts job consumers) are stopped."""
+    server = subprocess.Popen(
+        command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    try:
+        for _ in range(240):
+            if server.poll() is not None:
+                raise RuntimeError(f"{command[:3]} exited with {server.returncode}")
+            try:
+                urllib.request.urlopen(health_url, timeout=2)
+                break
+            except OSError:
+                time.sleep(0.5)
+        else:
+            raise RuntimeError(f"{command[:3]} did not answer at {health_url}")
+        yield
+    finally:
+        for stop in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(server.pid, stop)
+            except ProcessLookupError:  # all gone already
+                break
+            if stop == signal.SIGTERM:
+                try:
+                    server.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    pass

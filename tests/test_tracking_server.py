@@ -1,18 +1,13 @@
 """A sweep on Ray recorded on a real ``mlflow server`` (a database backend, artifacts through the server)."""
 
-import os
-import signal
-import socket
-import subprocess
 import sys
-import time
-import urllib.request
 from collections import Counter
 from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
 
+from tests.conftest import free_port, serving
 from tests.test_sweep import curves_by_job, multirun
 
 pytest.importorskip("ray")
@@ -22,32 +17,12 @@ pytestmark = pytest.mark.slow
 @pytest.fixture
 def mlflow_server(tmp_path):
     """``mlflow server`` on 127.0.0.1 with a sqlite database backend and its own artifact destination."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    artifacts = tmp_path / "server-artifacts"
-    server = subprocess.Popen(
-        [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
-         "--artifacts-destination", artifacts.as_uri(), "--host", "127.0.0.1", "--port", str(port)],
-        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-    )  # fmt: skip
+    port, artifacts = free_port(), tmp_path / "server-artifacts"
     url = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(120):
-            try:
-                urllib.request.urlopen(f"{url}/health", timeout=2)
-                break
-            except OSError:
-                time.sleep(0.5)
-        else:
-            raise RuntimeError("mlflow server did not start")
+    command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
+               "--artifacts-destination", artifacts.as_uri(), "--host", "127.0.0.1", "--port", str(port)]  # fmt: skip
+    with serving(command, f"{url}/health", tmp_path):
         yield url, artifacts
-    finally:  # the server and the job consumers it starts
-        os.killpg(server.pid, signal.SIGTERM)
-        try:
-            server.wait(timeout=30)
-        finally:
-            os.killpg(server.pid, signal.SIGKILL)
 
 
 def test_a_sweep_on_ray_records_every_run_on_a_tracking_server(tmp_path, mlflow_server, monkeypatch):

@@ -8,15 +8,17 @@ import sys
 import time
 import urllib.request
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import yaml
+from omegaconf import OmegaConf
 
 from src import metrics
 from src.config import ConfigError
 from src.tracking import runs as tracking
-from src.train import train
+from src.train import job_names, train
 from tests.conftest import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -240,3 +242,17 @@ def test_mlflow_ui_shows_the_run(make_cfg, tracking_uri, tmp_path):
     finally:
         ui.terminate()
         ui.wait(timeout=30)
+
+
+def test_job_names_show_the_axes_what_varies_and_the_seed():
+    def job(seed: int, lr: float) -> SimpleNamespace:
+        cfg = OmegaConf.create({"seed": seed, "replay": {"capacity": 500}, "agent": {"batch_size": 10, "lr": lr}})
+        return SimpleNamespace(cfg=cfg)
+
+    jobs = [job(0, 0.01), job(1, 0.02)]
+    overrides = [
+        ["agent.lr=0.01", "train.episodes=20", "seed=0", "mlflow.parent_run_id=x", "hydra.launcher.workers=1"],
+        ["agent.lr=0.02", "train.episodes=20", "seed=1"],
+    ]
+    assert job_names(jobs, overrides) == ["cap500-b10-lr=0.01-s0", "cap500-b10-lr=0.02-s1"]
+    assert job_names(jobs[:1], overrides[:1]) == ["cap500-b10-s0"]  # alone, nothing varies

@@ -157,6 +157,15 @@ def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
     return client, experiment.experiment_id
 
 
+def ui_link(uri: str, experiment_id: str) -> str:
+    """Where MLflow's UI shows the experiment's runs. ``workflowType=machine_learning`` opens its runs table: the
+    3.18 UI lands on its GenAI pages by default, whatever the experiment's kind."""
+    page = f"#/experiments/{experiment_id}/runs?workflowType=machine_learning"
+    if uri.startswith(("http://", "https://")):
+        return f"{redact(uri.rstrip('/'))}/{page}"
+    return f"`mlflow ui --backend-store-uri {redact(uri)}`, then http://127.0.0.1:5000/{page}"
+
+
 def search_all(client: MlflowClient, experiment_id: str, filter_string: str) -> list:
     """Every run of the experiment that matches the filter (all pages)."""
     runs, token = [], None

@@ -1,0 +1,85 @@
+"""What users see: MLflow's UI and optuna-dashboard on a small sweep and study, in headless Chromium (Debian's
+``chromium``, which ``.ci/run`` installs; Playwright cannot download browsers here). Screenshots go to
+``test-output/``."""
+
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from tests.conftest import free_port, serving
+from tests.test_optuna import study_command
+from tests.test_sweep import multirun
+
+playwright = pytest.importorskip("playwright.sync_api")
+pytestmark = pytest.mark.slow
+OUTPUT = Path(__file__).resolve().parents[1] / "test-output"
+
+
+@pytest.fixture(scope="module")
+def browser():
+    chromium = shutil.which("chromium")
+    assert chromium, "Chromium is not installed: apt-get install -y chromium (.ci/run does)"
+    with playwright.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, headless=True, args=["--no-sandbox"])
+        yield browser
+        browser.close()
+
+
+def screenshot(page, name: str) -> None:
+    OUTPUT.mkdir(exist_ok=True)
+    page.screenshot(path=OUTPUT / f"{name}.png")
+
+
+def test_mlflow_ui_shows_the_sweep_its_named_jobs_and_their_charts(tmp_path, tracking_uri, browser):
+    out = multirun(tmp_path, tracking_uri, "train.episodes=20")
+    link = re.search(r"then (http://127\.0\.0\.1:5000/\S+)", out).group(1)  # the sweep's closing line gives it
+    port = free_port()
+    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1",
+               "--port", str(port)]  # fmt: skip
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"
+    (sweep,) = client.search_runs([experiment.experiment_id], "tags.run_kind = 'sweep'")
+    with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(link.replace(":5000/", f":{port}/"))
+        page.get_by_text(sweep.info.run_name, exact=True).wait_for(timeout=60_000)
+        body = page.inner_text("body")
+        assert "/runs" in page.url and "Model registry" in body and "first trace" not in body  # model training
+        row = page.locator("[role=row]", has_text=sweep.info.run_name)
+        row.locator("button[data-component-id*='runnamecellrenderer']").first.click()  # expand its children
+        page.get_by_text("cap50-b10-s0", exact=True).wait_for(timeout=30_000)
+        body = page.inner_text("body")
+        assert all(name in body for name in ("cap100-b50-s2", "cap50-b50-s1", "cap100-b10")), body[-2000:]
+        screenshot(page, "mlflow_runs")
+
+        page.get_by_text("cap50-b10-s0", exact=True).click()  # the job's run page, then its metric charts
+        page.get_by_text("Model metrics").first.click()
+        page.get_by_text("episode_return", exact=True).first.wait_for(timeout=60_000)
+        charts = page.locator(".js-plotly-plot")
+        charts.first.wait_for(timeout=60_000)
+        assert charts.count() >= 5  # episode_return, episode_length, loss, mean_max_q, grad_steps, temperature
+        assert page.locator(".js-plotly-plot .scatterlayer path").count() > 0  # a drawn curve, not an empty frame
+        screenshot(page, "mlflow_job_metrics")
+        page.close()
+
+
+def test_optuna_dashboard_shows_the_study(tmp_path, tracking_uri, browser):
+    pytest.importorskip("optuna_dashboard")
+    study_command(tmp_path, tracking_uri)
+    port, storage = free_port(), f"sqlite:///{tmp_path / 'optuna.db'}"
+    command = [shutil.which("optuna-dashboard"), storage, "--host", "127.0.0.1", "--port", str(port)]
+    with serving(command, f"http://127.0.0.1:{port}/api/studies", tmp_path):
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(f"http://127.0.0.1:{port}/dashboard")
+        page.get_by_text("1. stability", exact=True).click()
+        page.locator(".js-plotly-plot .scatterlayer path").first.wait_for(timeout=60_000)  # the history, drawn
+        page.wait_for_timeout(1000)
+        body = page.inner_text("body")
+        assert "stability (id=1)" in body and "Hyperparameter Importance" in body and "agent.lr" in body
+        screenshot(page, "optuna_dashboard_study")
+        page.close()
