@@ -49,6 +49,13 @@ def clip_to_bounds(returns: ArrayLike, r_min: float, r_max: float) -> tuple[NDAr
     return np.clip(array, r_min, r_max), outside
 
 
+def diverged_episode(*curves: ArrayLike) -> int:
+    """The first episode (1-based) in which any of the per-episode ``curves`` (loss, Q-values) is not finite:
+    the agent diverged there. 0 if it never did."""
+    bad = ~np.isfinite(np.vstack([np.asarray(c, dtype=np.float64) for c in curves])).all(axis=0)
+    return int(np.argmax(bad)) + 1 if bad.any() else 0
+
+
 def max_instability(n_episodes: int, r_min: float, r_max: float) -> float:
     """Eq. 5: i_max = floor(n / 2) * (R_max - R_min), reached when R_max and R_min alternate."""
     return (n_episodes // 2) * (r_max - r_min)

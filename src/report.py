@@ -38,7 +38,7 @@ def setup_of(params: dict[str, str]) -> str:
     return hashlib.sha1(repr(sorted(setup.items())).encode()).hexdigest()[:12]
 
 
-def _row(run_id: str, params: dict[str, str], returns: np.ndarray) -> dict:
+def _row(run_id: str, params: dict[str, str], returns: np.ndarray, summary: dict[str, float]) -> dict:
     setup = {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
     return {
         "run_id": run_id,
@@ -46,12 +46,13 @@ def _row(run_id: str, params: dict[str, str], returns: np.ndarray) -> dict:
         "setup": setup_of(params),
         "params": setup,
         "returns": metrics.clip_to_bounds(returns, float(params["env.r_min"]), float(params["env.r_max"]))[0],
+        "diverged": summary.get("diverged_at_episode", 0) > 0,
     }
 
 
 def outcome_table(outcomes: list) -> pd.DataFrame:
     """One row per job outcome (``src.train.JobOutcome``) of a sweep, as ``job_table`` reads them from MLflow."""
-    return pd.DataFrame([_row(o.run_id, o.params, o.episode_return) for o in outcomes])
+    return pd.DataFrame([_row(o.run_id, o.params, o.episode_return, o.summary) for o in outcomes])
 
 
 def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.DataFrame:
@@ -60,7 +61,7 @@ def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.Dat
     if not runs:
         raise ValueError(f"sweep {sweep_id} has no finished job runs in experiment {experiment_id}")
     curves = metric_curves(client, [r.info.run_id for r in runs], CURVE)
-    return pd.DataFrame([_row(r.info.run_id, r.data.params, curves[r.info.run_id]) for r in runs])
+    return pd.DataFrame([_row(r.info.run_id, r.data.params, curves[r.info.run_id], r.data.metrics) for r in runs])
 
 
 def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:
@@ -107,26 +108,38 @@ def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, f
 
 
 def analyze(jobs: pd.DataFrame, r_min: float, r_max: float) -> pd.DataFrame:
-    """setups x metrics from a job table (columns setup, seed, params, returns)."""
+    """setups x metrics from a job table (columns setup, seed, params, returns, optionally diverged). A diverged
+    seed (non-finite loss or Q-values) is counted in ``n_diverged`` and left out of every metric: its flat
+    returns would otherwise score as stable."""
     rows = []
     for setup, group in jobs.groupby("setup", sort=False):
-        curves = np.stack(group.sort_values("seed")["returns"].to_list())
-        seeds = ",".join(map(str, sorted(group["seed"])))
-        rows.append({"setup": setup, **group["params"].iloc[0], **setup_metrics(curves, r_min, r_max), "seeds": seeds})
+        diverged = group["diverged"] if "diverged" in group else pd.Series(False, index=group.index)
+        healthy = group[~diverged].sort_values("seed")
+        seeds = ",".join(map(str, sorted(healthy["seed"])))
+        values = setup_metrics(np.stack(healthy["returns"].to_list()), r_min, r_max) if len(healthy) else {}
+        counts = {"n_seeds": float(len(healthy)), "n_diverged": float(diverged.sum())}
+        rows.append({"setup": setup, **group["params"].iloc[0], **values, **counts, "seeds": seeds})
     return pd.DataFrame(rows)
 
 
 def write_outputs(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: float, r_max: float) -> None:
-    """setups.csv (tidy: the params that vary, and the metrics), report.md (CIs and the verdict), figures."""
+    """setups.csv (tidy: the params that vary, and the metrics), report.md (CIs and the verdict), figures; the
+    diverged runs are left out of all of them but their count (``n_diverged``)."""
     folder.mkdir(parents=True, exist_ok=True)
     params = list(jobs["params"].iloc[0])
     constant = [c for c in params if c not in NAMED_ALWAYS and table[c].nunique() == 1 and len(table) > 1]
     tidy = table.drop(columns=constant)
     tidy.to_csv(folder / "setups.csv", index=False)
-    (folder / "report.md").write_text(
-        markdown_report(tidy, jobs, [c for c in params if c not in constant], r_min, r_max)
-    )
-    draw_figures(table, jobs, folder)
+    healthy = jobs[~jobs["diverged"]] if "diverged" in jobs else jobs
+    text = markdown_report(tidy, healthy, [c for c in params if c not in constant], r_min, r_max)
+    if len(healthy) < len(jobs):
+        note = (
+            f"{len(jobs) - len(healthy)} runs diverged (a non-finite loss or Q-value): they are left out of every "
+            "metric, test and figure here, and counted per setup in setups.csv (`n_diverged`)."
+        )
+        text = text.replace("\n\n", f"\n\n{note}\n\n", 1)
+    (folder / "report.md").write_text(text)
+    draw_figures(table, healthy, folder)
 
 
 def report(

@@ -38,18 +38,22 @@ log = logging.getLogger(__name__)
 CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")
 
 
-def summarize(cfg: DictConfig, returns: np.ndarray) -> dict[str, float]:
+def summarize(cfg: DictConfig, result: AgentResult) -> dict[str, float]:
     """The run's paper metrics (eqs. 4-6 and Appendix A, on the returns clipped to the env's bounds), its mean
-    return, and how many episodes' returns lay outside the bounds."""
-    bounds = (cfg.env.r_min, cfg.env.r_max)
+    return, how many episodes' returns lay outside the bounds, and the episode it diverged in (0: never)."""
+    returns, bounds = result.episode_return, (cfg.env.r_min, cfg.env.r_max)
     clipped, outside = metrics.clip_to_bounds(returns, *bounds)
     if outside:
         log.warning("%d episodes' returns outside env.r_min, env.r_max = %s: clipped for the metrics", outside, bounds)
+    diverged = metrics.diverged_episode(result.loss, result.mean_max_q)
+    if diverged:
+        log.warning("seed %s diverged in episode %d (a non-finite loss or Q-value)", cfg.seed, diverged)
     return {
         "convergence_stability": metrics.convergence_stability(clipped, *bounds),
         "learnings": metrics.learnings(clipped, *bounds),
         "mean_return": float(returns.mean()),
         "episodes_out_of_bounds": float(outside),
+        "diverged_at_episode": float(diverged),
     }
 
 
@@ -111,13 +115,14 @@ def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Reco
         if np.isfinite(value)  # a pruned trial's agent stops early
     ]
     logged += [Metric(name, float(value), now, 0) for name, value in summary.items()]
+    tags = {Tag.DIVERGED: "true"} if summary.get("diverged_at_episode") else {}
     artifacts: dict = {"config.yaml": yaml.dump(job.resolved, Dumper=yaml.CSafeDumper, sort_keys=False)}
     if job.cfg.mlflow.log_curve_png and summary:
         from src.figures import learning_curve
 
         title = ", ".join(f"{k} = {v:.4f}" for k, v in summary.items())
         artifacts["learning_curve.png"] = functools.partial(learning_curve, result.episode_return, title=title)
-    return Record(metrics=logged, artifacts=artifacts)
+    return Record(metrics=logged, tags=tags, artifacts=artifacts)
 
 
 def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, population_size: int = 0) -> None:
@@ -161,7 +166,7 @@ def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, po
             for index, result in arrived:
                 job, run_id = by_index[index], run_ids[index]
                 pruned = bool(np.isnan(result.episode_return).any())  # stopped early: its trial was pruned
-                summary = {} if pruned else summarize(job.cfg, result.episode_return)
+                summary = {} if pruned else summarize(job.cfg, result)
                 outcomes[index] = JobOutcome(run_id, job_params(job.resolved), result.episode_return, summary, pruned)
                 if pruned:
                     trackers[job.store].kill([run_id], pruned="true")

@@ -13,7 +13,7 @@ from hypothesis.extra.numpy import arrays
 from scipy import stats as scipy_stats
 
 from src import metrics, stats
-from src.report import analyze, csv_jobs, setup_metrics
+from src.report import analyze, csv_jobs, setup_metrics, write_outputs
 
 CURVE = np.array([0, 10, 5, 20, 15, 30, 10, 40, 50, 45.0])  # diffs 10 -5 15 -5 15 -20 30 10 -5
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,3 +149,21 @@ def test_jackknife_of_the_mean_is_the_standard_error():
     se = run_means.std(ddof=1) / np.sqrt(4)
     half = scipy_stats.t.ppf(0.975, 3) * se
     assert estimate == pytest.approx(4.25) and (low, high) == pytest.approx((4.25 - half, 4.25 + half))
+
+
+def test_diverged_seeds_are_counted_and_left_out_of_every_metric(tmp_path):
+    rng = np.random.default_rng(0)
+    curves = [rng.uniform(0, 200, 10) for _ in range(4)]
+    flat = np.full(10, 9.0)  # a diverged agent's returns: flat, so it would score as perfectly stable
+    rows = [
+        {"run_id": str(k), "seed": k, "setup": "a", "params": {"x": "1"}, "returns": c, "diverged": False}
+        for k, c in enumerate(curves)
+    ]
+    jobs = pd.DataFrame([*rows, {**rows[0], "run_id": "d", "seed": 9, "returns": flat, "diverged": True}])
+    (row,) = analyze(jobs, 0, 200).to_dict("records")
+    expected = setup_metrics(np.stack(curves), 0, 200)
+    assert row["n_diverged"] == 1 and row["n_seeds"] == 4 and row["seeds"] == "0,1,2,3"
+    assert row["convergence_stability_mean"] == pytest.approx(expected["convergence_stability_mean"])
+    assert row["experiment_stability"] == pytest.approx(expected["experiment_stability"])
+    write_outputs(analyze(jobs, 0, 200), jobs, tmp_path, 0, 200)
+    assert "1 runs diverged" in (tmp_path / "report.md").read_text()

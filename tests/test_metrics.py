@@ -11,6 +11,7 @@ from hypothesis.extra.numpy import arrays
 from src.metrics import (
     clip_to_bounds,
     convergence_stability,
+    diverged_episode,
     experiment_stability,
     learnings,
     max_instability,
@@ -104,6 +105,21 @@ def test_pairs_are_eq_9_for_each_pair_in_combinations_order(curves):
     d_max = curves.shape[1] * 200
     by_pair = [1 - np.abs(curves[k] - curves[j]).sum() / d_max for k, j in combinations(range(len(curves)), 2)]
     np.testing.assert_allclose(pairwise_experiment_stability(curves, 0, 200), by_pair, atol=1e-12)
+
+
+def test_diverged_episode_by_hand():
+    assert diverged_episode([0.1, 0.2, 0.3], [1.0, 2.0, 3.0]) == 0
+    assert diverged_episode([0.1, np.inf, np.nan], [1.0, 2.0, 3.0]) == 2
+    assert diverged_episode([0.1, 0.2, 0.3], [np.nan, 2.0, 3.0]) == 1
+
+
+@given(arrays(np.float64, st.integers(1, 30), elements=st.floats(allow_nan=True, allow_infinity=True)))
+def test_diverged_episode_is_the_first_non_finite_one(loss):
+    k = diverged_episode(loss, np.zeros_like(loss))
+    finite = np.isfinite(loss)
+    assert (k == 0) == finite.all()
+    if k:
+        assert not finite[k - 1] and finite[: k - 1].all()
 
 
 def test_clip_to_bounds_by_hand():

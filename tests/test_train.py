@@ -256,3 +256,10 @@ def test_job_names_show_the_axes_what_varies_and_the_seed():
     ]
     assert job_names(jobs, overrides) == ["cap500-b10-lr=0.01-s0", "cap500-b10-lr=0.02-s1"]
     assert job_names(jobs[:1], overrides[:1]) == ["cap500-b10-s0"]  # alone, nothing varies
+
+
+def test_a_diverged_agent_finishes_marked_and_counted(make_cfg, client):
+    outcome = train(make_cfg(*TINY, "agent.lr=1e8"))  # the loss is NaN from the first Adam steps
+    run = only_run(client)
+    assert run.info.status == "FINISHED" and run.data.tags["diverged"] == "true"
+    assert run.data.metrics["diverged_at_episode"] == 1 == outcome.summary["diverged_at_episode"]

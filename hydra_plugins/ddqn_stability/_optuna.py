@@ -23,6 +23,7 @@ from hydra.core.utils import JobStatus
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
+from src import metrics
 from src.execution.progress import Progress
 from src.report import setup_metrics
 from src.study import METRIC, PruningPlan, from_target, make_pruner, scalar_objective
@@ -281,17 +282,25 @@ class OptunaStudySweeper:
             self.exhausted = True
 
     def _objective(self, job_returns: Any) -> tuple[list[float], dict[str, float]] | None:
-        """The trial's objective value(s) and setup metrics from its seeds' outcomes; None if it failed."""
+        """The trial's objective value(s) and setup metrics from its seeds' outcomes; None if it failed. Diverged
+        seeds are left out of the metrics, and the objective(s) scaled by the share of seeds that did not diverge
+        (all diverged: the trial fails)."""
         if isinstance(job_returns, Exception) or any(r.status != JobStatus.COMPLETED for r in job_returns):
             return None
-        curves = np.stack([r.return_value.episode_return for r in job_returns])
+        outcomes = [r.return_value for r in job_returns]
+        healthy = [o.episode_return for o in outcomes if not o.summary.get("diverged_at_episode")]
+        if not healthy:
+            return None
         cfg = job_returns[0].cfg
-        values = setup_metrics(curves, cfg.env.r_min, cfg.env.r_max)
+        bounds = (cfg.env.r_min, cfg.env.r_max)
+        values = setup_metrics(metrics.clip_to_bounds(np.stack(healthy), *bounds)[0], *bounds)
+        values["n_diverged"] = float(len(outcomes) - len(healthy))
+        share = len(healthy) / len(outcomes)
         s = self.settings
         if s.mode == "multi":
-            out = [values.get(METRIC[name], math.nan) for name in s.directions]
+            out = [share * values.get(METRIC[name], math.nan) for name in s.directions]
         else:
-            out = [scalar_objective(values, s.weights)]
+            out = [share * scalar_objective(values, s.weights)]
         return None if any(not math.isfinite(v) for v in out) else (out, values)
 
     def _values(self, values: list[float], metrics_of_setup: dict[str, float]) -> list:

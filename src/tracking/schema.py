@@ -24,6 +24,7 @@ class Tag(StrEnum):
     SEED = "seed"
     OVERRIDES = "overrides"
     PRUNED = "pruned"
+    DIVERGED = "diverged"  # a non-finite loss or Q-value (metric diverged_at_episode: where)
     TRIAL_NUMBER = "trial_number"
     STUDY_NAME = "study_name"
     STUDY_STORAGE = "study_storage"  # redacted of any password
