@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import cache
+from pathlib import Path
 from typing import Any
 
+import yaml
 from omegaconf import DictConfig, OmegaConf
 
 from src.envs import check_env
@@ -21,6 +24,30 @@ def _is_int(value: Any) -> bool:
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+@cache
+def env_presets() -> dict[str, tuple[str, float, float]]:
+    """The env presets (``src/conf/env``): env id -> (preset name, r_min, r_max)."""
+    presets = {}
+    for path in sorted((Path(__file__).parent / "conf" / "env").glob("*.yaml")):
+        preset = yaml.safe_load(path.read_text())
+        presets[preset["id"]] = (path.stem, float(preset["r_min"]), float(preset["r_max"]))
+    return presets
+
+
+def _bounds_problem(env_id: str, r_min: Any, r_max: Any) -> str | None:
+    """Bounds that are another preset's for an env that has its own preset: ``env.id`` was changed alone."""
+    if env_id not in env_presets() or not (_is_number(r_min) and _is_number(r_max)):
+        return None
+    name, low, high = env_presets()[env_id]
+    others = {(lo, hi) for other, lo, hi in env_presets().values() if other != name}
+    if (float(r_min), float(r_max)) != (low, high) and (float(r_min), float(r_max)) in others:
+        return (
+            f"env.r_min, env.r_max = {r_min}, {r_max} are another env's bounds, not {env_id}'s: "
+            f"use env={name} (bounds {low:g}, {high:g}, with its episode limit), or set env.r_min and env.r_max"
+        )
+    return None
 
 
 def validate(cfg: DictConfig) -> None:
@@ -45,7 +72,11 @@ def validate(cfg: DictConfig) -> None:
     positive_int("replay.capacity")
     positive_int("agent.target_sync_episodes")
     need("agent.fit_batch_size", lambda v: v is None or (_is_int(v) and v >= 1), "null or an integer >= 1")
-    need("agent.hidden_sizes", lambda v: all(_is_int(h) and h >= 1 for h in v), "a list of integers >= 1")
+    need(
+        "agent.hidden_sizes",
+        lambda v: len(v) >= 1 and all(_is_int(h) and h >= 1 for h in v),
+        "a non-empty list of integers >= 1",
+    )
     need("agent.lr", lambda v: _is_number(v) and v > 0, "a number > 0")
     need("agent.gamma", lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
     need(
@@ -88,6 +119,9 @@ def validate(cfg: DictConfig) -> None:
             check_env(env_id)
         except ValueError as error:
             problems.append(str(error))
+        bounds = _bounds_problem(env_id, OmegaConf.select(cfg, "env.r_min"), OmegaConf.select(cfg, "env.r_max"))
+        if bounds:
+            problems.append(bounds)
     if problems:
         raise ConfigError("invalid config:\n  " + "\n  ".join(problems))
 

@@ -96,8 +96,13 @@ def check_specs(shared: SharedSpec, agents: Sequence[AgentSpec]) -> None:
             problems.append(f"agent {i}: capacity, batch_size, fit_batch_size and target_sync_episodes must be >= 1")
         if not shared.sample_with_replacement and a.batch_size > a.capacity:
             problems.append(f"agent {i}: batch_size {a.batch_size} > capacity {a.capacity} without replacement")
-        if min(a.explore_start, a.explore_end) <= 0 or a.lr <= 0 or not 0 <= a.gamma <= 1:
-            problems.append(f"agent {i}: exploration start/end and lr must be > 0 and gamma in [0, 1]")
+        # a temperature, or an epsilon annealed in log space, must be > 0; a linear epsilon may reach 0 (greedy)
+        positive = shared.exploration == "boltzmann" or a.explore_schedule == "exponential"
+        low = min(a.explore_start, a.explore_end)
+        if (low <= 0 if positive else low < 0) or a.lr <= 0 or not 0 <= a.gamma <= 1:
+            problems.append(
+                f"agent {i}: exploration start/end must be > 0 (>= 0 for a linear epsilon), lr > 0, gamma in [0, 1]"
+            )
     if problems:
         raise ValueError("cannot train this population: " + "; ".join(problems))
 

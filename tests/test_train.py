@@ -99,6 +99,9 @@ def only_experiment_id(client):
         ("agent.gamma=1.5", "agent.gamma"),
         ("agent.lr=0", "agent.lr"),
         ("agent.fit_batch_size=0", "agent.fit_batch_size"),
+        ("agent.hidden_sizes=[]", "agent.hidden_sizes"),
+        ("exploration.end=0", "exploration.end"),  # a temperature of 0
+        ("env.id=Acrobot-v1", "use env=acrobot"),  # CartPole's bounds would clip every Acrobot return
     ],
 )
 def test_bad_config_stops_before_anything(make_cfg, tracking_uri, override, key):
@@ -263,3 +266,20 @@ def test_a_diverged_agent_finishes_marked_and_counted(make_cfg, client):
     run = only_run(client)
     assert run.info.status == "FINISHED" and run.data.tags["diverged"] == "true"
     assert run.data.metrics["diverged_at_episode"] == 1 == outcome.summary["diverged_at_episode"]
+
+
+def test_a_greedy_end_of_a_linear_epsilon_trains(make_cfg, client):
+    train(make_cfg(*TINY, "exploration=epsilon_greedy", "exploration.end=0"))  # the engine agrees with the check
+    run = only_run(client)
+    assert run.info.status == "FINISHED"
+    assert [m.value for m in client.get_metric_history(run.info.run_id, "epsilon")] == [1.0, 0.5, 0.0]
+
+
+@pytest.mark.slow
+def test_no_compiler_stops_before_anything_is_tracked(tmp_path):
+    store = tmp_path / "mlruns" / "mlflow.db"
+    env = {**os.environ, "CC": "no-such-cc", "DDQN_STABILITY_CACHE": str(tmp_path / "cache"),
+           "MLFLOW_TRACKING_URI": f"sqlite:///{store}"}  # fmt: skip
+    out = subprocess.run([sys.executable, "-m", "src.train", *TINY], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert out.returncode != 0 and "need a C compiler: 'no-such-cc' was not found" in out.stderr
+    assert not store.exists()

@@ -12,7 +12,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from src.config import ConfigError, agent_spec, shared_spec, validate
 from src.execution.split import balanced_split, population_cost
-from src.population import AgentSpec, SharedSpec
+from src.native import library
+from src.population import AgentSpec, SharedSpec, check_specs
 from src.tracking.runs import tracking_uri
 
 
@@ -56,15 +57,18 @@ class Population:
 
 
 def plan_jobs(cfgs: Sequence[DictConfig]) -> list[Job]:
-    """Check every config (all problems of all jobs in one ConfigError), then resolve and hash each."""
+    """Check every config and what the engine will make of it (all problems of all jobs in one ConfigError), and
+    that the kernels build here; then resolve and hash each. So nothing is tracked for a job that cannot train."""
     problems = []
     for index, cfg in enumerate(cfgs):
         try:
             validate(cfg)
-        except ConfigError as error:
+            check_specs(shared_spec(cfg), [agent_spec(cfg)])  # the engine's own limits, before any run exists
+        except (ConfigError, ValueError) as error:
             problems.append(f"job {index}: {error}" if len(cfgs) > 1 else str(error))
     if problems:
         raise ConfigError("\n".join(problems))
+    library()  # a missing or failing C compiler stops here, with its message
     jobs = []
     for index, cfg in enumerate(cfgs):
         resolved = resolved_job(cfg)
