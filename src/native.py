@@ -93,6 +93,32 @@ def library() -> ctypes.CDLL:
     lib.sample_slots.argtypes = [ctypes.c_uint64, _i64, _i64, _i64, _i64, _p, _p]
     lib.mse_gradient.argtypes = [_p, _i64, _p, _p, _p, _p, _p, _i64, _p]
     lib.mse_gradient.restype = _f64
-    for name in ("act", "remember_and_learn", "refresh_target_q", "random_bits", "sample_slots"):
+    for name in ("act", "remember_and_learn", "refresh_target_q"):
+        getattr(lib, name).restype = _i64  # 0, or -1 when out of memory: see ``checked``
+    for name in ("random_bits", "sample_slots"):
         getattr(lib, name).restype = None
+    lib.population_layout.argtypes = [_p]
+    lib.population_layout.restype = _i64
+    check_layout(lib)
     return lib
+
+
+def check_layout(lib: ctypes.CDLL) -> None:
+    """Raise if the ctypes mirror ``Population`` does not match the C struct field for field (size and offsets):
+    a mismatch would let the kernels read and write the wrong memory."""
+    out = (_i64 * (len(Population._fields_) + 2))()
+    count = lib.population_layout(out)
+    expected = [ctypes.sizeof(Population), *(getattr(Population, name).offset for name, _ in Population._fields_)]
+    if count != len(expected):
+        raise RuntimeError(f"population.c's Population has {count - 1} fields, its mirror {len(expected) - 1}")
+    names = ["the struct's size", *(f"field {name}" for name, _ in Population._fields_)]
+    order = [*range(1, count), 0]  # the first field that moved says more than the size
+    for name, c, mirror in ((names[k], out[k], expected[k]) for k in order):
+        if c != mirror:
+            raise RuntimeError(f"population.c and src/native.py disagree on {name}: {c} in C, {mirror} in Python")
+
+
+def checked(status: int) -> None:
+    """A kernel's status: -1 means it could not allocate its scratch memory."""
+    if status != 0:
+        raise MemoryError("the training kernels could not allocate their scratch memory")

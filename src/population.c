@@ -9,6 +9,7 @@
  * Compiled on first use by src/native.py.
  */
 #include <math.h>
+#include <stddef.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -209,6 +210,23 @@ typedef struct {
     double beta1, beta2, adam_eps;
 } Population;
 
+/* The layout of Population for its Python mirror (src/native.py) to check when it loads the library: the
+ * struct's size, then each field's offset in declaration order; returns how many numbers it wrote. */
+#define POPULATION_FIELDS(X) \
+    X(n_layers) X(n_params) X(n_units) X(obs_size) X(n_actions) X(capacity_max) X(transition) X(episodes) \
+    X(sizes) X(seeds) X(params) X(target) X(adam_m) X(adam_v) X(adam_t) X(lr) X(gamma) X(capacity) \
+    X(batch_size) X(fit_batch_size) X(truncation_as_terminal) X(schedule) X(memory) X(write) X(stored) \
+    X(learning) X(episode) X(ep_return) X(ep_length) X(ep_max_q) X(ep_loss) X(ep_grad_steps) X(running) \
+    X(n_running) X(step) X(obs) X(next_obs) X(reward) X(terminated) X(truncated) X(reset_step) X(actions) \
+    X(max_q) X(boltzmann) X(with_replacement) X(beta1) X(beta2) X(adam_eps)
+#define POPULATION_OFFSET(field) out[k++] = (int64_t)offsetof(Population, field);
+int64_t population_layout(int64_t *out) {
+    int64_t k = 0;
+    out[k++] = (int64_t)sizeof(Population);
+    POPULATION_FIELDS(POPULATION_OFFSET)
+    return k;
+}
+
 enum { STREAM_EXPLORE = 2, STREAM_SAMPLE = 3 };
 
 /* An agent's minibatch at a step: uniform slots of its full memory, with or without replacement
@@ -256,11 +274,12 @@ static void q_of(const Net *net, const float *params, const float *x, float *buf
 }
 
 /* 1. Each running agent picks its action: Boltzmann (softmax of Q / temperature) or epsilon-greedy. */
-void act(const Population *pop) {
-    fp_state fp = flush_denormals();
+int64_t act(const Population *pop) {
     Net net = net_of(pop);
     int64_t n_actions = pop->n_actions;
     float *buffer = malloc(sizeof(float) * (net.n_units + n_actions));
+    if (!buffer) return -1;
+    fp_state fp = flush_denormals();
     float *q = buffer + net.n_units;
     for (int64_t r = 0; r < pop->n_running; r++) {
         int64_t i = pop->running[r];
@@ -288,15 +307,17 @@ void act(const Population *pop) {
     }
     free(buffer);
     restore_fp(fp);
+    return 0;
 }
 
 /* Q_target(s', .) of every stored transition of the given agents, after their target networks changed. */
-void refresh_target_q(const Population *pop, const int64_t *agents, int64_t n_agents) {
-    fp_state fp = flush_denormals();
+int64_t refresh_target_q(const Population *pop, const int64_t *agents, int64_t n_agents) {
     Net net = net_of(pop);
     int64_t width = pop->capacity_max + LANES, next_col = pop->obs_size, q_col = 2 * pop->obs_size + 3;
     int64_t out = net.n_units - pop->n_actions;
     float *act = calloc((size_t)(net.n_units * width), sizeof(float));
+    if (!act) return -1;
+    fp_state fp = flush_denormals();
     for (int64_t k = 0; k < n_agents; k++) {
         int64_t i = agents[k], count = pop->stored[i] < pop->capacity[i] ? pop->stored[i] : pop->capacity[i];
         float *memory = pop->memory + i * pop->capacity_max * pop->transition;
@@ -309,11 +330,11 @@ void refresh_target_q(const Population *pop, const int64_t *agents, int64_t n_ag
     }
     free(act);
     restore_fp(fp);
+    return 0;
 }
 
 /* 2.-3. Store each running agent's transition; if it is learning, fit "one epoch" on its minibatch. */
-void remember_and_learn(const Population *pop) {
-    fp_state fp = flush_denormals();
+int64_t remember_and_learn(const Population *pop) {
     Net net = net_of(pop);
     int64_t n_obs = pop->obs_size, n_actions = pop->n_actions, T = pop->transition;
     int64_t obs_col = 0, next_col = n_obs, action_col = 2 * n_obs, reward_col = action_col + 1,
@@ -326,7 +347,13 @@ void remember_and_learn(const Population *pop) {
     float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units;
     float *y = grad + pop->n_params;
     int64_t *slots = malloc(sizeof(int64_t) * (size_t)(2 * width + pop->capacity_max));
+    if (!act || !slots) {
+        free(act);
+        free(slots);
+        return -1;
+    }
     int64_t *taken = slots + width, *permutation = taken + width;
+    fp_state fp = flush_denormals();
 
     for (int64_t r = 0; r < pop->n_running; r++) {
         int64_t i = pop->running[r];
@@ -391,9 +418,11 @@ void remember_and_learn(const Population *pop) {
     free(slots);
     free(act);
     restore_fp(fp);
+    return 0;
 }
 
-/* The gradient of L = sum_s weight[s] (Q(x_s, a_s) - y_s)^2 for tests: x [obs][n], grad [n_params]; returns L. */
+/* The gradient of L = sum_s weight[s] (Q(x_s, a_s) - y_s)^2 for tests: x [obs][n], grad [n_params]; returns L
+ * (-1 when out of memory). */
 double mse_gradient(const int64_t *sizes, int64_t n_layers, const float *params, const float *x, const int64_t *taken,
                     const float *y, const float *weight, int64_t n, float *grad) {
     fp_state fp = flush_denormals();
@@ -402,7 +431,12 @@ double mse_gradient(const int64_t *sizes, int64_t n_layers, const float *params,
     for (int64_t l = 0; l < n_layers; l++) n_params += sizes[l] * sizes[l + 1] + sizes[l + 1];
     Net net = {n_layers, sizes, n_params, n_units};
     int64_t width = n + LANES, out = n_units - sizes[n_layers];
-    float *act = calloc((size_t)(2 * n_units * width), sizeof(float)), *delta = act + n_units * width;
+    float *act = calloc((size_t)(2 * n_units * width), sizeof(float));
+    if (!act) {
+        restore_fp(fp);
+        return -1.0; /* out of memory: a loss is never negative */
+    }
+    float *delta = act + n_units * width;
     for (int64_t f = 0; f < sizes[0]; f++) memcpy(act + f * width, x + f * n, sizeof(float) * n);
     forward(&net, params, act, width, 0, n);
     double loss = 0.0;

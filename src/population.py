@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from src.envs import PopulationEnv, check_env
-from src.native import Population, library
+from src.native import Population, checked, library
 from src.rng import Stream, uniform
 
 
@@ -141,6 +141,8 @@ def mse_gradient(
     grad = np.empty_like(params)
     pointers = [a.ctypes.data for a in (params, *arrays)]
     loss = library().mse_gradient(sizes.ctypes.data, len(sizes) - 1, *pointers, len(y), grad.ctypes.data)
+    if loss < 0:
+        raise MemoryError("the gradient kernel could not allocate its scratch memory")
     return grad, loss
 
 
@@ -218,18 +220,18 @@ class _Population:
     def act(self, step: int) -> None:
         """1. Each running agent picks its action (``actions``) and records max_a Q(s, a)."""
         self.struct.step = step
-        library().act(ctypes.byref(self.struct))
+        checked(library().act(ctypes.byref(self.struct)))
 
     def remember_and_learn(self, step: int) -> None:
         """2.-3. Store each running agent's transition; if it is learning, fit one epoch on its minibatch."""
         self.struct.step = step
-        library().remember_and_learn(ctypes.byref(self.struct))
+        checked(library().remember_and_learn(ctypes.byref(self.struct)))
 
     def sync_targets(self, agents: NDArray[np.int64]) -> None:
         """Copy the online weights to the target networks of ``agents``, and refresh their cached Q_target."""
         self.target[agents] = self.params[agents]
         agents = np.ascontiguousarray(agents, dtype=np.int64)
-        library().refresh_target_q(ctypes.byref(self.struct), agents.ctypes.data, len(agents))
+        checked(library().refresh_target_q(ctypes.byref(self.struct), agents.ctypes.data, len(agents)))
 
     def keep_running(self, keep: NDArray[np.bool_]) -> None:
         """Drop the agents of ``running`` where ``keep`` is False: they cost no compute from now on."""

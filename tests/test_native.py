@@ -1,5 +1,6 @@
 """Building the C kernels: cached by source and compiler, a clear error without a compiler."""
 
+import ctypes
 from pathlib import Path
 
 import pytest
@@ -33,3 +34,30 @@ def test_a_failing_compile_shows_the_compiler_output(tmp_path: Path, monkeypatch
         native._compile("cc", tmp_path / "cache" / "broken.so")
     assert "error" in str(error.value)
     assert not (tmp_path / "cache" / "broken.so").exists()
+
+
+def test_the_struct_mirror_is_checked_field_by_field(monkeypatch: pytest.MonkeyPatch):
+    lib = native.library()
+    native.check_layout(lib)  # the real mirror matches
+    fields = list(native.Population._fields_)
+    fields[0] = ("n_layers", ctypes.c_int64 * 2)  # a wider first field shifts every offset after it
+
+    class Shifted(ctypes.Structure):
+        _fields_ = fields
+
+    monkeypatch.setattr(native, "Population", Shifted)
+    with pytest.raises(RuntimeError, match="disagree on field n_params: 8 in C, 16 in Python"):
+        native.check_layout(lib)
+
+    class Short(ctypes.Structure):
+        _fields_ = fields[:-1]
+
+    monkeypatch.setattr(native, "Population", Short)
+    with pytest.raises(RuntimeError, match="has 48 fields, its mirror 47"):
+        native.check_layout(lib)
+
+
+def test_a_kernel_out_of_memory_raises():
+    native.checked(0)
+    with pytest.raises(MemoryError, match="could not allocate"):
+        native.checked(-1)
