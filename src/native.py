@@ -20,7 +20,48 @@ from pathlib import Path
 
 SOURCE = Path(__file__).with_name("population.c")
 FLAGS = ("-O3", "-fno-math-errno", "-fPIC", "-shared")
-CPU_FLAGS = (("-march=native",), ("-mcpu=native",), ())  # the first the compiler accepts
+# DDQN_STABILITY_BUILD=native (the default): tuned for this CPU (the first flag the compiler accepts), with the
+# compiler's default FP contraction (fused multiply-adds), so results are bit-identical per CPU model.
+# portable: the architecture's baseline instructions and no contraction, so results are the same on any
+# CPU of the architecture (measured slower: README).
+CPU_FLAGS = {
+    "native": (("-march=native",), ("-mcpu=native",), ()),
+    "portable": (("-ffp-contract=off",),),
+}
+
+
+def build_mode() -> str:
+    mode = os.environ.get("DDQN_STABILITY_BUILD", "native")
+    if mode not in CPU_FLAGS:
+        raise RuntimeError(f"DDQN_STABILITY_BUILD must be one of {', '.join(CPU_FLAGS)}, got {mode!r}")
+    return mode
+
+
+@cache
+def build_identity() -> str:
+    """What the kernels' numbers depend on besides the config: the build mode, the compiler and, for a native
+    build, the CPU model. Recorded on every run and part of each job's identity, so that a sweep resumed on
+    another machine never mixes results of different builds."""
+    compiler = os.environ.get("CC", "cc")
+    try:
+        version = subprocess.run([compiler, "--version"], capture_output=True, text=True).stdout.split("\n")[0]
+    except FileNotFoundError:
+        version = compiler
+    parts = [build_mode(), version.strip(), platform.machine()]
+    if build_mode() == "native":
+        parts.append(cpu_model())
+    return " | ".join(parts)
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("model name", "Model")):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
 
 _i64, _f64 = ctypes.c_int64, ctypes.c_double
 _p = ctypes.c_void_p
@@ -56,7 +97,7 @@ def _compile(compiler: str, target: Path) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         built = Path(tmp) / target.name
-        for cpu in CPU_FLAGS:
+        for cpu in CPU_FLAGS[build_mode()]:
             command = [compiler, *FLAGS, *cpu, "-o", str(built), str(SOURCE), "-lm"]
             try:
                 subprocess.run(command, check=True, capture_output=True, text=True)
@@ -79,7 +120,7 @@ def library() -> ctypes.CDLL:
     compiler = os.environ.get("CC", "cc")
     resolved = shutil.which(compiler) or compiler
     key = hashlib.sha256(
-        "\0".join([SOURCE.read_text(), resolved, *FLAGS, platform.machine(), platform.node()]).encode()
+        "\0".join([SOURCE.read_text(), resolved, *FLAGS, build_mode(), platform.machine(), platform.node()]).encode()
     ).hexdigest()[:16]
     target = cache_dir() / f"population-{key}.so"
     if not target.exists():

@@ -27,6 +27,7 @@ from src.execution.batch import JobHooks, JobOutcome, NoHooks, batched
 from src.execution.execute import Part
 from src.execution.plan import Job, parts, plan_jobs, populations
 from src.execution.progress import Progress
+from src.native import build_identity
 from src.population import AgentResult
 from src.study import PruningPlan, TrialMonitor
 from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
@@ -71,7 +72,9 @@ def job_runs(jobs: Sequence[Job], sweep: Sweep | None) -> list[NewRun]:
     runs = []
     for job, name, own in zip(jobs, names, overrides, strict=True):
         seed = str(job.cfg.seed)
-        tags = base_tags(RunKind.JOB, seed=seed, overrides=" ".join(own), config_hash=job.config_hash)
+        tags = base_tags(
+            RunKind.JOB, seed=seed, overrides=" ".join(own), config_hash=job.config_hash, engine_build=build_identity()
+        )
         if sweep is not None:
             tags |= sweep.child_tags()
         if job.trial_run:

@@ -92,3 +92,18 @@ def test_split_keeps_groups_together_and_balances():
     assert balanced_split(agents, 2, groups=[None] * 8) == parts
     grouped = balanced_split(agents, 2, groups=["a", "a", "a", "b", "b", "b", "c", "c"])
     assert sorted(map(sorted, grouped)) == [[0, 1, 2, 6, 7], [3, 4, 5]]
+
+
+def test_the_kernels_build_is_part_of_a_jobs_identity(monkeypatch):
+    from src import native
+    from src.execution.plan import config_hash
+
+    resolved = {"seed": 0, "agent": {"lr": 0.001}, "mlflow": {"experiment": "x"}}
+    here = config_hash(resolved)
+    assert config_hash({**resolved, "mlflow": {"experiment": "y"}}) == here  # tracking keys are not identity
+    native.build_identity.cache_clear()
+    monkeypatch.setenv("DDQN_STABILITY_BUILD", "portable")
+    try:
+        assert "portable" in native.build_identity() and config_hash(resolved) != here
+    finally:
+        native.build_identity.cache_clear()

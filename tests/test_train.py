@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 
 from src import metrics
 from src.config import ConfigError
+from src.native import build_identity
 from src.tracking import runs as tracking
 from src.train import job_names, train
 from tests.conftest import TINY
@@ -53,6 +54,7 @@ def test_one_tracked_run(make_cfg, client):
     assert run.info.run_name == "cap50-b10-s3"
     for key in ("mlflow.source.git.commit", "mlflow.user", "mlflow.source.name", "mlflow.source.type"):
         assert run.data.tags[key]
+    assert run.data.tags["engine_build"] == build_identity()  # e.g. native | cc (Debian 12.2.0 ...) | x86_64 | CPU
     kind = client.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"]
     assert kind == "custom_model_development"  # the UI opens it on its runs, not as GenAI
     history = {

@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from src.config import ConfigError, agent_spec, shared_spec, validate
 from src.execution.split import balanced_split, population_cost
-from src.native import library
+from src.native import build_identity, library
 from src.population import AgentSpec, SharedSpec, check_specs
 from src.tracking.runs import tracking_uri
 
@@ -27,9 +27,10 @@ def resolved_job(cfg: DictConfig) -> dict[str, Any]:
 
 
 def config_hash(resolved: dict[str, Any]) -> str:
-    """Identity of a job: its resolved config without the tracking keys."""
+    """Identity of a job: its resolved config without the tracking keys, and the kernels' build (their numbers
+    are bit-identical per build: a sweep resumed on another CPU or compiler trains its jobs again)."""
     job = {k: v for k, v in resolved.items() if k != "mlflow"}
-    return hashlib.sha1(json.dumps(job, sort_keys=True).encode()).hexdigest()[:16]
+    return hashlib.sha1((json.dumps(job, sort_keys=True) + build_identity()).encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)

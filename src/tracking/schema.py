@@ -24,6 +24,7 @@ class Tag(StrEnum):
     SEED = "seed"
     OVERRIDES = "overrides"
     PRUNED = "pruned"
+    ENGINE_BUILD = "engine_build"  # build mode, compiler and CPU of the kernels that trained the job
     DIVERGED = "diverged"  # a non-finite loss or Q-value (metric diverged_at_episode: where)
     TRIAL_NUMBER = "trial_number"
     STUDY_NAME = "study_name"
