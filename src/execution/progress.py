@@ -52,8 +52,8 @@ class Progress:
             return
         self.last = now
         elapsed = now - self.start
-        eta = elapsed / self.done * (self.total - self.done) if self.done else float("nan")
+        eta = f"{elapsed / self.done * (self.total - self.done):.0f}s" if self.done else "?"
         extra = "".join(f", {name} {value}" for name, value in self.counts.items())
         self.log.info(
-            "%s finished %d/%d%s, %.0fs elapsed, ETA %.0fs", self.unit, self.done, self.total, extra, elapsed, eta
+            "%s finished %d/%d%s, %.0fs elapsed, ETA %s", self.unit, self.done, self.total, extra, elapsed, eta
         )
