@@ -7,13 +7,14 @@ import signal
 import threading
 import time
 
+import numpy as np
 import pytest
 from mlflow.entities import Metric
 from mlflow.tracking import MlflowClient
 
 from src.tracking.runs import Record, Tracker, interrupts_held, open_experiment
 from src.tracking.schema import RunKind, Tag, runs_filter
-from src.tracking.sqlstore import NewRun
+from src.tracking.sqlstore import NewRun, metric_curves
 
 
 def busy(seconds: float) -> None:
@@ -107,6 +108,11 @@ def test_bulk_writes_read_back_as_mlflows_own(request, tracking_uri, nan_at, sto
     assert run_view(bulk.client, a) == run_view(plain.client, b)
     found = bulk.client.search_runs([bulk.experiment_id], runs_filter(RunKind.JOB, status="FINISHED", seed="3"))
     assert {r.info.run_id for r in found} == {a, b}
+    for key in ("episode_return", "loss"):  # read back in bulk exactly as MLflow's history (NaN; inf as it stores it)
+        curves = metric_curves(bulk.client, [a, b], key)
+        for run_id in (a, b):
+            history = sorted(bulk.client.get_metric_history(run_id, key), key=lambda m: m.step)
+            np.testing.assert_array_equal(curves[run_id], [m.value for m in history])
 
 
 def test_only_open_runs_end_and_an_interrupt_kills_the_open_ones(tracking_uri):

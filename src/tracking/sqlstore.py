@@ -10,6 +10,7 @@ API exactly as runs written by MLflow's client; it fails loudly if MLflow change
 
 from __future__ import annotations
 
+import math
 import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -167,14 +168,20 @@ def _end(connection: sqlalchemy.Connection, run_ids: list[str], status: int, end
 
 
 def metric_curves(client: MlflowClient, run_ids: list[str], key: str) -> dict[str, np.ndarray]:
-    """Metric ``key`` of each run as an array ordered by step, read in bulk where the store allows it."""
-    store = store_of(client)
+    """Metric ``key`` of each run as an array ordered by step: one Core query per 500 runs on a database store
+    (MLflow's bulk history builds an ORM object per value: 27 s for 7,600 runs of 50 values), else the client."""
     points: dict[str, list[tuple[int, float]]] = {run_id: [] for run_id in run_ids}
-    if not hasattr(store, "get_metric_history_bulk"):
+    engine = sql_engine(client)
+    if engine is None:
         for run_id in run_ids:
             points[run_id] = [(m.step, m.value) for m in client.get_metric_history(run_id, key)]
     else:
-        for start in range(0, len(run_ids), 200):
-            for row in store.get_metric_history_bulk(run_ids[start : start + 200], key, max_results=10**9):
-                points[row.run_id].append((row.step, row.value))
+        table = SqlMetric.__table__
+        columns = (table.c.run_uuid, table.c.step, table.c.value, table.c.is_nan)
+        with engine.connect() as connection:
+            for start in range(0, len(run_ids), 500):  # bound the parameters of one statement
+                chunk = run_ids[start : start + 500]
+                query = sqlalchemy.select(*columns).where(table.c.key == key, table.c.run_uuid.in_(chunk))
+                for run_id, step, value, is_nan in connection.execute(query):
+                    points[run_id].append((step, math.nan if is_nan else value))
     return {run_id: np.array([value for _, value in sorted(steps)]) for run_id, steps in points.items()}
