@@ -277,16 +277,18 @@ def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float)
     others = sorted(b for b in unit_frame["batch"].unique() if b != 10)
     if 10 not in set(unit_frame["batch"]) or not others:
         return [*lines, "The sweep has no minibatch 10 to compare with others."]
+    keyed = unit_frame.set_index(["capacity", "seed"])  # a job's pair: the same seed at the same capacity
     pairs = [
         (
             f"s_conv, minibatch 10 vs {b} ({where}, per seed)",
-            unit_frame.loc[unit_frame["batch"] == 10, "s_conv"],
-            unit_frame.loc[unit_frame["batch"] == b, "s_conv"],
+            keyed.loc[keyed["batch"] == 10, "s_conv"],
+            keyed.loc[keyed["batch"] == b, "s_conv"],
         )
         for b in others
     ]
     if "experiment_stability" in table and table[NAMED_ALWAYS[0]].nunique() >= 2:
-        setups = table.assign(batch=table[NAMED_ALWAYS[1]].astype(int))
+        setups = table.assign(batch=table[NAMED_ALWAYS[1]].astype(int), capacity=table[NAMED_ALWAYS[0]])
+        setups = setups.set_index("capacity")  # a setup's pair: the same capacity (and seeds)
         pairs += [
             (
                 f"s_exp, minibatch 10 vs {b} (per capacity)",
@@ -297,19 +299,27 @@ def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float)
         ]
     results = stats.compare(pairs)
     lines += [
-        "| comparison | mean 10 | mean other | Welch p | Holm p | Hedges' g | P(10 > other) |",
-        "|---|---|---|---|---|---|---|",
+        "| comparison | mean 10 | mean other | Welch p | Holm p | paired t p (Holm) | Wilcoxon p | pairs "
+        "| Hedges' g | P(10 > other) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [
         f"| {c.name} | {c.mean_a:.4f} | {c.mean_b:.4f} | {c.p_value:.2g} | {c.p_holm:.2g} | "
+        f"{c.p_paired:.2g} ({c.p_paired_holm:.2g}) | {c.p_wilcoxon:.2g} | {c.n_pairs} | "
         f"{c.hedges_g:.2f} | {c.probability_of_improvement:.2f} |"
         for c in results
     ]
     supported = all(c.mean_a > c.mean_b and c.p_holm < 0.05 for c in results)
+    paired = all(c.mean_a > c.mean_b and c.p_paired_holm < 0.05 for c in results)
     lines += [
         "",
         f"**Verdict:** {'supported' if supported else 'not supported'} on this sweep (minibatch 10 "
         "must beat every other minibatch size with Holm-adjusted p < 0.05, for both metrics).",
+        "",
+        "Paired by seed (a seed shares its initial weights, exploration, sampling and start states across "
+        "setups: common random numbers) and, for s_exp, by capacity, the same rule with Holm-adjusted paired "
+        f"t-tests: **{'supported' if paired else 'not supported'}**"
+        + (" as well." if paired == supported else ", unlike the unpaired tests."),
     ]
     return lines
 

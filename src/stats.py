@@ -6,6 +6,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 from numpy.typing import ArrayLike
 from scipy import stats
 
@@ -93,21 +94,57 @@ class Comparison:
     p_holm: float
     hedges_g: float
     probability_of_improvement: float
+    p_paired: float = float("nan")  # paired t-test over the keys both samples have (e.g. the seed), two-sided
+    p_paired_holm: float = float("nan")
+    p_wilcoxon: float = float("nan")  # Wilcoxon signed-rank test over the same pairs
+    n_pairs: int = 0
+
+
+def paired_tests(a: pd.Series, b: pd.Series) -> tuple[float, float, int]:
+    """(paired t-test p, Wilcoxon signed-rank p, pairs) over the index keys both samples have. A seed shares its
+    initial weights, exploration, sampling and start states across setups (common random numbers), so two
+    setups' runs of one seed are a pair. Identical pairs (every difference 0): p = 1."""
+    x, y = a.align(b, join="inner")
+    if len(x) < 2:
+        return float("nan"), float("nan"), len(x)
+    differences = (x - y).to_numpy(dtype=np.float64)
+    if not differences.any():
+        return 1.0, 1.0, len(x)
+    t = float(stats.ttest_rel(x, y).pvalue)
+    return (1.0 if np.isnan(t) else t), float(stats.wilcoxon(x, y).pvalue), len(x)
 
 
 def compare(pairs: Sequence[tuple[str, ArrayLike, ArrayLike]]) -> list[Comparison]:
-    """Welch's t-test for each (name, a, b), Holm-corrected over the family, with effect size and P(a > b)."""
+    """Welch's t-test for each (name, a, b), Holm-corrected over the family, with effect size and P(a > b). Where
+    a and b are pandas Series keyed by what pairs them (the seed), also the paired t-test (Holm-corrected) and
+    Wilcoxon's signed-rank test."""
     p = [
         float(stats.ttest_ind(a, b, equal_var=False).pvalue) if min(len(a), len(b)) >= 2 else np.nan
         for _, a, b in pairs
     ]
     p = [1.0 if np.isnan(v) else v for v in p]  # identical constant samples: no evidence of a difference
-    adjusted = holm(p)
+    nan = (float("nan"), float("nan"), 0)
+    paired = [paired_tests(a, b) if isinstance(a, pd.Series) and isinstance(b, pd.Series) else nan for _, a, b in pairs]
+    paired_p = np.array([t for t, _, _ in paired])
+    paired_holm = np.full(len(pairs), np.nan)
+    testable = ~np.isnan(paired_p)
+    if testable.any():
+        paired_holm[testable] = holm(paired_p[testable])
     return [
         Comparison(
-            name, float(np.mean(a)), float(np.mean(b)), p_i, float(q), hedges_g(a, b), probability_of_improvement(a, b)
+            name,
+            float(np.mean(a)),
+            float(np.mean(b)),
+            p_i,
+            float(q),
+            hedges_g(a, b),
+            probability_of_improvement(a, b),
+            t,
+            float(t_holm),
+            w,
+            n,
         )
-        for (name, a, b), p_i, q in zip(pairs, p, adjusted, strict=True)
+        for (name, a, b), p_i, q, (t, w, n), t_holm in zip(pairs, p, holm(p), paired, paired_holm, strict=True)
     ]
 
 

@@ -167,3 +167,17 @@ def test_diverged_seeds_are_counted_and_left_out_of_every_metric(tmp_path):
     assert row["experiment_stability"] == pytest.approx(expected["experiment_stability"])
     write_outputs(analyze(jobs, 0, 200), jobs, tmp_path, 0, 200)
     assert "1 runs diverged" in (tmp_path / "report.md").read_text()
+
+
+def test_paired_tests_by_hand():
+    a = pd.Series([1.0, 2.0, 3.0, 4.0], index=[0, 1, 2, 3])  # keyed by seed
+    b = pd.Series([9.0, 4.2, 3.9, 2.1, 1.5], index=[4, 3, 2, 1, 0])  # seed 4 has no pair; order does not matter
+    t_p, w_p, n = stats.paired_tests(a, b)
+    d = np.array([-0.5, -0.1, -0.9, -0.2])  # a - b, seed by seed
+    t = d.mean() / (d.std(ddof=1) / np.sqrt(4))
+    assert n == 4 and t_p == pytest.approx(2 * scipy_stats.t.sf(abs(t), df=3))
+    assert w_p == pytest.approx(2 / 16)  # exact: all 4 differences negative, P = 2 * (1/2)^4
+    assert stats.paired_tests(a, a) == (1.0, 1.0, 4)
+    (result,) = stats.compare([("x", a, b)])
+    assert result.p_paired == pytest.approx(t_p) and result.p_paired_holm == pytest.approx(t_p)
+    assert result.n_pairs == 4 and np.isnan(stats.compare([("y", [1.0, 2.0], [3.0, 4.0])])[0].p_paired)
