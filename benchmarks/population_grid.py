@@ -60,7 +60,15 @@ def main() -> None:
     start = time.perf_counter()
     results = [None] * len(agents)
     parts = [Part(shared, [agents[i] for i in p], p) for p in balanced_split(agents, args.workers)]
-    LocalBackend(args.workers).run(parts, lambda arrived: [results.__setitem__(*r) for r in arrived], lambda _: None)
+    part_of = {key: k for k, part in enumerate(parts) for key in part.keys}
+    finished = [0.0] * len(parts)  # when each part's last agent arrived
+
+    def receive(arrived: list) -> None:
+        for key, result in arrived:
+            results[key] = result
+            finished[part_of[key]] = time.perf_counter() - start
+
+    LocalBackend(args.workers).run(parts, receive, lambda _: None)
     pop_time = time.perf_counter() - start
     steps, training = env_steps(results)
     pop_rss = peak_rss_mb()
@@ -76,6 +84,11 @@ def main() -> None:
         f"agent_steps_per_s={pop_rate:.0f} training_steps_per_s={training / pop_time:.0f} peak_rss_mb={pop_rss:.0f}"
     )
     print(f"ratio population/baseline agent_steps_per_s={pop_rate / base_rate:.1f}x")
+    idle = sum(pop_time - t for t in finished)  # worker time after its part ended, while another still trained
+    print(
+        f"parts finished_at_s={','.join(f'{t:.1f}' for t in sorted(finished))} "
+        f"idle_worker_s={idle:.1f} idle_share={idle / (pop_time * len(parts)):.0%}"
+    )
 
 
 if __name__ == "__main__":
