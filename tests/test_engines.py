@@ -60,6 +60,64 @@ def test_random_bits_match_the_kernels_at_the_edges():
     assert len(np.unique(got[:, 0])) == len(seeds)  # seeds >= 2**63 are not folded onto smaller ones
 
 
+RANDOM123_ANSWERS = [  # Random123's known-answer vectors for philox4x32-10: counter, key, output
+    ((0, 0, 0, 0), (0, 0), (0x6627E8D5, 0xE169C58D, 0xBC57AC4C, 0x9B00DBD8)),
+    ((0xFFFFFFFF,) * 4, (0xFFFFFFFF,) * 2, (0x408F276D, 0x41C83B0E, 0xA20BC7C6, 0x6D5451FD)),
+    (
+        (0x243F6A88, 0x85A308D3, 0x13198A2E, 0x03707344),
+        (0xA4093822, 0x299F31D0),
+        (0xD16CFE09, 0x94FDCCEB, 0x5001E420, 0x24126EA1),
+    ),
+]
+
+
+@pytest.mark.parametrize(("counter", "key", "expected"), RANDOM123_ANSWERS)
+def test_the_generator_is_philox4x32_10(counter, key, expected):
+    assert tuple(int(word) for word in rng.philox4x32(counter, key)) == expected
+    # the same block through the seed/stream/counter layout: seed = key, block = (index, counter, stream)
+    seed, counter_64 = key[0] | key[1] << 32, counter[1] | counter[2] << 32
+    keys = rng.stream_keys([seed], counter[3], np.array([counter_64]).astype(np.uint64).astype(np.int64))
+    assert int(rng.bits(keys, counter[0])[0]) == expected[0]
+    if counter[0] == 0:  # the kernels' own generator, index 0
+        assert (
+            int(
+                kernel_random_bits(
+                    np.array([seed], dtype=np.uint64),
+                    counter[3],
+                    keys["low"].astype(np.int64) | keys["high"].astype(np.int64) << 32,
+                    1,
+                )[0, 0]
+            )
+            == expected[0]
+        )
+
+
+def test_no_two_draws_share_a_pair_on_the_paper_grid():
+    """Independence on the paper grid's sizes: 10 seeds x 10^4 steps of the sampling stream (minibatch 150) and
+    of the exploration stream, 10^3 env resets and the init of the paper's network. A stream that is a window
+    onto another (the former 32-bit keys: 26,580 repeated pairs in the sampling stream alone) repeats runs of
+    draws; independent 32-bit draws share a pair of consecutive values with probability about 1e-5 here."""
+    seeds, steps = np.repeat(np.arange(10, dtype=np.uint64), 10_000), np.tile(np.arange(10_000), 10)
+    streams = [
+        (Stream.SAMPLE, seeds, steps, 150),
+        (Stream.EXPLORE, seeds, steps, 2),
+        (Stream.RESET, seeds[::10], steps[::10], 4),
+        (Stream.INIT, np.repeat(np.arange(10, dtype=np.uint64), 3), np.tile(np.arange(3), 10), 16 * 16),
+    ]
+    pairs = np.concatenate(
+        [
+            (draws[:, :-1].astype(np.uint64) << np.uint64(32) | draws[:, 1:]).ravel()
+            for draws in (kernel_random_bits(s, int(stream), c, size) for stream, s, c, size in streams)
+        ]
+    )
+    pairs.sort()
+    assert not (pairs[1:] == pairs[:-1]).any()
+    # seeds that differ only above bit 56 (the former keys folded the stream onto them) stay apart
+    high = np.array([5 | k << 56 for k in range(8)], dtype=np.uint64)
+    firsts = np.concatenate([kernel_random_bits(high, int(stream), 0, 4) for stream in Stream])
+    assert len(np.unique(firsts, axis=0)) == len(firsts)
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     agents=st.lists(

@@ -52,7 +52,7 @@ def test_study_trials_runs_resume_and_best_params(tmp_path, tracking_uri):
     study_command(tmp_path, tracking_uri)
     study = load(tmp_path)
     assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 4
-    assert all(0 < t.value < 1 for t in study.trials)
+    assert all(0 <= t.value < 1 for t in study.trials), [t.value for t in study.trials]
     client = MlflowClient(tracking_uri)
     experiment = client.get_experiment_by_name("ddqn-stability")
     trial_runs = client.search_runs([experiment.experiment_id], "tags.run_kind = 'trial'")

@@ -43,42 +43,49 @@ static inline fp_state flush_denormals(void) { return 0; }
 static inline void restore_fp(fp_state saved) { (void)saved; }
 #endif
 
-/* ---- counter-based random numbers: a value depends only on (seed, stream, counter, index) ---- */
+/* ---- counter-based random numbers: a value depends only on (seed, stream, counter, index) ----
+ * Philox4x32-10 (Salmon et al., SC'11): a keyed bijection of 128-bit blocks. The key is the 64-bit seed, the
+ * block is (index, counter low, counter high, stream), and a value is the block's first output word. Distinct
+ * (stream, counter, index) of one seed are distinct blocks, so no two draws of an agent share an input, and
+ * different seeds are different permutations: streams cannot overlap. */
 
-static inline uint64_t splitmix64(uint64_t x) {
-    x += 0x9E3779B97F4A7C15ull;
-    x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
-    x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
-    return x ^ (x >> 31);
+typedef struct {
+    uint32_t key[2];     /* the seed */
+    uint32_t counter[3]; /* counter low, counter high, stream */
+} RandomStream;
+
+static inline RandomStream stream_of(uint64_t seed, uint64_t stream, uint64_t counter) {
+    return (RandomStream){{(uint32_t)seed, (uint32_t)(seed >> 32)},
+                          {(uint32_t)counter, (uint32_t)(counter >> 32), (uint32_t)stream}};
 }
 
-/* The 32-bit key of one (seed, stream, counter). */
-static inline uint32_t stream_key(uint64_t seed, uint64_t stream, uint64_t counter) {
-    return (uint32_t)splitmix64(splitmix64(seed ^ (stream << 56)) ^ counter);
-}
-
-/* Number `index` of a key: Wellons' lowbias32 of key + index * golden ratio. */
-static inline uint32_t bits32(uint32_t key, uint64_t index) {
-    uint32_t x = key + (uint32_t)index * 0x9E3779B9u;
-    x ^= x >> 16;
-    x *= 0x7FEB352Du;
-    x ^= x >> 15;
-    x *= 0x846CA68Bu;
-    return x ^ (x >> 16);
+/* Number `index` of a stream: word 0 of Philox4x32-10 of the block (index, counter, stream) under the seed. */
+static inline uint32_t bits32(RandomStream s, uint32_t index) {
+    uint32_t c0 = index, c1 = s.counter[0], c2 = s.counter[1], c3 = s.counter[2], k0 = s.key[0], k1 = s.key[1];
+    for (int round = 0; round < 10; round++) {
+        uint64_t p0 = (uint64_t)0xD2511F53u * c0, p1 = (uint64_t)0xCD9E8D57u * c2;
+        c0 = (uint32_t)(p1 >> 32) ^ c1 ^ k0;
+        c1 = (uint32_t)p1;
+        c2 = (uint32_t)(p0 >> 32) ^ c3 ^ k1;
+        c3 = (uint32_t)p0;
+        k0 += 0x9E3779B9u;
+        k1 += 0xBB67AE85u;
+    }
+    return c0;
 }
 
 /* An integer in [0, high): multiply-shift, bias at most 2^-32. */
-static inline int64_t below(uint32_t key, uint64_t index, int64_t high) {
-    return (int64_t)(((uint64_t)bits32(key, index) * (uint64_t)high) >> 32);
+static inline int64_t below(RandomStream s, uint32_t index, int64_t high) {
+    return (int64_t)(((uint64_t)bits32(s, index) * (uint64_t)high) >> 32);
 }
 
-static inline double unit(uint32_t key, uint64_t index) { return bits32(key, index) * 0x1p-32; }
+static inline double unit(RandomStream s, uint32_t index) { return bits32(s, index) * 0x1p-32; }
 
 void random_bits(const uint64_t *seeds, int64_t n, int64_t stream, const int64_t *counters, int64_t size,
                  uint32_t *out) {
     for (int64_t row = 0; row < n; row++) {
-        uint32_t key = stream_key(seeds[row], (uint64_t)stream, (uint64_t)counters[row]);
-        for (int64_t index = 0; index < size; index++) out[row * size + index] = bits32(key, (uint64_t)index);
+        RandomStream key = stream_of(seeds[row], (uint64_t)stream, (uint64_t)counters[row]);
+        for (int64_t index = 0; index < size; index++) out[row * size + index] = bits32(key, (uint32_t)index);
     }
 }
 
@@ -235,14 +242,14 @@ enum { STREAM_EXPLORE = 2, STREAM_SAMPLE = 3 };
  * (partial Fisher-Yates; permutation: capacity entries of scratch). */
 void sample_slots(uint64_t seed, int64_t step, int64_t capacity, int64_t batch, int64_t with_replacement,
                   int64_t *permutation, int64_t *slots) {
-    uint32_t key = stream_key(seed, STREAM_SAMPLE, (uint64_t)step);
+    RandomStream key = stream_of(seed, STREAM_SAMPLE, (uint64_t)step);
     if (with_replacement) {
-        for (int64_t s = 0; s < batch; s++) slots[s] = below(key, (uint64_t)s, capacity);
+        for (int64_t s = 0; s < batch; s++) slots[s] = below(key, (uint32_t)s, capacity);
         return;
     }
     for (int64_t s = 0; s < capacity; s++) permutation[s] = s;
     for (int64_t s = 0; s < batch; s++) {
-        int64_t j = s + below(key, (uint64_t)s, capacity - s), swap = permutation[s];
+        int64_t j = s + below(key, (uint32_t)s, capacity - s), swap = permutation[s];
         permutation[s] = permutation[j];
         permutation[j] = swap;
         slots[s] = permutation[s];
@@ -292,7 +299,7 @@ int64_t act(const Population *pop) {
         pop->max_q[i] = q[best];
         int64_t e = pop->episode[i] < pop->episodes ? pop->episode[i] : pop->episodes - 1;
         double explore = pop->schedule[i * pop->episodes + e];
-        uint32_t key = stream_key(pop->seeds[i], STREAM_EXPLORE, (uint64_t)pop->step);
+        RandomStream key = stream_of(pop->seeds[i], STREAM_EXPLORE, (uint64_t)pop->step);
         if (pop->boltzmann) { /* inverse CDF of softmax(q / T) */
             double total = 0.0, cumulative = 0.0;
             for (int64_t a = 0; a < n_actions; a++) total += exp(((double)q[a] - q[best]) / explore);

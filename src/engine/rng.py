@@ -1,10 +1,12 @@
 """Counter-based random numbers: a value depends only on (seed, stream, counter, index).
 
-An agent's random streams therefore do not depend on which population it trains in.
-A 64-bit splitmix finaliser turns (seed, stream, counter) into a per-agent key; a
-32-bit mixer (Wellons' lowbias32) turns key + index into the values. This is the
-generator of ``population.c``, in numpy, so both engines draw the same numbers
-(tests/test_engines.py checks it against the C one).
+An agent's random streams therefore do not depend on which population it trains in. The generator is
+Philox4x32-10 (Salmon et al., SC'11), a keyed bijection of 128-bit blocks: the key is the 64-bit seed, the
+block is (index, counter low, counter high, stream), and a value is the block's first output word. Distinct
+(stream, counter, index) of one seed are distinct blocks, so an agent's draws never share an input, and
+different seeds are different permutations: no stream is a window onto another. This is the generator of
+``population.c``, in numpy, so both engines draw the same numbers (tests/test_engines.py checks it against
+the C one, and against Random123's known answers).
 """
 
 from __future__ import annotations
@@ -24,38 +26,45 @@ class Stream(IntEnum):
     RESET = 4
 
 
-def _splitmix64(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
-    x = x + np.uint64(0x9E3779B97F4A7C15)
-    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
+WORD = np.uint64(0xFFFFFFFF)
+# One (seed, stream, counter): the Philox key and the block's words besides the index; indexable like an array.
+KEY = np.dtype([(name, np.uint32) for name in ("key0", "key1", "low", "high", "stream")])
 
 
-def stream_keys(seeds: ArrayLike, stream: Stream, counters: ArrayLike) -> NDArray[np.uint32]:
-    """The 32-bit key of each (seed, stream, counter)."""
+def philox4x32(counter: tuple[ArrayLike, ...], key: tuple[ArrayLike, ArrayLike]) -> tuple[NDArray[np.uint32], ...]:
+    """Philox4x32-10 of the blocks ``counter`` (four words) under ``key`` (two words), broadcast: four words."""
+    c0, c1, c2, c3 = (np.asarray(c, dtype=np.uint64) for c in counter)
+    k0, k1 = (np.asarray(k, dtype=np.uint64) for k in key)
+    for _ in range(10):
+        p0, p1 = np.uint64(0xD2511F53) * c0, np.uint64(0xCD9E8D57) * c2
+        c0, c1, c2, c3 = (p1 >> np.uint64(32)) ^ c1 ^ k0, p1 & WORD, (p0 >> np.uint64(32)) ^ c3 ^ k1, p0 & WORD
+        k0, k1 = (k0 + np.uint64(0x9E3779B9)) & WORD, (k1 + np.uint64(0xBB67AE85)) & WORD
+    return tuple(c.astype(np.uint32) for c in (c0, c1, c2, c3))
+
+
+def stream_keys(seeds: ArrayLike, stream: Stream, counters: ArrayLike) -> NDArray[np.void]:
+    """The stream of each (seed, stream, counter), as a ``KEY`` record."""
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.uint64))
     counters = np.broadcast_to(np.asarray(counters, dtype=np.int64).astype(np.uint64), seeds.shape)
-    mixed = _splitmix64(seeds ^ (np.uint64(int(stream)) << np.uint64(56)))
-    return _splitmix64(mixed ^ counters).astype(np.uint32)
+    keys = np.empty(seeds.shape, dtype=KEY)
+    keys["key0"], keys["key1"] = seeds & WORD, seeds >> np.uint64(32)
+    keys["low"], keys["high"], keys["stream"] = counters & WORD, counters >> np.uint64(32), int(stream)
+    return keys
 
 
-def bits(keys: NDArray[np.uint32], index: ArrayLike) -> NDArray[np.uint32]:
-    """Number ``index`` of each key: lowbias32 of key + index * golden ratio (broadcast)."""
-    x = keys + np.asarray(index, dtype=np.uint64).astype(np.uint32) * np.uint32(0x9E3779B9)
-    x = x ^ (x >> np.uint32(16))
-    x = x * np.uint32(0x7FEB352D)
-    x = x ^ (x >> np.uint32(15))
-    x = x * np.uint32(0x846CA68B)
-    return x ^ (x >> np.uint32(16))
+def bits(keys: NDArray[np.void], index: ArrayLike) -> NDArray[np.uint32]:
+    """Number ``index`` (< 2^32) of each stream: word 0 of Philox4x32-10 of (index, counter, stream) (broadcast)."""
+    block = (np.asarray(index, dtype=np.uint64), keys["low"], keys["high"], keys["stream"])
+    return philox4x32(block, (keys["key0"], keys["key1"]))[0]
 
 
-def below(keys: NDArray[np.uint32], index: ArrayLike, high: ArrayLike) -> NDArray[np.int64]:
+def below(keys: NDArray[np.void], index: ArrayLike, high: ArrayLike) -> NDArray[np.int64]:
     """Integers in [0, high): multiply-shift, bias at most 2^-32."""
     product = bits(keys, index).astype(np.uint64) * np.asarray(high, dtype=np.uint64)
     return (product >> np.uint64(32)).astype(np.int64)
 
 
-def unit_floats(keys: NDArray[np.uint32], index: ArrayLike) -> NDArray[np.float64]:
+def unit_floats(keys: NDArray[np.void], index: ArrayLike) -> NDArray[np.float64]:
     """Floats in [0, 1)."""
     return bits(keys, index) * 2.0**-32
 
