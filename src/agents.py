@@ -16,7 +16,6 @@ import torch
 import yaml
 from mlflow import MlflowClient
 from numpy.typing import NDArray
-from omegaconf import OmegaConf
 
 from src.config import network_spec
 from src.engine.envs import check_env
@@ -46,7 +45,7 @@ def load_agent(client: MlflowClient, run_id: str) -> tuple[torch.nn.Module, dict
             "mlflow.log_agent=false: train it again with mlflow.log_agent=true"
         )
     obs_size, n_actions = check_env(config["env"]["id"])
-    network = build_network(network_spec(OmegaConf.create(config)), obs_size, n_actions)
+    network = build_network(network_spec(config), obs_size, n_actions)
     folder = client.download_artifacts(run_id, AGENT_ARTIFACT)
     network.load_state_dict(mlflow.pytorch.load_state_dict(folder))
     return network.eval(), config

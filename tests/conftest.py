@@ -14,14 +14,29 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
+import src.config  # noqa: F401 (registers the structured-config schema the configs' defaults lists name)
+
 CONF = Path(__file__).resolve().parents[1] / "src" / "conf"
 TINY = ["train.episodes=3", "replay.capacity=50"]
 POSTGRES_PASSWORD = "s3cret-pw"
+
+
+class RangedCartPole(CartPoleEnv):
+    """CartPole that states its per-step reward range, as some third-party envs still do."""
+
+    reward_range = (-1.0, 2.0)
+
+
+# envs without a preset in src/conf/env: one defines its reward range, one does not
+gym.register(id="TestRanged-v0", entry_point=RangedCartPole, max_episode_steps=20)
+gym.register(id="TestBoundless-v0", entry_point=CartPoleEnv, max_episode_steps=20)
 
 
 @pytest.fixture

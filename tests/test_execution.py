@@ -2,6 +2,7 @@
 the workers; bad jobs are refused together, before anything runs."""
 
 import multiprocessing
+from unittest.mock import patch
 
 import numpy as np
 import pytest
@@ -108,6 +109,9 @@ def test_the_kernels_build_is_part_of_a_jobs_identity(monkeypatch):
     here = config_hash(resolved)
     assert config_hash({**resolved, "mlflow": {"experiment": "y"}}) == here  # tracking keys are not identity
     assert config_hash({**resolved, "engine": {"name": "torch", "device": "cpu"}}) != here  # nor mixes engines
+    with patch("src.engine.loop.engine_source", lambda: "another version"):
+        engine_identity.cache_clear()
+        assert config_hash(resolved) != here  # the engine's code: an upgrade that changes numbers trains again
     native.build_identity.cache_clear()
     engine_identity.cache_clear()
     monkeypatch.setenv("DDQN_STABILITY_BUILD", "portable")

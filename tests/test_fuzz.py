@@ -36,21 +36,28 @@ VALUES = {
     "env.max_episode_steps": ["null", "20", "0"],
     "env.truncation_as_terminal": ["true", "false"],
     "env.r_min": ["0", "-500", "300"],
-    "env.r_max": ["200", "0", "-1"],
+    "env.r_max": ["200", "0", "-1", "null"],
+    "env.id": ["CartPole-v0", "Acrobot-v1", "TestRanged-v0", "TestBoundless-v0", "NoSuchEnv-v0"],
+    "agent.double": ["true", "false", "maybe"],
+    "agent.loss": ["mse", "huber", "l1"],
+    "agent.fit_targets": ["minibatch", "chunk", "all"],
+    "engine": ["native", "torch"],
+    "+agent.learning_rate": ["0.1"],
 }
+GROUPS = ("env", "exploration", "engine")
 overrides = st.dictionaries(st.sampled_from(sorted(VALUES)), st.just(None), min_size=1, max_size=4).flatmap(
     lambda keys: st.fixed_dictionaries({key: st.sampled_from(VALUES[key]) for key in keys})
 )
 
 
 @pytest.mark.slow
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(overrides)
 def test_a_config_stops_cleanly_or_finishes(tmp_path_factory, monkeypatch, chosen):
     uri = f"sqlite:///{tmp_path_factory.mktemp('fuzz') / 'mlruns' / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
-    groups = [f"{k}={v}" for k, v in chosen.items() if k in ("env", "exploration")]  # groups first
-    keys = [f"{k}={v}" for k, v in chosen.items() if k not in ("env", "exploration")]
+    groups = [f"{k}={v}" for k, v in chosen.items() if k in GROUPS]  # groups first
+    keys = [f"{k}={v}" for k, v in chosen.items() if k not in GROUPS]
     try:
         with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
             cfg = compose(config_name="train", overrides=["train.episodes=2", "replay.capacity=20", *groups, *keys])

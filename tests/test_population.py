@@ -1,5 +1,7 @@
 """The population engine: gradients, equivalence with single runs, independence, determinism, learning."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -166,11 +168,16 @@ def test_fit_steps_and_grad_steps(mixed_population):
 @pytest.mark.parametrize(
     "shared, agent, message",
     [
-        (SharedSpec(sample_with_replacement=False), AgentSpec(batch_size=150, capacity=50), "150 > capacity 50"),
-        (SHORT, AgentSpec(capacity=0), "must be >= 1"),
-        (SHORT, AgentSpec(fit_batch_size=0), "must be >= 1"),
-        (SharedSpec(network=NetworkSpec(kwargs=(("hidden_sizes", (16, 0)),))), AgentSpec(), "hidden sizes"),
-        (SHORT, AgentSpec(explore_end=0.0), "exploration"),
+        (
+            SharedSpec(sample_with_replacement=False),
+            AgentSpec(batch_size=150, capacity=50),
+            r"agent 0: batch_size must be <= capacity \(50\) when sample_with_replacement=false, got 150",
+        ),
+        (SHORT, AgentSpec(capacity=0), "agent 0: capacity must be an integer >= 1, got 0"),
+        (SHORT, AgentSpec(fit_batch_size=0), "fit_batch_size must be null or an integer >= 1"),
+        (SharedSpec(network=NetworkSpec(kwargs=(("hidden_sizes", (16, 0)),))), AgentSpec(), "hidden_sizes"),
+        (SHORT, AgentSpec(explore_end=0.0), "explore_end must be a temperature > 0"),
+        (replace(SHORT, episodes=1), AgentSpec(), "episodes must be an integer >= 2"),
     ],
 )
 def test_specs_the_kernels_cannot_train_are_refused(shared, agent, message):

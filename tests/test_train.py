@@ -14,11 +14,14 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import yaml
+from hydra.errors import ConfigCompositionException
+from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
 from src import metrics
 from src.config import ConfigError
 from src.engine.kernels import build_identity
+from src.engine.loop import engine_source
 from src.tracking import runs as tracking
 from src.train import job_names, train
 from tests.conftest import TINY
@@ -55,7 +58,8 @@ def test_one_tracked_run(make_cfg, client):
     assert run.info.run_name == "cap50-b10-s3"
     for key in ("mlflow.source.git.commit", "mlflow.user", "mlflow.source.name", "mlflow.source.type"):
         assert run.data.tags[key]
-    assert run.data.tags["engine_build"] == build_identity()  # e.g. native | cc (Debian 12.2.0 ...) | x86_64 | CPU
+    # e.g. native | cc (Debian 12.2.0 ...) | x86_64 | CPU | engine 3f2a... (the digest of src/engine's code)
+    assert run.data.tags["engine_build"] == f"{build_identity()} | engine {engine_source()}"
     kind = client.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"]
     assert kind == "custom_model_development"  # the UI opens it on its runs, not as GenAI
     history = {
@@ -107,18 +111,51 @@ def only_experiment_id(client):
         ("exploration.end=0", "exploration.end"),  # a temperature of 0
         ("env.id=Acrobot-v1", "use env=acrobot"),  # CartPole's bounds would clip every Acrobot return
         ("agent.loss=l1", "agent.loss"),
-        ("agent.double=maybe", "agent.double"),
         ("engine.name=jax", "engine.name"),
         ("engine=native agent/network=dueling", "use engine=torch"),  # the kernels implement the MLP only
         ("engine=torch engine.device=cuda:7", "engine.device='cuda:7' is not available"),  # no such GPU here
         ("engine=torch agent.network._target_=no.such.Module", "cannot import 'no.such.Module'"),
         ("engine=torch +agent.network.width=3", "cannot be built from its keys"),
+        ("+agent.learning_rate=0.1", "agent.learning_rate is not a key"),  # added with +, but not in the schema
+        ("+exploration.decay=0.5", "exploration.decay is not a key"),
     ],
 )
 def test_bad_config_stops_before_anything(make_cfg, tracking_uri, override, key):
     with pytest.raises(ConfigError, match=re.escape(key)):
         train(make_cfg(*override.split()))
     assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("agent.double=maybe", "agent.double"),
+        ("replay.capacity=abc", "replay.capacity"),
+        ("seed=2**70", "seed"),
+        ("env.r_min=low", "env.r_min"),
+        ("agent.adam_betas=[a,b]", "agent.adam_betas"),
+    ],
+)
+def test_a_value_of_the_wrong_type_stops_when_composed(make_cfg, tracking_uri, override, message):
+    """The structured-config schema types every key: Hydra names the key and the type it wants."""
+    with pytest.raises(ConfigCompositionException, match=re.escape(message)) as error:
+        make_cfg(override)
+    assert "Value" in str(error.value.__cause__) or "Key" in str(error.value.__cause__) or "not" in str(error.value)
+    assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+
+
+def test_an_env_without_a_preset_takes_the_bounds_it_defines_or_stops(make_cfg, tracking_uri):
+    """``env.id`` alone: a preset's bounds stay with its env (``${for_env:...}``). An env that defines its
+    reward range gets its own bounds; one that does not stops, naming env.r_min and env.r_max; bounds given on
+    the command line are kept."""
+    with pytest.raises(ConfigError, match=r"set env.r_min and env.r_max"):
+        train(make_cfg(*TINY, "env.id=TestBoundless-v0"))
+    assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+    ranged, client = train(make_cfg(*TINY, "env.id=TestRanged-v0")), MlflowClient(tracking_uri)
+    params = client.get_run(ranged.run_id).data.params
+    assert (params["env.r_min"], params["env.r_max"], params["env.max_episode_steps"]) == ("-20.0", "40.0", "null")
+    kept = train(make_cfg(*TINY, "env.id=TestBoundless-v0", "env.r_min=0", "env.r_max=200"))
+    assert client.get_run(kept.run_id).data.params["env.r_max"] == "200.0"
 
 
 def test_minibatch_larger_than_memory_without_replacement(make_cfg, tracking_uri):

@@ -1,4 +1,8 @@
 # Replay a saved agent: python -m src.evaluate run_id=ID episodes=10 video=true
+defaults:
+  - evaluate_schema       # src/config/schema.py
+  - _self_
+
 run_id: ???             # a job run whose agent was saved (mlflow.log_agent=true, the default for single runs)
 episodes: 10            # greedy episodes (argmax_a Q(s, a), no exploration)
 seed: 0                 # episode k resets the env with seed + k

@@ -1,6 +1,7 @@
 # Double DQN on CartPole-v0 as in Witte's paper; every default is the paper's value
 # or, where the paper used Keras and says nothing more, Keras' default.
 defaults:
+  - train_schema            # the structured-config schema (src/config/schema.py): every key typed
   - env: cartpole
   - agent: ddqn
   - replay: uniform

@@ -50,6 +50,24 @@ def check_env(env_id: str) -> tuple[int, int]:
         env.close()
 
 
+@cache
+def return_bounds(env_id: str, max_episode_steps: int | None = None) -> tuple[float, float] | None:
+    """The least and greatest return of an episode, from the env's own per-step ``reward_range`` (which
+    gymnasium's built-in envs no longer define; some others do) and its episode limit; None where the env
+    defines no finite range or no limit. An episode has 1 to T steps, each rewarded within [low, high]."""
+    check_env(env_id)
+    with quiet_versions():
+        env = gym.make(env_id, **({} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}))
+    try:
+        steps = env.spec.max_episode_steps if env.spec is not None else None
+        low, high = getattr(env.unwrapped, "reward_range", (-np.inf, np.inf))
+    finally:
+        env.close()
+    if steps is None or not (np.isfinite(low) and np.isfinite(high)):
+        return None
+    return float(min(low, steps * low)), float(max(high, steps * high))
+
+
 class PopulationEnv:
     """Environments for agents with the given seeds. Agent i's episodes depend only on seeds[i]."""
 

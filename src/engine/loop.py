@@ -18,8 +18,10 @@ One lockstep step, for every agent still running:
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Sequence
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,15 +52,26 @@ def resolve_engine(engine: str, device: str) -> tuple[str, str, str]:
 
 
 @cache
+def engine_source() -> str:
+    """A digest of the engine's own code (its modules and the kernels' C source): how numbers are computed,
+    such as the random streams, is part of what they depend on."""
+    digest = hashlib.sha1()
+    for path in sorted([*Path(__file__).parent.glob("*.py"), *Path(__file__).parent.glob("*.c")]):
+        digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
+@cache
 def engine_identity(engine: str, device: str) -> str:
-    """What an engine's numbers depend on besides the config: the kernels' build, or torch's version and device
-    (and the CPU, whose instructions torch's kernels pick). Part of each job's identity, so a sweep resumed
-    elsewhere never mixes engines or builds."""
+    """What an engine's numbers depend on besides the config: the engine's code, and the kernels' build, or
+    torch's version and device (and the CPU, whose instructions torch's kernels pick). Part of each job's
+    identity, so a sweep resumed elsewhere, or after an upgrade that changes the numbers, never mixes them."""
     if engine == "native":
-        return build_identity()
+        return f"{build_identity()} | engine {engine_source()}"
     import torch
 
-    return " | ".join(["torch " + torch.__version__, device, *([cpu_model()] if device == "cpu" else [])])
+    cpu = [cpu_model()] if device == "cpu" else []
+    return " | ".join(["torch " + torch.__version__, device, *cpu, f"engine {engine_source()}"])
 
 
 @cache

@@ -12,8 +12,9 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from src.config import ConfigError, agent_spec, shared_spec, validate
+from src.engine.envs import return_bounds
 from src.engine.loop import check_network, engine_identity, resolve_engine
-from src.engine.spec import MLP, AgentSpec, SharedSpec, check_specs
+from src.engine.spec import ENGINES, MLP, AgentSpec, SharedSpec
 from src.execution.split import balanced_split, population_cost
 from src.tracking.runs import tracking_uri
 
@@ -65,9 +66,12 @@ class Population:
 def use_engine(cfg: DictConfig, chosen: dict[tuple, tuple[str, str]]) -> None:
     """Set ``engine.name`` and ``engine.device`` to the engine that will train the job, so its params and
     identity say which ran. ``auto`` picks native where the kernels build and the network is the MLP they
-    implement, else torch; one log line per choice (``chosen`` caches them)."""
+    implement, else torch; one log line per choice (``chosen`` caches them). An unknown name is left for the
+    config check to report."""
     name, device, why = cfg.engine.name, cfg.engine.device, ""
-    if name == "auto" and cfg.agent.network._target_ != MLP:
+    if name not in ("auto", *ENGINES):
+        return
+    if name == "auto" and cfg.agent.network.get("_target_") != MLP:
         name, why = "torch", f"the C kernels implement {MLP} only"
     if (name, device) not in chosen:
         engine, resolved, fallback = resolve_engine(name, device)
@@ -79,27 +83,41 @@ def use_engine(cfg: DictConfig, chosen: dict[tuple, tuple[str, str]]) -> None:
         cfg.engine.name, cfg.engine.device = chosen[name, device]
 
 
+def use_env_bounds(cfg: DictConfig) -> None:
+    """Null return bounds (an env without a preset, or ``env.id`` changed alone) become the env's own, where it
+    defines its reward range; else they stay null for the config check to report."""
+    if cfg.env.r_min is not None and cfg.env.r_max is not None or not isinstance(cfg.env.id, str):
+        return
+    try:
+        bounds = return_bounds(cfg.env.id, cfg.env.max_episode_steps)
+    except ValueError:  # an unusable env: the config check says why
+        return
+    if bounds is not None:
+        with read_write(cfg), open_dict(cfg):
+            cfg.env.r_min, cfg.env.r_max = bounds
+
+
 def plan_jobs(cfgs: Sequence[DictConfig]) -> list[Job]:
     """Check every config, that its engine runs here (a C compiler for native, a device for torch) and what
-    the engine will make of it (all problems of all jobs in one ConfigError); then resolve and hash each. So
-    nothing is tracked for a job that cannot train."""
+    the engine will make of it (all problems of all jobs in one ConfigError); then hash each. So nothing is
+    tracked for a job that cannot train."""
     problems = []
     chosen: dict[tuple, tuple[str, str]] = {}
-    specs: list[tuple[SharedSpec, AgentSpec]] = []
+    planned: list[tuple[dict[str, Any], SharedSpec, AgentSpec]] = []
     for index, cfg in enumerate(cfgs):
         try:
-            validate(cfg)
             use_engine(cfg, chosen)
-            specs.append((shared_spec(cfg), agent_spec(cfg)))
-            check_specs(specs[-1][0], [specs[-1][1]])  # the engine's own limits, before any run exists
-            check_network(specs[-1][0])
+            use_env_bounds(cfg)
+            resolved = resolved_job(cfg)
+            validate(resolved)  # the schema's rules and the engine's own limits, before any run exists
+            planned.append((resolved, shared_spec(resolved), agent_spec(resolved)))
+            check_network(planned[-1][1])
         except (ConfigError, ValueError, RuntimeError) as error:
             problems.append(f"job {index}: {error}" if len(cfgs) > 1 else str(error))
     if problems:
         raise ConfigError("\n".join(problems))
     jobs = []
-    for index, (cfg, (shared, agent)) in enumerate(zip(cfgs, specs, strict=True)):
-        resolved = resolved_job(cfg)
+    for index, (cfg, (resolved, shared, agent)) in enumerate(zip(cfgs, planned, strict=True)):
         trial = cfg.mlflow.get("parent_run_id")
         store = (tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment)
         jobs.append(Job(index, store, cfg, resolved, config_hash(resolved), shared, agent, trial))

@@ -1,0 +1,139 @@
+"""The structured-config schema of ``python -m src.train`` and ``python -m src.evaluate`` (Hydra's ConfigStore).
+
+Every public key is typed here, so Hydra refuses a value of the wrong type when it composes the config.
+A key's allowed values are stated once: on the engine spec field it feeds (``feeds``, ``src.engine.spec``),
+or, for keys no engine reads, here (``checked``). ``src.config.check`` applies both before any run exists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, OmegaConf
+
+from src.engine.spec import ENGINES, NUMBER, Allowed, one_of
+
+
+def feeds(spec_field: str, own: Allowed | None = None) -> Any:
+    """A key whose value becomes the engine spec's ``spec_field`` (and whose allowed values are that field's,
+    unless the config accepts more: ``own``)."""
+    return field(default=MISSING, metadata={"spec": spec_field, "allowed": own})
+
+
+def checked(rule: Allowed) -> Any:
+    """A key no engine reads, with its allowed values."""
+    return field(default=MISSING, metadata={"allowed": rule})
+
+
+@dataclass
+class EnvConfig:
+    id: str = feeds("env_id")
+    max_episode_steps: Optional[int] = feeds("max_episode_steps")  # noqa: UP045 (OmegaConf reads Optional)
+    # the least and greatest return of an episode (eqs. 5 and 8); null: the env's own, where it defines them
+    r_min: Optional[float] = checked(Allowed("a number", lambda v: v is None or NUMBER.accepts(v)))  # noqa: UP045
+    r_max: Optional[float] = checked(Allowed("a number", lambda v: v is None or NUMBER.accepts(v)))  # noqa: UP045
+    truncation_as_terminal: bool = feeds("truncation_as_terminal")
+
+
+@dataclass
+class AgentConfig:
+    # a torch module's _target_ and its keyword arguments (checked by building it)
+    network: dict[str, Any] = field(default_factory=dict, metadata={"spec": "network"})
+    batch_size: int = feeds("batch_size")
+    fit_batch_size: Optional[int] = feeds("fit_batch_size")  # noqa: UP045
+    fit_targets: str = feeds("fit_targets")
+    lr: float = feeds("lr")
+    adam_betas: list[float] = feeds("adam_betas")
+    adam_eps: float = feeds("adam_eps")
+    gamma: float = feeds("gamma")
+    target_sync_episodes: int = feeds("target_sync_episodes")
+    double: bool = feeds("double")
+    loss: str = feeds("loss")
+
+
+@dataclass
+class ReplayConfig:
+    capacity: int = feeds("capacity")
+    with_replacement: bool = feeds("sample_with_replacement")
+
+
+@dataclass
+class ExplorationConfig:
+    kind: str = feeds("exploration")
+    start: float = feeds("explore_start")
+    end: float = feeds("explore_end")
+    schedule: str = feeds("explore_schedule")
+
+
+@dataclass
+class EngineConfig:
+    name: str = feeds("engine", own=one_of("auto", *ENGINES))  # the plan replaces auto by the engine that runs
+    device: str = feeds("device")
+
+
+@dataclass
+class MlflowConfig:
+    tracking_uri: Optional[str] = None  # noqa: UP045
+    experiment: str = MISSING
+    log_curve_png: bool = True
+    log_agent: bool = True
+    parent_run_id: Optional[str] = None  # noqa: UP045
+    resume: bool = True
+
+
+@dataclass
+class TrainLength:
+    episodes: int = feeds("episodes")
+
+
+@dataclass
+class TrainConfig:
+    """``python -m src.train``: the defaults list of ``src/conf/train.yaml`` fills it."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    engine: EngineConfig = field(default_factory=EngineConfig)
+    mlflow: MlflowConfig = field(default_factory=MlflowConfig)
+    seed: int = feeds("seed")
+    train: TrainLength = field(default_factory=TrainLength)
+
+
+@dataclass
+class EvaluateConfig:
+    """``python -m src.evaluate`` (``src/conf/evaluate.yaml``)."""
+
+    run_id: str = MISSING
+    episodes: int = MISSING
+    seed: int = MISSING
+    video: bool = False
+    video_episodes: int = MISSING
+    tracking_uri: Optional[str] = None  # noqa: UP045
+
+
+def leaves(schema: type, prefix: str = "") -> dict[str, Any]:
+    """Each leaf key of a schema (dotted) and its dataclass field."""
+    out = {}
+    for f in fields(schema):
+        kind = f.default_factory if is_dataclass(f.default_factory) else None
+        out |= leaves(kind, f"{prefix}{f.name}.") if kind else {f"{prefix}{f.name}": f}
+    return out
+
+
+def for_env(env_id: str, value: Any, *, _parent_: Any) -> Any:
+    """``${for_env:ID,VALUE}``: VALUE while this env node's id is ID, else null. A preset's bounds and episode
+    limit so stay with its env: with ``env.id`` changed alone they are null (the env's own, or a clear stop),
+    while a value set on the command line is kept as given."""
+    return value if _parent_.get("id") == env_id else None
+
+
+def register() -> None:
+    """Put the schemas into Hydra's ConfigStore (``train_schema``, ``evaluate_schema``, the first entries of the
+    defaults lists) and the ``for_env`` resolver into OmegaConf."""
+    store = ConfigStore.instance()
+    store.store(name="train_schema", node=TrainConfig)
+    store.store(name="evaluate_schema", node=EvaluateConfig)
+    OmegaConf.register_new_resolver("for_env", for_env, replace=True)
