@@ -7,11 +7,13 @@ or, for keys no engine reads, here (``checked``). ``src.config.check`` applies b
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, Optional
 
+import yaml
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf, open_dict, read_write
 
 from src.engine.spec import ENGINES, NUMBER, Allowed, one_of
 
@@ -128,6 +130,23 @@ def for_env(env_id: str, value: Any, *, _parent_: Any) -> Any:
     limit so stay with its env: with ``env.id`` changed alone they are null (the env's own, or a clear stop),
     while a value set on the command line is kept as given."""
     return value if _parent_.get("id") == env_id else None
+
+
+FOR_ENV = re.compile(r"\$\{for_env:([^,{}]+),([^,{}]+)\}")
+
+
+def settle_for_env(env: DictConfig) -> None:
+    """Replace each ``${for_env:ID,VALUE}`` of an env node by what the resolver gives, without OmegaConf's
+    grammar parser (about 1 ms an interpolation: seconds for a 760-job grid). Tested equal to the resolver."""
+    raw = OmegaConf.to_container(env, resolve=False)
+    settled = {}
+    for key, value in raw.items():
+        match = FOR_ENV.fullmatch(value) if isinstance(value, str) else None
+        if match:
+            settled[key] = yaml.safe_load(match[2]) if raw.get("id") == match[1] else None
+    with read_write(env), open_dict(env):
+        for key, value in settled.items():
+            env[key] = value
 
 
 def register() -> None:

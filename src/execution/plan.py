@@ -12,6 +12,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from src.config import ConfigError, agent_spec, shared_spec, validate
+from src.config.schema import settle_for_env
 from src.engine.envs import return_bounds
 from src.engine.loop import check_network, engine_identity, resolve_engine
 from src.engine.spec import ENGINES, MLP, AgentSpec, SharedSpec
@@ -107,6 +108,7 @@ def plan_jobs(cfgs: Sequence[DictConfig]) -> list[Job]:
     for index, cfg in enumerate(cfgs):
         try:
             use_engine(cfg, chosen)
+            settle_for_env(cfg.env)
             use_env_bounds(cfg)
             resolved = resolved_job(cfg)
             validate(resolved)  # the schema's rules and the engine's own limits, before any run exists

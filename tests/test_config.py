@@ -1,0 +1,82 @@
+"""The config layer: the schema types every key, the config check and the engines apply the same rules, and the
+plan's fast ``${for_env:...}`` equals OmegaConf's resolver."""
+
+from dataclasses import replace
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from omegaconf import OmegaConf
+
+from src.config.check import KEYS, SPEC_KEY, ConfigError, agent_spec, shared_spec, validate
+from src.config.schema import settle_for_env
+from src.engine.spec import AgentSpec, SharedSpec, check_specs
+from src.execution.plan import resolved_job
+
+
+def test_the_schema_types_every_key_of_the_composed_config(make_cfg):
+    """Every leaf of the default config and of each preset is a schema key (a network's keys are its module's)."""
+    for overrides in [(), ("env=acrobot",), ("exploration=epsilon_greedy",), ("engine=torch", "agent/network=dueling")]:
+        job = resolved_job(make_cfg(*overrides))
+        leaves = {f"{group}.{key}" for group, node in job.items() if isinstance(node, dict) for key in node}
+        leaves |= {key for key, node in job.items() if not isinstance(node, dict)}
+        assert leaves == set(KEYS), leaves ^ set(KEYS)
+    assert set(SPEC_KEY) == set(SharedSpec.__dataclass_fields__) | set(AgentSpec.__dataclass_fields__)
+
+
+@pytest.mark.parametrize("preset", ["cartpole", "cartpole_v1", "acrobot", "mountaincar", "lunarlander"])
+@pytest.mark.parametrize("env_id", [None, "CartPole-v0", "Acrobot-v1", "TestRanged-v0"])
+def test_settled_for_env_equals_the_resolver(make_cfg, preset, env_id):
+    cfg = make_cfg(f"env={preset}", *([f"env.id={env_id}"] if env_id else []))
+    expected = OmegaConf.to_container(cfg.env, resolve=True)
+    settle_for_env(cfg.env)
+    assert OmegaConf.to_container(cfg.env, resolve=False) == expected
+
+
+VALUES = {
+    "capacity": st.integers(-2, 3),
+    "batch_size": st.integers(-1, 4),
+    "fit_batch_size": st.one_of(st.none(), st.integers(-1, 3)),
+    "lr": st.sampled_from([0.001, 0.0, -1.0, float("nan"), float("inf")]),
+    "gamma": st.sampled_from([0.0, 0.99, 1.0, 1.5, -0.1]),
+    "target_sync_episodes": st.integers(-1, 2),
+    "explore_start": st.sampled_from([10.0, 1.0, 0.5, 0.0, -1.0]),
+    "explore_end": st.sampled_from([0.1, 0.0, 1.0, 2.0]),
+    "explore_schedule": st.sampled_from(["exponential", "linear", "cosine"]),
+    "loss": st.sampled_from(["mse", "huber", "l1"]),
+    "seed": st.sampled_from([0, 2**64 - 1, 2**64, -1]),
+}
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    changes=st.fixed_dictionaries({}, optional=VALUES),
+    exploration=st.sampled_from(["boltzmann", "epsilon_greedy"]),
+    with_replacement=st.booleans(),
+    episodes=st.integers(1, 3),
+)
+def test_the_config_check_and_the_engines_agree(changes, exploration, with_replacement, episodes):
+    """A config the check accepts is one the engines train, and the other way round: both apply the spec
+    fields' rules. Built from specs, so no Hydra composition is needed."""
+    shared = SharedSpec(exploration=exploration, sample_with_replacement=with_replacement, episodes=episodes)
+    agent = replace(AgentSpec(), **changes)
+    job: dict = {"env": {"id": "CartPole-v0", "r_min": 0.0, "r_max": 200.0}, "engine": {"name": "native"}}
+    for name, key in SPEC_KEY.items():
+        spec = agent if name in AgentSpec.__dataclass_fields__ else shared
+        value = getattr(spec, name)
+        if name == "network":
+            value = {"_target_": value.target, **{k: list(v) for k, v in value.kwargs}}
+        group, _, leaf = key.rpartition(".")
+        (job.setdefault(group, {}) if group else job)[leaf] = list(value) if isinstance(value, tuple) else value
+    assert (shared_spec(job), agent_spec(job)) == (shared, agent)
+    try:
+        check_specs(shared, [agent])
+        engines_accept = True
+    except ValueError:
+        engines_accept = False
+    try:
+        validate(job)
+        config_accepts = True
+    except ConfigError:
+        config_accepts = False
+    assert config_accepts == engines_accept
