@@ -20,7 +20,7 @@ from omegaconf import DictConfig
 
 from src.execution.batch import JobOutcome
 from src.tracking.runs import Record, Tracker, base_tags, search_all, tracking_uri
-from src.tracking.schema import RunKind, runs_filter
+from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep, sweep_id_of
 
@@ -32,6 +32,7 @@ class SweepCallback(Callback):
         self.sweep: Sweep | None = None
         self.tracker: Tracker | None = None
         self.outcomes: dict[str, JobOutcome] = {}
+        self.created = False  # the sweep run is this command's new one, not a resumed one
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         # `kill` (SIGTERM) unwinds like Ctrl-C, so runs end KILLED rather than RUNNING; and whatever is open at
@@ -58,6 +59,7 @@ class SweepCallback(Callback):
                 RunKind.SWEEP, sweep_id=sweep_id, overrides=overrides, sweep_dir=str(config.hydra.sweep.dir)
             )
             (run_id,) = tracker.open([NewRun(f"sweep-{sweep_id}", tags, {})])
+            self.created = True
             log.info("sweep %s (MLflow run %s)", sweep_id, run_id)
         self.sweep = Sweep(tracker.uri, tracker.experiment_id, sweep_id, run_id)
         self.sweep.install()
@@ -78,15 +80,27 @@ class SweepCallback(Callback):
         self._close(Record())
 
     def _close(self, record: Record | None) -> None:
-        """End the sweep run: FINISHED with ``record``, or (None, at exit after an interrupt) KILLED."""
+        """End the sweep run: FINISHED with ``record``, or (None, at exit after an interrupt or an error)
+        KILLED; a new sweep run that no job or trial run joined (an invalid config stopped the multirun before
+        any) is deleted, so that nothing is tracked for it."""
         if self.tracker is None:
             return
-        if record is None:
+        if record is None and self.created and self.sweep is not None and not self._joined():
+            self.tracker.remove([self.sweep.run_id])
+        elif record is None:
             self.tracker.end_open_runs(None)
         elif self.sweep is not None:
             self.tracker.finish({self.sweep.run_id: record})
         Sweep.remove()
         self.sweep = None
+
+    def _joined(self) -> bool:
+        """Whether any run belongs to the sweep besides its own."""
+        assert self.tracker is not None and self.sweep is not None
+        found = self.tracker.client.search_runs(
+            [self.tracker.experiment_id], f"tags.{Tag.SWEEP_ID} = '{self.sweep.sweep_id}'", max_results=2
+        )
+        return any(run.info.run_id != self.sweep.run_id for run in found)
 
 
 def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:

@@ -22,6 +22,7 @@ from mlflow.entities import Metric
 from omegaconf import DictConfig, OmegaConf
 
 from src import metrics
+from src.config import ConfigError
 from src.engine.loop import engine_identity
 from src.engine.spec import AgentResult
 from src.execution.backends import Backend, LocalBackend
@@ -250,7 +251,10 @@ def train(cfg: DictConfig) -> JobOutcome:
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")
 @batched(train_jobs)
 def main(cfg: DictConfig) -> JobOutcome:
-    outcome = train(cfg)
+    try:
+        outcome = train(cfg)
+    except ConfigError as error:  # the message says all: no traceback
+        raise SystemExit(str(error)) from None
     print(" ".join(f"{k}={v:.4f}" for k, v in outcome.summary.items()))
     return outcome
 

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
+from mlflow.entities import ViewType
 from mlflow.tracking import MlflowClient
 
 from src import metrics
@@ -125,6 +126,20 @@ def test_population_sweep(tmp_path, tracking_uri):
     assert again.returncode == 0, again.stderr
     assert len(pd.read_csv(tmp_path / "later" / "report" / "setups.csv")) == 4
     assert len(runs_by_kind(tracking_uri)["setup"]) == 4  # updated, not duplicated
+
+
+@pytest.mark.slow
+def test_a_multirun_with_an_invalid_job_tracks_nothing(tmp_path, tracking_uri):
+    """The plan refuses the whole multirun before any job run opens, and the sweep run opened at its start is
+    deleted with it: no run is left, not even a KILLED or deleted one."""
+    command = [sys.executable, "-m", "src.train", "-m", "agent.lr=-1,0.001", "train.episodes=3",
+               f"hydra.sweep.dir={tmp_path / 'bad'}"]  # fmt: skip
+    env = {**os.environ, "MLFLOW_TRACKING_URI": tracking_uri}
+    out = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode != 0 and "agent.lr must be a number > 0, got -1.0" in out.stderr
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    assert client.search_runs([experiment.experiment_id], run_view_type=ViewType.ALL) == []
 
 
 def test_basic_and_joblib_launchers_give_the_same_jobs(tmp_path):

@@ -323,6 +323,12 @@ class Tracker:
     def log_artifacts(self, run_id: str, folder: str, path: str | None = None) -> None:
         retry(self.client.log_artifacts, run_id, folder, path)
 
+    def remove(self, run_ids: Sequence[str]) -> None:
+        """Delete runs that hold nothing (e.g. a sweep run whose jobs never started)."""
+        retry(sqlstore.remove_runs, self.client, run_ids)
+        for run_id in run_ids:
+            self.open_runs.pop(run_id, None)
+
     def end_open_runs(self, error: BaseException | None) -> None:
         """End every run still open here: KILLED after an interrupt, FAILED after an error."""
         if self.open_runs:

@@ -43,6 +43,17 @@ def _sqlite_pragmas(connection: Any, record: Any) -> None:
     cursor.close()
 
 
+def remove_runs(client: MlflowClient, run_ids: Sequence[str]) -> None:
+    """Delete runs for good where the store is a database (MLflow's own deletion, the one ``mlflow gc`` uses,
+    private), else mark them deleted (a tracking server)."""
+    store = store_of(client)
+    for run_id in run_ids:
+        if isinstance(store, SqlAlchemyStore):
+            store._hard_delete_run(run_id)
+        else:
+            client.delete_run(run_id)
+
+
 def use_wal(client: MlflowClient) -> None:
     """sqlite in WAL mode: readers do not block the writer, and a commit need not wait for a full fsync."""
     engine = sql_engine(client)
