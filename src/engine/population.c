@@ -116,23 +116,132 @@ static inline float lane_sum(lanes v) {
     return (sum4[0] + sum4[2]) + (sum4[1] + sum4[3]);
 }
 
-/* Every layer's rows of act for the blocks of LANES samples from lo that cover lo:hi. */
-static void forward(const Net *net, const float *params, float *act, int64_t width, int64_t lo, int64_t hi) {
-    for (int64_t start = lo; start < hi; start += LANES) {
-        const float *w = params;
-        int64_t row_in = 0;
-        for (int64_t layer = 0; layer < net->n_layers; layer++) {
-            int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1], row_out = row_in + fan_in;
-            const float *b = w + fan_in * fan_out;
-            for (int64_t j = 0; j < fan_out; j++) {
-                lanes y = broadcast(b[j]);
-                for (int64_t i = 0; i < fan_in; i++) y += w[i * fan_out + j] * load(act + (row_in + i) * width + start);
-                store(act + (row_out + j) * width + start, layer < net->n_layers - 1 ? where_positive(y, y) : y);
-            }
-            w = b + fan_out;
-            row_in = row_out;
+/* The sums of 16 vectors' lanes, lane m of the result being lane_sum(v[m]) bit for bit: lane_sum's tree of
+ * additions, run on all 16 at once (two vectors' halves, quarters, ... shuffled side by side, then added). */
+static inline __attribute__((always_inline)) lanes lane_sums(const lanes v[LANES]) {
+    lanes half[8], quarter[4], eighth[2];
+    for (int p = 0; p < 8; p++)
+        half[p] = __builtin_shufflevector(v[2 * p], v[2 * p + 1], 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23) +
+                  __builtin_shufflevector(v[2 * p], v[2 * p + 1], 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31);
+    for (int q = 0; q < 4; q++)
+        quarter[q] = __builtin_shufflevector(half[2 * q], half[2 * q + 1], 0, 1, 2, 3, 8, 9, 10, 11, 16, 17, 18, 19, 24, 25, 26, 27) +
+                     __builtin_shufflevector(half[2 * q], half[2 * q + 1], 4, 5, 6, 7, 12, 13, 14, 15, 20, 21, 22, 23, 28, 29, 30, 31);
+    for (int r = 0; r < 2; r++)
+        eighth[r] = __builtin_shufflevector(quarter[2 * r], quarter[2 * r + 1], 0, 1, 4, 5, 8, 9, 12, 13, 16, 17, 20, 21, 24, 25, 28, 29) +
+                    __builtin_shufflevector(quarter[2 * r], quarter[2 * r + 1], 2, 3, 6, 7, 10, 11, 14, 15, 18, 19, 22, 23, 26, 27, 30, 31);
+    return __builtin_shufflevector(eighth[0], eighth[1], 0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30) +
+           __builtin_shufflevector(eighth[0], eighth[1], 1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+}
+
+/* For t < tile and the blocks b < n_blocks of LANES samples (rows width apart, blocks LANES apart): out_t = bias_t
+ * (zero without bias) + sum_k coef[k * k_stride + t * t_stride] in_k, summed in k's order; then ReLU (gate == out)
+ * or masked where gate_t <= 0 (gate: the rows below, whose ReLU the sums pass back through), or as it is (no gate).
+ * Inlined with tile and n_blocks constant, so that the tile * n_blocks sums stay in registers. */
+static inline __attribute__((always_inline)) void dense_tile(const float *coef, int64_t k_stride, int64_t t_stride,
+                                                             const float *bias, const float *in, int64_t n_in,
+                                                             const float *gate, float *out, int64_t width, int tile,
+                                                             int n_blocks) {
+    lanes sum[LANES];
+    for (int t = 0; t < tile; t++)
+        for (int b = 0; b < n_blocks; b++) sum[t * n_blocks + b] = bias ? broadcast(bias[t]) : (lanes){0};
+    for (int64_t k = 0; k < n_in; k++) {
+        lanes x[LANES];
+        for (int b = 0; b < n_blocks; b++) x[b] = load(in + k * width + b * LANES);
+        for (int t = 0; t < tile; t++) {
+            float c = coef[k * k_stride + t * t_stride];
+            for (int b = 0; b < n_blocks; b++) sum[t * n_blocks + b] += c * x[b];
         }
     }
+    for (int t = 0; t < tile; t++)
+        for (int b = 0; b < n_blocks; b++) {
+            lanes y = sum[t * n_blocks + b];
+            const float *g = gate + t * width + b * LANES;
+            store(out + t * width + b * LANES, !gate ? y : where_positive(gate == out ? y : load(g), y));
+        }
+}
+
+/* dense_tile for n_out rows (rows t_stride apart in coef, 1 in bias) over `blocks` blocks: 8 rows by 2 blocks at a
+ * time, and a layer's few outputs (such as the Q-values) 2 or 1 rows by up to 8 blocks, so that there are always
+ * several independent sums to add to. */
+static void dense(const float *coef, int64_t k_stride, int64_t t_stride, const float *bias, const float *in,
+                  int64_t n_in, const float *gate, float *out, int64_t width, int64_t n_out, int64_t blocks) {
+    for (int64_t t = 0; t < n_out;) {
+        int tile = n_out - t >= 8 ? 8 : n_out - t >= 2 ? 2 : 1, most = tile == 8 ? 2 : 8;
+        for (int64_t b = 0; b < blocks;) {
+            int64_t at = t * width + b * LANES;
+            int n_blocks = blocks - b >= most ? most : blocks - b >= 2 ? 2 : 1;
+            const float *c = coef + t * t_stride, *bias_t = bias ? bias + t : NULL, *x = in + b * LANES;
+            const float *g = gate == out ? out + at : gate ? gate + at : NULL;
+#define DENSE_TILE(rows, n)                                                           \
+    case rows * 16 + n:                                                               \
+        dense_tile(c, k_stride, t_stride, bias_t, x, n_in, g, out + at, width, rows, n); \
+        break;
+            switch (tile * 16 + n_blocks) {
+                DENSE_TILE(8, 2) DENSE_TILE(8, 1) DENSE_TILE(2, 8) DENSE_TILE(2, 2) DENSE_TILE(2, 1)
+                DENSE_TILE(1, 8) DENSE_TILE(1, 2) DENSE_TILE(1, 1)
+            }
+#undef DENSE_TILE
+            b += n_blocks;
+        }
+        t += tile;
+    }
+}
+
+/* Every layer's rows of act for the blocks of LANES samples from lo that cover lo:hi. */
+static void forward(const Net *net, const float *params, float *act, int64_t width, int64_t lo, int64_t hi) {
+    const float *w = params;
+    int64_t row_in = 0, blocks = (hi - lo + LANES - 1) / LANES;
+    for (int64_t layer = 0; layer < net->n_layers; layer++) {
+        int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1], row_out = row_in + fan_in;
+        float *y = act + row_out * width + lo;
+        dense(w, fan_out, 1, w + fan_in * fan_out, act + row_in * width + lo, fan_in,
+              layer < net->n_layers - 1 ? y : NULL, y, width, fan_out, blocks);
+        w += fan_in * fan_out + fan_out;
+        row_in = row_out;
+    }
+}
+
+/* g[ti * stride + tj] = lane_sum(sum over the blocks of x_ti * d_tj) for ti < rows, tj < cols (x and d: rows width
+ * apart, from the chunk's first sample; d = NULL: ones, for the bias). rows * cols is 16, or both are 1. */
+static inline __attribute__((always_inline)) void gradient_tile(const float *x, const float *d, int64_t blocks,
+                                                                int64_t width, float *g, int64_t stride, int rows,
+                                                                int cols) {
+    lanes dot[LANES];
+    for (int m = 0; m < rows * cols; m++) dot[m] = (lanes){0};
+    for (int64_t k = 0; k < blocks; k++)
+        for (int ti = 0; ti < rows; ti++) {
+            lanes xk = load(x + ti * width + k * LANES);
+            for (int tj = 0; tj < cols; tj++) dot[ti * cols + tj] += d ? xk * load(d + tj * width + k * LANES) : xk;
+        }
+    if (rows * cols == 1) {
+        g[0] = lane_sum(dot[0]);
+        return;
+    }
+    lanes sums = lane_sums(dot);
+    for (int ti = 0; ti < rows; ti++) memcpy(g + ti * stride, (const float *)&sums + ti * cols, sizeof(float) * cols);
+}
+
+/* gw[i * fan_out + j] = the dot product of rows x_i and d_j over the chunk's blocks (d = NULL: gw[j], the sum of
+ * x_j), in tiles of 16 products where the sizes allow it, else one by one. */
+static void gradient(const float *x, int64_t fan_in, const float *d, int64_t fan_out, int64_t blocks, int64_t width,
+                     float *gw) {
+    int cols = fan_out % 8 == 0 ? 8 : fan_out % 4 == 0 ? 4 : fan_out % 2 == 0 ? 2 : 1, rows = LANES / cols;
+    if (fan_in % rows) rows = cols = 1;
+    for (int64_t i = 0; i < fan_in; i += rows)
+        for (int64_t j = 0; j < fan_out; j += cols) {
+            const float *xi = x + i * width, *dj = d ? d + j * width : NULL;
+            float *g = gw + i * fan_out + j;
+            if (rows == 1)
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 1, 1);
+            else if (cols == 8)
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 2, 8);
+            else if (cols == 4)
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 4, 4);
+            else if (cols == 2)
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 8, 2);
+            else
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 16, 1);
+        }
 }
 
 /* Backpropagate dL/dQ (the output rows of delta, samples lo:hi, zero elsewhere in their blocks)
@@ -145,27 +254,12 @@ static void backward(const Net *net, const float *params, const float *act, floa
         int64_t row_in = row_out - fan_out - fan_in;
         row_out -= fan_out;
         w_at -= fan_in * fan_out + fan_out;
-        const float *w = params + w_at;
-        float *gw = grad + w_at, *gb = gw + fan_in * fan_out;
-        for (int64_t j = 0; j < fan_out; j++) {
-            const float *d = delta + (row_out + j) * width + lo;
-            lanes sum = {0};
-            for (int64_t k = 0; k < blocks; k++) sum += load(d + k * LANES);
-            gb[j] = lane_sum(sum);
-            for (int64_t i = 0; i < fan_in; i++) {
-                const float *x = act + (row_in + i) * width + lo;
-                lanes dot = {0};
-                for (int64_t k = 0; k < blocks; k++) dot += load(x + k * LANES) * load(d + k * LANES);
-                gw[i * fan_out + j] = lane_sum(dot);
-            }
-        }
+        float *gw = grad + w_at, *d = delta + row_out * width;
+        gradient(act + row_in * width + lo, fan_in, d + lo, fan_out, blocks, width, gw);
+        gradient(d + lo, fan_out, NULL, 1, blocks, width, gw + fan_in * fan_out);
         if (layer == 0) break;
-        for (int64_t start = lo; start < hi; start += LANES) /* through the weights, then the ReLU below */
-            for (int64_t i = 0; i < fan_in; i++) {
-                lanes d_in = {0};
-                for (int64_t j = 0; j < fan_out; j++) d_in += w[i * fan_out + j] * load(delta + (row_out + j) * width + start);
-                store(delta + (row_in + i) * width + start, where_positive(load(act + (row_in + i) * width + start), d_in));
-            }
+        dense(params + w_at, 1, fan_out, NULL, d + lo, fan_out, act + row_in * width + lo, delta + row_in * width + lo,
+              width, fan_in, blocks); /* through the weights, then the ReLU below */
     }
 }
 
@@ -337,18 +431,19 @@ int64_t refresh_target_q(const Population *pop, const int64_t *agents, int64_t n
 
 /* Targets y[lo:hi] of agent i's minibatch (eq. 3): the online network picks a', the target network (cached
  * Q_target(s', .)) evaluates it; DQN's target lets the target network pick a' as well (max_a Q_target(s', a)).
- * The online forward pass runs on s' in act's columns lo:hi, which then hold s again. */
-static void targets(const Population *pop, const Net *net, int64_t i, const float *memory, const int64_t *slots,
-                    float *act, float *y, int64_t width, int64_t lo, int64_t hi) {
+ * The online forward pass runs on s' in act's columns lo:hi, which then hold s again. minibatch: the sampled
+ * transitions, one after the other. */
+static void targets(const Population *pop, const Net *net, int64_t i, const float *minibatch, float *act, float *y,
+                    int64_t width, int64_t lo, int64_t hi) {
     int64_t n_obs = pop->obs_size, T = pop->transition, out = net->n_units - pop->n_actions;
     int64_t next_col = n_obs, reward_col = 2 * n_obs + 1, terminal_col = 2 * n_obs + 2, q_col = 2 * n_obs + 3;
     if (pop->double_q[i]) {
         for (int64_t f = 0; f < n_obs; f++)
-            for (int64_t s = lo; s < hi; s++) act[f * width + s] = memory[slots[s] * T + next_col + f];
+            for (int64_t s = lo; s < hi; s++) act[f * width + s] = minibatch[s * T + next_col + f];
         forward(net, pop->params + i * pop->n_params, act, width, lo, hi);
     }
     for (int64_t s = lo; s < hi; s++) {
-        const float *sample = memory + slots[s] * T, *q_next = sample + q_col;
+        const float *sample = minibatch + s * T, *q_next = sample + q_col;
         int64_t best = 0;
         for (int64_t a = 1; a < pop->n_actions; a++)
             if (pop->double_q[i] ? act[(out + a) * width + s] > act[(out + best) * width + s] : q_next[a] > q_next[best])
@@ -371,10 +466,11 @@ int64_t remember_and_learn(const Population *pop) {
     int64_t width = b_max + LANES;
     float *act = calloc((size_t)(2 * net.n_units * width + net.n_units + pop->n_params + width), sizeof(float));
     float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units;
-    float *y = grad + pop->n_params;
+    float *y = grad + pop->n_params, *minibatch = malloc(sizeof(float) * (size_t)(width * T));
     int64_t *slots = malloc(sizeof(int64_t) * (size_t)(2 * width + pop->capacity_max));
-    if (!act || !slots) {
+    if (!act || !minibatch || !slots) {
         free(act);
+        free(minibatch);
         free(slots);
         return -1;
     }
@@ -407,8 +503,10 @@ int64_t remember_and_learn(const Population *pop) {
         float *params = pop->params + i * pop->n_params;
         for (int64_t f = 0; f < n_obs; f++) memset(act + f * width + batch, 0, sizeof(float) * LANES); /* finite */
         int64_t chunk = pop->chunk_targets[i] ? pop->fit_batch_size[i] : batch;
+        for (int64_t s = 0; s < batch; s++) /* one pass over the memory's scattered rows */
+            memcpy(minibatch + s * T, memory + slots[s] * T, sizeof(float) * T);
         for (int64_t s = 0; s < batch; s++) {
-            const float *sample = memory + slots[s] * T;
+            const float *sample = minibatch + s * T;
             taken[s] = (int64_t)sample[action_col];
             for (int64_t f = 0; f < n_obs; f++) act[f * width + s] = sample[obs_col + f];
         }
@@ -419,7 +517,7 @@ int64_t remember_and_learn(const Population *pop) {
             int64_t hi = lo + pop->fit_batch_size[i] < batch ? lo + pop->fit_batch_size[i] : batch;
             int64_t end = lo + (hi - lo + LANES - 1) / LANES * LANES;
             if (lo % chunk == 0)
-                targets(pop, &net, i, memory, slots, act, y, width, lo, lo + chunk < batch ? lo + chunk : batch);
+                targets(pop, &net, i, minibatch, act, y, width, lo, lo + chunk < batch ? lo + chunk : batch);
             forward(&net, params, act, width, lo, hi);
             float weight = 1.0f / (float)((hi - lo) * n_actions);
             double loss = 0.0;
@@ -446,6 +544,7 @@ int64_t remember_and_learn(const Population *pop) {
         }
     }
     free(slots);
+    free(minibatch);
     free(act);
     restore_fp(fp);
     return 0;
