@@ -1,9 +1,12 @@
 """Train the paper's grid (19 capacities x 4 minibatch sizes x 10 seeds = 760 agents) as populations,
 and, in the same run, the same trainer with one agent at a time on a sample of the grid points.
 
-    python benchmarks/population_grid.py [--seeds 10] [--workers 2] [--baseline-agents 32] [--engines native,torch]
+    python benchmarks/population_grid.py [--episodes 50] [--seeds 10] [--workers 2] [--baseline-agents 32]
+        [--engines native,torch] [--against REF]
 
-Prints one result line per engine and mode, the ratios, and with both engines how much faster native is.
+Prints one result line per engine and mode, the ratios, and with both engines how much faster native is. With
+``--against REF`` it first runs the same benchmark on commit REF (a temporary git worktree), its lines prefixed
+by REF, and then prints how much faster this checkout trains the grid.
 Agent-steps count every environment step an agent takes (memory prefill and training episodes); training
 steps count episode steps only.
 """
@@ -11,16 +14,24 @@ steps count episode steps only.
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import resource
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from src.engine.loop import train_population
-from src.engine.spec import AgentSpec, SharedSpec
-from src.execution.backends import LocalBackend
-from src.execution.execute import Part
-from src.execution.split import balanced_split
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.checkouts import checkout  # noqa: E402
+from src.engine.loop import train_population  # noqa: E402
+from src.engine.spec import AgentSpec, SharedSpec  # noqa: E402
+from src.execution.backends import LocalBackend  # noqa: E402
+from src.execution.execute import Part  # noqa: E402
+from src.execution.split import balanced_split  # noqa: E402
 
 CAPACITIES = range(50, 1000, 50)
 BATCH_SIZES = (10, 50, 100, 150)
@@ -41,9 +52,9 @@ def peak_rss_mb() -> float:
     return max(own, children) / 1024
 
 
-def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -> tuple[float, float]:
+def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -> tuple[float, float, float]:
     """Print one engine's result lines: N = 1 on a sample of the grid, then the grid as populations; returns both
-    agent-steps/s."""
+    agent-steps/s and the grid's wall time."""
     shared = SharedSpec(episodes=args.episodes, engine=engine)
     # baseline: N = 1, one agent after the other, on evenly spaced grid points
     sample = [agents[i] for i in np.linspace(0, len(agents) - 1, args.baseline_agents).astype(int)]
@@ -87,7 +98,22 @@ def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -
         f"{engine} parts finished_at_s={','.join(f'{t:.1f}' for t in sorted(finished))} "
         f"idle_worker_s={idle:.1f} idle_share={idle / (pop_time * len(parts)):.0%}"
     )
-    return base_rate, pop_rate
+    return base_rate, pop_rate, pop_time
+
+
+def run_against(ref: str, arguments: list[str]) -> dict[str, float]:
+    """This benchmark with ``arguments`` on commit ``ref``: print its lines prefixed by ``ref``; return the grid's
+    wall time per engine."""
+    with checkout(ref) as root:
+        env = {**os.environ, "PYTHONPATH": str(root)}
+        command = [sys.executable, "benchmarks/population_grid.py", *arguments]
+        out = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(out.stderr[-3000:])
+    for line in out.stdout.splitlines():
+        print(f"{ref} {line}", flush=True)
+    walls = re.findall(r"^(\w+) population .* wall=([\d.]+)s", out.stdout, re.MULTILINE)
+    return {engine: float(wall) for engine, wall in walls}
 
 
 def main() -> None:
@@ -97,11 +123,19 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--baseline-agents", type=int, default=32)
     parser.add_argument("--engines", default="native", help="comma-separated: native, torch (both: compared)")
+    parser.add_argument("--against", help="a git ref to measure first in the same run, e.g. the main this change left")
     args = parser.parse_args()
+    arguments = [f"--{name.replace('_', '-')}={value}" for name, value in vars(args).items() if name != "against"]
+    against = run_against(args.against, arguments) if args.against else {}
     agents = grid(args.seeds)
     rates = {engine: run_engine(engine, args, agents) for engine in args.engines.split(",")}
+    for engine, wall in against.items():
+        print(
+            f"{engine} speed-up against {args.against}: wall {wall:.1f}s -> {rates[engine][2]:.1f}s "
+            f"({wall / rates[engine][2]:.2f}x)"
+        )
     if {"native", "torch"} <= rates.keys():
-        (native_one, native_pop), (torch_one, torch_pop) = rates["native"], rates["torch"]
+        (native_one, native_pop, _), (torch_one, torch_pop, _) = rates["native"], rates["torch"]
         print(
             f"native/torch agent_steps_per_s N=1: {native_one / torch_one:.1f}x, "
             f"N={len(agents)}: {native_pop / torch_pop:.1f}x"

@@ -431,27 +431,31 @@ int64_t refresh_target_q(const Population *pop, const int64_t *agents, int64_t n
 
 /* Targets y[lo:hi] of agent i's minibatch (eq. 3): the online network picks a', the target network (cached
  * Q_target(s', .)) evaluates it; DQN's target lets the target network pick a' as well (max_a Q_target(s', a)).
- * The online forward pass runs on s' in act's columns lo:hi, which then hold s again. minibatch: the sampled
- * transitions, one after the other. */
-static void targets(const Population *pop, const Net *net, int64_t i, const float *minibatch, float *act, float *y,
+ * columns: the minibatch column by column (column c of sample s at c * width + s), and a row of scratch after the
+ * transition's. The online forward pass runs on s' in act's columns lo:hi, which then hold s again. */
+static void targets(const Population *pop, const Net *net, int64_t i, float *columns, float *act, float *y,
                     int64_t width, int64_t lo, int64_t hi) {
-    int64_t n_obs = pop->obs_size, T = pop->transition, out = net->n_units - pop->n_actions;
-    int64_t next_col = n_obs, reward_col = 2 * n_obs + 1, terminal_col = 2 * n_obs + 2, q_col = 2 * n_obs + 3;
+    int64_t n_obs = pop->obs_size, out = net->n_units - pop->n_actions, n = hi - lo;
+    const float *reward = columns + (2 * n_obs + 1) * width, *terminal = reward + width, *q_next = terminal + width;
+    float *best = columns + pop->transition * width; /* the value a' was picked by, per sample */
     if (pop->double_q[i]) {
-        for (int64_t f = 0; f < n_obs; f++)
-            for (int64_t s = lo; s < hi; s++) act[f * width + s] = minibatch[s * T + next_col + f];
+        for (int64_t f = 0; f < n_obs; f++) memcpy(act + f * width + lo, columns + (n_obs + f) * width + lo, sizeof(float) * n);
         forward(net, pop->params + i * pop->n_params, act, width, lo, hi);
     }
+    const float *pick = pop->double_q[i] ? act + out * width : q_next; /* the values a' is picked by, per action */
     for (int64_t s = lo; s < hi; s++) {
-        const float *sample = minibatch + s * T, *q_next = sample + q_col;
-        int64_t best = 0;
-        for (int64_t a = 1; a < pop->n_actions; a++)
-            if (pop->double_q[i] ? act[(out + a) * width + s] > act[(out + best) * width + s] : q_next[a] > q_next[best])
-                best = a;
-        y[s] = sample[reward_col] + pop->gamma[i] * (1.0f - sample[terminal_col]) * q_next[best];
-        if (pop->double_q[i])
-            for (int64_t f = 0; f < n_obs; f++) act[f * width + s] = sample[f]; /* s again, for the fit */
+        best[s] = pick[s];
+        y[s] = q_next[s];
     }
+    for (int64_t a = 1; a < pop->n_actions; a++) /* the first of the largest */
+        for (int64_t s = lo; s < hi; s++) {
+            int larger = pick[a * width + s] > best[s];
+            best[s] = larger ? pick[a * width + s] : best[s];
+            y[s] = larger ? q_next[a * width + s] : y[s];
+        }
+    for (int64_t s = lo; s < hi; s++) y[s] = reward[s] + pop->gamma[i] * (1.0f - terminal[s]) * y[s];
+    if (pop->double_q[i]) /* s again, for the fit */
+        for (int64_t f = 0; f < n_obs; f++) memcpy(act + f * width + lo, columns + f * width + lo, sizeof(float) * n);
 }
 
 /* 2.-3. Store each running agent's transition; if it is learning, fit "one epoch" on its minibatch. */
@@ -466,11 +470,11 @@ int64_t remember_and_learn(const Population *pop) {
     int64_t width = b_max + LANES;
     float *act = calloc((size_t)(2 * net.n_units * width + net.n_units + pop->n_params + width), sizeof(float));
     float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units;
-    float *y = grad + pop->n_params, *minibatch = malloc(sizeof(float) * (size_t)(width * T));
+    float *y = grad + pop->n_params, *columns = malloc(sizeof(float) * (size_t)((T + 1) * width));
     int64_t *slots = malloc(sizeof(int64_t) * (size_t)(2 * width + pop->capacity_max));
-    if (!act || !minibatch || !slots) {
+    if (!act || !columns || !slots) {
         free(act);
-        free(minibatch);
+        free(columns);
         free(slots);
         return -1;
     }
@@ -503,13 +507,10 @@ int64_t remember_and_learn(const Population *pop) {
         float *params = pop->params + i * pop->n_params;
         for (int64_t f = 0; f < n_obs; f++) memset(act + f * width + batch, 0, sizeof(float) * LANES); /* finite */
         int64_t chunk = pop->chunk_targets[i] ? pop->fit_batch_size[i] : batch;
-        for (int64_t s = 0; s < batch; s++) /* one pass over the memory's scattered rows */
-            memcpy(minibatch + s * T, memory + slots[s] * T, sizeof(float) * T);
-        for (int64_t s = 0; s < batch; s++) {
-            const float *sample = minibatch + s * T;
-            taken[s] = (int64_t)sample[action_col];
-            for (int64_t f = 0; f < n_obs; f++) act[f * width + s] = sample[obs_col + f];
-        }
+        for (int64_t s = 0; s < batch; s++) /* one pass over the memory's scattered rows, into columns */
+            for (int64_t c = 0; c < T; c++) columns[c * width + s] = memory[slots[s] * T + c];
+        for (int64_t s = 0; s < batch; s++) taken[s] = (int64_t)columns[action_col * width + s];
+        for (int64_t f = 0; f < n_obs; f++) memcpy(act + f * width, columns + (obs_col + f) * width, sizeof(float) * batch);
 
         /* "one epoch": one Adam step per chunk of fit_batch_size samples, Keras' MSE (or Huber, delta 1) over all
          * outputs, where only the taken action has an error */
@@ -517,7 +518,7 @@ int64_t remember_and_learn(const Population *pop) {
             int64_t hi = lo + pop->fit_batch_size[i] < batch ? lo + pop->fit_batch_size[i] : batch;
             int64_t end = lo + (hi - lo + LANES - 1) / LANES * LANES;
             if (lo % chunk == 0)
-                targets(pop, &net, i, minibatch, act, y, width, lo, lo + chunk < batch ? lo + chunk : batch);
+                targets(pop, &net, i, columns, act, y, width, lo, lo + chunk < batch ? lo + chunk : batch);
             forward(&net, params, act, width, lo, hi);
             float weight = 1.0f / (float)((hi - lo) * n_actions);
             double loss = 0.0;
@@ -544,7 +545,7 @@ int64_t remember_and_learn(const Population *pop) {
         }
     }
     free(slots);
-    free(minibatch);
+    free(columns);
     free(act);
     restore_fp(fp);
     return 0;
