@@ -9,6 +9,7 @@ at every target sync (exact: the target network is fixed in between).
 from __future__ import annotations
 
 import ctypes
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,6 +18,16 @@ from numpy.typing import NDArray
 from src.engine.kernels import Population, checked, library
 from src.engine.spec import AgentSpec, SharedSpec
 from src.engine.state import PopulationState, glorot_uniform
+
+LINE = 16  # floats in a 64-byte cache line
+
+
+def line_aligned(shape: tuple[int, ...]) -> NDArray[np.float32]:
+    """Zeros whose first element starts a cache line."""
+    size = math.prod(shape)
+    buffer = np.zeros(size + LINE, dtype=np.float32)
+    start = (-buffer.ctypes.data // buffer.itemsize) % LINE
+    return buffer[start : start + size].reshape(shape)
 
 
 def layer_sizes(obs_size: int, hidden_sizes: Sequence[int], n_actions: int) -> NDArray[np.int64]:
@@ -80,7 +91,10 @@ class NativePopulation(PopulationState):
     """The shared arrays, the networks as flat numpy rows, and the ctypes struct that hands them to the kernels."""
 
     def __init__(self, shared: SharedSpec, agents: Sequence[AgentSpec], obs_size: int, n_actions: int) -> None:
-        super().__init__(shared, agents, obs_size, n_actions, extra_columns=n_actions)  # + the Q_target cache
+        # + the Q_target cache, and padding to whole cache lines: a minibatch's scattered rows are one line each
+        columns = 2 * obs_size + 3 + n_actions
+        super().__init__(shared, agents, obs_size, n_actions, extra_columns=n_actions + -columns % LINE)
+        self.memory = line_aligned(self.memory.shape)
         self.sizes = layer_sizes(obs_size, shared.network.hidden_sizes, n_actions)
         self.params = glorot_init(self.seeds, self.sizes)  # online network [n, P]
         self.target = self.params.copy()  # the target network starts with the online weights

@@ -290,7 +290,7 @@ typedef struct {
     const uint8_t *truncation_as_terminal, *double_q, *huber; /* DQN or Double DQN target; MSE or Huber loss */
     const uint8_t *chunk_targets; /* targets predicted again before each fit chunk (else once per minibatch) */
     const double *schedule; /* [n, episodes]: temperature or epsilon */
-    float *memory;          /* [n, capacity_max, transition]: s, s', a, r, terminal, Q_target(s', .) */
+    float *memory; /* [n, capacity_max, transition]: s, s', a, r, terminal, Q_target(s', .), padding */
     int64_t *write, *stored;
     const uint8_t *learning;
     const int64_t *episode;
@@ -508,7 +508,7 @@ int64_t remember_and_learn(const Population *pop) {
         for (int64_t f = 0; f < n_obs; f++) memset(act + f * width + batch, 0, sizeof(float) * LANES); /* finite */
         int64_t chunk = pop->chunk_targets[i] ? pop->fit_batch_size[i] : batch;
         for (int64_t s = 0; s < batch; s++) /* one pass over the memory's scattered rows, into columns */
-            for (int64_t c = 0; c < T; c++) columns[c * width + s] = memory[slots[s] * T + c];
+            for (int64_t c = 0; c < q_col + n_actions; c++) columns[c * width + s] = memory[slots[s] * T + c];
         for (int64_t s = 0; s < batch; s++) taken[s] = (int64_t)columns[action_col * width + s];
         for (int64_t f = 0; f < n_obs; f++) memcpy(act + f * width, columns + (obs_col + f) * width, sizeof(float) * batch);
 
