@@ -5,8 +5,9 @@ and, in the same run, the same trainer with one agent at a time on a sample of t
         [--engines native,torch] [--against REF]
 
 Prints one result line per engine and mode, the ratios, and with both engines how much faster native is. With
-``--against REF`` it first runs the same benchmark on commit REF (a temporary git worktree), its lines prefixed
-by REF, and then prints how much faster this checkout trains the grid.
+``--against REF`` it first runs this benchmark on the code of commit REF (a temporary git worktree), its lines
+prefixed by REF, then prints how much faster this checkout trains the grid, in wall time and in the CPU time of
+the processes (which another load on the machine affects less).
 Agent-steps count every environment step an agent takes (memory prefill and training episodes); training
 steps count episode steps only.
 """
@@ -17,6 +18,7 @@ import argparse
 import os
 import re
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -46,15 +48,21 @@ def env_steps(results) -> tuple[float, float]:
     return sum(r.env_steps for r in results), sum(r.episode_length.sum() for r in results)
 
 
+def cpu_seconds() -> float:
+    """User and system time of this process and its finished children (the worker processes)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def peak_rss_mb() -> float:
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return max(own, children) / 1024
 
 
-def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -> tuple[float, float, float]:
+def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -> tuple[float, float, float, float]:
     """Print one engine's result lines: N = 1 on a sample of the grid, then the grid as populations; returns both
-    agent-steps/s and the grid's wall time."""
+    agent-steps/s and the grid's wall and CPU time."""
     shared = SharedSpec(episodes=args.episodes, engine=engine)
     # baseline: N = 1, one agent after the other, on evenly spaced grid points
     sample = [agents[i] for i in np.linspace(0, len(agents) - 1, args.baseline_agents).astype(int)]
@@ -76,8 +84,9 @@ def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -
             results[key] = result
             finished[part_of[key]] = time.perf_counter() - start
 
+    cpu = cpu_seconds()
     LocalBackend(args.workers).run(parts, receive, lambda _: None)
-    pop_time = time.perf_counter() - start
+    pop_time, pop_cpu = time.perf_counter() - start, cpu_seconds() - cpu
     steps, training = env_steps(results)
     pop_rss = peak_rss_mb()
 
@@ -90,7 +99,7 @@ def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -
     print(
         f"{engine} population agents={len(agents)} processes={args.workers} wall={pop_time:.1f}s "
         f"agent_steps={steps:.0f} agent_steps_per_s={pop_rate:.0f} training_steps_per_s={training / pop_time:.0f} "
-        f"peak_rss_mb={pop_rss:.0f}"
+        f"peak_rss_mb={pop_rss:.0f} cpu={pop_cpu:.1f}s"
     )
     print(f"{engine} ratio population/baseline agent_steps_per_s={pop_rate / base_rate:.1f}x")
     idle = sum(pop_time - t for t in finished)  # worker time after its part ended, while another still trained
@@ -98,13 +107,14 @@ def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -
         f"{engine} parts finished_at_s={','.join(f'{t:.1f}' for t in sorted(finished))} "
         f"idle_worker_s={idle:.1f} idle_share={idle / (pop_time * len(parts)):.0%}"
     )
-    return base_rate, pop_rate, pop_time
+    return base_rate, pop_rate, pop_time, pop_cpu
 
 
-def run_against(ref: str, arguments: list[str]) -> dict[str, float]:
-    """This benchmark with ``arguments`` on commit ``ref``: print its lines prefixed by ``ref``; return the grid's
-    wall time per engine."""
+def run_against(ref: str, arguments: list[str]) -> dict[str, tuple[float, float]]:
+    """This benchmark (this file, so that both sides measure alike) with ``arguments`` on the engines of commit
+    ``ref``: print its lines prefixed by ``ref``; return the grid's wall and CPU time per engine."""
     with checkout(ref) as root:
+        shutil.copy(__file__, root / "benchmarks" / "population_grid.py")
         env = {**os.environ, "PYTHONPATH": str(root)}
         command = [sys.executable, "benchmarks/population_grid.py", *arguments]
         out = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True)
@@ -112,8 +122,8 @@ def run_against(ref: str, arguments: list[str]) -> dict[str, float]:
         raise SystemExit(out.stderr[-3000:])
     for line in out.stdout.splitlines():
         print(f"{ref} {line}", flush=True)
-    walls = re.findall(r"^(\w+) population .* wall=([\d.]+)s", out.stdout, re.MULTILINE)
-    return {engine: float(wall) for engine, wall in walls}
+    times = re.findall(r"^(\w+) population .* wall=([\d.]+)s .* cpu=([\d.]+)s", out.stdout, re.MULTILINE)
+    return {engine: (float(wall), float(cpu)) for engine, wall, cpu in times}
 
 
 def main() -> None:
@@ -129,13 +139,14 @@ def main() -> None:
     against = run_against(args.against, arguments) if args.against else {}
     agents = grid(args.seeds)
     rates = {engine: run_engine(engine, args, agents) for engine in args.engines.split(",")}
-    for engine, wall in against.items():
+    for engine, (wall, cpu) in against.items():
+        _, _, now_wall, now_cpu = rates[engine]
         print(
-            f"{engine} speed-up against {args.against}: wall {wall:.1f}s -> {rates[engine][2]:.1f}s "
-            f"({wall / rates[engine][2]:.2f}x)"
+            f"{engine} speed-up against {args.against}: wall {wall:.1f}s -> {now_wall:.1f}s ({wall / now_wall:.2f}x), "
+            f"cpu {cpu:.1f}s -> {now_cpu:.1f}s ({cpu / now_cpu:.2f}x)"
         )
     if {"native", "torch"} <= rates.keys():
-        (native_one, native_pop, _), (torch_one, torch_pop, _) = rates["native"], rates["torch"]
+        (native_one, native_pop, *_), (torch_one, torch_pop, *_) = rates["native"], rates["torch"]
         print(
             f"native/torch agent_steps_per_s N=1: {native_one / torch_one:.1f}x, "
             f"N={len(agents)}: {native_pop / torch_pop:.1f}x"
