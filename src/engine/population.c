@@ -117,20 +117,25 @@ static inline float lane_sum(lanes v) {
 }
 
 /* The sums of 16 vectors' lanes, lane m of the result being lane_sum(v[m]) bit for bit: lane_sum's tree of
- * additions, run on all 16 at once (two vectors' halves, quarters, ... shuffled side by side, then added). */
+ * additions, run on all 16 at once. Each step adds, for two vectors side by side, the parts that lane_sum adds
+ * (lanes l and l + 8, then l and l + 4, ...): indices 16-31 are the second vector's lanes. */
+#define FIRST_OF_HALVES 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23
+#define SECOND_OF_HALVES 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31
+#define FIRST_OF_QUARTERS 0, 1, 2, 3, 8, 9, 10, 11, 16, 17, 18, 19, 24, 25, 26, 27
+#define SECOND_OF_QUARTERS 4, 5, 6, 7, 12, 13, 14, 15, 20, 21, 22, 23, 28, 29, 30, 31
+#define FIRST_OF_EIGHTHS 0, 1, 4, 5, 8, 9, 12, 13, 16, 17, 20, 21, 24, 25, 28, 29
+#define SECOND_OF_EIGHTHS 2, 3, 6, 7, 10, 11, 14, 15, 18, 19, 22, 23, 26, 27, 30, 31
+#define EVEN_LANES 0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30
+#define ODD_LANES 1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31
+#define PAIR_SUM(a, b, first, second) (__builtin_shufflevector(a, b, first) + __builtin_shufflevector(a, b, second))
 static inline __attribute__((always_inline)) lanes lane_sums(const lanes v[LANES]) {
     lanes half[8], quarter[4], eighth[2];
-    for (int p = 0; p < 8; p++)
-        half[p] = __builtin_shufflevector(v[2 * p], v[2 * p + 1], 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23) +
-                  __builtin_shufflevector(v[2 * p], v[2 * p + 1], 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31);
+    for (int p = 0; p < 8; p++) half[p] = PAIR_SUM(v[2 * p], v[2 * p + 1], FIRST_OF_HALVES, SECOND_OF_HALVES);
     for (int q = 0; q < 4; q++)
-        quarter[q] = __builtin_shufflevector(half[2 * q], half[2 * q + 1], 0, 1, 2, 3, 8, 9, 10, 11, 16, 17, 18, 19, 24, 25, 26, 27) +
-                     __builtin_shufflevector(half[2 * q], half[2 * q + 1], 4, 5, 6, 7, 12, 13, 14, 15, 20, 21, 22, 23, 28, 29, 30, 31);
+        quarter[q] = PAIR_SUM(half[2 * q], half[2 * q + 1], FIRST_OF_QUARTERS, SECOND_OF_QUARTERS);
     for (int r = 0; r < 2; r++)
-        eighth[r] = __builtin_shufflevector(quarter[2 * r], quarter[2 * r + 1], 0, 1, 4, 5, 8, 9, 12, 13, 16, 17, 20, 21, 24, 25, 28, 29) +
-                    __builtin_shufflevector(quarter[2 * r], quarter[2 * r + 1], 2, 3, 6, 7, 10, 11, 14, 15, 18, 19, 22, 23, 26, 27, 30, 31);
-    return __builtin_shufflevector(eighth[0], eighth[1], 0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30) +
-           __builtin_shufflevector(eighth[0], eighth[1], 1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+        eighth[r] = PAIR_SUM(quarter[2 * r], quarter[2 * r + 1], FIRST_OF_EIGHTHS, SECOND_OF_EIGHTHS);
+    return PAIR_SUM(eighth[0], eighth[1], EVEN_LANES, ODD_LANES);
 }
 
 /* For t < tile and the blocks b < n_blocks of LANES samples (rows width apart, blocks LANES apart): out_t = bias_t
@@ -155,8 +160,8 @@ static inline __attribute__((always_inline)) void dense_tile(const float *coef, 
     for (int t = 0; t < tile; t++)
         for (int b = 0; b < n_blocks; b++) {
             lanes y = sum[t * n_blocks + b];
-            const float *g = gate + t * width + b * LANES;
-            store(out + t * width + b * LANES, !gate ? y : where_positive(gate == out ? y : load(g), y));
+            int64_t at = t * width + b * LANES;
+            store(out + at, !gate ? y : where_positive(gate == out ? y : load(gate + at), y));
         }
 }
 
@@ -439,7 +444,8 @@ static void targets(const Population *pop, const Net *net, int64_t i, float *col
     const float *reward = columns + (2 * n_obs + 1) * width, *terminal = reward + width, *q_next = terminal + width;
     float *best = columns + pop->transition * width; /* the value a' was picked by, per sample */
     if (pop->double_q[i]) {
-        for (int64_t f = 0; f < n_obs; f++) memcpy(act + f * width + lo, columns + (n_obs + f) * width + lo, sizeof(float) * n);
+        for (int64_t f = 0; f < n_obs; f++)
+            memcpy(act + f * width + lo, columns + (n_obs + f) * width + lo, sizeof(float) * n);
         forward(net, pop->params + i * pop->n_params, act, width, lo, hi);
     }
     const float *pick = pop->double_q[i] ? act + out * width : q_next; /* the values a' is picked by, per action */
@@ -510,7 +516,8 @@ int64_t remember_and_learn(const Population *pop) {
         for (int64_t s = 0; s < batch; s++) /* one pass over the memory's scattered rows, into columns */
             for (int64_t c = 0; c < q_col + n_actions; c++) columns[c * width + s] = memory[slots[s] * T + c];
         for (int64_t s = 0; s < batch; s++) taken[s] = (int64_t)columns[action_col * width + s];
-        for (int64_t f = 0; f < n_obs; f++) memcpy(act + f * width, columns + (obs_col + f) * width, sizeof(float) * batch);
+        for (int64_t f = 0; f < n_obs; f++)
+            memcpy(act + f * width, columns + (obs_col + f) * width, sizeof(float) * batch);
 
         /* "one epoch": one Adam step per chunk of fit_batch_size samples, Keras' MSE (or Huber, delta 1) over all
          * outputs, where only the taken action has an error */
