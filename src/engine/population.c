@@ -138,6 +138,16 @@ static inline __attribute__((always_inline)) lanes lane_sums(const lanes v[LANES
     return PAIR_SUM(eighth[0], eighth[1], EVEN_LANES, ODD_LANES);
 }
 
+/* Tiles of several sums pay where a vector register holds a whole LANES-float value (AVX-512's 32 of them hold a
+ * tile's 16 sums); elsewhere a value spans 2 (AVX) or 4 (SSE) registers and tiles would spill, so sums are taken one
+ * at a time. The order of the additions, and so every number, is the same either way. */
+#ifdef __AVX512F__
+#define TILES 1
+#else
+#define TILES 0
+#endif
+#define MOST_SUMS (TILES ? LANES : 1) /* sums in a tile */
+
 /* For t < tile and the blocks b < n_blocks of LANES samples (rows width apart, blocks LANES apart): out_t = bias_t
  * (zero without bias) + sum_k coef[k * k_stride + t * t_stride] in_k, summed in k's order; then ReLU (gate == out)
  * or masked where gate_t <= 0 (gate: the rows below, whose ReLU the sums pass back through), or as it is (no gate).
@@ -146,11 +156,11 @@ static inline __attribute__((always_inline)) void dense_tile(const float *coef, 
                                                              const float *bias, const float *in, int64_t n_in,
                                                              const float *gate, float *out, int64_t width, int tile,
                                                              int n_blocks) {
-    lanes sum[LANES];
+    lanes sum[MOST_SUMS];
     for (int t = 0; t < tile; t++)
         for (int b = 0; b < n_blocks; b++) sum[t * n_blocks + b] = bias ? broadcast(bias[t]) : (lanes){0};
     for (int64_t k = 0; k < n_in; k++) {
-        lanes x[LANES];
+        lanes x[MOST_SUMS];
         for (int b = 0; b < n_blocks; b++) x[b] = load(in + k * width + b * LANES);
         for (int t = 0; t < tile; t++) {
             float c = coef[k * k_stride + t * t_stride];
@@ -171,7 +181,7 @@ static inline __attribute__((always_inline)) void dense_tile(const float *coef, 
 static void dense(const float *coef, int64_t k_stride, int64_t t_stride, const float *bias, const float *in,
                   int64_t n_in, const float *gate, float *out, int64_t width, int64_t n_out, int64_t blocks) {
     for (int64_t t = 0; t < n_out;) {
-        int tile = n_out - t >= 8 ? 8 : n_out - t >= 2 ? 2 : 1, most = tile == 8 ? 2 : 8;
+        int tile = !TILES ? 1 : n_out - t >= 8 ? 8 : n_out - t >= 2 ? 2 : 1, most = !TILES ? 1 : tile == 8 ? 2 : 8;
         for (int64_t b = 0; b < blocks;) {
             int64_t at = t * width + b * LANES;
             int n_blocks = blocks - b >= most ? most : blocks - b >= 2 ? 2 : 1;
@@ -211,14 +221,14 @@ static void forward(const Net *net, const float *params, float *act, int64_t wid
 static inline __attribute__((always_inline)) void gradient_tile(const float *x, const float *d, int64_t blocks,
                                                                 int64_t width, float *g, int64_t stride, int rows,
                                                                 int cols) {
-    lanes dot[LANES];
+    lanes dot[MOST_SUMS];
     for (int m = 0; m < rows * cols; m++) dot[m] = (lanes){0};
     for (int64_t k = 0; k < blocks; k++)
         for (int ti = 0; ti < rows; ti++) {
             lanes xk = load(x + ti * width + k * LANES);
             for (int tj = 0; tj < cols; tj++) dot[ti * cols + tj] += d ? xk * load(d + tj * width + k * LANES) : xk;
         }
-    if (rows * cols == 1) {
+    if (!TILES || rows * cols == 1) {
         g[0] = lane_sum(dot[0]);
         return;
     }
@@ -231,7 +241,7 @@ static inline __attribute__((always_inline)) void gradient_tile(const float *x, 
 static void gradient(const float *x, int64_t fan_in, const float *d, int64_t fan_out, int64_t blocks, int64_t width,
                      float *gw) {
     int cols = fan_out % 8 == 0 ? 8 : fan_out % 4 == 0 ? 4 : fan_out % 2 == 0 ? 2 : 1, rows = LANES / cols;
-    if (fan_in % rows) rows = cols = 1;
+    if (!TILES || fan_in % rows) rows = cols = 1;
     for (int64_t i = 0; i < fan_in; i += rows)
         for (int64_t j = 0; j < fan_out; j += cols) {
             const float *xi = x + i * width, *dj = d ? d + j * width : NULL;
