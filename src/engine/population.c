@@ -123,23 +123,147 @@ static inline float lane_sum(lanes v) {
     return (sum4[0] + sum4[2]) + (sum4[1] + sum4[3]);
 }
 
-/* Every layer's rows of act for the blocks of LANES samples from lo that cover lo:hi. */
-static void forward(const Net *net, const float *params, float *act, int64_t width, int64_t lo, int64_t hi) {
-    for (int64_t start = lo; start < hi; start += LANES) {
-        const float *w = params;
-        int64_t row_in = 0;
-        for (int64_t layer = 0; layer < net->n_layers; layer++) {
-            int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1], row_out = row_in + fan_in;
-            const float *b = w + fan_in * fan_out;
-            for (int64_t j = 0; j < fan_out; j++) {
-                lanes y = broadcast(b[j]);
-                for (int64_t i = 0; i < fan_in; i++) y += w[i * fan_out + j] * load(act + (row_in + i) * width + start);
-                store(act + (row_out + j) * width + start, layer < net->n_layers - 1 ? where_positive(y, y) : y);
-            }
-            w = b + fan_out;
-            row_in = row_out;
+/* The sums of 16 vectors' lanes, lane m of the result being lane_sum(v[m]) bit for bit: lane_sum's tree of
+ * additions, run on all 16 at once. Each step adds, for two vectors side by side, the parts that lane_sum adds
+ * (lanes l and l + 8, then l and l + 4, ...): indices 16-31 are the second vector's lanes. */
+#define FIRST_OF_HALVES 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23
+#define SECOND_OF_HALVES 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31
+#define FIRST_OF_QUARTERS 0, 1, 2, 3, 8, 9, 10, 11, 16, 17, 18, 19, 24, 25, 26, 27
+#define SECOND_OF_QUARTERS 4, 5, 6, 7, 12, 13, 14, 15, 20, 21, 22, 23, 28, 29, 30, 31
+#define FIRST_OF_EIGHTHS 0, 1, 4, 5, 8, 9, 12, 13, 16, 17, 20, 21, 24, 25, 28, 29
+#define SECOND_OF_EIGHTHS 2, 3, 6, 7, 10, 11, 14, 15, 18, 19, 22, 23, 26, 27, 30, 31
+#define EVEN_LANES 0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30
+#define ODD_LANES 1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31
+#define PAIR_SUM(a, b, first, second) (__builtin_shufflevector(a, b, first) + __builtin_shufflevector(a, b, second))
+static inline __attribute__((always_inline)) lanes lane_sums(const lanes v[LANES]) {
+    lanes half[8], quarter[4], eighth[2];
+    for (int p = 0; p < 8; p++) half[p] = PAIR_SUM(v[2 * p], v[2 * p + 1], FIRST_OF_HALVES, SECOND_OF_HALVES);
+    for (int q = 0; q < 4; q++)
+        quarter[q] = PAIR_SUM(half[2 * q], half[2 * q + 1], FIRST_OF_QUARTERS, SECOND_OF_QUARTERS);
+    for (int r = 0; r < 2; r++)
+        eighth[r] = PAIR_SUM(quarter[2 * r], quarter[2 * r + 1], FIRST_OF_EIGHTHS, SECOND_OF_EIGHTHS);
+    return PAIR_SUM(eighth[0], eighth[1], EVEN_LANES, ODD_LANES);
+}
+
+/* Tiles of several sums pay where a vector register holds a whole LANES-float value (AVX-512's 32 of them hold a
+ * tile's 16 sums); elsewhere a value spans 2 (AVX) or 4 (SSE) registers and tiles would spill, so sums are taken one
+ * at a time. The order of the additions, and so every number, is the same either way. */
+#ifdef __AVX512F__
+#define TILES 1
+#else
+#define TILES 0
+#endif
+#define MOST_SUMS (TILES ? LANES : 1) /* sums in a tile */
+
+/* For t < tile and the blocks b < n_blocks of LANES samples (rows width apart, blocks LANES apart): out_t = bias_t
+ * (zero without bias) + sum_k coef[k * k_stride + t * t_stride] in_k, summed in k's order; then ReLU (gate == out)
+ * or masked where gate_t <= 0 (gate: the rows below, whose ReLU the sums pass back through), or as it is (no gate).
+ * Inlined with tile and n_blocks constant, so that the tile * n_blocks sums stay in registers. */
+static inline __attribute__((always_inline)) void dense_tile(const float *coef, int64_t k_stride, int64_t t_stride,
+                                                             const float *bias, const float *in, int64_t n_in,
+                                                             const float *gate, float *out, int64_t width, int tile,
+                                                             int n_blocks) {
+    lanes sum[MOST_SUMS];
+    for (int t = 0; t < tile; t++)
+        for (int b = 0; b < n_blocks; b++) sum[t * n_blocks + b] = bias ? broadcast(bias[t]) : (lanes){0};
+    for (int64_t k = 0; k < n_in; k++) {
+        lanes x[MOST_SUMS];
+        for (int b = 0; b < n_blocks; b++) x[b] = load(in + k * width + b * LANES);
+        for (int t = 0; t < tile; t++) {
+            float c = coef[k * k_stride + t * t_stride];
+            for (int b = 0; b < n_blocks; b++) sum[t * n_blocks + b] += c * x[b];
         }
     }
+    for (int t = 0; t < tile; t++)
+        for (int b = 0; b < n_blocks; b++) {
+            lanes y = sum[t * n_blocks + b];
+            int64_t at = t * width + b * LANES;
+            store(out + at, !gate ? y : where_positive(gate == out ? y : load(gate + at), y));
+        }
+}
+
+/* dense_tile for n_out rows (rows t_stride apart in coef, 1 in bias) over `blocks` blocks: 8 rows by 2 blocks at a
+ * time, and a layer's few outputs (such as the Q-values) 2 or 1 rows by up to 8 blocks, so that there are always
+ * several independent sums to add to. */
+static void dense(const float *coef, int64_t k_stride, int64_t t_stride, const float *bias, const float *in,
+                  int64_t n_in, const float *gate, float *out, int64_t width, int64_t n_out, int64_t blocks) {
+    for (int64_t t = 0; t < n_out;) {
+        int tile = !TILES ? 1 : n_out - t >= 8 ? 8 : n_out - t >= 2 ? 2 : 1, most = !TILES ? 1 : tile == 8 ? 2 : 8;
+        for (int64_t b = 0; b < blocks;) {
+            int64_t at = t * width + b * LANES;
+            int n_blocks = blocks - b >= most ? most : blocks - b >= 2 ? 2 : 1;
+            const float *c = coef + t * t_stride, *bias_t = bias ? bias + t : NULL, *x = in + b * LANES;
+            const float *g = gate == out ? out + at : gate ? gate + at : NULL;
+#define DENSE_TILE(rows, n)                                                           \
+    case rows * 16 + n:                                                               \
+        dense_tile(c, k_stride, t_stride, bias_t, x, n_in, g, out + at, width, rows, n); \
+        break;
+            switch (tile * 16 + n_blocks) {
+                DENSE_TILE(8, 2) DENSE_TILE(8, 1) DENSE_TILE(2, 8) DENSE_TILE(2, 2) DENSE_TILE(2, 1)
+                DENSE_TILE(1, 8) DENSE_TILE(1, 2) DENSE_TILE(1, 1)
+            }
+#undef DENSE_TILE
+            b += n_blocks;
+        }
+        t += tile;
+    }
+}
+
+/* Every layer's rows of act for the blocks of LANES samples from lo that cover lo:hi. */
+static void forward(const Net *net, const float *params, float *act, int64_t width, int64_t lo, int64_t hi) {
+    const float *w = params;
+    int64_t row_in = 0, blocks = (hi - lo + LANES - 1) / LANES;
+    for (int64_t layer = 0; layer < net->n_layers; layer++) {
+        int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1], row_out = row_in + fan_in;
+        float *y = act + row_out * width + lo;
+        dense(w, fan_out, 1, w + fan_in * fan_out, act + row_in * width + lo, fan_in,
+              layer < net->n_layers - 1 ? y : NULL, y, width, fan_out, blocks);
+        w += fan_in * fan_out + fan_out;
+        row_in = row_out;
+    }
+}
+
+/* g[ti * stride + tj] = lane_sum(sum over the blocks of x_ti * d_tj) for ti < rows, tj < cols (x and d: rows width
+ * apart, from the chunk's first sample; d = NULL: ones, for the bias). rows * cols is 16, or both are 1. */
+static inline __attribute__((always_inline)) void gradient_tile(const float *x, const float *d, int64_t blocks,
+                                                                int64_t width, float *g, int64_t stride, int rows,
+                                                                int cols) {
+    lanes dot[MOST_SUMS];
+    for (int m = 0; m < rows * cols; m++) dot[m] = (lanes){0};
+    for (int64_t k = 0; k < blocks; k++)
+        for (int ti = 0; ti < rows; ti++) {
+            lanes xk = load(x + ti * width + k * LANES);
+            for (int tj = 0; tj < cols; tj++) dot[ti * cols + tj] += d ? xk * load(d + tj * width + k * LANES) : xk;
+        }
+    if (!TILES || rows * cols == 1) {
+        g[0] = lane_sum(dot[0]);
+        return;
+    }
+    lanes sums = lane_sums(dot);
+    for (int ti = 0; ti < rows; ti++) memcpy(g + ti * stride, (const float *)&sums + ti * cols, sizeof(float) * cols);
+}
+
+/* gw[i * fan_out + j] = the dot product of rows x_i and d_j over the chunk's blocks (d = NULL: gw[j], the sum of
+ * x_j), in tiles of 16 products where the sizes allow it, else one by one. */
+static void gradient(const float *x, int64_t fan_in, const float *d, int64_t fan_out, int64_t blocks, int64_t width,
+                     float *gw) {
+    int cols = fan_out % 8 == 0 ? 8 : fan_out % 4 == 0 ? 4 : fan_out % 2 == 0 ? 2 : 1, rows = LANES / cols;
+    if (!TILES || fan_in % rows) rows = cols = 1;
+    for (int64_t i = 0; i < fan_in; i += rows)
+        for (int64_t j = 0; j < fan_out; j += cols) {
+            const float *xi = x + i * width, *dj = d ? d + j * width : NULL;
+            float *g = gw + i * fan_out + j;
+            if (rows == 1)
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 1, 1);
+            else if (cols == 8)
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 2, 8);
+            else if (cols == 4)
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 4, 4);
+            else if (cols == 2)
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 8, 2);
+            else
+                gradient_tile(xi, dj, blocks, width, g, fan_out, 16, 1);
+        }
 }
 
 /* Backpropagate dL/dQ (the output rows of delta, samples lo:hi, zero elsewhere in their blocks)
@@ -152,27 +276,12 @@ static void backward(const Net *net, const float *params, const float *act, floa
         int64_t row_in = row_out - fan_out - fan_in;
         row_out -= fan_out;
         w_at -= fan_in * fan_out + fan_out;
-        const float *w = params + w_at;
-        float *gw = grad + w_at, *gb = gw + fan_in * fan_out;
-        for (int64_t j = 0; j < fan_out; j++) {
-            const float *d = delta + (row_out + j) * width + lo;
-            lanes sum = {0};
-            for (int64_t k = 0; k < blocks; k++) sum += load(d + k * LANES);
-            gb[j] = lane_sum(sum);
-            for (int64_t i = 0; i < fan_in; i++) {
-                const float *x = act + (row_in + i) * width + lo;
-                lanes dot = {0};
-                for (int64_t k = 0; k < blocks; k++) dot += load(x + k * LANES) * load(d + k * LANES);
-                gw[i * fan_out + j] = lane_sum(dot);
-            }
-        }
+        float *gw = grad + w_at, *d = delta + row_out * width;
+        gradient(act + row_in * width + lo, fan_in, d + lo, fan_out, blocks, width, gw);
+        gradient(d + lo, fan_out, NULL, 1, blocks, width, gw + fan_in * fan_out);
         if (layer == 0) break;
-        for (int64_t start = lo; start < hi; start += LANES) /* through the weights, then the ReLU below */
-            for (int64_t i = 0; i < fan_in; i++) {
-                lanes d_in = {0};
-                for (int64_t j = 0; j < fan_out; j++) d_in += w[i * fan_out + j] * load(delta + (row_out + j) * width + start);
-                store(delta + (row_in + i) * width + start, where_positive(load(act + (row_in + i) * width + start), d_in));
-            }
+        dense(params + w_at, 1, fan_out, NULL, d + lo, fan_out, act + row_in * width + lo, delta + row_in * width + lo,
+              width, fan_in, blocks); /* through the weights, then the ReLU below */
     }
 }
 
@@ -203,7 +312,7 @@ typedef struct {
     const uint8_t *truncation_as_terminal, *double_q, *huber; /* DQN or Double DQN target; MSE or Huber loss */
     const uint8_t *chunk_targets; /* targets predicted again before each fit chunk (else once per minibatch) */
     const double *schedule; /* [n, episodes]: temperature or epsilon */
-    float *memory;          /* [n, capacity_max, transition]: s, s', a, r, terminal, Q_target(s', .) */
+    float *memory; /* [n, capacity_max, transition]: s, s', a, r, terminal, Q_target(s', .), padding */
     int64_t *write, *stored;
     const uint8_t *learning;
     const int64_t *episode;
@@ -344,26 +453,32 @@ int64_t refresh_target_q(const Population *pop, const int64_t *agents, int64_t n
 
 /* Targets y[lo:hi] of agent i's minibatch (eq. 3): the online network picks a', the target network (cached
  * Q_target(s', .)) evaluates it; DQN's target lets the target network pick a' as well (max_a Q_target(s', a)).
- * The online forward pass runs on s' in act's columns lo:hi, which then hold s again. */
-static void targets(const Population *pop, const Net *net, int64_t i, const float *memory, const int64_t *slots,
-                    float *act, float *y, int64_t width, int64_t lo, int64_t hi) {
-    int64_t n_obs = pop->obs_size, T = pop->transition, out = net->n_units - pop->n_actions;
-    int64_t next_col = n_obs, reward_col = 2 * n_obs + 1, terminal_col = 2 * n_obs + 2, q_col = 2 * n_obs + 3;
+ * columns: the minibatch column by column (column c of sample s at c * width + s), and a row of scratch after the
+ * transition's. The online forward pass runs on s' in act's columns lo:hi, which then hold s again. */
+static void targets(const Population *pop, const Net *net, int64_t i, float *columns, float *act, float *y,
+                    int64_t width, int64_t lo, int64_t hi) {
+    int64_t n_obs = pop->obs_size, out = net->n_units - pop->n_actions, n = hi - lo;
+    const float *reward = columns + (2 * n_obs + 1) * width, *terminal = reward + width, *q_next = terminal + width;
+    float *best = columns + pop->transition * width; /* the value a' was picked by, per sample */
     if (pop->double_q[i]) {
         for (int64_t f = 0; f < n_obs; f++)
-            for (int64_t s = lo; s < hi; s++) act[f * width + s] = memory[slots[s] * T + next_col + f];
+            memcpy(act + f * width + lo, columns + (n_obs + f) * width + lo, sizeof(float) * n);
         forward(net, pop->params + i * pop->n_params, act, width, lo, hi);
     }
+    const float *pick = pop->double_q[i] ? act + out * width : q_next; /* the values a' is picked by, per action */
     for (int64_t s = lo; s < hi; s++) {
-        const float *sample = memory + slots[s] * T, *q_next = sample + q_col;
-        int64_t best = 0;
-        for (int64_t a = 1; a < pop->n_actions; a++)
-            if (pop->double_q[i] ? act[(out + a) * width + s] > act[(out + best) * width + s] : q_next[a] > q_next[best])
-                best = a;
-        y[s] = sample[reward_col] + pop->gamma[i] * (1.0f - sample[terminal_col]) * q_next[best];
-        if (pop->double_q[i])
-            for (int64_t f = 0; f < n_obs; f++) act[f * width + s] = sample[f]; /* s again, for the fit */
+        best[s] = pick[s];
+        y[s] = q_next[s];
     }
+    for (int64_t a = 1; a < pop->n_actions; a++) /* the first of the largest */
+        for (int64_t s = lo; s < hi; s++) {
+            int larger = pick[a * width + s] > best[s];
+            best[s] = larger ? pick[a * width + s] : best[s];
+            y[s] = larger ? q_next[a * width + s] : y[s];
+        }
+    for (int64_t s = lo; s < hi; s++) y[s] = reward[s] + pop->gamma[i] * (1.0f - terminal[s]) * y[s];
+    if (pop->double_q[i]) /* s again, for the fit */
+        for (int64_t f = 0; f < n_obs; f++) memcpy(act + f * width + lo, columns + f * width + lo, sizeof(float) * n);
 }
 
 /* 2.-3. Store each running agent's transition; if it is learning, fit "one epoch" on its minibatch. */
@@ -378,10 +493,11 @@ int64_t remember_and_learn(const Population *pop) {
     int64_t width = b_max + LANES;
     float *act = calloc((size_t)(2 * net.n_units * width + net.n_units + pop->n_params + width), sizeof(float));
     float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units;
-    float *y = grad + pop->n_params;
+    float *y = grad + pop->n_params, *columns = malloc(sizeof(float) * (size_t)((T + 1) * width));
     int64_t *slots = malloc(sizeof(int64_t) * (size_t)(2 * width + pop->capacity_max));
-    if (!act || !slots) {
+    if (!act || !columns || !slots) {
         free(act);
+        free(columns);
         free(slots);
         return -1;
     }
@@ -414,11 +530,11 @@ int64_t remember_and_learn(const Population *pop) {
         float *params = pop->params + i * pop->n_params;
         for (int64_t f = 0; f < n_obs; f++) memset(act + f * width + batch, 0, sizeof(float) * LANES); /* finite */
         int64_t chunk = pop->chunk_targets[i] ? pop->fit_batch_size[i] : batch;
-        for (int64_t s = 0; s < batch; s++) {
-            const float *sample = memory + slots[s] * T;
-            taken[s] = (int64_t)sample[action_col];
-            for (int64_t f = 0; f < n_obs; f++) act[f * width + s] = sample[obs_col + f];
-        }
+        for (int64_t s = 0; s < batch; s++) /* one pass over the memory's scattered rows, into columns */
+            for (int64_t c = 0; c < q_col + n_actions; c++) columns[c * width + s] = memory[slots[s] * T + c];
+        for (int64_t s = 0; s < batch; s++) taken[s] = (int64_t)columns[action_col * width + s];
+        for (int64_t f = 0; f < n_obs; f++)
+            memcpy(act + f * width, columns + (obs_col + f) * width, sizeof(float) * batch);
 
         /* "one epoch": one Adam step per chunk of fit_batch_size samples, Keras' MSE (or Huber, delta 1) over all
          * outputs, where only the taken action has an error */
@@ -426,7 +542,7 @@ int64_t remember_and_learn(const Population *pop) {
             int64_t hi = lo + pop->fit_batch_size[i] < batch ? lo + pop->fit_batch_size[i] : batch;
             int64_t end = lo + (hi - lo + LANES - 1) / LANES * LANES;
             if (lo % chunk == 0)
-                targets(pop, &net, i, memory, slots, act, y, width, lo, lo + chunk < batch ? lo + chunk : batch);
+                targets(pop, &net, i, columns, act, y, width, lo, lo + chunk < batch ? lo + chunk : batch);
             forward(&net, params, act, width, lo, hi);
             float weight = 1.0f / (float)((hi - lo) * n_actions);
             double loss = 0.0;
@@ -453,6 +569,7 @@ int64_t remember_and_learn(const Population *pop) {
         }
     }
     free(slots);
+    free(columns);
     free(act);
     restore_fp(fp);
     return 0;
