@@ -70,17 +70,16 @@ def bounds_problem(env_id: str) -> str:
     )
 
 
-def validate(job: dict[str, Any]) -> None:
-    """Raise ConfigError, before anything is trained or tracked, naming each key whose value the trainer cannot
-    use: keys with a rule of their own against it, then the engine specs the config becomes against theirs."""
-    problems, reported = (
-        [f"{key} is not a key of the config (src/config/schema.py)" for key in unknown_keys(job)],
-        set(),
-    )
+def validate(job: dict[str, Any]) -> tuple[SharedSpec, AgentSpec]:
+    """The engine specs of a resolved job config; raise ConfigError, before anything is trained or tracked,
+    naming each key whose value the trainer cannot use: keys with a rule of their own against it, then the
+    specs the config becomes against theirs."""
+    problems = [f"{key} is not a key of the config (src/config/schema.py)" for key in unknown_keys(job)]
+    reported = set()
     for key, f in KEYS.items():
-        rule = f.metadata.get("allowed")
-        if rule is not None and not rule.accepts(lookup(job, key)):
-            problems.append(f"{key} must be {rule.text}, got {lookup(job, key)!r}")
+        rule, value = f.metadata.get("allowed"), lookup(job, key)
+        if rule is not None and not rule.accepts(value):
+            problems.append(f"{key} must be {rule.text}, got {value!r}")
             reported.add(key)
     shared, agent = shared_spec(job), agent_spec(job)
     problems += [
@@ -89,16 +88,18 @@ def validate(job: dict[str, Any]) -> None:
         if config_name(p.field) not in reported
     ]
     env_id, r_min, r_max = lookup(job, "env.id"), lookup(job, "env.r_min"), lookup(job, "env.r_max")
-    try:
-        check_env(env_id)
-        if r_min is None or r_max is None:
-            problems.append(bounds_problem(env_id))
-    except (ValueError, TypeError) as error:  # TypeError: not an id at all (the spec check said so)
-        problems += [str(error)] if isinstance(error, ValueError) else []
+    if isinstance(env_id, str) and env_id:  # else the spec check said what it must be
+        try:
+            check_env(env_id)
+            if r_min is None or r_max is None:
+                problems.append(bounds_problem(env_id))
+        except ValueError as error:
+            problems.append(str(error))
     if not {"env.r_min", "env.r_max"} & reported and None not in (r_min, r_max) and not r_max > r_min:
         problems.append(f"env.r_max must be a number > env.r_min ({r_min}), got {r_max!r}")
     if problems:
         raise ConfigError("invalid config:\n  " + "\n  ".join(problems))
+    return shared, agent
 
 
 def _frozen(value: Any) -> Any:

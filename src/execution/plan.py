@@ -11,7 +11,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
-from src.config import ConfigError, agent_spec, shared_spec, validate
+from src.config import ConfigError, validate
 from src.config.schema import settle_for_env
 from src.engine.envs import return_bounds
 from src.engine.loop import check_network, engine_identity, resolve_engine
@@ -111,8 +111,8 @@ def plan_jobs(cfgs: Sequence[DictConfig]) -> list[Job]:
             settle_for_env(cfg.env)
             use_env_bounds(cfg)
             resolved = resolved_job(cfg)
-            validate(resolved)  # the schema's rules and the engine's own limits, before any run exists
-            planned.append((resolved, shared_spec(resolved), agent_spec(resolved)))
+            # the schema's rules and the engine's own limits, before any run exists
+            planned.append((resolved, *validate(resolved)))
             check_network(planned[-1][1])
         except (ConfigError, ValueError, RuntimeError) as error:
             problems.append(f"job {index}: {error}" if len(cfgs) > 1 else str(error))
