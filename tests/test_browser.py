@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from playwright.sync_api import expect
 from mlflow.tracking import MlflowClient
 
 from tests.conftest import free_port, serving
@@ -58,11 +59,14 @@ def test_mlflow_ui_shows_the_sweep_its_named_jobs_and_their_charts(tmp_path, tra
         screenshot(page, "mlflow_runs")
 
         page.get_by_text("cap50-b10-s0", exact=True).click()  # the job's run page, then its metric charts
+        expect(page.get_by_test_id("experiment-observatory-link-runs")).to_have_text("Evaluations")  # the URL's mode
+        page.get_by_text("Model training", exact=True).click()  # ... did not stick; this click does (README) and
+        page.get_by_text("cap50-b10-s0", exact=True).click()  # goes back to the runs table: the run page again
+        expect(page.get_by_test_id("experiment-observatory-link-runs")).to_have_text("Runs")  # not "Evaluations"
         page.get_by_text("Model metrics").first.click()
         page.get_by_text("episode_return", exact=True).first.wait_for(timeout=60_000)
         charts = page.locator(".js-plotly-plot")
-        charts.first.wait_for(timeout=60_000)
-        assert charts.count() >= 5  # episode_return, episode_length, loss, mean_max_q, grad_steps, temperature
+        charts.nth(4).wait_for(timeout=60_000)  # they draw one by one: episode_return ... grad_steps, temperature
         assert page.locator(".js-plotly-plot .scatterlayer path").count() > 0  # a drawn curve, not an empty frame
         screenshot(page, "mlflow_job_metrics")
         page.close()
