@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from playwright.sync_api import expect
 from mlflow.tracking import MlflowClient
 
 from tests.conftest import free_port, serving
@@ -59,10 +58,11 @@ def test_mlflow_ui_shows_the_sweep_its_named_jobs_and_their_charts(tmp_path, tra
         screenshot(page, "mlflow_runs")
 
         page.get_by_text("cap50-b10-s0", exact=True).click()  # the job's run page, then its metric charts
-        expect(page.get_by_test_id("experiment-observatory-link-runs")).to_have_text("Evaluations")  # the URL's mode
-        page.get_by_text("Model training", exact=True).click()  # ... did not stick; this click does (README) and
-        page.get_by_text("cap50-b10-s0", exact=True).click()  # goes back to the runs table: the run page again
-        expect(page.get_by_test_id("experiment-observatory-link-runs")).to_have_text("Runs")  # not "Evaluations"
+        breadcrumb = playwright.expect(page.get_by_test_id("experiment-observatory-link-runs"))
+        breadcrumb.to_have_text("Evaluations")  # the URL's mode did not stick to the run page ...
+        page.get_by_text("Model training", exact=True).click()  # ... this click does (README), back to the table
+        page.get_by_text("cap50-b10-s0", exact=True).click()
+        breadcrumb.to_have_text("Runs")
         page.get_by_text("Model metrics").first.click()
         page.get_by_text("episode_return", exact=True).first.wait_for(timeout=60_000)
         charts = page.locator(".js-plotly-plot")
