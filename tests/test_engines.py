@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from scipy.stats import ttest_ind
 
 from src.engine import networks, rng
+from src.engine.envs import PopulationEnv
 from src.engine.loop import train_population
 from src.engine.native import (
     NativePopulation,
@@ -58,6 +59,19 @@ def test_random_bits_match_the_kernels_at_the_edges():
             got = rng.random_bits(seeds, stream, counters, 33)
             np.testing.assert_array_equal(got, kernel_random_bits(seeds, int(stream), counters, 33))
     assert len(np.unique(got[:, 0])) == len(seeds)  # seeds >= 2**63 are not folded onto smaller ones
+
+
+def test_cartpole_starts_are_the_same_from_either_generator():
+    """The native engine draws the envs' start states in the kernels, the torch engine in numpy."""
+    seeds = np.array([0, 7, BIG_SEED], dtype=np.uint64)
+    envs = [PopulationEnv("CartPole-v0", seeds, draw_bits=draw) for draw in (rng.random_bits, kernel_random_bits)]
+    starts = [env.reset() for env in envs]
+    np.testing.assert_array_equal(starts[1], starts[0])
+    assert len(np.unique(starts[0][:, 0])) == len(seeds)
+    reset_step = np.array([True, False, True])  # the step after an episode's end draws the next start
+    steps = [env.step(np.zeros(3, dtype=np.int64), reset_step)[0] for env in envs]
+    np.testing.assert_array_equal(steps[1], steps[0])
+    assert not np.array_equal(steps[0][reset_step], starts[0][reset_step])  # a new draw, not the first again
 
 
 RANDOM123_ANSWERS = [  # Random123's known-answer vectors for philox4x32-10: counter, key, output

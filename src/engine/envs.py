@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 from numpy.typing import NDArray
 
-from src.engine.rng import Stream, uniform
+from src.engine.rng import RandomBits, Stream, random_bits, uniform
 
 
 @contextmanager
@@ -69,10 +69,18 @@ def return_bounds(env_id: str, max_episode_steps: int | None = None) -> tuple[fl
 
 
 class PopulationEnv:
-    """Environments for agents with the given seeds. Agent i's episodes depend only on seeds[i]."""
+    """Environments for agents with the given seeds. Agent i's episodes depend only on seeds[i]. CartPole's start
+    states are drawn by ``draw_bits``: numpy's Philox (``rng.random_bits``), or the same numbers from the kernels,
+    where a call costs microseconds instead of numpy's hundred."""
 
-    def __init__(self, env_id: str, seeds: NDArray[np.uint64], max_episode_steps: int | None = None) -> None:
-        self.seeds = seeds
+    def __init__(
+        self,
+        env_id: str,
+        seeds: NDArray[np.uint64],
+        max_episode_steps: int | None = None,
+        draw_bits: RandomBits = random_bits,
+    ) -> None:
+        self.seeds, self.draw_bits = seeds, draw_bits
         self.resets = np.zeros(len(seeds), dtype=np.int64)
         limit = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
         with quiet_versions():
@@ -84,7 +92,7 @@ class PopulationEnv:
 
     def _draw_cartpole_starts(self, agents: NDArray[np.int64]) -> NDArray[np.float32]:
         """Replace the vector env's shared-RNG start states by per-agent draws in [-0.05, 0.05)."""
-        starts = uniform(self.seeds[agents], Stream.RESET, self.resets[agents], 4) * 0.1 - 0.05
+        starts = uniform(self.seeds[agents], Stream.RESET, self.resets[agents], 4, self.draw_bits) * 0.1 - 0.05
         self.env.unwrapped.state[:, agents] = starts.T
         self.resets[agents] += 1
         return starts.astype(np.float32)

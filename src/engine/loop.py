@@ -123,7 +123,7 @@ def train_population(
     pop = make_population(shared, agents, obs_size, n_actions)
     curves = {name: np.zeros((n, episodes)) for name in CURVES}
     results: list[AgentResult] = [None] * n  # type: ignore[list-item]
-    env = PopulationEnv(shared.env_id, pop.seeds, shared.max_episode_steps)
+    env = PopulationEnv(shared.env_id, pop.seeds, shared.max_episode_steps, pop.random_bits)
     pop.obs[:] = env.reset()
     step = 0
     while pop.n_running:

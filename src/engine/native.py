@@ -90,6 +90,8 @@ def kernel_random_bits(seeds: NDArray[np.uint64], stream: int, counters: NDArray
 class NativePopulation(PopulationState):
     """The shared arrays, the networks as flat numpy rows, and the ctypes struct that hands them to the kernels."""
 
+    random_bits = staticmethod(kernel_random_bits)
+
     def __init__(self, shared: SharedSpec, agents: Sequence[AgentSpec], obs_size: int, n_actions: int) -> None:
         # + the Q_target cache, and padding to whole cache lines: a minibatch's scattered rows are one line each
         columns = 2 * obs_size + 3 + n_actions

@@ -481,6 +481,21 @@ static void targets(const Population *pop, const Net *net, int64_t i, float *col
         for (int64_t f = 0; f < n_obs; f++) memcpy(act + f * width + lo, columns + f * width + lo, sizeof(float) * n);
 }
 
+/* The first of running[from:] that learns this step (n_running if none). */
+static int64_t next_learner(const Population *pop, int64_t from) {
+    while (from < pop->n_running && (pop->reset_step[pop->running[from]] || !pop->learning[pop->running[from]])) from++;
+    return from;
+}
+
+/* Agent i's minibatch slots at this step, and a prefetch of its rows: drawn one learner ahead, so that the rows
+ * arrive from the cache while the learner before it computes. */
+static void draw_ahead(const Population *pop, int64_t i, int64_t *permutation, int64_t *slots) {
+    sample_slots(pop->seeds[i], pop->step, pop->capacity[i], pop->batch_size[i], pop->with_replacement, permutation,
+                 slots);
+    const float *memory = pop->memory + i * pop->capacity_max * pop->transition;
+    for (int64_t s = 0; s < pop->batch_size[i]; s++) __builtin_prefetch(memory + slots[s] * pop->transition);
+}
+
 /* 2.-3. Store each running agent's transition; if it is learning, fit "one epoch" on its minibatch. */
 int64_t remember_and_learn(const Population *pop) {
     Net net = net_of(pop);
@@ -494,15 +509,17 @@ int64_t remember_and_learn(const Population *pop) {
     float *act = calloc((size_t)(2 * net.n_units * width + net.n_units + pop->n_params + width), sizeof(float));
     float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units;
     float *y = grad + pop->n_params, *columns = malloc(sizeof(float) * (size_t)((T + 1) * width));
-    int64_t *slots = malloc(sizeof(int64_t) * (size_t)(2 * width + pop->capacity_max));
-    if (!act || !columns || !slots) {
+    int64_t *scratch = malloc(sizeof(int64_t) * (size_t)(3 * width + pop->capacity_max));
+    if (!act || !columns || !scratch) {
         free(act);
         free(columns);
-        free(slots);
+        free(scratch);
         return -1;
     }
-    int64_t *taken = slots + width, *permutation = taken + width;
+    int64_t *slots = scratch, *taken = slots + width, *ahead = taken + width, *permutation = ahead + width;
     fp_state fp = flush_denormals();
+    int64_t learner = next_learner(pop, 0);
+    if (learner < pop->n_running) draw_ahead(pop, pop->running[learner], permutation, ahead);
 
     for (int64_t r = 0; r < pop->n_running; r++) {
         int64_t i = pop->running[r];
@@ -522,8 +539,11 @@ int64_t remember_and_learn(const Population *pop) {
         pop->ep_length[i] += 1;
         pop->ep_max_q[i] += pop->max_q[i];
 
-        int64_t batch = pop->batch_size[i];
-        sample_slots(pop->seeds[i], pop->step, pop->capacity[i], batch, pop->with_replacement, permutation, slots);
+        int64_t batch = pop->batch_size[i], *swap = slots;
+        slots = ahead; /* drawn when i was the next learner */
+        ahead = swap;
+        learner = next_learner(pop, r + 1);
+        if (learner < pop->n_running) draw_ahead(pop, pop->running[learner], permutation, ahead);
 
         /* eq. 3, with the weights before this step (Keras predicts every target before it fits), or before
          * each chunk (chunk_targets: a Keras loop calling fit once per sample, predicting in between) */
@@ -568,7 +588,7 @@ int64_t remember_and_learn(const Population *pop) {
             pop->ep_grad_steps[i] += 1;
         }
     }
-    free(slots);
+    free(scratch);
     free(columns);
     free(act);
     restore_fp(fp);

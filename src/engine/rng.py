@@ -11,6 +11,7 @@ the C one, and against Random123's known answers).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from enum import IntEnum
 
 import numpy as np
@@ -42,7 +43,7 @@ def philox4x32(counter: tuple[ArrayLike, ...], key: tuple[ArrayLike, ArrayLike])
     return tuple(c.astype(np.uint32) for c in (c0, c1, c2, c3))
 
 
-def stream_keys(seeds: ArrayLike, stream: Stream, counters: ArrayLike) -> NDArray[np.void]:
+def stream_keys(seeds: ArrayLike, stream: int, counters: ArrayLike) -> NDArray[np.void]:
     """The stream of each (seed, stream, counter), as a ``KEY`` record."""
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.uint64))
     counters = np.broadcast_to(np.asarray(counters, dtype=np.int64).astype(np.uint64), seeds.shape)
@@ -69,14 +70,19 @@ def unit_floats(keys: NDArray[np.void], index: ArrayLike) -> NDArray[np.float64]
     return bits(keys, index) * 2.0**-32
 
 
-def random_bits(seeds: NDArray[np.uint64], stream: Stream, counters: NDArray | int, size: int) -> NDArray[np.uint32]:
+def random_bits(seeds: NDArray[np.uint64], stream: int, counters: NDArray | int, size: int) -> NDArray[np.uint32]:
     """Uniform 32-bit integers of shape ``[len(seeds), size]``; row i depends only on seeds[i] and counters[i]."""
     return bits(stream_keys(seeds, stream, counters)[:, None], np.arange(size)[None, :])
 
 
-def uniform(seeds: NDArray[np.uint64], stream: Stream, counters: NDArray | int, size: int) -> NDArray[np.float64]:
-    """Uniform floats in [0, 1) of shape ``[len(seeds), size]``."""
-    return random_bits(seeds, stream, counters, size) * 2.0**-32
+RandomBits = Callable[[NDArray[np.uint64], int, NDArray | int, int], NDArray[np.uint32]]  # as random_bits
+
+
+def uniform(
+    seeds: NDArray[np.uint64], stream: int, counters: NDArray | int, size: int, draw_bits: RandomBits = random_bits
+) -> NDArray[np.float64]:
+    """Uniform floats in [0, 1) of shape ``[len(seeds), size]``, from ``draw_bits``."""
+    return draw_bits(seeds, stream, counters, size) * 2.0**-32
 
 
 def sample_slots(

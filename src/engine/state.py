@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from src.engine.rng import Stream, uniform
+from src.engine.rng import RandomBits, Stream, random_bits, uniform
 from src.engine.spec import AgentSpec, SharedSpec, exploration_schedule
 
 EPISODE_SUMS = ("ep_return", "ep_length", "ep_max_q", "ep_loss", "ep_grad_steps")
@@ -31,6 +31,8 @@ def glorot_uniform(seeds: NDArray[np.uint64], index: int, fan_in: int, fan_out: 
 class PopulationState(ABC):
     """The per-agent arrays both engines share. They are allocated once and only ever updated in place (the C
     kernels hold their addresses)."""
+
+    random_bits: RandomBits = staticmethod(random_bits)  # the engine's draw of the streams (the same numbers)
 
     def __init__(
         self, shared: SharedSpec, agents: Sequence[AgentSpec], obs_size: int, n_actions: int, extra_columns: int = 0
