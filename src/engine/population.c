@@ -487,13 +487,17 @@ static int64_t next_learner(const Population *pop, int64_t from) {
     return from;
 }
 
-/* Agent i's minibatch slots at this step, and a prefetch of its rows: drawn one learner ahead, so that the rows
- * arrive from the cache while the learner before it computes. */
+/* Agent i's minibatch slots at this step: drawn one learner ahead, so that its rows can be prefetched while the
+ * learner before it computes. */
 static void draw_ahead(const Population *pop, int64_t i, int64_t *permutation, int64_t *slots) {
     sample_slots(pop->seeds[i], pop->step, pop->capacity[i], pop->batch_size[i], pop->with_replacement, permutation,
                  slots);
+}
+
+/* Prefetch the rows slots[from:to] of agent i's memory. */
+static void prefetch_rows(const Population *pop, int64_t i, const int64_t *slots, int64_t from, int64_t to) {
     const float *memory = pop->memory + i * pop->capacity_max * pop->transition;
-    for (int64_t s = 0; s < pop->batch_size[i]; s++) __builtin_prefetch(memory + slots[s] * pop->transition);
+    for (int64_t s = from; s < to; s++) __builtin_prefetch(memory + slots[s] * pop->transition);
 }
 
 /* 2.-3. Store each running agent's transition; if it is learning, fit "one epoch" on its minibatch. */
@@ -543,7 +547,9 @@ int64_t remember_and_learn(const Population *pop) {
         slots = ahead; /* drawn when i was the next learner */
         ahead = swap;
         learner = next_learner(pop, r + 1);
-        if (learner < pop->n_running) draw_ahead(pop, pop->running[learner], permutation, ahead);
+        int64_t next = learner < pop->n_running ? pop->running[learner] : -1;
+        int64_t next_batch = next < 0 ? 0 : pop->batch_size[next];
+        if (next >= 0) draw_ahead(pop, next, permutation, ahead);
 
         /* eq. 3, with the weights before this step (Keras predicts every target before it fits), or before
          * each chunk (chunk_targets: a Keras loop calling fit once per sample, predicting in between) */
@@ -580,6 +586,8 @@ int64_t remember_and_learn(const Population *pop) {
                     delta[(out + taken[s]) * width + s] = 2.0f * weight * error;
                 }
             }
+            if (next >= 0) /* the next learner's rows, a share per chunk: a few misses in flight at a time */
+                prefetch_rows(pop, next, ahead, lo * next_batch / batch, hi * next_batch / batch);
             backward(&net, params, act, delta, grad, width, lo, hi);
             pop->adam_t[i] += 1;
             adam_step(params, pop->adam_m + i * pop->n_params, pop->adam_v + i * pop->n_params, grad, pop->n_params,
