@@ -50,6 +50,8 @@ def test_random_bits_match_the_kernels(seeds, stream, counter, size):
     counters = np.array([(counter + k) % 2**63 for k in range(len(seeds))], dtype=np.int64)
     expected = kernel_random_bits(seeds, stream, counters, size)
     np.testing.assert_array_equal(rng.random_bits(seeds, stream, counters, size), expected)
+    keys = rng.stream_keys(seeds, stream, counters)[:, None]  # one value at a time, as the torch engine's act
+    np.testing.assert_array_equal(rng.bits(keys, np.arange(size)[None, :]).reshape(expected.shape), expected)
 
 
 def test_random_bits_match_the_kernels_at_the_edges():
@@ -88,22 +90,17 @@ RANDOM123_ANSWERS = [  # Random123's known-answer vectors for philox4x32-10: cou
 @pytest.mark.parametrize(("counter", "key", "expected"), RANDOM123_ANSWERS)
 def test_the_generator_is_philox4x32_10(counter, key, expected):
     assert tuple(int(word) for word in rng.philox4x32(counter, key)) == expected
-    # the same block through the seed/stream/counter layout: seed = key, block = (index, counter, stream)
+    # the same block through the seed/stream/counter layout: seed = key, block = (index // 4, counter, stream), and
+    # values 4 * block to 4 * block + 3 are its four words
     seed, counter_64 = key[0] | key[1] << 32, counter[1] | counter[2] << 32
-    keys = rng.stream_keys([seed], counter[3], np.array([counter_64]).astype(np.uint64).astype(np.int64))
-    assert int(rng.bits(keys, counter[0])[0]) == expected[0]
-    if counter[0] == 0:  # the kernels' own generator, index 0
-        assert (
-            int(
-                kernel_random_bits(
-                    np.array([seed], dtype=np.uint64),
-                    counter[3],
-                    keys["low"].astype(np.int64) | keys["high"].astype(np.int64) << 32,
-                    1,
-                )[0, 0]
-            )
-            == expected[0]
-        )
+    counters = np.array([counter_64]).astype(np.uint64).astype(np.int64)
+    keys = rng.stream_keys([seed], counter[3], counters)
+    if 4 * counter[0] < 2**32:  # a value's index is 32 bits
+        assert tuple(int(word) for word in rng.bits(keys, 4 * counter[0] + np.arange(4))) == expected
+    if counter[0] == 0:  # values 0-3: numpy's stream and the kernels' own generator
+        seeds = np.array([seed], dtype=np.uint64)
+        assert tuple(int(word) for word in rng.random_bits(seeds, counter[3], counters, 4)[0]) == expected
+        assert tuple(int(word) for word in kernel_random_bits(seeds, counter[3], counters, 4)[0]) == expected
 
 
 def test_no_two_draws_share_a_pair_on_the_paper_grid():

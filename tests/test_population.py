@@ -75,15 +75,16 @@ def test_glorot_uniform_limits_and_zero_biases():
 
 
 def test_random_streams_are_pinned_and_per_seed():
-    """The generator's values are part of every result: they must not change between versions."""
+    """The generator's values are part of every result: they must not change unnoticed between versions (they
+    changed on purpose when a block's four words became four values: value 0 is the same)."""
     seeds = np.array([0, 1, 2**63 + 5], dtype=np.uint64)
     bits = random_bits(seeds, Stream.SAMPLE, 7, 4)
-    assert bits[0].tolist() == [979231632, 1161289563, 2100609039, 364769674]
-    assert bits[2].tolist() == [1716444585, 3542908547, 2907132745, 2523545490]
+    assert bits[0].tolist() == [979231632, 3963536022, 1559750547, 3392531079]
+    assert bits[2].tolist() == [1716444585, 3848269500, 1308654913, 1269845988]
     assert random_bits(np.array([3], dtype=np.uint64), Stream.RESET, 11, 3)[0].tolist() == [
         841895832,
-        3507912996,
-        617735938,
+        2472023102,
+        3327980211,
     ]
     np.testing.assert_array_equal(random_bits(seeds[1:2], Stream.SAMPLE, 7, 4)[0], bits[1])
 

@@ -132,7 +132,7 @@ def library() -> ctypes.CDLL:
     lib.remember_and_learn.argtypes = [population]
     lib.refresh_target_q.argtypes = [population, _p, _i64]
     lib.random_bits.argtypes = [_p, _i64, _i64, _p, _i64, _p]
-    lib.sample_slots.argtypes = [ctypes.c_uint64, _i64, _i64, _i64, _i64, _p, _p]
+    lib.sample_slots.argtypes = [ctypes.c_uint64, _i64, _i64, _i64, _i64, _p, _p, _p]
     lib.mse_gradient.argtypes = [_p, _i64, _p, _p, _p, _p, _p, _i64, _p]
     lib.mse_gradient.restype = _f64
     for name in ("act", "remember_and_learn", "refresh_target_q"):

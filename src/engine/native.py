@@ -73,8 +73,10 @@ def mse_gradient(
 
 def kernel_sample_slots(seed: int, step: int, capacity: int, batch: int, with_replacement: bool) -> NDArray[np.int64]:
     """The kernels' own draw of an agent's minibatch at a step (``rng.sample_slots`` is the same in numpy)."""
-    slots, scratch = np.empty(batch, dtype=np.int64), np.empty(capacity, dtype=np.int64)
-    library().sample_slots(seed, step, capacity, batch, with_replacement, scratch.ctypes.data, slots.ctypes.data)
+    slots, draws, scratch = np.empty(batch, dtype=np.int64), np.empty(batch, np.uint32), np.empty(capacity, np.int64)
+    library().sample_slots(
+        seed, step, capacity, batch, with_replacement, scratch.ctypes.data, draws.ctypes.data, slots.ctypes.data
+    )
     return slots
 
 

@@ -45,9 +45,9 @@ static inline void restore_fp(fp_state saved) { (void)saved; }
 
 /* ---- counter-based random numbers: a value depends only on (seed, stream, counter, index) ----
  * Philox4x32-10 (Salmon et al., SC'11): a keyed bijection of 128-bit blocks. The key is the 64-bit seed, the
- * block is (index, counter low, counter high, stream), and a value is the block's first output word. Distinct
- * (stream, counter, index) of one seed are distinct blocks, so no two draws of an agent share an input, and
- * different seeds are different permutations: streams cannot overlap. */
+ * input block is (index / 4, counter low, counter high, stream), and value number index is word index % 4 of
+ * its output. Distinct (stream, counter, index / 4) of one seed are distinct blocks, so no two draws of an agent
+ * share an output word, and different seeds are different permutations: streams cannot overlap. */
 
 typedef struct {
     uint32_t key[2];     /* the seed */
@@ -59,9 +59,9 @@ static inline RandomStream stream_of(uint64_t seed, uint64_t stream, uint64_t co
                           {(uint32_t)counter, (uint32_t)(counter >> 32), (uint32_t)stream}};
 }
 
-/* Number `index` of a stream: word 0 of Philox4x32-10 of the block (index, counter, stream) under the seed. */
-static inline uint32_t bits32(RandomStream s, uint32_t index) {
-    uint32_t c0 = index, c1 = s.counter[0], c2 = s.counter[1], c3 = s.counter[2], k0 = s.key[0], k1 = s.key[1];
+/* Values 4 * block to 4 * block + 3 of a stream: Philox4x32-10 of (block, counter, stream) under the seed. */
+static inline void philox_block(RandomStream s, uint32_t block, uint32_t out[4]) {
+    uint32_t c0 = block, c1 = s.counter[0], c2 = s.counter[1], c3 = s.counter[2], k0 = s.key[0], k1 = s.key[1];
     for (int round = 0; round < 10; round++) {
         uint64_t p0 = (uint64_t)0xD2511F53u * c0, p1 = (uint64_t)0xCD9E8D57u * c2;
         c0 = (uint32_t)(p1 >> 32) ^ c1 ^ k0;
@@ -71,22 +71,25 @@ static inline uint32_t bits32(RandomStream s, uint32_t index) {
         k0 += 0x9E3779B9u;
         k1 += 0xBB67AE85u;
     }
-    return c0;
+    out[0] = c0, out[1] = c1, out[2] = c2, out[3] = c3;
 }
 
-/* An integer in [0, high): multiply-shift, bias at most 2^-32. */
-static inline int64_t below(RandomStream s, uint32_t index, int64_t high) {
-    return (int64_t)(((uint64_t)bits32(s, index) * (uint64_t)high) >> 32);
+/* Values 0 to n - 1 of a stream, a block per four. */
+static inline void stream_bits(RandomStream s, int64_t n, uint32_t *out) {
+    for (int64_t at = 0; at < n; at += 4) {
+        uint32_t words[4];
+        philox_block(s, (uint32_t)(at / 4), words);
+        for (int64_t w = 0; w < 4 && at + w < n; w++) out[at + w] = words[w];
+    }
 }
 
-static inline double unit(RandomStream s, uint32_t index) { return bits32(s, index) * 0x1p-32; }
+/* An integer in [0, high) from 32 random bits: multiply-shift, bias at most 2^-32. */
+static inline int64_t scaled(uint32_t bits, int64_t high) { return (int64_t)(((uint64_t)bits * (uint64_t)high) >> 32); }
 
 void random_bits(const uint64_t *seeds, int64_t n, int64_t stream, const int64_t *counters, int64_t size,
                  uint32_t *out) {
-    for (int64_t row = 0; row < n; row++) {
-        RandomStream key = stream_of(seeds[row], (uint64_t)stream, (uint64_t)counters[row]);
-        for (int64_t index = 0; index < size; index++) out[row * size + index] = bits32(key, (uint32_t)index);
-    }
+    for (int64_t row = 0; row < n; row++)
+        stream_bits(stream_of(seeds[row], (uint64_t)stream, (uint64_t)counters[row]), size, out + row * size);
 }
 
 /* ---- the Q-network: dense ReLU layers, linear output; per layer W[in][out] row-major, then b[out] ---- */
@@ -266,10 +269,78 @@ static void gradient(const float *x, int64_t fan_in, const float *d, int64_t fan
         }
 }
 
+/* The LANES x LANES floats of t, transposed: t[l][r] = t[r][l] before. Four stages: at stage B, rows r and r + B
+ * (r & B == 0) swap the B x B blocks off their diagonal, so that after B = 8, 4, 2, 1 every block is transposed. */
+#define STAGE_8_FIRST 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23
+#define STAGE_8_SECOND 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31
+#define STAGE_4_FIRST 0, 1, 2, 3, 16, 17, 18, 19, 8, 9, 10, 11, 24, 25, 26, 27
+#define STAGE_4_SECOND 4, 5, 6, 7, 20, 21, 22, 23, 12, 13, 14, 15, 28, 29, 30, 31
+#define STAGE_2_FIRST 0, 1, 16, 17, 4, 5, 20, 21, 8, 9, 24, 25, 12, 13, 28, 29
+#define STAGE_2_SECOND 2, 3, 18, 19, 6, 7, 22, 23, 10, 11, 26, 27, 14, 15, 30, 31
+#define STAGE_1_FIRST 0, 16, 2, 18, 4, 20, 6, 22, 8, 24, 10, 26, 12, 28, 14, 30
+#define STAGE_1_SECOND 1, 17, 3, 19, 5, 21, 7, 23, 9, 25, 11, 27, 13, 29, 15, 31
+#define TRANSPOSE_STAGE(B)                                                   \
+    for (int r = 0; r < LANES; r++)                                          \
+        if (!(r & B)) {                                                      \
+            lanes a = t[r], b = t[r + B];                                    \
+            t[r] = __builtin_shufflevector(a, b, STAGE_##B##_FIRST);         \
+            t[r + B] = __builtin_shufflevector(a, b, STAGE_##B##_SECOND);    \
+        }
+static inline __attribute__((always_inline)) void transpose(lanes t[LANES]) {
+    TRANSPOSE_STAGE(8) TRANSPOSE_STAGE(4) TRANSPOSE_STAGE(2) TRANSPOSE_STAGE(1)
+}
+
+/* gw[r * stride:][:LANES] = the sum of x_r[s] d[s] over the samples s in order, for r < rows (x: rows width apart;
+ * d: sample-major), and with gb, gb[:LANES] = the sum of d[s]: several independent sums, so that each addition's
+ * latency is hidden behind the others'. */
+static inline __attribute__((always_inline)) void sample_sums(const float *x, int64_t width, const lanes *d,
+                                                              int64_t samples, float *gw, int64_t stride, int rows,
+                                                              float *gb) {
+    lanes acc[8], bias = {0};
+    for (int r = 0; r < rows; r++) acc[r] = (lanes){0};
+    for (int64_t s = 0; s < samples; s++) {
+        lanes ds = d[s];
+        for (int r = 0; r < rows; r++) acc[r] += x[r * width + s] * ds;
+        if (gb) bias += ds;
+    }
+    for (int r = 0; r < rows; r++) store(gw + r * stride, acc[r]);
+    if (gb) store(gb, bias);
+}
+
+/* For a layer whose fan_out is a multiple of LANES: gw[i * fan_out + j] = the sum over the chunk's samples, in their
+ * order, of x_i[s] d_j[s], and gb[j] = the sum of d_j[s]. Vectors run across LANES units j: the chunk's blocks of d
+ * are transposed to sample-major rows in scratch (LANES vectors per block), so that each sum is one vector's lane and
+ * no lanes are summed across. */
+static void gradient_by_samples(const float *x, int64_t fan_in, const float *d, int64_t fan_out, int64_t blocks,
+                                int64_t width, float *gw, float *gb, lanes *scratch) {
+    int64_t samples = blocks * LANES;
+    for (int64_t j = 0; j < fan_out; j += LANES) {
+        for (int64_t k = 0; k < blocks; k++) {
+            lanes *t = scratch + k * LANES;
+            for (int r = 0; r < LANES; r++) t[r] = load(d + (j + r) * width + k * LANES);
+            transpose(t);
+        }
+        for (int64_t i = 0; i < fan_in; i += 8) { /* 8 rows at a time, then the rest; the bias with the first */
+            const float *xi = x + i * width;
+            float *g = gw + i * fan_out + j, *b = i == 0 ? gb + j : NULL;
+#define SAMPLE_SUMS(rows)                                                \
+    case rows:                                                           \
+        sample_sums(xi, width, scratch, samples, g, fan_out, rows, b); \
+        break;
+            switch (fan_in - i < 8 ? fan_in - i : 8) {
+                SAMPLE_SUMS(8) SAMPLE_SUMS(7) SAMPLE_SUMS(6) SAMPLE_SUMS(5) SAMPLE_SUMS(4) SAMPLE_SUMS(3)
+                SAMPLE_SUMS(2) SAMPLE_SUMS(1)
+            }
+#undef SAMPLE_SUMS
+        }
+    }
+}
+
 /* Backpropagate dL/dQ (the output rows of delta, samples lo:hi, zero elsewhere in their blocks)
- * into grad, laid out as params. act holds the forward pass; the hidden rows of delta are overwritten. */
+ * into grad, laid out as params. act holds the forward pass; the hidden rows of delta are overwritten.
+ * scratch: LANES floats per sample of width. */
 static void backward(const Net *net, const float *params, const float *act, float *delta, float *grad, int64_t width,
-                     int64_t lo, int64_t hi) {
+                     int64_t lo, int64_t hi, lanes *scratch) {
     int64_t blocks = (hi - lo + LANES - 1) / LANES, w_at = net->n_params, row_out = net->n_units;
     for (int64_t layer = net->n_layers - 1; layer >= 0; layer--) {
         int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1];
@@ -277,8 +348,13 @@ static void backward(const Net *net, const float *params, const float *act, floa
         row_out -= fan_out;
         w_at -= fan_in * fan_out + fan_out;
         float *gw = grad + w_at, *d = delta + row_out * width;
-        gradient(act + row_in * width + lo, fan_in, d + lo, fan_out, blocks, width, gw);
-        gradient(d + lo, fan_out, NULL, 1, blocks, width, gw + fan_in * fan_out);
+        if (fan_out % LANES == 0) {
+            gradient_by_samples(act + row_in * width + lo, fan_in, d + lo, fan_out, blocks, width, gw,
+                                gw + fan_in * fan_out, scratch);
+        } else {
+            gradient(act + row_in * width + lo, fan_in, d + lo, fan_out, blocks, width, gw);
+            gradient(d + lo, fan_out, NULL, 1, blocks, width, gw + fan_in * fan_out);
+        }
         if (layer == 0) break;
         dense(params + w_at, 1, fan_out, NULL, d + lo, fan_out, act + row_in * width + lo, delta + row_in * width + lo,
               width, fan_in, blocks); /* through the weights, then the ReLU below */
@@ -348,17 +424,17 @@ int64_t population_layout(int64_t *out) {
 enum { STREAM_EXPLORE = 2, STREAM_SAMPLE = 3 };
 
 /* An agent's minibatch at a step: uniform slots of its full memory, with or without replacement
- * (partial Fisher-Yates; permutation: capacity entries of scratch). */
+ * (partial Fisher-Yates; permutation: capacity entries of scratch; draws: batch entries of scratch). */
 void sample_slots(uint64_t seed, int64_t step, int64_t capacity, int64_t batch, int64_t with_replacement,
-                  int64_t *permutation, int64_t *slots) {
-    RandomStream key = stream_of(seed, STREAM_SAMPLE, (uint64_t)step);
+                  int64_t *permutation, uint32_t *draws, int64_t *slots) {
+    stream_bits(stream_of(seed, STREAM_SAMPLE, (uint64_t)step), batch, draws);
     if (with_replacement) {
-        for (int64_t s = 0; s < batch; s++) slots[s] = below(key, (uint32_t)s, capacity);
+        for (int64_t s = 0; s < batch; s++) slots[s] = scaled(draws[s], capacity);
         return;
     }
     for (int64_t s = 0; s < capacity; s++) permutation[s] = s;
     for (int64_t s = 0; s < batch; s++) {
-        int64_t j = s + below(key, (uint32_t)s, capacity - s), swap = permutation[s];
+        int64_t j = s + scaled(draws[s], capacity - s), swap = permutation[s];
         permutation[s] = permutation[j];
         permutation[j] = swap;
         slots[s] = permutation[s];
@@ -396,7 +472,12 @@ int64_t act(const Population *pop) {
     Net net = net_of(pop);
     int64_t n_actions = pop->n_actions;
     float *buffer = malloc(sizeof(float) * (net.n_units + n_actions));
-    if (!buffer) return -1;
+    double *weight = malloc(sizeof(double) * n_actions); /* exp((q_a - max q) / T), each computed once */
+    if (!buffer || !weight) {
+        free(buffer);
+        free(weight);
+        return -1;
+    }
     fp_state fp = flush_denormals();
     float *q = buffer + net.n_units;
     for (int64_t r = 0; r < pop->n_running; r++) {
@@ -408,22 +489,24 @@ int64_t act(const Population *pop) {
         pop->max_q[i] = q[best];
         int64_t e = pop->episode[i] < pop->episodes ? pop->episode[i] : pop->episodes - 1;
         double explore = pop->schedule[i * pop->episodes + e];
-        RandomStream key = stream_of(pop->seeds[i], STREAM_EXPLORE, (uint64_t)pop->step);
+        uint32_t draws[4]; /* 0: the Boltzmann threshold or the explore/exploit coin, 1: the random action */
+        philox_block(stream_of(pop->seeds[i], STREAM_EXPLORE, (uint64_t)pop->step), 0, draws);
         if (pop->boltzmann) { /* inverse CDF of softmax(q / T) */
             double total = 0.0, cumulative = 0.0;
-            for (int64_t a = 0; a < n_actions; a++) total += exp(((double)q[a] - q[best]) / explore);
-            double threshold = unit(key, 0) * total;
+            for (int64_t a = 0; a < n_actions; a++) total += weight[a] = exp(((double)q[a] - q[best]) / explore);
+            double threshold = draws[0] * 0x1p-32 * total;
             int64_t choice = 0;
             for (int64_t a = 0; a < n_actions - 1; a++) {
-                cumulative += exp(((double)q[a] - q[best]) / explore);
+                cumulative += weight[a];
                 choice += threshold > cumulative;
             }
             pop->actions[i] = choice;
         } else {
-            pop->actions[i] = unit(key, 0) < explore ? below(key, 1, n_actions) : best;
+            pop->actions[i] = draws[0] * 0x1p-32 < explore ? scaled(draws[1], n_actions) : best;
         }
     }
     free(buffer);
+    free(weight);
     restore_fp(fp);
     return 0;
 }
@@ -487,17 +570,31 @@ static int64_t next_learner(const Population *pop, int64_t from) {
     return from;
 }
 
-/* Agent i's minibatch slots at this step: drawn one learner ahead, so that its rows can be prefetched while the
- * learner before it computes. */
-static void draw_ahead(const Population *pop, int64_t i, int64_t *permutation, int64_t *slots) {
+/* Agent i's minibatch at this step. */
+static void draw_slots(const Population *pop, int64_t i, int64_t *permutation, uint32_t *draws, int64_t *slots) {
     sample_slots(pop->seeds[i], pop->step, pop->capacity[i], pop->batch_size[i], pop->with_replacement, permutation,
-                 slots);
+                 draws, slots);
 }
 
-/* Prefetch the rows slots[from:to] of agent i's memory. */
+/* Prefetch the rows slots[from:to] of agent i's memory: each learner's minibatch is drawn one learner ahead, and
+ * its rows are prefetched while the learner before it computes. */
 static void prefetch_rows(const Population *pop, int64_t i, const int64_t *slots, int64_t from, int64_t to) {
     const float *memory = pop->memory + i * pop->capacity_max * pop->transition;
     for (int64_t s = from; s < to; s++) __builtin_prefetch(memory + slots[s] * pop->transition);
+}
+
+/* columns[c * width + s] = memory[slots[s] * T + c] for c < n_columns, s < batch (0 for s up to the next multiple of
+ * LANES): the minibatch's scattered rows (T floats each, a multiple of LANES) read a vector at a time, LANES rows by
+ * LANES columns transposed in registers. */
+static void gather_columns(const float *memory, int64_t T, int64_t n_columns, const int64_t *slots, int64_t batch,
+                           float *columns, int64_t width) {
+    for (int64_t s = 0; s < batch; s += LANES)
+        for (int64_t c = 0; c < n_columns; c += LANES) {
+            lanes t[LANES];
+            for (int r = 0; r < LANES; r++) t[r] = s + r < batch ? load(memory + slots[s + r] * T + c) : (lanes){0};
+            transpose(t);
+            for (int64_t k = 0; k < LANES && c + k < n_columns; k++) store(columns + (c + k) * width + s, t[k]);
+        }
 }
 
 /* 2.-3. Store each running agent's transition; if it is learning, fit "one epoch" on its minibatch. */
@@ -513,17 +610,20 @@ int64_t remember_and_learn(const Population *pop) {
     float *act = calloc((size_t)(2 * net.n_units * width + net.n_units + pop->n_params + width), sizeof(float));
     float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units;
     float *y = grad + pop->n_params, *columns = malloc(sizeof(float) * (size_t)((T + 1) * width));
-    int64_t *scratch = malloc(sizeof(int64_t) * (size_t)(3 * width + pop->capacity_max));
-    if (!act || !columns || !scratch) {
+    int64_t *indices = malloc(sizeof(int64_t) * (size_t)(4 * width + pop->capacity_max));
+    lanes *sample_major = malloc(sizeof(lanes) * (size_t)width);
+    if (!act || !columns || !indices || !sample_major) {
         free(act);
         free(columns);
-        free(scratch);
+        free(indices);
+        free(sample_major);
         return -1;
     }
-    int64_t *slots = scratch, *taken = slots + width, *ahead = taken + width, *permutation = ahead + width;
+    int64_t *slots = indices, *taken = slots + width, *ahead = taken + width, *permutation = ahead + width;
+    uint32_t *draws = (uint32_t *)(permutation + pop->capacity_max);
     fp_state fp = flush_denormals();
     int64_t learner = next_learner(pop, 0);
-    if (learner < pop->n_running) draw_ahead(pop, pop->running[learner], permutation, ahead);
+    if (learner < pop->n_running) draw_slots(pop, pop->running[learner], permutation, draws, ahead);
 
     for (int64_t r = 0; r < pop->n_running; r++) {
         int64_t i = pop->running[r];
@@ -549,15 +649,14 @@ int64_t remember_and_learn(const Population *pop) {
         learner = next_learner(pop, r + 1);
         int64_t next = learner < pop->n_running ? pop->running[learner] : -1;
         int64_t next_batch = next < 0 ? 0 : pop->batch_size[next];
-        if (next >= 0) draw_ahead(pop, next, permutation, ahead);
+        if (next >= 0) draw_slots(pop, next, permutation, draws, ahead); /* see prefetch_rows */
 
         /* eq. 3, with the weights before this step (Keras predicts every target before it fits), or before
          * each chunk (chunk_targets: a Keras loop calling fit once per sample, predicting in between) */
         float *params = pop->params + i * pop->n_params;
         for (int64_t f = 0; f < n_obs; f++) memset(act + f * width + batch, 0, sizeof(float) * LANES); /* finite */
         int64_t chunk = pop->chunk_targets[i] ? pop->fit_batch_size[i] : batch;
-        for (int64_t s = 0; s < batch; s++) /* one pass over the memory's scattered rows, into columns */
-            for (int64_t c = 0; c < q_col + n_actions; c++) columns[c * width + s] = memory[slots[s] * T + c];
+        gather_columns(memory, T, q_col + n_actions, slots, batch, columns, width);
         for (int64_t s = 0; s < batch; s++) taken[s] = (int64_t)columns[action_col * width + s];
         for (int64_t f = 0; f < n_obs; f++)
             memcpy(act + f * width, columns + (obs_col + f) * width, sizeof(float) * batch);
@@ -588,7 +687,7 @@ int64_t remember_and_learn(const Population *pop) {
             }
             if (next >= 0) /* the next learner's rows, a share per chunk: a few misses in flight at a time */
                 prefetch_rows(pop, next, ahead, lo * next_batch / batch, hi * next_batch / batch);
-            backward(&net, params, act, delta, grad, width, lo, hi);
+            backward(&net, params, act, delta, grad, width, lo, hi, sample_major);
             pop->adam_t[i] += 1;
             adam_step(params, pop->adam_m + i * pop->n_params, pop->adam_v + i * pop->n_params, grad, pop->n_params,
                       pop->adam_t[i], pop->lr[i], pop->beta1, pop->beta2, pop->adam_eps);
@@ -596,7 +695,8 @@ int64_t remember_and_learn(const Population *pop) {
             pop->ep_grad_steps[i] += 1;
         }
     }
-    free(scratch);
+    free(sample_major);
+    free(indices);
     free(columns);
     free(act);
     restore_fp(fp);
@@ -614,7 +714,10 @@ double mse_gradient(const int64_t *sizes, int64_t n_layers, const float *params,
     Net net = {n_layers, sizes, n_params, n_units};
     int64_t width = n + LANES, out = n_units - sizes[n_layers];
     float *act = calloc((size_t)(2 * n_units * width), sizeof(float));
-    if (!act) {
+    lanes *sample_major = malloc(sizeof(lanes) * (size_t)width);
+    if (!act || !sample_major) {
+        free(act);
+        free(sample_major);
         restore_fp(fp);
         return -1.0; /* out of memory: a loss is never negative */
     }
@@ -627,7 +730,8 @@ double mse_gradient(const int64_t *sizes, int64_t n_layers, const float *params,
         loss += weight[s] * error * error;
         delta[(out + taken[s]) * width + s] = 2.0f * weight[s] * error;
     }
-    backward(&net, params, act, delta, grad, width, 0, n);
+    backward(&net, params, act, delta, grad, width, 0, n, sample_major);
+    free(sample_major);
     free(act);
     restore_fp(fp);
     return loss;

@@ -2,11 +2,11 @@
 
 An agent's random streams therefore do not depend on which population it trains in. The generator is
 Philox4x32-10 (Salmon et al., SC'11), a keyed bijection of 128-bit blocks: the key is the 64-bit seed, the
-block is (index, counter low, counter high, stream), and a value is the block's first output word. Distinct
-(stream, counter, index) of one seed are distinct blocks, so an agent's draws never share an input, and
-different seeds are different permutations: no stream is a window onto another. This is the generator of
-``population.c``, in numpy, so both engines draw the same numbers (tests/test_engines.py checks it against
-the C one, and against Random123's known answers).
+input block is (index // 4, counter low, counter high, stream), and value number index is word index % 4 of its
+output. Distinct (stream, counter, index // 4) of one seed are distinct blocks, so an agent's draws never share
+an output word, and different seeds are different permutations: no stream is a window onto another. This is
+the generator of ``population.c``, in numpy, so both engines draw the same numbers (tests/test_engines.py
+checks it against the C one, and against Random123's known answers).
 """
 
 from __future__ import annotations
@@ -54,15 +54,30 @@ def stream_keys(seeds: ArrayLike, stream: int, counters: ArrayLike) -> NDArray[n
 
 
 def bits(keys: NDArray[np.void], index: ArrayLike) -> NDArray[np.uint32]:
-    """Number ``index`` (< 2^32) of each stream: word 0 of Philox4x32-10 of (index, counter, stream) (broadcast)."""
-    block = (np.asarray(index, dtype=np.uint64), keys["low"], keys["high"], keys["stream"])
-    return philox4x32(block, (keys["key0"], keys["key1"]))[0]
+    """Number ``index`` (< 2^32) of each stream: word index % 4 of Philox4x32-10 of (index // 4, counter, stream)
+    (broadcast)."""
+    index = np.asarray(index, dtype=np.uint64)
+    block = (index >> np.uint64(2), keys["low"], keys["high"], keys["stream"])
+    words = philox4x32(block, (keys["key0"], keys["key1"]))
+    return np.choose((index & np.uint64(3)).astype(np.intp), words)
+
+
+def stream_bits(keys: NDArray[np.void], size: int) -> NDArray[np.uint32]:
+    """Numbers 0 to size - 1 of each stream, shape ``[*keys.shape, size]``: each block computed once."""
+    key = {name: keys[name][..., None] for name in KEY.names}
+    block = (np.arange((size + 3) // 4, dtype=np.uint64), key["low"], key["high"], key["stream"])
+    words = np.broadcast_arrays(*philox4x32(block, (key["key0"], key["key1"])))
+    return np.stack(words, axis=-1).reshape(*keys.shape, -1)[..., :size]
+
+
+def scaled(bits: NDArray[np.uint32], high: ArrayLike) -> NDArray[np.int64]:
+    """Integers in [0, high) from 32 random bits: multiply-shift, bias at most 2^-32."""
+    return (bits.astype(np.uint64) * np.asarray(high, dtype=np.uint64) >> np.uint64(32)).astype(np.int64)
 
 
 def below(keys: NDArray[np.void], index: ArrayLike, high: ArrayLike) -> NDArray[np.int64]:
-    """Integers in [0, high): multiply-shift, bias at most 2^-32."""
-    product = bits(keys, index).astype(np.uint64) * np.asarray(high, dtype=np.uint64)
-    return (product >> np.uint64(32)).astype(np.int64)
+    """Integers in [0, high) from number ``index`` of each stream."""
+    return scaled(bits(keys, index), high)
 
 
 def unit_floats(keys: NDArray[np.void], index: ArrayLike) -> NDArray[np.float64]:
@@ -72,7 +87,7 @@ def unit_floats(keys: NDArray[np.void], index: ArrayLike) -> NDArray[np.float64]
 
 def random_bits(seeds: NDArray[np.uint64], stream: int, counters: NDArray | int, size: int) -> NDArray[np.uint32]:
     """Uniform 32-bit integers of shape ``[len(seeds), size]``; row i depends only on seeds[i] and counters[i]."""
-    return bits(stream_keys(seeds, stream, counters)[:, None], np.arange(size)[None, :])
+    return stream_bits(stream_keys(seeds, stream, counters), size)
 
 
 RandomBits = Callable[[NDArray[np.uint64], int, NDArray | int, int], NDArray[np.uint32]]  # as random_bits
@@ -99,14 +114,14 @@ def sample_slots(
             f"cannot draw {batch} slots from {capacity} {'with' if with_replacement else 'without'} replacement"
         )
     width = int(batch.max(initial=0))
-    position = np.arange(width)[None, :]
+    draws = stream_bits(keys, width)
     if with_replacement:
-        return np.where(position < batch[:, None], below(keys[:, None], position, capacity[:, None]), 0)
+        return np.where(np.arange(width)[None, :] < batch[:, None], scaled(draws, capacity[:, None]), 0)
     permutation = np.tile(np.arange(int(capacity.max())), (len(keys), 1))
     slots = np.zeros((len(keys), width), dtype=np.int64)
     for s in range(width):
         rows = np.flatnonzero(s < batch)
-        j = s + below(keys[rows], s, capacity[rows] - s)
+        j = s + scaled(draws[rows, s], capacity[rows] - s)
         swap = permutation[rows, s].copy()
         permutation[rows, s] = permutation[rows, j]
         permutation[rows, j] = swap
