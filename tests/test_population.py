@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from src.engine import rng
@@ -43,8 +43,12 @@ def autograd_loss(sizes, params, x, taken, y, weight) -> torch.Tensor:
     samples=st.integers(1, 40),
     seed=st.integers(0, 2**32 - 1),
 )
+@example(hidden=[16, 16], samples=32, seed=1)  # the paper's network: its 16-unit layers summed sample by sample
+@example(hidden=[32, 16, 5], samples=23, seed=2)  # two groups of 16 units, then lane sums below 16
+@example(hidden=[16, 9], samples=1, seed=3)
 def test_gradient_matches_autograd(hidden, samples, seed):
-    """Any depth and width, any number of samples (partial vector blocks included)."""
+    """Any depth and width, any number of samples (partial vector blocks included); layers of 16 and 32 units take
+    the sample-by-sample sums, others the lane sums."""
     rng = np.random.default_rng(seed)
     sizes = layer_sizes(4, hidden, 3)
     params = glorot_init(np.array([seed], dtype=np.uint64), sizes)[0]

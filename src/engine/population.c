@@ -5,7 +5,9 @@
  * Each kernel loops over the running agents and works on agent i's rows only, with the same
  * operations in the same order whatever the population, so an agent's numbers do not depend on
  * the other members. Activations are feature-major, act[feature * width + sample], and samples
- * are processed in blocks of LANES, one vector value each.
+ * are processed in blocks of LANES, one vector value each. The weight gradients of a layer with a multiple of
+ * LANES units are summed sample by sample, vectors across its units (gradient_by_samples); those of other layers
+ * per lane of a block and then across the lanes (gradient).
  *
  * Compiled on first use by src/engine/kernels.py.
  */
