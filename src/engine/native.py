@@ -95,7 +95,8 @@ class NativePopulation(PopulationState):
     random_bits = staticmethod(kernel_random_bits)
 
     def __init__(self, shared: SharedSpec, agents: Sequence[AgentSpec], obs_size: int, n_actions: int) -> None:
-        # + the Q_target cache, and padding to whole cache lines: a minibatch's scattered rows are one line each
+        # + the Q_target cache, and padding to whole cache lines: a minibatch's scattered rows are one line each,
+        # read by the kernels 16 floats (one vector) at a time
         columns = 2 * obs_size + 3 + n_actions
         super().__init__(shared, agents, obs_size, n_actions, extra_columns=n_actions + -columns % LINE)
         self.memory = line_aligned(self.memory.shape)
