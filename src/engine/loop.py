@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from src.engine.envs import PopulationEnv, check_env
 from src.engine.kernels import build_identity, cpu_model, library
 from src.engine.spec import CURVES, AgentResult, AgentSpec, SharedSpec, check_specs
-from src.engine.state import EPISODE_SUMS, PopulationState
+from src.engine.state import PopulationState
 
 
 def resolve_engine(engine: str, device: str) -> tuple[str, str, str]:
@@ -100,6 +100,7 @@ def make_population(shared: SharedSpec, agents: Sequence[AgentSpec], obs_size: i
     return NativePopulation(shared, agents, obs_size, n_actions)
 
 
+RETURN = CURVES.index("episode_return")
 Progress = Callable[[int, int], None]  # (agents finished, agents in the population)
 AgentDone = Callable[[int, AgentResult], None]  # (index in agents, its result), as soon as it has finished
 StopEarly = Callable[[int, NDArray[np.float64]], bool]  # (index, returns so far) -> stop this agent now?
@@ -121,7 +122,7 @@ def train_population(
     check_specs(shared, agents)
     n, episodes = len(agents), shared.episodes
     pop = make_population(shared, agents, obs_size, n_actions)
-    curves = {name: np.zeros((n, episodes)) for name in CURVES}
+    curves = np.zeros((len(CURVES), n, episodes))  # CURVES[k] of agent i is curves[k, i]
     results: list[AgentResult] = [None] * n  # type: ignore[list-item]
     env = PopulationEnv(shared.env_id, pop.seeds, shared.max_episode_steps, pop.random_bits)
     pop.obs[:] = env.reset()
@@ -138,20 +139,16 @@ def train_population(
         ended = running[pop.learning[running] & done[running]]
         if len(ended):
             e = pop.episode[ended]
-            curves["episode_return"][ended, e] = pop.ep_return[ended]
-            curves["episode_length"][ended, e] = pop.ep_length[ended]
-            curves["loss"][ended, e] = pop.ep_loss[ended] / np.maximum(pop.ep_grad_steps[ended], 1)
-            curves["exploration"][ended, e] = pop.schedule[ended, e]
-            curves["mean_max_q"][ended, e] = pop.ep_max_q[ended] / pop.ep_length[ended]
-            curves["grad_steps"][ended, e] = pop.ep_grad_steps[ended]
-            for name in EPISODE_SUMS:
-                getattr(pop, name)[ended] = 0.0
+            ep_return, ep_length, ep_max_q, ep_loss, ep_grad_steps = pop.episode_sums[:, ended]
+            loss, mean_max_q = ep_loss / np.maximum(ep_grad_steps, 1), ep_max_q / ep_length
+            ended_curves = (ep_return, ep_length, loss, pop.schedule[ended, e], mean_max_q, ep_grad_steps)  # CURVES
+            curves[:, ended, e] = ended_curves
+            pop.episode_sums[:, ended] = 0.0
             pop.episode[ended] += 1
             if stop_early is not None:
                 for i in ended[pop.episode[ended] < episodes]:
-                    if stop_early(int(i), curves["episode_return"][i, : pop.episode[i]]):
-                        for curve in curves.values():
-                            curve[i, pop.episode[i] :] = np.nan
+                    if stop_early(int(i), curves[RETURN, i, : pop.episode[i]]):
+                        curves[:, i, pop.episode[i] :] = np.nan
                         pop.episode[i] = episodes
             sync = ended[pop.episode[ended] % pop.sync_every[ended] == 0]
             if len(sync):
@@ -162,7 +159,7 @@ def train_population(
                 pop.keep_running(pop.episode[running] < episodes)
                 for i in finished:
                     results[i] = AgentResult(
-                        **{name: curve[i] for name, curve in curves.items()}, env_steps=step + 1, weights=pop.weights(i)
+                        **dict(zip(CURVES, curves[:, i], strict=True)), env_steps=step + 1, weights=pop.weights(i)
                     )
                     if on_agent_done is not None:
                         on_agent_done(int(i), results[i])

@@ -83,7 +83,9 @@ def kernel_sample_slots(seed: int, step: int, capacity: int, batch: int, with_re
 def kernel_random_bits(seeds: NDArray[np.uint64], stream: int, counters: NDArray, size: int) -> NDArray[np.uint32]:
     """The kernels' own random numbers (``rng.random_bits`` is the same in numpy)."""
     seeds = np.ascontiguousarray(seeds, dtype=np.uint64)
-    counters = np.ascontiguousarray(np.broadcast_to(np.asarray(counters, dtype=np.int64), seeds.shape))
+    counters = np.asarray(counters, dtype=np.int64)  # one per seed, or one for all
+    if counters.shape != seeds.shape:
+        counters = np.ascontiguousarray(np.broadcast_to(counters, seeds.shape))
     out = np.empty((len(seeds), size), dtype=np.uint32)
     library().random_bits(seeds.ctypes.data, len(seeds), stream, counters.ctypes.data, size, out.ctypes.data)
     return out

@@ -76,12 +76,52 @@ static inline void philox_block(RandomStream s, uint32_t block, uint32_t out[4])
     out[0] = c0, out[1] = c1, out[2] = c2, out[3] = c3;
 }
 
-/* Values 0 to n - 1 of a stream, a block per four. */
+/* philox_block of the 8 blocks from `first`, words interleaved as the stream's values: out[4 * b + w] is word w of
+ * block first + b. The 32-bit words ride in 64-bit lanes, so that each product is one lane's. */
+typedef uint64_t words8 __attribute__((vector_size(64)));
+typedef uint32_t halves8 __attribute__((vector_size(32)));
+typedef uint32_t halves16 __attribute__((vector_size(64)));
+#ifdef __AVX512F__
+#include <immintrin.h>
+static inline words8 products(words8 words, uint32_t m) { /* the 64-bit products of 32-bit lanes, one instruction */
+    return (words8)_mm512_mul_epu32((__m512i)words, _mm512_set1_epi64(m));
+}
+#else
+static inline words8 products(words8 words, uint32_t m) { return words * m; }
+#endif
+static inline void philox_blocks8(RandomStream s, uint32_t first, uint32_t out[32]) {
+    const words8 low = (words8){0} + 0xFFFFFFFFu;
+    words8 c0 = (words8){0, 1, 2, 3, 4, 5, 6, 7} + first, c1 = (words8){0} + s.counter[0];
+    words8 c2 = (words8){0} + s.counter[1], c3 = (words8){0} + s.counter[2];
+    uint32_t k0 = s.key[0], k1 = s.key[1];
+    for (int round = 0; round < 10; round++) {
+        words8 p0 = products(c0, 0xD2511F53u), p1 = products(c2, 0xCD9E8D57u);
+        c0 = (p1 >> 32) ^ c1 ^ k0;
+        c1 = p1 & low;
+        c2 = (p0 >> 32) ^ c3 ^ k1;
+        c3 = p0 & low;
+        k0 += 0x9E3779B9u;
+        k1 += 0xBB67AE85u;
+    }
+    halves8 w0 = __builtin_convertvector(c0, halves8), w1 = __builtin_convertvector(c1, halves8);
+    halves8 w2 = __builtin_convertvector(c2, halves8), w3 = __builtin_convertvector(c3, halves8);
+    halves16 w01 = __builtin_shufflevector(w0, w1, 0, 8, 1, 9, 2, 10, 3, 11, 4, 12, 5, 13, 6, 14, 7, 15);
+    halves16 w23 = __builtin_shufflevector(w2, w3, 0, 8, 1, 9, 2, 10, 3, 11, 4, 12, 5, 13, 6, 14, 7, 15);
+    words8 pairs01, pairs23; /* (word 0, word 1) and (word 2, word 3) of each block, as one 64-bit lane */
+    memcpy(&pairs01, &w01, sizeof pairs01);
+    memcpy(&pairs23, &w23, sizeof pairs23);
+    words8 first4 = __builtin_shufflevector(pairs01, pairs23, 0, 8, 1, 9, 2, 10, 3, 11);
+    words8 last4 = __builtin_shufflevector(pairs01, pairs23, 4, 12, 5, 13, 6, 14, 7, 15);
+    memcpy(out, &first4, sizeof first4);
+    memcpy(out + 16, &last4, sizeof last4);
+}
+
+/* Values 0 to n - 1 of a stream, eight blocks (32 values) at a time. */
 static inline void stream_bits(RandomStream s, int64_t n, uint32_t *out) {
-    for (int64_t at = 0; at < n; at += 4) {
-        uint32_t words[4];
-        philox_block(s, (uint32_t)(at / 4), words);
-        for (int64_t w = 0; w < 4 && at + w < n; w++) out[at + w] = words[w];
+    for (int64_t at = 0; at < n; at += 32) {
+        uint32_t words[32];
+        philox_blocks8(s, (uint32_t)(at / 4), words);
+        memcpy(out + at, words, sizeof(uint32_t) * (size_t)(n - at < 32 ? n - at : 32));
     }
 }
 

@@ -58,8 +58,9 @@ class PopulationState(ABC):
         self.stored = np.zeros(n, dtype=np.int64)
         self.learning = np.zeros(n, dtype=np.bool_)  # memory filled and a training episode running
         self.episode = np.zeros(n, dtype=np.int64)  # training episodes finished
-        for name in EPISODE_SUMS:
-            setattr(self, name, np.zeros(n))
+        self.episode_sums = np.zeros((len(EPISODE_SUMS), n))  # this episode's sums, a row each (named views)
+        for name, row in zip(EPISODE_SUMS, self.episode_sums, strict=True):
+            setattr(self, name, row)
         self.adam_t = np.zeros(n, dtype=np.int64)  # Adam steps taken, per agent
         # this step's inputs and outputs
         self.running = np.arange(n, dtype=np.int64)
