@@ -53,11 +53,5 @@ def test_the_struct_mirror_is_checked_field_by_field(monkeypatch: pytest.MonkeyP
         _fields_ = fields[:-1]
 
     monkeypatch.setattr(kernels, "Population", Short)
-    with pytest.raises(RuntimeError, match="has 51 fields, its mirror 50"):
+    with pytest.raises(RuntimeError, match="has 53 fields, its mirror 52"):
         kernels.check_layout(lib)
-
-
-def test_a_kernel_out_of_memory_raises():
-    kernels.checked(0)
-    with pytest.raises(MemoryError, match="could not allocate"):
-        kernels.checked(-1)

@@ -86,8 +86,10 @@ class Population(ctypes.Structure):
         ("boltzmann", _i64),
         ("with_replacement", _i64),
         *((name, _f64) for name in ("beta1", "beta2", "adam_eps")),
+        ("batch_max", _i64),
+        ("scratch", _p),  # sized by the kernels (scratch_floats), so set once the rest is
     ]
-    ARRAYS = frozenset(name for name, kind in _fields_ if kind is _p)  # each set to a numpy array's data
+    ARRAYS = frozenset(name for name, kind in _fields_ if kind is _p) - {"scratch"}  # each a numpy array's data
 
 
 def cache_dir() -> Path:
@@ -131,13 +133,13 @@ def library() -> ctypes.CDLL:
     lib.act.argtypes = [population]
     lib.remember_and_learn.argtypes = [population]
     lib.refresh_target_q.argtypes = [population, _p, _i64]
+    lib.scratch_floats.argtypes = [population]
+    lib.scratch_floats.restype = _i64
     lib.random_bits.argtypes = [_p, _i64, _i64, _p, _i64, _p]
     lib.sample_slots.argtypes = [ctypes.c_uint64, _i64, _i64, _i64, _i64, _p, _p, _p]
     lib.mse_gradient.argtypes = [_p, _i64, _p, _p, _p, _p, _p, _i64, _p]
     lib.mse_gradient.restype = _f64
-    for name in ("act", "remember_and_learn", "refresh_target_q"):
-        getattr(lib, name).restype = _i64  # 0, or -1 when out of memory: see ``checked``
-    for name in ("random_bits", "sample_slots"):
+    for name in ("act", "remember_and_learn", "refresh_target_q", "random_bits", "sample_slots"):
         getattr(lib, name).restype = None
     lib.population_layout.argtypes = [_p]
     lib.population_layout.restype = _i64
@@ -158,9 +160,3 @@ def check_layout(lib: ctypes.CDLL) -> None:
     for name, c, mirror in ((names[k], out[k], expected[k]) for k in order):
         if c != mirror:
             raise RuntimeError(f"population.c and kernels.py disagree on {name}: {c} in C, {mirror} in Python")
-
-
-def checked(status: int) -> None:
-    """A kernel's status: -1 means it could not allocate its scratch memory."""
-    if status != 0:
-        raise MemoryError("the training kernels could not allocate their scratch memory")

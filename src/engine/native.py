@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from src.engine.kernels import Population, checked, library
+from src.engine.kernels import Population, library
 from src.engine.spec import AgentSpec, SharedSpec
 from src.engine.state import PopulationState, glorot_uniform
 
@@ -123,24 +123,27 @@ class NativePopulation(PopulationState):
             beta1=shared.adam_betas[0],
             beta2=shared.adam_betas[1],
             adam_eps=shared.adam_eps,
+            batch_max=int(self.batch_size.max()),
             **{name: value.ctypes.data for name, value in arrays.items()},
         )
+        self.scratch = line_aligned((library().scratch_floats(ctypes.byref(self.struct)),))  # the kernels' own
+        self.struct.scratch = self.scratch.ctypes.data
 
     def _at(self, step: int) -> ctypes._Pointer:
         self.struct.step, self.struct.n_running = step, self.n_running
         return ctypes.byref(self.struct)
 
     def act(self, step: int) -> None:
-        checked(library().act(self._at(step)))
+        library().act(self._at(step))
 
     def remember_and_learn(self, step: int) -> None:
-        checked(library().remember_and_learn(self._at(step)))
+        library().remember_and_learn(self._at(step))
 
     def sync_targets(self, agents: NDArray[np.int64]) -> None:
         """Copy the online weights to the target networks of ``agents``, and refresh their cached Q_target."""
         self.target[agents] = self.params[agents]
         agents = np.ascontiguousarray(agents, dtype=np.int64)
-        checked(library().refresh_target_q(ctypes.byref(self.struct), agents.ctypes.data, len(agents)))
+        library().refresh_target_q(ctypes.byref(self.struct), agents.ctypes.data, len(agents))
 
     def weights(self, agent: int) -> dict[str, NDArray[np.float32]]:
         return mlp_state_dict(self.sizes, self.params[agent])

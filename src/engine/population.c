@@ -352,10 +352,10 @@ static inline __attribute__((always_inline)) void sample_sums(const float *x, in
 /* For a layer whose fan_out is a multiple of LANES: gw[i * fan_out + j] = the sum over the chunk's samples, in their
  * order, of x_i[s] d_j[s], and gb[j] = the sum of d_j[s]. Vectors run across LANES units j: the chunk's blocks of d
  * are transposed to sample-major rows in scratch (LANES vectors per block), so that each sum is one vector's lane and
- * no lanes are summed across. */
-static void gradient_by_samples(const float *x, int64_t fan_in, const float *d, int64_t fan_out, int64_t blocks,
+ * no lanes are summed across. The padding after the chunk's last sample is left out: its zeros would add nothing. */
+static void gradient_by_samples(const float *x, int64_t fan_in, const float *d, int64_t fan_out, int64_t samples,
                                 int64_t width, float *gw, float *gb, lanes *scratch) {
-    int64_t samples = blocks * LANES;
+    int64_t blocks = (samples + LANES - 1) / LANES;
     for (int64_t j = 0; j < fan_out; j += LANES) {
         for (int64_t k = 0; k < blocks; k++) {
             lanes *t = scratch + k * LANES;
@@ -391,7 +391,7 @@ static void backward(const Net *net, const float *params, const float *act, floa
         w_at -= fan_in * fan_out + fan_out;
         float *gw = grad + w_at, *d = delta + row_out * width;
         if (fan_out % LANES == 0) {
-            gradient_by_samples(act + row_in * width + lo, fan_in, d + lo, fan_out, blocks, width, gw,
+            gradient_by_samples(act + row_in * width + lo, fan_in, d + lo, fan_out, hi - lo, width, gw,
                                 gw + fan_in * fan_out, scratch);
         } else {
             gradient(act + row_in * width + lo, fan_in, d + lo, fan_out, blocks, width, gw);
@@ -403,11 +403,23 @@ static void backward(const Net *net, const float *params, const float *act, floa
     }
 }
 
+/* Adam's constants, with log2 of the betas for bias_correction. */
+typedef struct {
+    double beta1, beta2, eps, log2_beta1, log2_beta2;
+} Adam;
+
+/* 1 - beta^t. Once beta^t < 2^-56 this is 1.0 exactly (1 - x rounds to 1 for x < 2^-54, and pow errs by an ulp),
+ * so pow is not called: with Keras' beta1 = 0.9, from step 369 on. */
+static inline double bias_correction(double beta, double log2_beta, int64_t t) {
+    return (double)t * log2_beta < -56.0 ? 1.0 : 1.0 - pow(beta, (double)t);
+}
+
 /* One step of Keras' Adam (t counts from 1): eps is added to sqrt(v), the bias correction goes into the rate. */
 static void adam_step(float *restrict params, float *restrict m, float *restrict v, const float *restrict grad,
-                      int64_t n, int64_t t, double lr, double beta1, double beta2, double eps) {
-    const float rate = (float)(lr * sqrt(1.0 - pow(beta2, (double)t)) / (1.0 - pow(beta1, (double)t)));
-    const float b1 = (float)beta1, b2 = (float)beta2, e = (float)eps;
+                      int64_t n, int64_t t, double lr, const Adam *adam) {
+    const float rate = (float)(lr * sqrt(bias_correction(adam->beta2, adam->log2_beta2, t)) /
+                               bias_correction(adam->beta1, adam->log2_beta1, t));
+    const float b1 = (float)adam->beta1, b2 = (float)adam->beta2, e = (float)adam->eps;
     for (int64_t k = 0; k < n; k++) {
         float g = grad[k];
         m[k] = b1 * m[k] + (1.0f - b1) * g;
@@ -444,6 +456,8 @@ typedef struct {
     float *max_q;
     int64_t boltzmann, with_replacement;
     double beta1, beta2, adam_eps;
+    int64_t batch_max; /* the largest minibatch of the population */
+    float *scratch;    /* scratch_floats(pop) floats from a cache line: the kernels' working memory */
 } Population;
 
 /* The layout of Population for its Python mirror (src/engine/kernels.py) to check when it loads the library: the
@@ -454,7 +468,7 @@ typedef struct {
     X(batch_size) X(fit_batch_size) X(truncation_as_terminal) X(double_q) X(huber) X(chunk_targets) X(schedule) X(memory) X(write) X(stored) \
     X(learning) X(episode) X(ep_return) X(ep_length) X(ep_max_q) X(ep_loss) X(ep_grad_steps) X(running) \
     X(n_running) X(step) X(obs) X(next_obs) X(reward) X(terminated) X(truncated) X(reset_step) X(actions) \
-    X(max_q) X(boltzmann) X(with_replacement) X(beta1) X(beta2) X(adam_eps)
+    X(max_q) X(boltzmann) X(with_replacement) X(beta1) X(beta2) X(adam_eps) X(batch_max) X(scratch)
 #define POPULATION_OFFSET(field) out[k++] = (int64_t)offsetof(Population, field);
 int64_t population_layout(int64_t *out) {
     int64_t k = 0;
@@ -462,6 +476,30 @@ int64_t population_layout(int64_t *out) {
     POPULATION_FIELDS(POPULATION_OFFSET)
     return k;
 }
+
+/* The kernels' working memory, allocated once with the population (not per step, which cost page faults): the
+ * parts of remember_and_learn, in floats, each rounded up to whole vectors; act's and refresh_target_q's fit in. A
+ * kernel writes each value it reads first, so nothing depends on what an earlier call left. */
+typedef struct {
+    int64_t width, act, delta, one, grad, y, columns, indices, sample_major, total;
+} Scratch;
+static inline int64_t vectors(int64_t floats) { return (floats + LANES - 1) / LANES * LANES; }
+static Scratch scratch_of(const Population *pop) {
+    Scratch s;
+    int64_t units = pop->n_units, width = s.width = pop->batch_max + LANES, at = 0;
+#define PART(name, floats) s.name = at, at += vectors(floats);
+    PART(act, units * width) PART(delta, units * width) PART(one, units + pop->n_actions) PART(grad, pop->n_params)
+    PART(y, width) PART(columns, (pop->transition + 1) * width)
+    PART(indices, 2 * (4 * width + pop->capacity_max)) /* int64: slots, taken, ahead, permutation; uint32 draws */
+    PART(sample_major, LANES * width)
+#undef PART
+    int64_t refresh = units * (pop->capacity_max + LANES), act = vectors(units + pop->n_actions) + 2 * pop->n_actions;
+    s.total = at > refresh ? at : refresh;
+    if (act > s.total) s.total = act;
+    return s;
+}
+
+int64_t scratch_floats(const Population *pop) { return scratch_of(pop).total; }
 
 enum { STREAM_EXPLORE = 2, STREAM_SAMPLE = 3 };
 
@@ -510,16 +548,11 @@ static void q_of(const Net *net, const float *params, const float *x, float *buf
 }
 
 /* 1. Each running agent picks its action: Boltzmann (softmax of Q / temperature) or epsilon-greedy. */
-int64_t act(const Population *pop) {
+void act(const Population *pop) {
     Net net = net_of(pop);
     int64_t n_actions = pop->n_actions;
-    float *buffer = malloc(sizeof(float) * (net.n_units + n_actions));
-    double *weight = malloc(sizeof(double) * n_actions); /* exp((q_a - max q) / T), each computed once */
-    if (!buffer || !weight) {
-        free(buffer);
-        free(weight);
-        return -1;
-    }
+    float *buffer = pop->scratch; /* then exp((q_a - max q) / T) for each a, computed once */
+    double *weight = (double *)(pop->scratch + vectors(net.n_units + n_actions));
     fp_state fp = flush_denormals();
     float *q = buffer + net.n_units;
     for (int64_t r = 0; r < pop->n_running; r++) {
@@ -547,23 +580,20 @@ int64_t act(const Population *pop) {
             pop->actions[i] = draws[0] * 0x1p-32 < explore ? scaled(draws[1], n_actions) : best;
         }
     }
-    free(buffer);
-    free(weight);
     restore_fp(fp);
-    return 0;
 }
 
 /* Q_target(s', .) of every stored transition of the given agents, after their target networks changed. */
-int64_t refresh_target_q(const Population *pop, const int64_t *agents, int64_t n_agents) {
+void refresh_target_q(const Population *pop, const int64_t *agents, int64_t n_agents) {
     Net net = net_of(pop);
     int64_t width = pop->capacity_max + LANES, next_col = pop->obs_size, q_col = 2 * pop->obs_size + 3;
     int64_t out = net.n_units - pop->n_actions;
-    float *act = calloc((size_t)(net.n_units * width), sizeof(float));
-    if (!act) return -1;
+    float *act = pop->scratch;
     fp_state fp = flush_denormals();
     for (int64_t k = 0; k < n_agents; k++) {
         int64_t i = agents[k], count = pop->stored[i] < pop->capacity[i] ? pop->stored[i] : pop->capacity[i];
         float *memory = pop->memory + i * pop->capacity_max * pop->transition;
+        for (int64_t f = 0; f < pop->obs_size; f++) memset(act + f * width + count, 0, sizeof(float) * LANES);
         for (int64_t s = 0; s < count; s++)
             for (int64_t f = 0; f < pop->obs_size; f++) act[f * width + s] = memory[s * pop->transition + next_col + f];
         forward(&net, pop->target + i * pop->n_params, act, width, 0, count);
@@ -571,9 +601,7 @@ int64_t refresh_target_q(const Population *pop, const int64_t *agents, int64_t n
             for (int64_t a = 0; a < pop->n_actions; a++)
                 memory[s * pop->transition + q_col + a] = act[(out + a) * width + s];
     }
-    free(act);
     restore_fp(fp);
-    return 0;
 }
 
 /* Targets y[lo:hi] of agent i's minibatch (eq. 3): the online network picks a', the target network (cached
@@ -640,29 +668,20 @@ static void gather_columns(const float *memory, int64_t T, int64_t n_columns, co
 }
 
 /* 2.-3. Store each running agent's transition; if it is learning, fit "one epoch" on its minibatch. */
-int64_t remember_and_learn(const Population *pop) {
+void remember_and_learn(const Population *pop) {
     Net net = net_of(pop);
     int64_t n_obs = pop->obs_size, n_actions = pop->n_actions, T = pop->transition;
     int64_t obs_col = 0, next_col = n_obs, action_col = 2 * n_obs, reward_col = action_col + 1,
             terminal_col = action_col + 2, q_col = action_col + 3, out = net.n_units - n_actions;
-    int64_t b_max = 1;
-    for (int64_t r = 0; r < pop->n_running; r++)
-        if (pop->batch_size[pop->running[r]] > b_max) b_max = pop->batch_size[pop->running[r]];
-    int64_t width = b_max + LANES;
-    float *act = calloc((size_t)(2 * net.n_units * width + net.n_units + pop->n_params + width), sizeof(float));
-    float *delta = act + net.n_units * width, *one = delta + net.n_units * width, *grad = one + net.n_units;
-    float *y = grad + pop->n_params, *columns = malloc(sizeof(float) * (size_t)((T + 1) * width));
-    int64_t *indices = malloc(sizeof(int64_t) * (size_t)(4 * width + pop->capacity_max));
-    lanes *sample_major = malloc(sizeof(lanes) * (size_t)width);
-    if (!act || !columns || !indices || !sample_major) {
-        free(act);
-        free(columns);
-        free(indices);
-        free(sample_major);
-        return -1;
-    }
+    Scratch at = scratch_of(pop);
+    int64_t width = at.width;
+    float *act = pop->scratch + at.act, *delta = pop->scratch + at.delta, *one = pop->scratch + at.one;
+    float *grad = pop->scratch + at.grad, *y = pop->scratch + at.y, *columns = pop->scratch + at.columns;
+    int64_t *indices = (int64_t *)(pop->scratch + at.indices);
+    lanes *sample_major = (lanes *)(pop->scratch + at.sample_major);
     int64_t *slots = indices, *taken = slots + width, *ahead = taken + width, *permutation = ahead + width;
     uint32_t *draws = (uint32_t *)(permutation + pop->capacity_max);
+    Adam adam = {pop->beta1, pop->beta2, pop->adam_eps, log2(pop->beta1), log2(pop->beta2)};
     fp_state fp = flush_denormals();
     int64_t learner = next_learner(pop, 0);
     if (learner < pop->n_running) draw_slots(pop, pop->running[learner], permutation, draws, ahead);
@@ -732,17 +751,12 @@ int64_t remember_and_learn(const Population *pop) {
             backward(&net, params, act, delta, grad, width, lo, hi, sample_major);
             pop->adam_t[i] += 1;
             adam_step(params, pop->adam_m + i * pop->n_params, pop->adam_v + i * pop->n_params, grad, pop->n_params,
-                      pop->adam_t[i], pop->lr[i], pop->beta1, pop->beta2, pop->adam_eps);
+                      pop->adam_t[i], pop->lr[i], &adam);
             pop->ep_loss[i] += loss;
             pop->ep_grad_steps[i] += 1;
         }
     }
-    free(sample_major);
-    free(indices);
-    free(columns);
-    free(act);
     restore_fp(fp);
-    return 0;
 }
 
 /* The gradient of L = sum_s weight[s] (Q(x_s, a_s) - y_s)^2 for tests: x [obs][n], grad [n_params]; returns L
