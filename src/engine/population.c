@@ -526,22 +526,28 @@ static Net net_of(const Population *pop) {
     return net;
 }
 
-/* Q(x, .) of one input, into q[n_actions]; buffer: n_units floats. Vectorised over a layer's units. */
+/* Q(x, .) of one input, into q[n_actions]; buffer: n_units floats. Each unit's sum is added to in the inputs' order;
+ * LANES units at a time it stays in a register until its layer is done. */
 static void q_of(const Net *net, const float *params, const float *x, float *buffer, float *q) {
     const float *w = params;
     memcpy(buffer, x, sizeof(float) * net->sizes[0]);
     float *in = buffer;
     for (int64_t layer = 0; layer < net->n_layers; layer++) {
-        int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1];
+        int64_t fan_in = net->sizes[layer], fan_out = net->sizes[layer + 1], j = 0;
         const float *b = w + fan_in * fan_out;
-        float *restrict y = layer == net->n_layers - 1 ? q : in + fan_in;
-        for (int64_t j = 0; j < fan_out; j++) y[j] = b[j];
-        for (int64_t i = 0; i < fan_in; i++) {
-            const float xi = in[i], *restrict row = w + i * fan_out;
-            for (int64_t j = 0; j < fan_out; j++) y[j] += xi * row[j];
+        int relu = layer < net->n_layers - 1;
+        float *restrict y = relu ? in + fan_in : q;
+        for (; j + LANES <= fan_out; j += LANES) {
+            lanes sum = load(b + j);
+            for (int64_t i = 0; i < fan_in; i++) sum += in[i] * load(w + i * fan_out + j);
+            store(y + j, relu ? (lanes)((lane_mask)sum & ~(sum < 0.0f)) : sum);
         }
-        if (layer < net->n_layers - 1)
-            for (int64_t j = 0; j < fan_out; j++) y[j] = y[j] < 0.0f ? 0.0f : y[j];
+        int64_t rest = j; /* the units after the last whole vector: added to in memory, input by input */
+        for (; j < fan_out; j++) y[j] = b[j];
+        for (int64_t i = 0; i < fan_in; i++)
+            for (j = rest; j < fan_out; j++) y[j] += in[i] * w[i * fan_out + j];
+        if (relu)
+            for (j = rest; j < fan_out; j++) y[j] = y[j] < 0.0f ? 0.0f : y[j];
         w = b + fan_out;
         in = y;
     }
