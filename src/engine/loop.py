@@ -28,8 +28,8 @@ from numpy.typing import NDArray
 
 from src.engine.envs import PopulationEnv, check_env
 from src.engine.kernels import build_identity, cpu_model, library
-from src.engine.spec import CURVES, AgentResult, AgentSpec, SharedSpec, check_specs
-from src.engine.state import PopulationState
+from src.engine.spec import AgentResult, AgentSpec, SharedSpec, check_specs
+from src.engine.state import EPISODE_SUMS, PopulationState
 
 
 def resolve_engine(engine: str, device: str) -> tuple[str, str, str]:
@@ -100,10 +100,27 @@ def make_population(shared: SharedSpec, agents: Sequence[AgentSpec], obs_size: i
     return NativePopulation(shared, agents, obs_size, n_actions)
 
 
-RETURN = CURVES.index("episode_return")
+RETURN = EPISODE_SUMS.index("ep_return")
 Progress = Callable[[int, int], None]  # (agents finished, agents in the population)
 AgentDone = Callable[[int, AgentResult], None]  # (index in agents, its result), as soon as it has finished
 StopEarly = Callable[[int, NDArray[np.float64]], bool]  # (index, returns so far) -> stop this agent now?
+
+
+def agent_result(
+    by_episode: NDArray[np.float64], schedule: NDArray[np.float64], env_steps: int, weights: dict
+) -> AgentResult:
+    """An agent's curves from its sums per episode (``EPISODE_SUMS`` by episode; NaN after its last episode)."""
+    ep_return, ep_length, ep_max_q, ep_loss, ep_grad_steps = by_episode
+    return AgentResult(
+        episode_return=ep_return,
+        episode_length=ep_length,
+        loss=ep_loss / np.maximum(ep_grad_steps, 1),
+        exploration=np.where(np.isnan(ep_length), np.nan, schedule),
+        mean_max_q=ep_max_q / ep_length,
+        grad_steps=ep_grad_steps,
+        env_steps=env_steps,
+        weights=weights,
+    )
 
 
 def train_population(
@@ -122,8 +139,10 @@ def train_population(
     check_specs(shared, agents)
     n, episodes = len(agents), shared.episodes
     pop = make_population(shared, agents, obs_size, n_actions)
-    curves = np.zeros((len(CURVES), n, episodes))  # CURVES[k] of agent i is curves[k, i]
+    by_episode = np.zeros((len(EPISODE_SUMS), n, episodes))  # agent i's EPISODE_SUMS[k] of episode e at [k, i, e]
     results: list[AgentResult] = [None] * n  # type: ignore[list-item]
+    filling = np.ones(n, dtype=np.bool_)  # its memory not yet full (or no reset since): no training episode yet
+    n_filling = n
     env = PopulationEnv(shared.env_id, pop.seeds, shared.max_episode_steps, pop.random_bits)
     pop.obs[:] = env.reset()
     step = 0
@@ -133,42 +152,39 @@ def train_population(
         pop.next_obs[:], pop.reward[:], pop.terminated[:], pop.truncated[:] = next_obs, reward, terminated, truncated
         pop.remember_and_learn(step)
 
-        # 4. episode ends: record the curves, sync the target network every target_sync_episodes episodes
-        running = pop.running_now
+        # 4. episode ends: record the sums, sync the target network every target_sync_episodes episodes
         done = ~pop.reset_step & (terminated | truncated)
-        ended = running[pop.learning[running] & done[running]]
+        ended = np.flatnonzero(pop.learning & done)  # the learning agents are running
         if len(ended):
             e = pop.episode[ended]
-            ep_return, ep_length, ep_max_q, ep_loss, ep_grad_steps = pop.episode_sums[:, ended]
-            loss, mean_max_q = ep_loss / np.maximum(ep_grad_steps, 1), ep_max_q / ep_length
-            ended_curves = (ep_return, ep_length, loss, pop.schedule[ended, e], mean_max_q, ep_grad_steps)  # CURVES
-            curves[:, ended, e] = ended_curves
+            by_episode[:, ended, e] = pop.episode_sums[:, ended]
             pop.episode_sums[:, ended] = 0.0
-            pop.episode[ended] += 1
+            pop.episode[ended] = e = e + 1
             if stop_early is not None:
-                for i in ended[pop.episode[ended] < episodes]:
-                    if stop_early(int(i), curves[RETURN, i, : pop.episode[i]]):
-                        curves[:, i, pop.episode[i] :] = np.nan
+                for i in ended[e < episodes]:
+                    if stop_early(int(i), by_episode[RETURN, i, : pop.episode[i]]):
+                        by_episode[:, i, pop.episode[i] :] = np.nan
                         pop.episode[i] = episodes
-            sync = ended[pop.episode[ended] % pop.sync_every[ended] == 0]
+                e = pop.episode[ended]
+            sync = ended[e % pop.sync_every[ended] == 0]
             if len(sync):
                 pop.sync_targets(sync)
-            finished = ended[pop.episode[ended] >= episodes]
+            finished = ended[e >= episodes]
             if len(finished):
                 pop.learning[finished] = False
-                pop.keep_running(pop.episode[running] < episodes)
+                pop.keep_running(pop.episode[pop.running_now] < episodes)
                 for i in finished:
-                    results[i] = AgentResult(
-                        **dict(zip(CURVES, curves[:, i], strict=True)), env_steps=step + 1, weights=pop.weights(i)
-                    )
+                    results[i] = agent_result(by_episode[:, i], pop.schedule[i], step + 1, pop.weights(i))
                     if on_agent_done is not None:
                         on_agent_done(int(i), results[i])
                 if progress is not None:
                     progress(n - pop.n_running, n)
 
         # 5. a training episode starts at the first reset once the memory is full
-        running = pop.running_now
-        pop.learning[running] |= pop.reset_step[running] & (pop.stored[running] >= pop.capacity[running])
+        if n_filling:
+            starting = np.flatnonzero(filling & pop.reset_step & (pop.stored >= pop.capacity))
+            pop.learning[starting], filling[starting] = True, False
+            n_filling -= len(starting)
         pop.reset_step[:] = done
         pop.obs[:] = next_obs
         step += 1
