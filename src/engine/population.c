@@ -403,22 +403,37 @@ static void backward(const Net *net, const float *params, const float *act, floa
     }
 }
 
-/* Adam's constants, with log2 of the betas for bias_correction. */
+/* Adam steps whose bias corrections each population keeps once computed (in its scratch: 1 MB). */
+enum { KEPT_STEPS = 1 << 16 };
+
+/* Adam's constants, with log2 of the betas for bias_correction, and the population's kept corrections: of step t,
+ * 1 - beta1^t at kept[2 t] and sqrt(1 - beta2^t) at kept[2 t + 1] (zero until computed). */
 typedef struct {
     double beta1, beta2, eps, log2_beta1, log2_beta2;
+    double *kept;
 } Adam;
 
 /* 1 - beta^t. Once beta^t < 2^-56 this is 1.0 exactly (1 - x rounds to 1 for x < 2^-54, and pow errs by an ulp),
- * so pow is not called: with Keras' beta1 = 0.9, from step 369 on. */
+ * so pow is not called: with Keras' betas, from step 369 (beta1) and 38,798 (beta2) on. */
 static inline double bias_correction(double beta, double log2_beta, int64_t t) {
     return (double)t * log2_beta < -56.0 ? 1.0 : 1.0 - pow(beta, (double)t);
+}
+
+/* The learning rate of step t: lr sqrt(1 - beta2^t) / (1 - beta1^t), its corrections computed once per population
+ * (the agents' steps count through the same t). */
+static inline float adam_rate(const Adam *adam, double lr, int64_t t) {
+    double kept[2], *at = t < KEPT_STEPS ? adam->kept + 2 * t : kept;
+    if (at == kept || at[0] == 0.0) {
+        at[0] = bias_correction(adam->beta1, adam->log2_beta1, t);
+        at[1] = sqrt(bias_correction(adam->beta2, adam->log2_beta2, t));
+    }
+    return (float)(lr * at[1] / at[0]);
 }
 
 /* One step of Keras' Adam (t counts from 1): eps is added to sqrt(v), the bias correction goes into the rate. */
 static void adam_step(float *restrict params, float *restrict m, float *restrict v, const float *restrict grad,
                       int64_t n, int64_t t, double lr, const Adam *adam) {
-    const float rate = (float)(lr * sqrt(bias_correction(adam->beta2, adam->log2_beta2, t)) /
-                               bias_correction(adam->beta1, adam->log2_beta1, t));
+    const float rate = adam_rate(adam, lr, t);
     const float b1 = (float)adam->beta1, b2 = (float)adam->beta2, e = (float)adam->eps;
     for (int64_t k = 0; k < n; k++) {
         float g = grad[k];
@@ -477,25 +492,28 @@ int64_t population_layout(int64_t *out) {
     return k;
 }
 
-/* The kernels' working memory, allocated once with the population (not per step, which cost page faults): the
- * parts of remember_and_learn, in floats, each rounded up to whole vectors; act's and refresh_target_q's fit in. A
- * kernel writes each value it reads first, so nothing depends on what an earlier call left. */
+/* The kernels' working memory, allocated once with the population (not per step, which cost page faults): Adam's
+ * kept corrections first, then each kernel's own parts from `work`, in floats, each rounded up to whole vectors (those
+ * of remember_and_learn below; act's and refresh_target_q's fit in). Besides the kept corrections, a kernel writes
+ * each value it reads first, so nothing depends on what an earlier call left. */
 typedef struct {
-    int64_t width, act, delta, one, grad, y, columns, indices, sample_major, total;
+    int64_t kept, work, width, act, delta, one, grad, y, columns, indices, sample_major, total;
 } Scratch;
 static inline int64_t vectors(int64_t floats) { return (floats + LANES - 1) / LANES * LANES; }
 static Scratch scratch_of(const Population *pop) {
     Scratch s;
     int64_t units = pop->n_units, width = s.width = pop->batch_max + LANES, at = 0;
 #define PART(name, floats) s.name = at, at += vectors(floats);
+    PART(kept, 2 * 2 * KEPT_STEPS) /* doubles: see Adam */
+    s.work = at;
     PART(act, units * width) PART(delta, units * width) PART(one, units + pop->n_actions) PART(grad, pop->n_params)
     PART(y, width) PART(columns, (pop->transition + 1) * width)
     PART(indices, 2 * (4 * width + pop->capacity_max)) /* int64: slots, taken, ahead, permutation; uint32 draws */
     PART(sample_major, LANES * width)
 #undef PART
     int64_t refresh = units * (pop->capacity_max + LANES), act = vectors(units + pop->n_actions) + 2 * pop->n_actions;
-    s.total = at > refresh ? at : refresh;
-    if (act > s.total) s.total = act;
+    s.total = s.work + (at - s.work > refresh ? at - s.work : refresh);
+    if (s.work + act > s.total) s.total = s.work + act;
     return s;
 }
 
@@ -557,8 +575,8 @@ static void q_of(const Net *net, const float *params, const float *x, float *buf
 void act(const Population *pop) {
     Net net = net_of(pop);
     int64_t n_actions = pop->n_actions;
-    float *buffer = pop->scratch; /* then exp((q_a - max q) / T) for each a, computed once */
-    double *weight = (double *)(pop->scratch + vectors(net.n_units + n_actions));
+    float *buffer = pop->scratch + scratch_of(pop).work; /* then exp((q_a - max q) / T) for each a, computed once */
+    double *weight = (double *)(buffer + vectors(net.n_units + n_actions));
     fp_state fp = flush_denormals();
     float *q = buffer + net.n_units;
     for (int64_t r = 0; r < pop->n_running; r++) {
@@ -594,7 +612,7 @@ void refresh_target_q(const Population *pop, const int64_t *agents, int64_t n_ag
     Net net = net_of(pop);
     int64_t width = pop->capacity_max + LANES, next_col = pop->obs_size, q_col = 2 * pop->obs_size + 3;
     int64_t out = net.n_units - pop->n_actions;
-    float *act = pop->scratch;
+    float *act = pop->scratch + scratch_of(pop).work;
     fp_state fp = flush_denormals();
     for (int64_t k = 0; k < n_agents; k++) {
         int64_t i = agents[k], count = pop->stored[i] < pop->capacity[i] ? pop->stored[i] : pop->capacity[i];
@@ -687,7 +705,8 @@ void remember_and_learn(const Population *pop) {
     lanes *sample_major = (lanes *)(pop->scratch + at.sample_major);
     int64_t *slots = indices, *taken = slots + width, *ahead = taken + width, *permutation = ahead + width;
     uint32_t *draws = (uint32_t *)(permutation + pop->capacity_max);
-    Adam adam = {pop->beta1, pop->beta2, pop->adam_eps, log2(pop->beta1), log2(pop->beta2)};
+    Adam adam = {pop->beta1, pop->beta2, pop->adam_eps, log2(pop->beta1), log2(pop->beta2),
+                 (double *)(pop->scratch + at.kept)};
     fp_state fp = flush_denormals();
     int64_t learner = next_learner(pop, 0);
     if (learner < pop->n_running) draw_slots(pop, pop->running[learner], permutation, draws, ahead);
