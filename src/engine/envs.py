@@ -68,10 +68,13 @@ def return_bounds(env_id: str, max_episode_steps: int | None = None) -> tuple[fl
     return float(min(low, steps * low)), float(max(high, steps * high))
 
 
+DRAWN_AHEAD = 64  # CartPole start states drawn per agent at a time
+
+
 class PopulationEnv:
     """Environments for agents with the given seeds. Agent i's episodes depend only on seeds[i]. CartPole's start
-    states are drawn by ``draw_bits``: numpy's Philox (``rng.random_bits``), or the same numbers from the kernels,
-    where a call costs microseconds instead of numpy's hundred."""
+    states are drawn by ``draw_bits``, numpy's Philox (``rng.random_bits``) or the same numbers from the kernels,
+    ``DRAWN_AHEAD`` episodes per agent at a time (a call per reset step cost more than the draws)."""
 
     def __init__(
         self,
@@ -89,10 +92,24 @@ class PopulationEnv:
             else:
                 self.env = gym.vector.SyncVectorEnv([lambda: gym.make(env_id, **limit)] * len(seeds))
         self._cartpole = isinstance(self.env.unwrapped, CartPoleVectorEnv)
+        if self._cartpole:
+            self._draw_ahead()
+
+    def _draw_ahead(self) -> None:
+        """Each agent's next ``DRAWN_AHEAD`` start states, in one call: its k-th episode starts from counter k of
+        its RESET stream, four uniforms in [-0.05, 0.05)."""
+        counters = (self.resets[:, None] + np.arange(DRAWN_AHEAD)).ravel()
+        seeds = np.repeat(self.seeds, DRAWN_AHEAD)
+        starts = uniform(seeds, Stream.RESET, counters, 4, self.draw_bits) * 0.1 - 0.05
+        self.drawn_ahead, self.drawn_from = starts.reshape(len(self.seeds), DRAWN_AHEAD, 4), self.resets.copy()
 
     def _draw_cartpole_starts(self, agents: NDArray[np.int64]) -> NDArray[np.float32]:
-        """Replace the vector env's shared-RNG start states by per-agent draws in [-0.05, 0.05)."""
-        starts = uniform(self.seeds[agents], Stream.RESET, self.resets[agents], 4, self.draw_bits) * 0.1 - 0.05
+        """Replace the vector env's shared-RNG start states by the agents' own (see ``_draw_ahead``)."""
+        ahead = self.resets[agents] - self.drawn_from[agents]
+        if ahead.max() >= DRAWN_AHEAD:
+            self._draw_ahead()
+            ahead = self.resets[agents] - self.drawn_from[agents]
+        starts = self.drawn_ahead[agents, ahead]
         self.env.unwrapped.state[:, agents] = starts.T
         self.resets[agents] += 1
         return starts.astype(np.float32)
