@@ -95,6 +95,14 @@ def test_split_keeps_groups_together_and_balances():
     assert sorted(map(sorted, grouped)) == [[0, 1, 2, 6, 7], [3, 4, 5]]
 
 
+def test_split_spreads_each_seeds_agents_over_the_parts():
+    agents = [AgentSpec(seed=s, capacity=c) for c in (50, 100, 150, 200) for s in range(4)]  # seeds inner, as a grid
+    parts = balanced_split(agents, 2)
+    for seed in range(4):
+        assert [sum(agents[i].seed == seed for i in p) for p in parts] == [2, 2]
+    assert sorted(i for p in parts for i in p) == list(range(16))
+
+
 def test_the_kernels_build_is_part_of_a_jobs_identity(monkeypatch):
     from src.engine import kernels as native
     from src.engine.loop import engine_identity

@@ -20,7 +20,10 @@ def population_cost(shared: SharedSpec, agents: Sequence[AgentSpec]) -> int:
 
 
 def balanced_split(agents: Sequence[AgentSpec], parts: int, groups: Sequence | None = None) -> list[list[int]]:
-    """Indices of ``agents`` in ``parts`` parts of about equal cost, largest first to the lightest part.
+    """Indices of ``agents`` in ``parts`` parts of about equal cost, largest first to the lightest part; among equal
+    costs by seed, so that each seed's agents spread over the parts. (Agents with one seed share its random
+    streams, and so, across settings, much of their luck and their episode lengths: the paper's grid at 50 episodes
+    split by cost alone put the odd seeds in one part, 2 % more work than the other.)
 
     Agents with the same ``groups`` entry (e.g. the seeds of one Optuna trial) stay in one part;
     a None entry groups nothing.
@@ -32,7 +35,8 @@ def balanced_split(agents: Sequence[AgentSpec], parts: int, groups: Sequence | N
     cost = {key: sum(agent_cost(agents[i]) for i in group) for key, group in members.items()}
     split: list[list[int]] = [[] for _ in range(max(1, min(parts, len(members))))]
     loads = [0] * len(split)
-    for key in sorted(members, key=lambda k: -cost[k]):  # largest first, to the least loaded part
+    seed = {key: min(agents[i].seed for i in group) for key, group in members.items()}
+    for key in sorted(members, key=lambda k: (-cost[k], seed[k])):  # largest first, to the least loaded part
         k = loads.index(min(loads))
         split[k] += members[key]
         loads[k] += cost[key]
