@@ -544,6 +544,9 @@ static Net net_of(const Population *pop) {
     return net;
 }
 
+typedef float pair __attribute__((vector_size(8)));
+typedef int32_t pair_mask __attribute__((vector_size(8)));
+
 /* Q(x, .) of one input, into q[n_actions]; buffer: n_units floats. Each unit's sum is added to in the inputs' order;
  * LANES units at a time it stays in a register until its layer is done. */
 static void q_of(const Net *net, const float *params, const float *x, float *buffer, float *q) {
@@ -560,7 +563,17 @@ static void q_of(const Net *net, const float *params, const float *x, float *buf
             for (int64_t i = 0; i < fan_in; i++) sum += in[i] * load(w + i * fan_out + j);
             store(y + j, relu ? (lanes)((lane_mask)sum & ~(sum < 0.0f)) : sum);
         }
-        int64_t rest = j; /* the units after the last whole vector: added to in memory, input by input */
+        for (; j + 2 <= fan_out; j += 2) { /* then two at a time, in a register too (the Q-values) */
+            pair sum, row;
+            memcpy(&sum, b + j, sizeof sum);
+            for (int64_t i = 0; i < fan_in; i++) {
+                memcpy(&row, w + i * fan_out + j, sizeof row);
+                sum += in[i] * row;
+            }
+            if (relu) sum = (pair)((pair_mask)sum & ~(sum < 0.0f));
+            memcpy(y + j, &sum, sizeof sum);
+        }
+        int64_t rest = j; /* an odd unit left: added to in memory, input by input */
         for (; j < fan_out; j++) y[j] = b[j];
         for (int64_t i = 0; i < fan_in; i++)
             for (j = rest; j < fan_out; j++) y[j] += in[i] * w[i * fan_out + j];
