@@ -163,6 +163,26 @@ def test_changing_one_member_leaves_the_others(mixed_population):
     assert not np.array_equal(results[2].episode_return, mixed_population[2].episode_return)
 
 
+def test_a_stopped_agent_leaves_at_once_and_its_curves_end(mixed_population):
+    asked = []
+
+    def stop_early(i: int, returns: np.ndarray) -> bool:
+        asked.append((i, len(returns)))
+        return i == 1 and len(returns) == 3
+
+    results = train_population(SHORT, MIXED, stop_early=stop_early)
+    stopped, schedule = results[1], exploration_schedule(MIXED[1], SHORT.episodes)
+    assert (1, 4) not in asked and (0, 7) in asked  # asked at each episode end but the last, until stopped
+    for name in ("episode_return", "episode_length", "loss", "exploration", "mean_max_q", "grad_steps"):
+        curve, trained = getattr(stopped, name), getattr(mixed_population[1], name)
+        assert np.isnan(curve[3:]).all() and not np.isnan(curve[:3]).any()
+        np.testing.assert_array_equal(curve[:3], trained[:3])  # the same agent up to its stop
+    np.testing.assert_array_equal(stopped.exploration[:3], schedule[:3])
+    assert stopped.env_steps < mixed_population[1].env_steps
+    for i in (0, 2, 3, 4):  # the others train on as if nothing happened
+        np.testing.assert_array_equal(results[i].episode_return, mixed_population[i].episode_return)
+
+
 def test_fit_steps_and_grad_steps(mixed_population):
     # Keras' fit: ceil(batch / 32) Adam steps per env step; null fit_batch_size: one
     for spec, result in zip(MIXED, mixed_population, strict=True):
