@@ -71,7 +71,7 @@ class SweepCallback(Callback):
                 self.outcomes[outcome.run_id] = outcome
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        from src.report import outcome_table, report
+        from src.analysis.report import outcome_table, report
 
         assert self.sweep is not None and self.tracker is not None
         jobs = outcome_table(list(self.outcomes.values())) if self.outcomes else None

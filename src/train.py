@@ -21,7 +21,8 @@ from hydra.core.hydra_config import HydraConfig
 from mlflow.entities import Metric
 from omegaconf import DictConfig, OmegaConf
 
-from src import metrics
+from src.analysis import metrics
+from src.analysis.study import PruningPlan, TrialMonitor
 from src.config import ConfigError
 from src.engine.loop import engine_identity
 from src.engine.spec import AgentResult
@@ -30,7 +31,6 @@ from src.execution.batch import JobHooks, JobOutcome, NoHooks, batched
 from src.execution.execute import Part
 from src.execution.plan import Job, parts, plan_jobs, populations
 from src.execution.progress import Progress
-from src.study import PruningPlan, TrialMonitor
 from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
 from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name
 from src.tracking.sqlstore import NewRun, metric_curves
@@ -131,7 +131,7 @@ def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Reco
 
         artifacts[AGENT_ARTIFACT] = functools.partial(save_agent, result.weights)
     if job.cfg.mlflow.log_curve_png and summary:
-        from src.figures import learning_curve
+        from src.analysis.figures import learning_curve
 
         title = ", ".join(f"{k} = {v:.4f}" for k, v in summary.items())
         artifacts["learning_curve.png"] = functools.partial(learning_curve, result.episode_return, title=title)

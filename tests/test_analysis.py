@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy import stats as scipy_stats
 
-from src import metrics, stats
-from src.report import analyze, csv_jobs, setup_metrics, write_outputs
+from src.analysis import metrics, stats
+from src.analysis.report import analyze, csv_jobs, setup_metrics, write_outputs
 
 CURVE = np.array([0, 10, 5, 20, 15, 30, 10, 40, 50, 45.0])  # diffs 10 -5 15 -5 15 -20 30 10 -5
 ROOT = Path(__file__).resolve().parents[1]

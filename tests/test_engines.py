@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import ttest_ind
 
+from src.analysis.metrics import convergence_stability
 from src.engine import networks, rng
 from src.engine.envs import PopulationEnv
 from src.engine.loop import train_population
@@ -26,7 +27,6 @@ from src.engine.native import (
 from src.engine.rng import Stream
 from src.engine.spec import CURVES, AgentSpec, NetworkSpec, SharedSpec, check_specs
 from src.engine.torch_engine import TorchPopulation
-from src.metrics import convergence_stability
 
 OBS, ACTIONS = 4, 2  # CartPole
 COLUMNS = 2 * OBS + 3  # s, s', a, r, terminal: what both engines store

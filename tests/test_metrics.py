@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.stats import scoreatpercentile
 
-from src.metrics import (
+from src.analysis.metrics import (
     clip_to_bounds,
     convergence_stability,
     curve_range,
@@ -461,7 +461,7 @@ def test_learning_aware_metrics_properties(curve):
 def test_iqr_is_scipys(values):
     from scipy.stats import iqr as scipy_iqr
 
-    from src.metrics import iqr
+    from src.analysis.metrics import iqr
 
     np.testing.assert_allclose(iqr(values, axis=1), scipy_iqr(values, axis=1), rtol=1e-12, atol=1e-9)
     assert iqr(values) == pytest.approx(scipy_iqr(values), abs=1e-9)

@@ -16,7 +16,7 @@ from hydra import compose, initialize_config_dir
 from mlflow.entities import ViewType
 from mlflow.tracking import MlflowClient
 
-from src import metrics
+from src.analysis import metrics
 from tests.conftest import CONF
 
 ROOT = Path(__file__).resolve().parents[1]

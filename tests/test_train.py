@@ -18,7 +18,7 @@ from hydra.errors import ConfigCompositionException
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
-from src import metrics
+from src.analysis import metrics
 from src.config import ConfigError
 from src.engine.kernels import build_identity
 from src.engine.loop import engine_source

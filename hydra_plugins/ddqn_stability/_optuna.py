@@ -23,10 +23,10 @@ from hydra.core.utils import JobStatus
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
-from src import metrics
+from src.analysis import metrics
+from src.analysis.report import setup_metrics
+from src.analysis.study import METRIC, PruningPlan, from_target, make_pruner, scalar_objective
 from src.execution.progress import Progress
-from src.report import setup_metrics
-from src.study import METRIC, PruningPlan, from_target, make_pruner, scalar_objective
 from src.tracking.runs import Record, Tracker, base_tags, search_all, summary_metrics, tracking_uri
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun

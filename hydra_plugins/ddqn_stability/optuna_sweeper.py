@@ -51,7 +51,7 @@ class OptunaSweeperConf:
     study_name: str = "stability"
     sampler: Any = MISSING  # a _target_ node: hydra/sweeper/sampler=tpe (default), random, nsga2, cmaes, gp, ...
     mode: str = "scalar"  # scalar: one weighted objective; multi: one objective per entry of directions
-    # learning-aware stability (src.metrics.stable_gain); a config's weights merge into this dict
+    # learning-aware stability (src.analysis.metrics.stable_gain); a config's weights merge into this dict
     weights: dict[str, float] = field(default_factory=lambda: {"stable_gain": 1.0})
     directions: dict[str, str] = field(
         default_factory=lambda: {

@@ -19,7 +19,7 @@ hydra:
     study_name: stability
     mode: scalar                  # scalar: weighted mean of `weights`; multi: one objective per `directions` entry
     # Stability alone rewards flat curves (a curve that never learns is "stable"). The default objective is
-    # learning-aware: stable gain = max(0, net gain) x s_conv (src.metrics.stable_gain), 0 for a curve that
+    # learning-aware: stable gain = max(0, net gain) x s_conv (src.analysis.metrics.stable_gain), 0 for a curve that
     # ends no higher than it began however smooth. docs/beyond.md compares it with the previous default,
     # {convergence_stability: 1, experiment_stability: 1, normalized_auc: 1}, on two 40-trial studies.
     weights:

@@ -10,7 +10,7 @@ import pandas as pd
 from numpy.typing import ArrayLike
 from scipy import stats
 
-from src.metrics import experiment_stability
+from src.analysis.metrics import experiment_stability
 
 
 def bootstrap_ci(

@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 import optuna
 
-from src import metrics
+from src.analysis import metrics
 
 ENV = "DDQN_STABILITY_PRUNING"
-# the setup metric (src.report.setup_metrics) behind each objective name
+# the setup metric (src.analysis.report.setup_metrics) behind each objective name
 METRIC = {
     "convergence_stability": "convergence_stability_mean",
     "experiment_stability": "experiment_stability",
@@ -39,7 +39,7 @@ def scalar_objective(values: dict[str, float], weights: dict[str, float]) -> flo
 
 
 def curves_objective(curves: np.ndarray, r_min: float, r_max: float, weights: dict[str, float]) -> float:
-    from src.report import setup_metrics
+    from src.analysis.report import setup_metrics
 
     return scalar_objective(setup_metrics(metrics.clip_to_bounds(curves, r_min, r_max)[0], r_min, r_max), weights)
 

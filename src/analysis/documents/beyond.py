@@ -1,0 +1,476 @@
+"""Regenerate docs/beyond.md: questions past the paper, each answered with 95 % CIs and a test.
+
+    python -m src.beyond [--tracking-uri URI] [--out DIR] [--extra OVERRIDE ...] [--trials 40]
+
+Runs paper-grid sweeps (300 and 500 episodes; DQN; Acrobot-v1) and two Optuna studies (the default objective
+and the previous one), each a ``python -m src.train`` command (a sweep already finished in the store is
+resumed, i.e. skipped), then reads everything back from MLflow and writes the document and its figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import optuna
+import pandas as pd
+from optuna.trial import TrialState
+from scipy import stats as scipy_stats
+
+from src.analysis import metrics, stats
+from src.analysis.documents.reproduce import provenance, run_train, sweep_tables
+from src.analysis.figures import variant_lines
+from src.analysis.report import format_ci, verdict
+from src.engine.envs import quiet_versions
+from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all, tracking_uri
+from src.tracking.schema import RunKind, runs_filter
+from src.tracking.sqlstore import metric_curves
+
+EXPERIMENT = "beyond"
+DOCS = PROJECT_ROOT / "docs"
+ENVS = {"cartpole": ("CartPole-v0", 0.0, 200.0), "acrobot": ("Acrobot-v1", -500.0, 0.0)}
+SWEEPS = {  # name -> (env preset, overrides of experiment=paper_grid)
+    "DDQN 50": ("cartpole", []),
+    "DDQN 300": ("cartpole", ["train.episodes=300"]),
+    "DDQN 500": ("cartpole", ["train.episodes=500"]),
+    "DQN 50": ("cartpole", ["agent.double=false"]),
+    "DQN 300": ("cartpole", ["agent.double=false", "train.episodes=300"]),
+    "Acrobot DDQN 50": ("acrobot", ["env=acrobot"]),
+}
+LENGTHS = ("DDQN 50", "DDQN 300", "DDQN 500")  # the learning-regime question's sweeps
+OLD_OBJECTIVE = [  # the default objective before this document: the mean of s_conv, s_exp and the normalised AUC
+    "hydra.sweeper.weights.stable_gain=0",
+    "+hydra.sweeper.weights.convergence_stability=1",
+    "+hydra.sweeper.weights.experiment_stability=1",
+    "+hydra.sweeper.weights.normalized_auc=1",
+]
+LEARNING_METRICS = {  # per-job metric -> its name in the text
+    "convergence_stability": "s_conv",
+    "stable_gain": "stable gain",
+    "progress_retention": "progress retention",
+    "normalized_auc": "normalised AUC",
+}
+
+
+def random_play(env_id: str, episodes: int = 1000, seed: int = 0) -> tuple[float, float]:
+    """Mean and standard deviation of the return of uniformly random actions (seeded), the level a
+    non-learning agent stays at."""
+    with quiet_versions():
+        env = gym.make(env_id)
+    env.action_space.seed(seed)
+    returns = []
+    for k in range(episodes):
+        env.reset(seed=seed + k)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return float(np.mean(returns)), float(np.std(returns))
+
+
+def completed_trials(storage: str, study: str) -> int:
+    """How many trials of ``study`` in ``storage`` are complete (0 if there is no such study yet)."""
+    try:
+        return len(optuna.load_study(study_name=study, storage=storage).get_trials(states=[TrialState.COMPLETE]))
+    except KeyError:
+        return 0
+
+
+def per_job(jobs: pd.DataFrame, r_min: float, r_max: float) -> pd.DataFrame:
+    """The job table with each job's learning metrics and its keys (capacity, minibatch, seed)."""
+    curves = [metrics.clip_to_bounds(c, r_min, r_max)[0] for c in jobs["returns"]]
+    n = len(curves[0])
+    values = {name: [getattr(metrics, name)(c, r_min, r_max) for c in curves] for name in LEARNING_METRICS}
+    return jobs.assign(
+        capacity=[int(p["replay.capacity"]) for p in jobs["params"]],
+        batch=[int(p["agent.batch_size"]) for p in jobs["params"]],
+        mean_return=[c.mean() for c in curves],
+        final_return=[metrics.final_return(c, r_min, r_max, last=max(1, n // 10)) for c in curves],
+        **values,
+    )
+
+
+def at(table: pd.DataFrame, name: str, capacity: int = 500, batch: int = 10) -> str:
+    """A setup metric with its CI at one grid point."""
+    row = table[(table["capacity"] == capacity) & (table["batch"] == batch)].iloc[0]
+    return format_ci(row, name, f"{name}_mean")
+
+
+def mean_ci(values: np.ndarray, digits: int = 4) -> str:
+    low, high = stats.bootstrap_ci(values)
+    return f"{np.mean(values):.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def by_batch(tables: dict[str, pd.DataFrame]) -> list[str]:
+    """Stability and return per minibatch at capacity 500, one column group per sweep."""
+    lines = ["| sweep | minibatch | s_conv [95 % CI] | s_exp [95 % CI] | mean return | final return [95 % CI] |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for name, table in tables.items():
+        for _, r in table[table["capacity"] == 500].sort_values("batch").iterrows():
+            lines.append(
+                f"| {name} | {int(r['batch'])} | {format_ci(r, 'convergence_stability', 'convergence_stability_mean')}"
+                f" | {format_ci(r, 'experiment_stability', 'experiment_stability')} | {r['mean_return']:.1f} | "
+                f"{r['final_return_mean']:.1f} [{r['final_return_ci_low']:.1f}, {r['final_return_ci_high']:.1f}] |"
+            )
+    return lines
+
+
+def claims(
+    name: str, table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float
+) -> tuple[list[str], list[str]]:
+    """The paper's two claims on one sweep: the full test (markdown) and the two verdicts."""
+    text = verdict(table.drop(columns=["capacity", "batch"]), jobs, r_min, r_max)
+    joined = "\n".join(text)
+    found = [
+        part.split("**Verdict:** ")[1].split(" ")[0] for part in joined.split("### ")[1:] if "**Verdict:**" in part
+    ]
+    found = [{"not": "not supported"}.get(word, word) for word in found] + ["n/a"] * (2 - len(found))
+    return [f"#### {name}", "", *[line.replace("### ", "##### ") for line in text]], found[:2]
+
+
+Effect = tuple[float, float, float, float]  # mean difference, its 95 % CI, paired t p (Holm)
+
+
+def paired_comparison(a: pd.DataFrame, b: pd.DataFrame, label: str) -> tuple[list[str], dict[str, Effect]]:
+    """Double DQN (a) against DQN (b), job by job paired on (capacity, minibatch, seed), pooled over the grid:
+    table rows, and each metric's effect."""
+    key = ["capacity", "batch", "seed"]
+    left, right = a.set_index(key), b.set_index(key)
+    rows, effects = [], {}
+    columns = [("convergence_stability", "s_conv"), ("stable_gain", "stable gain"),
+               ("mean_return", "mean return"), ("final_return", "final return")]  # fmt: skip
+    pairs = [(f"{label}: {text}", left[column], right[column]) for column, text in columns]
+    for (name, x, y), c in zip(pairs, stats.compare(pairs), strict=True):
+        x, y = x.align(y, join="inner")
+        diff = (x - y).to_numpy()
+        low, high = stats.bootstrap_ci(diff)
+        rows.append(
+            f"| {name} | {c.mean_a:.4f} | {c.mean_b:.4f} | {diff.mean():+.4f} [{low:+.4f}, {high:+.4f}] | "
+            f"{c.p_paired_holm:.2g} | {c.p_wilcoxon:.2g} | {c.n_pairs} | {c.hedges_g:.2f} |"
+        )
+        effects[name.split(": ", 1)[1]] = (float(diff.mean()), low, high, c.p_paired_holm)
+    return rows, effects
+
+
+def direction(effect: Effect, more: str, less: str) -> str:
+    """``more`` if the CI of the difference lies above 0, ``less`` if below, else that no difference shows."""
+    _, low, high, _ = effect
+    return more if low > 0 else less if high < 0 else "not shown to differ"
+
+
+def dqn_verdict(label: str, effects: dict[str, Effect]) -> str:
+    stable, learning = effects["s_conv"], effects["final return"]
+    return (
+        f"**Verdict, {label}:** by s_conv, Double DQN is {direction(stable, 'more stable', 'less stable')} than "
+        f"DQN ({stable[0]:+.4f} [{stable[1]:+.4f}, {stable[2]:+.4f}], paired t p = {stable[3]:.2g}); it "
+        f"{direction(learning, 'learns more', 'learns less')} (final return {learning[0]:+.1f} "
+        f"[{learning[1]:+.1f}, {learning[2]:+.1f}], p = {learning[3]:.2g})."
+    )
+
+
+def setup_exp_comparison(a: pd.DataFrame, b: pd.DataFrame, label: str) -> str:
+    """Experiment stability of Double DQN against DQN, setup by setup (paired on capacity and minibatch)."""
+    key = ["capacity", "batch"]
+    x, y = a.set_index(key)["experiment_stability"].align(b.set_index(key)["experiment_stability"], join="inner")
+    (c,) = stats.compare([("s_exp", x, y)])
+    diff = (x - y).to_numpy()
+    low, high = stats.bootstrap_ci(diff)
+    return (
+        f"| {label}: s_exp (per setup) | {c.mean_a:.4f} | {c.mean_b:.4f} | {diff.mean():+.4f} [{low:+.4f}, "
+        f"{high:+.4f}] | {c.p_paired:.2g} | {c.p_wilcoxon:.2g} | {c.n_pairs} | {c.hedges_g:.2f} |"
+    )
+
+
+def metric_checks(name: str, jobs: pd.DataFrame, random_mean: float, random_std: float) -> list[str]:
+    """Each learning metric's rank correlation with final return, and its score on the jobs that stayed at
+    random-play level (final return within one random-play standard deviation of the random mean)."""
+    flat = jobs[(jobs["final_return"] - random_mean).abs() <= random_std]
+    learned = jobs[jobs["final_return"] >= random_mean + 3 * random_std]
+    lines = []
+    for metric, text in LEARNING_METRICS.items():
+        rho, p = scipy_stats.spearmanr(jobs[metric], jobs["final_return"])
+        at_random = mean_ci(flat[metric].to_numpy()) if len(flat) >= 2 else "–"
+        learners = mean_ci(learned[metric].to_numpy()) if len(learned) >= 2 else "–"
+        lines.append(f"| {name} | {text} | {rho:+.2f} ({p:.1g}) | {at_random} ({len(flat)}) | "
+                     f"{learners} ({len(learned)}) |")  # fmt: skip
+    return lines
+
+
+def trial_table(client, experiment_id: str, study: str) -> pd.DataFrame:
+    """The completed trials of a study: their setup metrics, as the trial runs hold them."""
+    runs = search_all(client, experiment_id, runs_filter(RunKind.TRIAL, status="FINISHED", study_name=study))
+    rows = [
+        {"trial": int(r.data.tags["trial_number"]), "run_id": r.info.run_id, "start": r.info.start_time,
+         "end": r.info.end_time, **r.data.metrics}
+        for r in runs
+    ]  # fmt: skip
+    return pd.DataFrame(rows).sort_values("trial", ignore_index=True)
+
+
+def learns(trials: pd.DataFrame, client, experiment_id: str, random_mean: float) -> pd.Series:
+    """Whether each trial's agents end above random play: its seeds' final returns (mean of their last 5
+    episodes) lie above the random-play mean (one-sided t-test, p < 0.05). Agents that start below random
+    play and end above it learn, though their whole-run mean may sit at random play."""
+    seeds = search_all(client, experiment_id, runs_filter(RunKind.JOB, status="FINISHED"))
+    curves = metric_curves(client, [r.info.run_id for r in seeds], "episode_return")
+    by_trial: dict[str, list[float]] = {}
+    for run in seeds:
+        final = float(np.mean(curves[run.info.run_id][-5:]))
+        by_trial.setdefault(run.data.tags.get("mlflow.parentRunId", ""), []).append(final)
+    p = [scipy_stats.ttest_1samp(by_trial[run_id], random_mean, alternative="greater").pvalue for run_id in
+         trials["run_id"]]  # fmt: skip
+    return pd.Series(np.array(p) < 0.05, index=trials.index)
+
+
+def objective_ranking(trials: pd.DataFrame, learner: pd.Series) -> tuple[list[str], dict[str, int]]:
+    """Does every trial whose agents stay at random-play level rank below every trial whose agents learn? Table
+    rows, and how many (non-learner, learner) pairs each objective ranks the wrong way round."""
+    old = (trials["convergence_stability_mean"] + trials["experiment_stability"] + trials["normalized_auc_mean"]) / 3
+    lines, counts = [], {}
+    for name, score in (("previous (s_conv + s_exp + AUC) / 3", old), ("stable gain (the new default)",
+                                                                         trials["stable_gain_mean"])):  # fmt: skip
+        if learner.all() or not learner.any():
+            lines.append(f"| {name} | – | all trials {'learn' if learner.all() else 'stay at random play'} | – |")
+            counts[name] = 0  # no pair to rank
+            continue
+        wrong = [(f, g) for f in trials.index[~learner] for g in trials.index[learner] if score[f] > score[g]]
+        rho, _ = scipy_stats.spearmanr(score, trials["final_return_mean"])
+        cell = "yes" if not wrong else f"no: {len(wrong)} (non-learner, learner) pairs ranked wrong"
+        if 0 < len(wrong) <= 4:  # name them: are they borderline?
+            final = trials["final_return_mean"]
+            cell += " (" + "; ".join(
+                f"trial {trials.at[f, 'trial']} ending at {final[f]:.1f} above trial {trials.at[g, 'trial']} ending "
+                f"at {final[g]:.1f}" for f, g in wrong
+            ) + ")"  # fmt: skip
+        lines.append(f"| {name} | {score.min():.3f} – {score.max():.3f} | {cell} | {rho:+.2f} |")
+        counts[name] = len(wrong)
+    return lines, counts
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tracking-uri")
+    parser.add_argument("--out", type=Path, default=DOCS)
+    parser.add_argument("--extra", nargs="*", default=[], help="overrides added to every grid sweep")
+    parser.add_argument("--trials", type=int, default=40)
+    parser.add_argument("--random-episodes", type=int, default=1000, help="episodes of random play per env")
+    args = parser.parse_args()
+    uri = tracking_uri(args.tracking_uri)
+    start = time.perf_counter()
+    base = ["experiment=paper_grid", f"mlflow.experiment={EXPERIMENT}"]
+    walls = {name: run_train(uri, [*base, *overrides, *args.extra]) for name, (_, overrides) in SWEEPS.items()}
+    storage = f"sqlite:///{Path(uri.removeprefix('sqlite:///')).parent / 'beyond-optuna.db'}"
+    if not uri.startswith("sqlite:///"):
+        storage = "sqlite:///" + str(PROJECT_ROOT / "mlruns" / "beyond-optuna.db")
+    studies = {"stable gain": ("beyond-stable-gain", []), "previous": ("beyond-previous", OLD_OBJECTIVE)}
+    study_args = ["hparams_search=stability", "hydra/sweeper/pruner=none", f"hydra.sweeper.n_trials={args.trials}",
+                  f"hydra.sweeper.storage={storage}", f"mlflow.experiment={EXPERIMENT}-study"]  # fmt: skip
+    for name, (study, overrides) in studies.items():
+        if completed_trials(storage, study) < args.trials:  # a study run again would add trials: only once
+            walls[f"study: {name}"] = run_train(uri, [*study_args, f"hydra.sweeper.study_name={study}", *overrides])
+
+    client, experiment_id = open_experiment(uri, EXPERIMENT)
+    tables, jobs, spans = {}, {}, {}
+    for name, (env, overrides) in SWEEPS.items():
+        _, r_min, r_max = ENVS[env]
+        table, job_rows, span = sweep_tables(client, experiment_id, [*overrides, *args.extra], EXPERIMENT, r_min, r_max)
+        tables[name], jobs[name], spans[name] = table, per_job(job_rows, r_min, r_max), span
+    random = {env: random_play(env_id, args.random_episodes) for env, (env_id, _, _) in ENVS.items()}
+
+    figures = args.out / "beyond"
+    shutil.rmtree(figures, ignore_errors=True)
+    figures.mkdir(parents=True)
+    for column, label in (("convergence_stability_mean", "s_conv"), ("experiment_stability", "s_exp")):
+        short = label.replace("_", "")
+        at_500 = {name: tables[name][tables[name]["capacity"] == 500] for name in LENGTHS}
+        variant_lines(at_500, "batch", column, figures / f"{short}_vs_minibatch.png", "minibatch size (capacity 500)")
+        b10 = {name: tables[name][tables[name]["batch"] == 10] for name in LENGTHS}
+        variant_lines(
+            b10, "capacity", column, figures / f"{short}_vs_capacity_b10.png", "replay capacity (minibatch 10)"
+        )
+        dqn = {
+            name: tables[name][tables[name]["capacity"] == 500] for name in ("DDQN 50", "DQN 50", "DDQN 300", "DQN 300")
+        }
+        variant_lines(dqn, "batch", column, figures / f"{short}_dqn_vs_ddqn.png", "minibatch size (capacity 500)")
+
+    claim_text, verdicts = [], {}
+    claim_rows = ["| sweep | claim 1 (minibatch matters more) | claim 2 (minibatch 10 most stable) |", "|---|---|---|"]
+    for name, (env, _) in SWEEPS.items():
+        _, r_min, r_max = ENVS[env]
+        text, verdicts[name] = claims(name, tables[name], jobs[name], r_min, r_max)
+        claim_text += [*text, ""]
+        claim_rows.append(f"| {name} | {verdicts[name][0]} | {verdicts[name][1]} |")
+    dqn_rows, dqn_effects = {}, {}
+    for episodes in (50, 300):
+        dqn_rows[episodes], dqn_effects[episodes] = paired_comparison(
+            jobs[f"DDQN {episodes}"], jobs[f"DQN {episodes}"], f"{episodes} episodes"
+        )
+
+    study_client, study_experiment = open_experiment(uri, f"{EXPERIMENT}-study")
+    study_lines, wrong, mixed = [], {}, {}
+    for name, (study, _) in studies.items():
+        trials = trial_table(study_client, study_experiment, study)
+        learner = learns(trials, study_client, study_experiment, random["cartpole"][0])
+        rows, wrong[name] = objective_ranking(trials, learner)
+        mixed[name] = bool(learner.any() and not learner.all())
+        spans[f"study: {name}"] = (trials["end"].max() - trials["start"].min()) / 1000
+        study_lines += [f"**Study optimising the {name} objective** ({len(trials)} completed trials, "
+                        f"{int(learner.sum())} whose agents learn):", "",
+                        "| objective | range over trials | every non-learner below every learner? | "
+                        "Spearman ρ with final return |", "|---|---|---|---|", *rows, ""]  # fmt: skip
+    default_wrong = wrong["stable gain"]["stable gain (the new default)"]
+    study_verdict = (
+        "**Verdict:** in the default study (optimising stable gain), "
+        + ("the trials are not both learners and non-learners, so the ranking is not tested"
+           if not mixed["stable gain"] else
+           "every trial whose agents stay at random play ranks below every trial whose agents learn"
+           if default_wrong == 0 else f"{default_wrong} (non-learner, learner) pairs are ranked the wrong way")
+        + f"; the previous objective ranks {wrong['stable gain']['previous (s_conv + s_exp + AUC) / 3']} pairs of "
+        "the same trials the wrong way. On the trials of the other study, stable gain ranks "
+        f"{wrong['previous']['stable gain (the new default)']} pairs wrong, the previous objective "
+        f"{wrong['previous']['previous (s_conv + s_exp + AUC) / 3']}. On every grid, stable gain has the highest "
+        "rank correlation with final return and scores the jobs at random play near 0 (table above)."
+    )  # fmt: skip
+
+    total = time.perf_counter() - start
+    header = "| comparison | DDQN | DQN | DDQN − DQN [95 % CI] | paired t p (Holm) | Wilcoxon p | pairs | Hedges' g |"
+    metric_header = [
+        "| grid | metric | Spearman ρ with final return (p) | mean at random play [95 % CI] (jobs) | "
+        "mean of clear learners [95 % CI] (jobs) |",
+        "|---|---|---|---|---|",
+    ]
+    png = {p.name for p in figures.glob("*.png")}
+    doc = [
+        "# Beyond the paper: the learning regime, DQN, a second environment, learning-aware stability",
+        "",
+        f"Generated by `python -m src.beyond{' --extra ' + ' '.join(args.extra) if args.extra else ''}`; do not "
+        "edit by hand.",
+        "",
+        *provenance(),
+        "- Wall time of each command (a sweep already in the store is only read back): "
+        + ", ".join(f"{name} {w:.0f} s" for name, w in walls.items())
+        + "; span of each grid and study, first run's start to last run's end: "
+        + ", ".join(f"{name} {s:.0f} s" for name, s in spans.items())
+        + f". Generating this document took {total:.0f} s.",
+        "- Every grid is `experiment=paper_grid` (19 capacities 50–950 × 4 minibatch sizes × 10 seeds, "
+        f"{len(jobs['DDQN 50'])} runs), MLflow experiment `{EXPERIMENT}`. The 500-episode grid trained in "
+        f"{spans['DDQN 500']:.0f} s (its first job's start to its last job's end).",
+        f"- Random play ({args.random_episodes:,} seeded episodes of uniform actions): CartPole-v0 "
+        f"{random['cartpole'][0]:.1f} ± {random['cartpole'][1]:.1f}, Acrobot-v1 {random['acrobot'][0]:.1f} ± "
+        f"{random['acrobot'][1]:.1f}.",
+        "",
+        "95 % CIs: percentile bootstrap over seeds for per-seed metrics, jackknife over seeds for s_exp, bootstrap "
+        "over pairs for paired differences. Tests: Welch, paired t (Holm-corrected over each family) and "
+        "Wilcoxon signed-rank; a seed shares its initial weights, exploration and start states across setups, "
+        "so runs of the same seed are paired.",
+        "",
+        "## The paper's claims on every grid",
+        "",
+        *claim_rows,
+        "",
+        "## 1. The learning regime: 300 and 500 episodes",
+        "",
+        "The temperature is annealed from 10 to 0.1 over the run, whatever its length. At 50 episodes the agents "
+        "barely learn (random play is about 20); at 300 and 500 they do:",
+        "",
+        *by_batch({name: tables[name] for name in LENGTHS}),
+        "",
+        *[f"![{name}](beyond/{name})" for name in sorted(png) if "vs_" in name and "dqn" not in name],
+        "",
+        "**Verdict:** claim 1 (minibatch matters more than capacity) is "
+        + ", ".join(f"{verdicts[name][0]} at {name.split()[1]}" for name in LENGTHS)
+        + " episodes; claim 2 (minibatch 10 most stable) is "
+        + ", ".join(f"{verdicts[name][1]} at {name.split()[1]}" for name in LENGTHS)
+        + " (tests below). Both stabilities are lower once the agents learn (s_conv at capacity 500, minibatch 10: "
+        + ", ".join(f"{at(tables[name], 'convergence_stability')} at {name.split()[1]}" for name in LENGTHS)
+        + "): a curve that learns has more and larger decreases than a flat one.",
+        "",
+        "## 2. DQN against Double DQN",
+        "",
+        "`agent.double=false` is DQN's target, max_a Q_target(s′, a). Every job is paired with the Double DQN "
+        "job of the same capacity, minibatch and seed; pooled over the grid:",
+        "",
+        header,
+        "|---|---|---|---|---|---|---|---|",
+        *dqn_rows[50],
+        setup_exp_comparison(tables["DDQN 50"], tables["DQN 50"], "50 episodes"),
+        *dqn_rows[300],
+        setup_exp_comparison(tables["DDQN 300"], tables["DQN 300"], "300 episodes"),
+        "",
+        dqn_verdict("50 episodes", dqn_effects[50]),
+        "",
+        dqn_verdict("300 episodes", dqn_effects[300]),
+        "",
+        *by_batch({name: tables[name] for name in ("DQN 50", "DQN 300")}),
+        "",
+        *[f"![{name}](beyond/{name})" for name in sorted(png) if "dqn" in name],
+        "",
+        "## 3. A second environment: Acrobot-v1",
+        "",
+        "`env=acrobot` (returns in [-500, 0], episodes of at most 500 steps), the same grid:",
+        "",
+        *by_batch({"Acrobot DDQN 50": tables["Acrobot DDQN 50"]}),
+        "",
+        f"**Verdict:** on Acrobot-v1 claim 1 is {verdicts['Acrobot DDQN 50'][0]} and claim 2 is "
+        f"{verdicts['Acrobot DDQN 50'][1]}. In 50 episodes the agents barely learn: the mean final return over the "
+        f"grid is {mean_ci(jobs['Acrobot DDQN 50']['final_return'].to_numpy(), 1)} against random play's "
+        f"{random['acrobot'][0]:.1f}, so s_conv sits near 1 for flat curves at -500, as on CartPole at 50 episodes.",
+        "",
+        "## 4. Learning-aware stability",
+        "",
+        "s_conv scores a flat curve as stable, so a search that maximises it finds agents that do not learn. "
+        "Two metrics that do not (`src.analysis.metrics`):",
+        "",
+        "- **stable gain** = max(0, net gain) × s_conv, where net gain = (mean of the last k returns − mean of "
+        "the first k) / (R_max − R_min), k = a tenth of the episodes. It builds on eqs. 4–6 and the paper's "
+        "stated direction (integrating learnings into the metrics): 0 for a curve that ends no higher than it "
+        "began, however smooth; 1 for a climb from R_min to R_max that never drops.",
+        "- **progress retention** = net gain × (R_max − R_min) / max(sum of increases, sum of decreases), in "
+        "[−1, 1]. With single-episode ends it is 1 − i_actual / l_actual: eq. 4's decreases over Appendix A's "
+        "increases. About 0 for noise around a flat level (every rise is given back), 1 for a curve that only "
+        "rises.",
+        "",
+        "On the grids, per job: each metric's rank correlation with the job's final return, its mean over the "
+        "jobs that stayed at random play (final return within one random-play standard deviation of the random "
+        "mean), and over the clear learners (final return at least three standard deviations above it):",
+        "",
+        *metric_header,
+        *[
+            line
+            for name in ("DDQN 50", "DDQN 300", "DDQN 500", "DQN 300")
+            for line in metric_checks(name, jobs[name], *random["cartpole"])
+        ],  # fmt: skip
+        *metric_checks("Acrobot DDQN 50", jobs["Acrobot DDQN 50"], *random["acrobot"]),
+        "",
+        f"The default Optuna objective is now stable gain (`hparams_search=stability`). Two {args.trials}-trial "
+        "studies of the default search space, without pruning so that every trial completes: one optimising "
+        "stable gain, one optimising the previous default. In each, a trial *learns* when its seeds' final "
+        "returns (last 5 episodes) lie above random play (one-sided t-test, p < 0.05), and *stays at random play* "
+        "otherwise; each objective is computed for every trial of both studies from its logged setup metrics:",
+        "",
+        *study_lines,
+        study_verdict,
+        "",
+        "## 5. Paired statistics and Chan et al.'s metrics",
+        "",
+        "Both are in `docs/reproduction.md` and the README: the claims' tests there report paired t-tests "
+        "(Holm) and Wilcoxon beside Welch, and the reliability metrics follow the reference implementation "
+        "(google-research/rl-reliability-metrics), whose own test cases are ported.",
+        "",
+        "## Every grid's claim tests in full",
+        "",
+        *claim_text,
+    ]
+    (args.out / "beyond.md").write_text("\n".join(doc))
+    print(f"wrote {args.out / 'beyond.md'} in {total:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,417 @@
+"""Stability per setup, read back from the job runs in MLflow: setup runs, a CSV table and the paper's figures.
+
+A setup is every param but the seed; the paper's figures 5-9 and 1-2 are drawn where the sweep has the grid
+points they need.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from mlflow.tracking import MlflowClient
+
+from src.analysis import metrics, stats
+from src.analysis.figures import learning_curves, learnings_vs_instability, stability_lines
+from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, ui_link
+from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
+from src.tracking.sqlstore import NewRun, metric_curves
+from src.tracking.sweep import Sweep
+
+log = logging.getLogger(__name__)
+NOT_SETUP = ("seed", "mlflow.")  # params that do not define a setup
+
+CURVE = "episode_return"
+
+
+def setup_of(params: dict[str, str]) -> str:
+    """A setup's key: a hash of every param that defines it (all but the seed and the tracking keys)."""
+    setup = {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
+    return hashlib.sha1(repr(sorted(setup.items())).encode()).hexdigest()[:12]
+
+
+def _row(run_id: str, params: dict[str, str], returns: np.ndarray, summary: dict[str, float]) -> dict:
+    setup = {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
+    return {
+        "run_id": run_id,
+        "seed": int(params["seed"]),
+        "setup": setup_of(params),
+        "params": setup,
+        "returns": metrics.clip_to_bounds(returns, float(params["env.r_min"]), float(params["env.r_max"]))[0],
+        "diverged": summary.get("diverged_at_episode", 0) > 0,
+    }
+
+
+def outcome_table(outcomes: list) -> pd.DataFrame:
+    """One row per job outcome (``src.train.JobOutcome``) of a sweep, as ``job_table`` reads them from MLflow."""
+    return pd.DataFrame([_row(o.run_id, o.params, o.episode_return, o.summary) for o in outcomes])
+
+
+def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.DataFrame:
+    """One row per FINISHED job run of the sweep: its params, setup key and return curve."""
+    runs = search_all(client, experiment_id, runs_filter(RunKind.JOB, sweep_id, "FINISHED"))
+    if not runs:
+        raise ValueError(f"sweep {sweep_id} has no finished job runs in experiment {experiment_id}")
+    curves = metric_curves(client, [r.info.run_id for r in runs], CURVE)
+    return pd.DataFrame([_row(r.info.run_id, r.data.params, curves[r.info.run_id], r.data.metrics) for r in runs])
+
+
+def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:
+    """One setup's metrics over its seeds: the paper's (mean, std, 95 % CI) and Chan et al.'s (means over seeds).
+
+    CIs: percentile bootstrap over seeds for per-seed metrics; a jackknife over seeds for the
+    statistics of all runs together (experiment stability, dispersion and risk across runs), which
+    needs 3 seeds.
+    """
+    n = curves.shape[1]
+    per_seed = {
+        "convergence_stability": [metrics.convergence_stability(c, r_min, r_max) for c in curves],
+        "learnings": [metrics.learnings(c, r_min, r_max) for c in curves],
+        "final_return": [metrics.final_return(c, r_min, r_max, last=min(5, n)) for c in curves],
+        "normalized_auc": [metrics.normalized_auc(c, r_min, r_max) for c in curves],
+        "stable_gain": [metrics.stable_gain(c, r_min, r_max) for c in curves],
+        "progress_retention": [metrics.progress_retention(c, r_min, r_max) for c in curves],
+        "dispersion_across_time": [
+            metrics.dispersion_across_time(c, r_min, r_max, window=min(10, n - 1)) if n >= 3 else np.nan for c in curves
+        ],
+        "short_term_risk": [metrics.short_term_risk(c, r_min, r_max) for c in curves],
+        "max_drawdown": [metrics.max_drawdown(c, r_min, r_max) for c in curves],
+        "drawdown_risk": [metrics.drawdown_risk(c, r_min, r_max) for c in curves],
+    }
+    out: dict[str, float] = {"n_seeds": float(len(curves)), "mean_return": float(curves.mean())}
+    for name, values in per_seed.items():
+        values = np.asarray(values)
+        out[f"{name}_mean"] = float(values.mean())
+        out[f"{name}_std"] = float(values.std())
+        if len(values) >= 2 and np.all(np.isfinite(values)):
+            out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.bootstrap_ci(values)
+    out["convergence_stability_iqm"] = metrics.iqm(per_seed["convergence_stability"])
+    across_runs = {  # statistics of all runs together: jackknife CIs over seeds
+        "experiment_stability": lambda c: metrics.experiment_stability(c, r_min, r_max),
+        "dispersion_across_runs": lambda c: float(metrics.dispersion_across_runs(c, r_min, r_max).mean()),
+        "risk_across_runs": lambda c: metrics.risk_across_runs(c, r_min, r_max, last=min(5, n)),
+    }
+    if len(curves) >= 2:
+        pairs = metrics.pairwise_experiment_stability(curves, r_min, r_max)
+        out["experiment_stability_std"] = float(pairs.std())
+        out |= {name: float(statistic(curves)) for name, statistic in across_runs.items()}
+    if len(curves) >= 3:
+        for name, statistic in across_runs.items():
+            _, out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.jackknife_ci(curves, statistic)
+    return {k: v for k, v in out.items() if np.isfinite(v)}
+
+
+def analyze(jobs: pd.DataFrame, r_min: float, r_max: float) -> pd.DataFrame:
+    """setups x metrics from a job table (columns setup, seed, params, returns, optionally diverged). A diverged
+    seed (non-finite loss or Q-values) is counted in ``n_diverged`` and left out of every metric: its flat
+    returns would otherwise score as stable."""
+    rows = []
+    for setup, group in jobs.groupby("setup", sort=False):
+        diverged = group["diverged"] if "diverged" in group else pd.Series(False, index=group.index)
+        healthy = group[~diverged].sort_values("seed")
+        seeds = ",".join(map(str, sorted(healthy["seed"])))
+        values = setup_metrics(np.stack(healthy["returns"].to_list()), r_min, r_max) if len(healthy) else {}
+        counts = {"n_seeds": float(len(healthy)), "n_diverged": float(diverged.sum())}
+        rows.append({"setup": setup, **group["params"].iloc[0], **values, **counts, "seeds": seeds})
+    return pd.DataFrame(rows)
+
+
+def write_outputs(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: float, r_max: float) -> None:
+    """setups.csv (tidy: the params that vary, and the metrics), report.md (CIs and the verdict), figures; the
+    diverged runs are left out of all of them but their count (``n_diverged``)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    params = list(jobs["params"].iloc[0])
+    constant = [c for c in params if c not in NAMED_ALWAYS and table[c].nunique() == 1 and len(table) > 1]
+    tidy = table.drop(columns=constant)
+    tidy.to_csv(folder / "setups.csv", index=False)
+    healthy = jobs[~jobs["diverged"]] if "diverged" in jobs else jobs
+    text = markdown_report(tidy, healthy, [c for c in params if c not in constant], r_min, r_max)
+    if len(healthy) < len(jobs):
+        note = (
+            f"{len(jobs) - len(healthy)} runs diverged (a non-finite loss or Q-value): they are left out of every "
+            "metric, test and figure here, and counted per setup in setups.csv (`n_diverged`)."
+        )
+        text = text.replace("\n\n", f"\n\n{note}\n\n", 1)
+    (folder / "report.md").write_text(text)
+    draw_figures(table, healthy, folder)
+
+
+def report(
+    tracker: Tracker, sweep: Sweep, out_dir: str | None = None, jobs: pd.DataFrame | None = None
+) -> pd.DataFrame:
+    """Aggregate a sweep: a setup run per setup (child of the sweep run), setups.csv and the figures.
+
+    ``jobs`` is the sweep's job table from memory; without it, it is read from the sweep's job runs in MLflow.
+    """
+    start = time.perf_counter()
+    client, experiment_id = tracker.client, tracker.experiment_id
+    if jobs is None:
+        jobs = job_table(client, experiment_id, sweep.sweep_id)
+    existing = {
+        r.data.tags.get(Tag.SETUP): r.info.run_id
+        for r in search_all(client, experiment_id, runs_filter(RunKind.SETUP, sweep.sweep_id))
+    }
+    params0 = jobs["params"].iloc[0]
+    r_min, r_max = float(params0["env.r_min"]), float(params0["env.r_max"])
+    table = analyze(jobs, r_min, r_max)
+    metric_columns = [c for c in table.columns if c not in ("setup", "seeds", *params0)]
+    rows = {row["setup"]: row for _, row in table.iterrows()}
+    new = [setup for setup in rows if setup not in existing]
+    tags = {setup: base_tags(RunKind.SETUP, setup=setup) | sweep.child_tags() for setup in new}
+    named = [
+        *(k for k in NAMED_ALWAYS if k in params0),
+        *(k for k in params0 if k not in NAMED_ALWAYS and table[k].nunique() > 1),
+    ]
+    opened = tracker.open(
+        [NewRun(run_name({k: rows[s][k] for k in named}), tags[s], {k: str(rows[s][k]) for k in params0}) for s in new]
+    )
+    run_ids = dict(zip(new, opened, strict=True))
+    for setup in rows:
+        if setup in existing:  # a rerun of the report updates the setup's run (its params cannot change)
+            tracker.reopen(existing[setup])
+            run_ids[setup] = existing[setup]
+    tracker.finish(
+        {
+            run_ids[setup]: Record(metrics=summary_metrics({k: row[k] for k in metric_columns if pd.notna(row[k])}))
+            for setup, row in rows.items()
+        }
+    )
+    folder = Path(out_dir or ".") / "report"
+    write_outputs(table, jobs, folder, r_min, r_max)
+    tracker.log_artifacts(sweep.run_id, str(folder), "report")
+    log.info(
+        "report of sweep %s: %d setups, %d jobs in %.1fs -> %s; in MLflow's UI: %s",
+        sweep.sweep_id,
+        len(table),
+        len(jobs),
+        time.perf_counter() - start,
+        folder,
+        ui_link(tracker.uri, tracker.experiment_id),
+    )
+    return table
+
+
+def draw_figures(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path) -> None:
+    """Figures 5 and 7 (vs minibatch at capacity 500), 6 and 8 (vs capacity at minibatch 10 and 50), 9, 1-2."""
+    if all(key in table for key in NAMED_ALWAYS):
+        table = table.assign(capacity=table[NAMED_ALWAYS[0]].astype(int), batch=table[NAMED_ALWAYS[1]].astype(int))
+        for name, mean_column in [
+            ("convergence_stability", "convergence_stability_mean"),
+            ("experiment_stability",) * 2,
+        ]:
+            if mean_column not in table:
+                continue
+            at_500 = table[table["capacity"] == 500]
+            if at_500["batch"].nunique() >= 2:
+                stability_lines(at_500, "batch", mean_column, f"{name}_vs_minibatch.png", folder, "minibatch size")
+            for batch in (10, 50):
+                lines = table[table["batch"] == batch]
+                if lines["capacity"].nunique() >= 2:
+                    filename = f"{name}_vs_capacity_b{batch}.png"
+                    stability_lines(lines, "capacity", mean_column, filename, folder, "replay buffer size")
+        preferred = table[(table["capacity"] == 500) & (table["batch"] == 10)]
+    else:
+        table, preferred = table.assign(batch="all"), table.iloc[:0]
+    learnings_vs_instability(table, folder / "learnings_vs_instability.png")
+    setup = (preferred if len(preferred) else table).iloc[0]["setup"]
+    seeds = jobs[jobs["setup"] == setup].sort_values("seed")
+    learning_curves(np.stack(seeds["returns"].to_list()), seeds["seed"].to_list(), folder / "learning_curves.png")
+
+
+def format_ci(row: pd.Series, name: str, mean_column: str) -> str:
+    """ "mean [low, high]", or the mean alone where the setup has no CI."""
+    low, high = row.get(f"{name}_ci_low"), row.get(f"{name}_ci_high")
+    if low is None or pd.isna(low):
+        return f"{row[mean_column]:.4f}"
+    return f"{row[mean_column]:.4f} [{low:.4f}, {high:.4f}]"
+
+
+def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float) -> list[str]:
+    """Test the paper's two claims on this sweep; markdown lines."""
+    if not all(key in table for key in NAMED_ALWAYS) or table[NAMED_ALWAYS[1]].nunique() < 2:
+        return ["The sweep does not vary minibatch size, so the paper's claims cannot be tested on it."]
+    batch_of = {row["setup"]: int(row[NAMED_ALWAYS[1]]) for _, row in table.iterrows()}
+    capacity_of = {row["setup"]: int(row[NAMED_ALWAYS[0]]) for _, row in table.iterrows()}
+    per_job = jobs.assign(
+        batch=jobs["setup"].map(batch_of),
+        capacity=jobs["setup"].map(capacity_of),
+        s_conv=[metrics.convergence_stability(c, r_min, r_max) for c in jobs["returns"]],
+    )
+    lines = ["### Claim 1: minibatch size matters more than replay buffer size", ""]
+    lines.append("| metric | unit | η² minibatch (ANOVA p) | η² capacity (ANOVA p) |")
+    lines.append("|---|---|---|---|")
+    factors = {}
+    for metric, frame, column in [
+        ("convergence stability", per_job, "s_conv"),
+        (
+            "experiment stability",
+            table.assign(batch=table[NAMED_ALWAYS[1]], capacity=table[NAMED_ALWAYS[0]]),
+            "experiment_stability",
+        ),
+    ]:
+        if column not in frame or frame["capacity"].nunique() < 2:
+            continue
+        eta_b, p_b = stats.variance_explained(frame[column], frame["batch"])
+        eta_c, p_c = stats.variance_explained(frame[column], frame["capacity"])
+        factors[metric] = (eta_b, p_b, eta_c, p_c)
+        unit = "job" if frame is per_job else "setup"
+        lines.append(f"| {metric} | {unit} | {eta_b:.3f} ({p_b:.2g}) | {eta_c:.3f} ({p_c:.2g}) |")
+    supported = factors and all(eb > ec and pb < 0.05 for eb, pb, ec, _ in factors.values())
+    lines += [
+        "",
+        f"**Verdict:** {'supported' if supported else 'not supported'} on this sweep "
+        "(minibatch size must explain more variance than capacity, with ANOVA p < 0.05, for both metrics).",
+        "",
+    ]
+
+    lines += ["### Claim 2: minibatch 10 is the most stable", ""]
+    at_500 = per_job[per_job["capacity"] == 500]
+    unit_frame = at_500 if at_500["batch"].nunique() >= 2 else per_job
+    where = "at capacity 500" if unit_frame is at_500 else "pooled over capacities"
+    others = sorted(b for b in unit_frame["batch"].unique() if b != 10)
+    if 10 not in set(unit_frame["batch"]) or not others:
+        return [*lines, "The sweep has no minibatch 10 to compare with others."]
+    keyed = unit_frame.set_index(["capacity", "seed"])  # a job's pair: the same seed at the same capacity
+    pairs = [
+        (
+            f"s_conv, minibatch 10 vs {b} ({where}, per seed)",
+            keyed.loc[keyed["batch"] == 10, "s_conv"],
+            keyed.loc[keyed["batch"] == b, "s_conv"],
+        )
+        for b in others
+    ]
+    if "experiment_stability" in table and table[NAMED_ALWAYS[0]].nunique() >= 2:
+        setups = table.assign(batch=table[NAMED_ALWAYS[1]].astype(int), capacity=table[NAMED_ALWAYS[0]])
+        setups = setups.set_index("capacity")  # a setup's pair: the same capacity (and seeds)
+        pairs += [
+            (
+                f"s_exp, minibatch 10 vs {b} (per capacity)",
+                setups.loc[setups["batch"] == 10, "experiment_stability"],
+                setups.loc[setups["batch"] == b, "experiment_stability"],
+            )
+            for b in others
+        ]
+    results = stats.compare(pairs)
+    lines += [
+        "| comparison | mean 10 | mean other | Welch p | Holm p | paired t p (Holm) | Wilcoxon p | pairs "
+        "| Hedges' g | P(10 > other) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {c.name} | {c.mean_a:.4f} | {c.mean_b:.4f} | {c.p_value:.2g} | {c.p_holm:.2g} | "
+        f"{c.p_paired:.2g} ({c.p_paired_holm:.2g}) | {c.p_wilcoxon:.2g} | {c.n_pairs} | "
+        f"{c.hedges_g:.2f} | {c.probability_of_improvement:.2f} |"
+        for c in results
+    ]
+    supported = all(c.mean_a > c.mean_b and c.p_holm < 0.05 for c in results)
+    paired = all(c.mean_a > c.mean_b and c.p_paired_holm < 0.05 for c in results)
+    lines += [
+        "",
+        f"**Verdict:** {'supported' if supported else 'not supported'} on this sweep (minibatch 10 "
+        "must beat every other minibatch size with Holm-adjusted p < 0.05, for both metrics).",
+        "",
+        "Paired by seed (a seed shares its initial weights, exploration, sampling and start states across "
+        "setups: common random numbers) and, for s_exp, by capacity, the same rule with Holm-adjusted paired "
+        f"t-tests: **{'supported' if paired else 'not supported'}**"
+        + (" as well." if paired == supported else ", unlike the unpaired tests."),
+    ]
+    return lines
+
+
+def markdown_report(table: pd.DataFrame, jobs: pd.DataFrame, params: list[str], r_min: float, r_max: float) -> str:
+    keys = [p for p in params if p in table and (p in NAMED_ALWAYS or table[p].nunique() > 1)]
+    lines = [
+        "# Stability report",
+        "",
+        f"{len(jobs)} runs in {len(table)} setups. 95 % CIs: bootstrap over seeds; "
+        "jackknife over seeds for the across-runs statistics (s_exp, RR).",
+        "",
+    ]
+    header = [
+        *keys,
+        "n",
+        "s_conv [CI]",
+        "s_exp [CI]",
+        "learnings [CI]",
+        "final return [CI]",
+        "DT",
+        "SRT",
+        "max DD",
+        "RR",
+    ]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for _, row in table.iterrows():
+        cells = [str(row[k]) for k in keys] + [f"{row['n_seeds']:.0f}"]
+        cells += [format_ci(row, "convergence_stability", "convergence_stability_mean")]
+        cells += [
+            format_ci(row, "experiment_stability", "experiment_stability")
+            if "experiment_stability" in row and pd.notna(row.get("experiment_stability"))
+            else "n/a"
+        ]
+        cells += [format_ci(row, "learnings", "learnings_mean"), format_ci(row, "final_return", "final_return_mean")]
+        cells += [
+            f"{row.get(c, float('nan')):.3g}"
+            for c in ("dispersion_across_time_mean", "short_term_risk_mean", "max_drawdown_mean", "risk_across_runs")
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "DT: dispersion across time (IQR of differences, lower is steadier); SRT: short-term risk (CVaR of "
+        "differences, higher is safer); max DD: maximum drawdown; RR: risk across runs (CVaR of final returns).",
+        "",
+        "## The paper's claims",
+        "",
+        *verdict(table, jobs, r_min, r_max),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def csv_jobs(path: str) -> pd.DataFrame:
+    """A job table from learning curves of any tool: columns run_id, episode, return, and setup columns."""
+    frame = pd.read_csv(path)
+    missing = {"run_id", "episode", "return"} - set(frame.columns)
+    if missing:
+        raise ValueError(f"{path}: missing columns {sorted(missing)}; need run_id, episode, return and setup columns")
+    setup_columns = [c for c in frame.columns if c not in ("run_id", "episode", "return", "seed")]
+    rows = []
+    for run_id, run in frame.groupby("run_id", sort=False):
+        run = run.sort_values("episode")
+        params = {c: run[c].iloc[0] for c in setup_columns}
+        rows.append(
+            {
+                "run_id": run_id,
+                "params": params,
+                "returns": run["return"].to_numpy(dtype=float),
+                "setup": hashlib.sha1(repr(sorted(params.items())).encode()).hexdigest()[:12],
+            }
+        )
+    jobs = pd.DataFrame(rows)
+    lengths = {len(r) for r in jobs["returns"]}
+    if len(lengths) > 1:
+        raise ValueError(f"{path}: runs have different numbers of episodes {sorted(lengths)}")
+    jobs["seed"] = (
+        jobs.groupby("setup").cumcount()
+        if "seed" not in frame
+        else [int(frame.loc[frame["run_id"] == r, "seed"].iloc[0]) for r in jobs["run_id"]]
+    )
+    return jobs
+
+
+def find_sweep(tracker: Tracker, sweep_id: str | None) -> Sweep:
+    """The sweep ``sweep_id`` of the tracker's experiment, or its latest sweep."""
+    found = retry(
+        tracker.client.search_runs,
+        [tracker.experiment_id],
+        runs_filter(RunKind.SWEEP, sweep_id),
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
+    if not found:
+        raise SystemExit(f"no sweep {sweep_id or ''} in experiment {tracker.experiment_id}")
+    run = found[0]
+    return Sweep(tracker.uri, tracker.experiment_id, run.data.tags[Tag.SWEEP_ID], run.info.run_id)
