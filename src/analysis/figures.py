@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
 from numpy.typing import ArrayLike  # noqa: E402
 
 
@@ -90,6 +91,23 @@ def learning_curves(curves: np.ndarray, seeds: list[int], path: Path) -> Path:
     ax.set(xlabel="episode", ylabel="return", title=None if labelled else f"{len(seeds)} seeds")
     if labelled:
         ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def replication_curves(curves: dict[str, pd.Series], n_seeds: int, path: Path) -> Path:
+    """Predicted P(same verdict) against the number of seeds, one line per verdict; the sweep's own seeds and
+    the 0.8 and 0.95 targets marked."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for key, curve in curves.items():
+        ax.plot(curve.index, curve.to_numpy(), marker="o", ms=3, lw=1.2, label=key)
+    for target in (0.8, 0.95):
+        ax.axhline(target, color="grey", lw=0.8, ls="--")
+    ax.axvline(n_seeds, color="black", lw=0.8, ls=":", label=f"this sweep: {n_seeds} seeds")
+    ax.set(xscale="log", xlabel="seeds", ylabel="P(same verdict)", ylim=(0, 1.02), title="Replication by seeds")
+    ax.legend(fontsize=6, loc="lower left", bbox_to_anchor=(1.01, 0.0))
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

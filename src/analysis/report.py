@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import re
 import time
 from pathlib import Path
 
@@ -16,7 +17,11 @@ import pandas as pd
 from mlflow.tracking import MlflowClient
 
 from src.analysis import metrics, stats
-from src.analysis.figures import learning_curves, learnings_vs_instability, stability_lines
+from src.analysis.figures import learning_curves, learnings_vs_instability, replication_curves, stability_lines
+from src.analysis.panel import Panel
+from src.analysis.replication import TARGETS, Reliability, reliability
+from src.analysis.replication import table as reliability_table
+from src.analysis.verdicts import CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH, report_verdicts
 from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, ui_link
 from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
 from src.tracking.sqlstore import NewRun, metric_curves
@@ -120,16 +125,27 @@ def analyze(jobs: pd.DataFrame, r_min: float, r_max: float) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def write_outputs(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: float, r_max: float) -> None:
-    """setups.csv (tidy: the params that vary, and the metrics), report.md (CIs and the verdict), figures; the
-    diverged runs are left out of all of them but their count (``n_diverged``)."""
+def assess(jobs: pd.DataFrame, r_min: float, r_max: float, seed: int = 0) -> list[Reliability]:
+    """Every verdict of the report on the (healthy) job table, with its replication probability and seeds needed."""
+    return reliability(Panel.from_jobs(jobs, r_min, r_max), report_verdicts, seed=seed)
+
+
+def write_outputs(
+    table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: float, r_max: float
+) -> list[Reliability]:
+    """setups.csv (tidy: the params that vary, and the metrics), verdicts.csv (every verdict with its replication
+    probability and the seeds it needs), report.md (CIs and the verdicts), figures (power.png: each verdict's
+    predicted replication by seeds); the diverged runs are left out of all of them but their count
+    (``n_diverged``). Returns the verdicts."""
     folder.mkdir(parents=True, exist_ok=True)
     params = list(jobs["params"].iloc[0])
     constant = [c for c in params if c not in NAMED_ALWAYS and table[c].nunique() == 1 and len(table) > 1]
     tidy = table.drop(columns=constant)
     tidy.to_csv(folder / "setups.csv", index=False)
     healthy = jobs[~jobs["diverged"]] if "diverged" in jobs else jobs
-    text = markdown_report(tidy, healthy, [c for c in params if c not in constant], r_min, r_max)
+    found = assess(healthy, r_min, r_max) if len(healthy) else []
+    reliability_table(found).to_csv(folder / "verdicts.csv", index=False)
+    text = markdown_report(tidy, healthy, [c for c in params if c not in constant], r_min, r_max, found)
     if len(healthy) < len(jobs):
         note = (
             f"{len(jobs) - len(healthy)} runs diverged (a non-finite loss or Q-value): they are left out of every "
@@ -138,6 +154,22 @@ def write_outputs(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: 
         text = text.replace("\n\n", f"\n\n{note}\n\n", 1)
     (folder / "report.md").write_text(text)
     draw_figures(table, healthy, folder)
+    if found:
+        curves = {r.verdict.key: r.curve for r in found if len(r.curve)}
+        replication_curves(curves, int(healthy["seed"].nunique()), folder / "power.png")
+    return found
+
+
+def sweep_metrics(found: list[Reliability]) -> dict[str, float]:
+    """The sweep run's metrics: each verdict's replication probability and the seeds it needs (MLflow keys)."""
+    values = {}
+    for r in found:
+        slug = re.sub(r"[^a-z0-9]+", "_", r.verdict.key.lower()).strip("_")
+        values[f"replication/{slug}"] = r.replication
+        for target, n in r.needed.items():
+            if n is not None:
+                values[f"seeds_needed_{target:g}/{slug}"] = float(n)
+    return values
 
 
 def report(
@@ -181,7 +213,8 @@ def report(
         }
     )
     folder = Path(out_dir or ".") / "report"
-    write_outputs(table, jobs, folder, r_min, r_max)
+    found = write_outputs(table, jobs, folder, r_min, r_max)
+    tracker.log_metrics(sweep.run_id, sweep_metrics(found))
     tracker.log_artifacts(sweep.run_id, str(folder), "report")
     log.info(
         "report of sweep %s: %d setups, %d jobs in %.1fs -> %s; in MLflow's UI: %s",
@@ -230,8 +263,11 @@ def format_ci(row: pd.Series, name: str, mean_column: str) -> str:
     return f"{row[mean_column]:.4f} [{low:.4f}, {high:.4f}]"
 
 
-def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float) -> list[str]:
-    """Test the paper's two claims on this sweep; markdown lines."""
+def verdict(
+    table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float, found: dict[str, Reliability]
+) -> list[str]:
+    """The paper's two claims on this sweep, markdown lines: the tests' tables, and each verdict (decided in
+    ``src.analysis.verdicts``) with its replication probability (``found``, by verdict key)."""
     if not all(key in table for key in NAMED_ALWAYS) or table[NAMED_ALWAYS[1]].nunique() < 2:
         return ["The sweep does not vary minibatch size, so the paper's claims cannot be tested on it."]
     batch_of = {row["setup"]: int(row[NAMED_ALWAYS[1]]) for _, row in table.iterrows()}
@@ -260,11 +296,12 @@ def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float)
         factors[metric] = (eta_b, p_b, eta_c, p_c)
         unit = "job" if frame is per_job else "setup"
         lines.append(f"| {metric} | {unit} | {eta_b:.3f} ({p_b:.2g}) | {eta_c:.3f} ({p_c:.2g}) |")
-    supported = factors and all(eb > ec and pb < 0.05 for eb, pb, ec, _ in factors.values())
     lines += [
         "",
-        f"**Verdict:** {'supported' if supported else 'not supported'} on this sweep "
-        "(minibatch size must explain more variance than capacity, with ANOVA p < 0.05, for both metrics).",
+        verdict_line(
+            found.get(CLAIM_1),
+            "minibatch size must explain more variance than capacity, with ANOVA p < 0.05, for both metrics",
+        ),
         "",
     ]
 
@@ -298,31 +335,92 @@ def verdict(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float)
     results = stats.compare(pairs)
     lines += [
         "| comparison | mean 10 | mean other | Welch p | Holm p | paired t p (Holm) | Wilcoxon p | pairs "
-        "| Hedges' g | P(10 > other) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| Hedges' g | P(10 > other) | verdict (replication) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    lines += [
-        f"| {c.name} | {c.mean_a:.4f} | {c.mean_b:.4f} | {c.p_value:.2g} | {c.p_holm:.2g} | "
-        f"{c.p_paired:.2g} ({c.p_paired_holm:.2g}) | {c.p_wilcoxon:.2g} | {c.n_pairs} | "
-        f"{c.hedges_g:.2f} | {c.probability_of_improvement:.2f} |"
-        for c in results
-    ]
-    supported = all(c.mean_a > c.mean_b and c.p_holm < 0.05 for c in results)
-    paired = all(c.mean_a > c.mean_b and c.p_paired_holm < 0.05 for c in results)
+    for c in results:
+        r = found.get(f"claim 2: {c.name}")
+        lines.append(
+            f"| {c.name} | {c.mean_a:.4f} | {c.mean_b:.4f} | {c.p_value:.2g} | {c.p_holm:.2g} | "
+            f"{c.p_paired:.2g} ({c.p_paired_holm:.2g}) | {c.p_wilcoxon:.2g} | {c.n_pairs} | "
+            f"{c.hedges_g:.2f} | {c.probability_of_improvement:.2f} | "
+            + (f"{r.outcome} ({r.replication:.0%}) |" if r else "– |")
+        )
     lines += [
         "",
-        f"**Verdict:** {'supported' if supported else 'not supported'} on this sweep (minibatch 10 "
-        "must beat every other minibatch size with Holm-adjusted p < 0.05, for both metrics).",
+        verdict_line(
+            found.get(CLAIM_2_WELCH),
+            "minibatch 10 must beat every other minibatch size with Holm-adjusted Welch p < 0.05, for both metrics",
+        ),
         "",
         "Paired by seed (a seed shares its initial weights, exploration, sampling and start states across "
         "setups: common random numbers) and, for s_exp, by capacity, the same rule with Holm-adjusted paired "
-        f"t-tests: **{'supported' if paired else 'not supported'}**"
-        + (" as well." if paired == supported else ", unlike the unpaired tests."),
+        "t-tests:",
+        "",
+        verdict_line(found.get(CLAIM_2_PAIRED), "paired"),
     ]
     return lines
 
 
-def markdown_report(table: pd.DataFrame, jobs: pd.DataFrame, params: list[str], r_min: float, r_max: float) -> str:
+def seeds_text(r: Reliability) -> str:
+    """ "0.8 from 10 seeds, 0.95 from 30" (None: not within the curve)."""
+    parts = [
+        f"{t:g} from {r.needed[t]} seeds" if r.needed[t] else f"{t:g} not within {int(r.curve.index.max())}"
+        for t in TARGETS
+    ]
+    return ", ".join(parts)
+
+
+def outcome_cell(r: Reliability | None) -> str:
+    """ "supported (83 %)": the outcome and its replication probability; n/a where the verdict cannot be made."""
+    return f"{r.outcome} ({r.replication:.0%})" if r else "n/a"
+
+
+def verdict_line(r: Reliability | None, rule: str) -> str:
+    """The verdict in bold, its rule, how often it replicates and the seeds it needs."""
+    if r is None:
+        return "**Verdict:** cannot be tested on this sweep (it lacks the setups the claim compares)."
+    return (
+        f"**Verdict:** {r.outcome} on this sweep ({rule}). The same verdict in {r.replication:.0%} of bootstrap "
+        f"resamples of the seeds; predicted to replicate with probability {seeds_text(r)}."
+    )
+
+
+def reliability_section(found: list[Reliability]) -> list[str]:
+    """Every verdict with its estimate, p, replication probability and the seeds it needs; markdown lines."""
+    if not found:
+        return []
+    lines = [
+        "## How sure: every verdict, how often it replicates, and the seeds it needs",
+        "",
+        "Replication: the share of bootstrap resamples of the seeds (one draw serves every setup, since a seed "
+        "pairs its runs) with the same verdict. Seeds needed: the number of seeds from which on a sweep like this "
+        "one is predicted to give the same verdict with probability 0.8 and 0.95 (Bayesian bootstrap of the seeds, "
+        "then n seeds from it; see `src.analysis.replication`). The curves are in `power.png`.",
+        "",
+        "| verdict | outcome | estimate [95 % CI] | p | replication | seeds for 0.8 | seeds for 0.95 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in found:
+        v = r.verdict
+        ci = f" [{v.low[0]:.4f}, {v.high[0]:.4f}]" if np.isfinite(v.low[0]) else ""
+        needed = [str(r.needed[t]) if r.needed[t] else f"> {int(r.curve.index.max())}" for t in TARGETS]
+        lines.append(
+            f"| {v.key} | {r.outcome} | {v.estimate[0]:.4f}{ci} | {v.p[0]:.2g} | {r.replication:.0%} | "
+            + " | ".join(needed)
+            + " |"
+        )
+    return [*lines, ""]
+
+
+def markdown_report(
+    table: pd.DataFrame,
+    jobs: pd.DataFrame,
+    params: list[str],
+    r_min: float,
+    r_max: float,
+    found: list[Reliability],
+) -> str:
     keys = [p for p in params if p in table and (p in NAMED_ALWAYS or table[p].nunique() > 1)]
     lines = [
         "# Stability report",
@@ -365,8 +463,9 @@ def markdown_report(table: pd.DataFrame, jobs: pd.DataFrame, params: list[str], 
         "",
         "## The paper's claims",
         "",
-        *verdict(table, jobs, r_min, r_max),
+        *verdict(table, jobs, r_min, r_max, {r.verdict.key: r for r in found}),
         "",
+        *reliability_section(found),
     ]
     return "\n".join(lines)
 

@@ -75,13 +75,15 @@ def hedges_g(a: ArrayLike, b: ArrayLike) -> float:
     return float((x.mean() - y.mean()) / pooled * (1 - 3 / (4 * (n + m) - 9)))
 
 
-def holm(p_values: Sequence[float]) -> np.ndarray:
-    """Holm's step-down adjustment: p_(i) * (k - i + 1), made monotone, capped at 1."""
+def holm(p_values: ArrayLike) -> np.ndarray:
+    """Holm's step-down adjustment along the last axis: p_(i) * (k - i + 1), made monotone, capped at 1."""
     p = np.asarray(p_values, dtype=np.float64)
-    order = np.argsort(p)
-    adjusted = np.maximum.accumulate(p[order] * (len(p) - np.arange(len(p))))
+    k = p.shape[-1]
+    order = np.argsort(p, axis=-1)
+    ranked = np.take_along_axis(p, order, axis=-1) * (k - np.arange(k))
+    adjusted = np.minimum(np.maximum.accumulate(ranked, axis=-1), 1.0)
     out = np.empty_like(p)
-    out[order] = np.minimum(adjusted, 1.0)
+    np.put_along_axis(out, order, adjusted, axis=-1)
     return out
 
 

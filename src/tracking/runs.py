@@ -320,6 +320,11 @@ class Tracker:
         """Tags on a run (its status unchanged), in one call, with any password redacted."""
         retry(self.client.log_batch, run_id, tags=[RunTag(key, redact(value)) for key, value in tags.items()])
 
+    def log_metrics(self, run_id: str, values: Mapping[str, float]) -> None:
+        """Metrics on an open run (step 0), in one batch."""
+        if values:
+            retry(self.client.log_batch, run_id, metrics=summary_metrics(values))
+
     def log_artifacts(self, run_id: str, folder: str, path: str | None = None) -> None:
         retry(self.client.log_artifacts, run_id, folder, path)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import shutil
 import time
+from functools import partial
 from pathlib import Path
 
 import gymnasium as gym
@@ -24,13 +25,17 @@ from scipy import stats as scipy_stats
 from src.analysis import metrics, stats
 from src.analysis.documents.reproduce import provenance, run_train, sweep_tables
 from src.analysis.figures import variant_lines
-from src.analysis.report import format_ci, verdict
+from src.analysis.panel import Panel
+from src.analysis.replication import Reliability, reliability
+from src.analysis.report import assess, format_ci, outcome_cell, seeds_text, verdict
+from src.analysis.verdicts import CLAIM_1, CLAIM_2_WELCH, level_comparison
 from src.engine.envs import quiet_versions
 from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all, tracking_uri
 from src.tracking.schema import RunKind, runs_filter
 from src.tracking.sqlstore import metric_curves
 
 EXPERIMENT = "beyond"
+DQN_METRICS = ("convergence_stability", "stable_gain", "mean_return", "final_return")  # Double DQN vs DQN, per run
 DOCS = PROJECT_ROOT / "docs"
 ENVS = {"cartpole": ("CartPole-v0", 0.0, 200.0), "acrobot": ("Acrobot-v1", -500.0, 0.0)}
 SWEEPS = {  # name -> (env preset, overrides of experiment=paper_grid)
@@ -125,14 +130,12 @@ def by_batch(tables: dict[str, pd.DataFrame]) -> list[str]:
 def claims(
     name: str, table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float
 ) -> tuple[list[str], list[str]]:
-    """The paper's two claims on one sweep: the full test (markdown) and the two verdicts."""
-    text = verdict(table.drop(columns=["capacity", "batch"]), jobs, r_min, r_max)
-    joined = "\n".join(text)
-    found = [
-        part.split("**Verdict:** ")[1].split(" ")[0] for part in joined.split("### ")[1:] if "**Verdict:**" in part
-    ]
-    found = [{"not": "not supported"}.get(word, word) for word in found] + ["n/a"] * (2 - len(found))
-    return [f"#### {name}", "", *[line.replace("### ", "##### ") for line in text]], found[:2]
+    """The paper's two claims on one sweep: the full test (markdown) and the two verdicts with their replication
+    probabilities."""
+    found = {r.verdict.key: r for r in assess(jobs, r_min, r_max)}
+    text = verdict(table.drop(columns=["capacity", "batch"]), jobs, r_min, r_max, found)
+    cells = [outcome_cell(found.get(key)) for key in (CLAIM_1, CLAIM_2_WELCH)]
+    return [f"#### {name}", "", *[line.replace("### ", "##### ") for line in text]], cells
 
 
 Effect = tuple[float, float, float, float]  # mean difference, its 95 % CI, paired t p (Holm)
@@ -165,13 +168,30 @@ def direction(effect: Effect, more: str, less: str) -> str:
     return more if low > 0 else less if high < 0 else "not shown to differ"
 
 
-def dqn_verdict(label: str, effects: dict[str, Effect]) -> str:
+def dqn_reliability(ddqn: pd.DataFrame, dqn: pd.DataFrame, r_min: float, r_max: float) -> dict[str, Reliability]:
+    """Double DQN against DQN as verdicts (paired by capacity, minibatch and seed) with their replication
+    probabilities: metric -> Reliability."""
+    both = pd.concat([ddqn, dqn], ignore_index=True)
+    panel = Panel.from_jobs(both, r_min, r_max)
+    double, single = sorted(panel.setups["agent.double"].unique(), key=lambda v: v.lower() != "true")
+    verdicts = partial(
+        level_comparison, factor="agent.double", a=double, b=single, metrics=DQN_METRICS, label="Double DQN vs DQN"
+    )
+    return {r.verdict.key.rsplit(", ", 1)[1]: r for r in reliability(panel, verdicts)}
+
+
+def dqn_verdict(label: str, effects: dict[str, Effect], found: dict[str, Reliability]) -> str:
     stable, learning = effects["s_conv"], effects["final return"]
+    again = "; ".join(
+        f"{text}: {r.outcome} in {r.replication:.0%} of seed resamples ({seeds_text(r)})"
+        for r, text in ((found["convergence_stability"], "s_conv"), (found["final_return"], "final return"))
+    )
     return (
         f"**Verdict, {label}:** by s_conv, Double DQN is {direction(stable, 'more stable', 'less stable')} than "
         f"DQN ({stable[0]:+.4f} [{stable[1]:+.4f}, {stable[2]:+.4f}], paired t p = {stable[3]:.2g}); it "
         f"{direction(learning, 'learns more', 'learns less')} (final return {learning[0]:+.1f} "
-        f"[{learning[1]:+.1f}, {learning[2]:+.1f}], p = {learning[3]:.2g})."
+        f"[{learning[1]:+.1f}, {learning[2]:+.1f}], p = {learning[3]:.2g}). How sure (paired t-tests, Holm over "
+        f"the four metrics; `true higher` means Double DQN higher): {again}."
     )
 
 
@@ -307,11 +327,12 @@ def main() -> None:
         text, verdicts[name] = claims(name, tables[name], jobs[name], r_min, r_max)
         claim_text += [*text, ""]
         claim_rows.append(f"| {name} | {verdicts[name][0]} | {verdicts[name][1]} |")
-    dqn_rows, dqn_effects = {}, {}
+    dqn_rows, dqn_effects, dqn_found = {}, {}, {}
     for episodes in (50, 300):
         dqn_rows[episodes], dqn_effects[episodes] = paired_comparison(
             jobs[f"DDQN {episodes}"], jobs[f"DQN {episodes}"], f"{episodes} episodes"
         )
+        dqn_found[episodes] = dqn_reliability(jobs[f"DDQN {episodes}"], jobs[f"DQN {episodes}"], 0.0, 200.0)
 
     study_client, study_experiment = open_experiment(uri, f"{EXPERIMENT}-study")
     study_lines, wrong, mixed = [], {}, {}
@@ -404,9 +425,9 @@ def main() -> None:
         *dqn_rows[300],
         setup_exp_comparison(tables["DDQN 300"], tables["DQN 300"], "300 episodes"),
         "",
-        dqn_verdict("50 episodes", dqn_effects[50]),
+        dqn_verdict("50 episodes", dqn_effects[50], dqn_found[50]),
         "",
-        dqn_verdict("300 episodes", dqn_effects[300]),
+        dqn_verdict("300 episodes", dqn_effects[300], dqn_found[300]),
         "",
         *by_batch({name: tables[name] for name in ("DQN 50", "DQN 300")}),
         "",

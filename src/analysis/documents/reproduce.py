@@ -26,7 +26,17 @@ import numpy as np
 import pandas as pd
 
 from src.analysis import metrics
-from src.analysis.report import analyze, draw_figures, format_ci, job_table, verdict
+from src.analysis.report import (
+    analyze,
+    assess,
+    draw_figures,
+    format_ci,
+    job_table,
+    outcome_cell,
+    reliability_section,
+    verdict,
+)
+from src.analysis.verdicts import CLAIM_1, CLAIM_2_WELCH
 from src.engine.kernels import cpu_model
 from src.tracking.runs import PROJECT_ROOT, git_commit, open_experiment, search_all, tracking_uri
 from src.tracking.schema import RunKind, runs_filter
@@ -154,13 +164,13 @@ def capacity_curves(table: pd.DataFrame) -> list[str]:
 def sensitivity(results: dict[str, tuple[pd.DataFrame, pd.DataFrame]]) -> list[str]:
     base = results["paper defaults"][0]
     lines = ["| variant | s_conv at capacity 500, minibatch 10 / 150 | s_exp at 500, 10 / 150 | Δ s_conv 10−150 | "
-             "mean return 10 / 150 | claim 1 | claim 2 |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+             "mean return 10 / 150 | claim 1 (replication) | claim 2 (replication) |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, (table, jobs) in results.items():
         at = table[table["capacity"] == 500].set_index("batch")
         conv, exp, ret = at["convergence_stability_mean"], at["experiment_stability"], at["mean_return"]
-        text = "\n".join(verdict(table.drop(columns=["capacity", "batch"]), jobs, 0.0, 200.0))
-        claims = [part.split("**Verdict:** ")[1].split(" ")[0] if "**Verdict:** " in part else "n/a"
-                  for part in text.split("### ")[1:]] + ["n/a", "n/a"]  # fmt: skip
+        found = {r.verdict.key: r for r in assess(jobs, 0.0, 200.0)}
+        claims = [outcome_cell(found.get(key)) for key in (CLAIM_1, CLAIM_2_WELCH)]
         lines.append(
             f"| {name} | {conv[10]:.4f} / {conv[150]:.4f} | {exp[10]:.4f} / {exp[150]:.4f} | "
             f"{conv[10] - conv[150]:+.4f} | {ret[10]:.1f} / {ret[150]:.1f} | {claims[0]} | {claims[1]} |"
@@ -213,7 +223,12 @@ def main() -> None:
     figures.mkdir(parents=True)
     draw_figures(table.drop(columns=["capacity", "batch"]), jobs, figures)
     total = time.perf_counter() - start
-    claims = verdict(table.drop(columns=["capacity", "batch"]), jobs, 0.0, 200.0)
+    found = assess(jobs, 0.0, 200.0)
+    claims = [
+        *verdict(table.drop(columns=["capacity", "batch"]), jobs, 0.0, 200.0, {r.verdict.key: r for r in found}),
+        "",
+        *[line.replace("## ", "### ", 1) for line in reliability_section(found)],
+    ]
     png = sorted(p.name for p in figures.glob("*.png"))
     doc = [
         "# Reproduction of Witte's DDQN stability study",

@@ -1,0 +1,161 @@
+"""A sweep's runs as setups x seeds, and weighted statistics over draws of its seeds.
+
+A seed pairs its runs across setups (the same initial weights, exploration, sampling and start
+states: common random numbers), so a draw of seeds is one draw for every setup. A draw is a vector of
+counts, how often each original seed is taken; the observed sweep is the draw of all ones. Every
+statistic here takes counts of shape (B, m) and returns B values at once, so a verdict is computed for
+a thousand resamples in one call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+from scipy.spatial.distance import squareform
+
+from src.analysis import metrics
+
+PER_RUN = {  # per-run metrics a verdict may test: name -> f(curve, r_min, r_max)
+    "convergence_stability": metrics.convergence_stability,
+    "stable_gain": metrics.stable_gain,
+    "learnings": metrics.learnings,
+    "mean_return": lambda c, r_min, r_max: float(np.mean(c)),
+    "final_return": lambda c, r_min, r_max: metrics.final_return(c, r_min, r_max, last=max(1, len(c) // 10)),
+}
+
+
+@dataclass(frozen=True)
+class Panel:
+    """setups x seeds: ``values[name]`` is (S, m), NaN where a setup lacks the seed (or it diverged);
+    ``pairwise`` is (S, m, m), eqs. 7-9 for each pair of a setup's seeds (NaN on the diagonal and where a
+    run is missing)."""
+
+    setups: pd.DataFrame  # one row per setup (axis 0 of the arrays): the setup key and its params
+    seeds: np.ndarray  # (m,) the original seeds (axis 1)
+    values: dict[str, np.ndarray]
+    pairwise: np.ndarray
+
+    @classmethod
+    def from_jobs(cls, jobs: pd.DataFrame, r_min: float, r_max: float) -> Panel:
+        """From a job table (columns setup, seed, params, returns, optionally diverged); diverged runs are
+        left out, as in the report."""
+        if "diverged" in jobs:
+            jobs = jobs[~jobs["diverged"].astype(bool)]
+        if jobs.empty:
+            raise ValueError("no runs to analyse")
+        setups = jobs.drop_duplicates("setup")[["setup", "params"]].reset_index(drop=True)
+        params = pd.DataFrame(list(setups["params"]))
+        setups = pd.concat([setups[["setup"]], params], axis=1)
+        seeds = np.sort(jobs["seed"].astype(int).unique())
+        row = {s: i for i, s in enumerate(setups["setup"])}
+        column = {s: j for j, s in enumerate(seeds)}
+        S, m = len(setups), len(seeds)
+        values = {name: np.full((S, m), np.nan) for name in PER_RUN}
+        curves: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(S)]
+        for setup, seed, returns in zip(jobs["setup"], jobs["seed"], jobs["returns"], strict=True):
+            i, j = row[setup], column[int(seed)]
+            curve = np.asarray(returns, dtype=np.float64)
+            for name, metric in PER_RUN.items():
+                values[name][i, j] = metric(curve, r_min, r_max)
+            curves[i].append((j, curve))
+        pairwise = np.full((S, m, m), np.nan)
+        for i, runs in enumerate(curves):
+            if len(runs) < 2:
+                continue
+            index = np.array([j for j, _ in runs])
+            square = squareform(metrics.pairwise_experiment_stability(np.stack([c for _, c in runs]), r_min, r_max))
+            np.fill_diagonal(square, np.nan)
+            pairwise[i][np.ix_(index, index)] = square
+        return cls(setups, seeds, values, pairwise)
+
+    @property
+    def n_seeds(self) -> int:
+        return len(self.seeds)
+
+    def observed(self) -> np.ndarray:
+        """The sweep itself as a draw: counts (1, m) of ones."""
+        return np.ones((1, self.n_seeds))
+
+    def experiment_stability(self, counts: np.ndarray) -> np.ndarray:
+        """(B, S): eqs. 7-9 on each draw, the mean over pairs of drawn runs from distinct original seeds.
+
+        A seed drawn twice is never paired with its own copy (that pair, at distance 0, would inflate the
+        statistic); with counts c, the pairs of distinct seeds weigh c_k c_l.
+        """
+        present = ~np.isnan(self.pairwise)  # (S, m, m)
+        p = np.where(present, self.pairwise, 0.0)
+        total = np.einsum("bk,skl,bl->bs", counts, p, counts, optimize=True)
+        pairs = np.einsum("bk,skl,bl->bs", counts, present.astype(np.float64), counts, optimize=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(pairs > 0, total / pairs, np.nan)
+
+
+def moments(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(n, mean, variance with ddof 1) along the last axis of ``x`` with weights ``w``; NaNs in x are left out."""
+    present = ~np.isnan(x)
+    w = np.where(present, w, 0.0)
+    x = np.where(present, x, 0.0)
+    n = w.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = (w * x).sum(-1) / n
+        var = (w * (x - mean[..., None]) ** 2).sum(-1) / (n - 1)
+    return n, mean, var
+
+
+def _t_p(t: np.ndarray, df: np.ndarray, difference: np.ndarray, se: np.ndarray) -> np.ndarray:
+    """Two-sided p of t; where the standard error is 0: p = 1 for no difference, 0 for a difference."""
+    with np.errstate(invalid="ignore"):
+        p = 2 * stats.t.sf(np.abs(t), df)
+    degenerate = se == 0
+    return np.where(degenerate, np.where(difference == 0, 1.0, 0.0), p)
+
+
+def paired_t(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Paired t-test over the last axis (pairs where both are present), weights w: (mean difference, its
+    standard error, two-sided p). NaN where fewer than 2 pairs."""
+    n, mean, var = moments(x - y, w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        se = np.sqrt(var / n)
+        t = mean / se
+    p = _t_p(t, n - 1, mean, se)
+    return mean, se, np.where(n >= 2, p, np.nan)
+
+
+def welch_t(x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Welch's t-test over the last axis: (difference of means, two-sided p). NaN where a side has < 2 runs."""
+    nx, mx, vx = moments(x, wx)
+    ny, my, vy = moments(y, wy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        se2 = vx / nx + vy / ny
+        df = se2**2 / ((vx / nx) ** 2 / (nx - 1) + (vy / ny) ** 2 / (ny - 1))
+        t = (mx - my) / np.sqrt(se2)
+    p = _t_p(t, np.where(se2 > 0, df, 1.0), mx - my, se2)
+    return mx - my, np.where((nx >= 2) & (ny >= 2), p, np.nan)
+
+
+def eta_squared(x: np.ndarray, w: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One-way ANOVA of x (..., N) with weights w (..., N) by ``groups`` (N,): (eta squared, p).
+
+    eta^2 = SS_between / SS_total; F = (SS_between / (k - 1)) / (SS_within / (N - k)) (scipy.stats.f).
+    """
+    n, mean, _ = moments(x, w)
+    present = ~np.isnan(x)
+    w = np.where(present, w, 0.0)
+    x0 = np.where(present, x, 0.0)
+    total = (w * (x0 - mean[..., None]) ** 2).sum(-1)
+    between = np.zeros_like(total)
+    for level in np.unique(groups):
+        g = groups == level
+        n_g = w[..., g].sum(-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_g = (w[..., g] * x0[..., g]).sum(-1) / n_g
+        between += np.where(n_g > 0, n_g * (mean_g - mean) ** 2, 0.0)
+    k = len(np.unique(groups))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        eta = np.where(total > 0, between / total, 0.0)
+        f = (between / (k - 1)) / ((total - between) / (n - k))
+        p = stats.f.sf(f, k - 1, n - k)
+    return eta, p

@@ -1,0 +1,122 @@
+"""How likely a verdict is to come out again, and how many seeds it needs.
+
+- **Replication probability** (at the sweep's own seeds): the share of bootstrap resamples of the seeds
+  (m draws with replacement from the m seeds, one draw for every setup, since a seed pairs its runs) in which
+  a verdict has the same outcome as on the sweep.
+- **Predicted replication at n seeds** (the power curve): resampling n out of m seeds alone would treat the
+  10 observed seeds as the whole population, so that at n = 100 every verdict looks certain. We draw each
+  replicate in two stages instead, a Bayesian bootstrap (Rubin 1981): first a population, weights
+  w ~ Dirichlet(1, ..., 1) over the observed seeds (a draw from the posterior of the seeds' distribution),
+  then n seeds from it, counts ~ Multinomial(n, w). The first stage carries the uncertainty of the
+  estimated effect, so for large n the curve tends to the posterior probability that the effect has the
+  observed sign (assurance, O'Hagan et al. 2005), not to 1.
+- **Seeds needed** for a target probability: the smallest n on the curve from which on it stays at or above
+  the target; None where it does not within the curve (a "no difference" verdict weakens with more seeds).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from src.analysis.panel import Panel
+from src.analysis.verdicts import Verdict, VerdictFunction
+
+SEEDS_GRID = (5, 10, 15, 20, 30, 40, 50, 75, 100, 150, 200)
+TARGETS = (0.8, 0.95)
+CHUNK = 250  # draws evaluated at once (memory: draws x setups x seeds)
+
+
+def bootstrap_counts(m: int, n: int, resamples: int, rng: np.random.Generator) -> np.ndarray:
+    """(resamples, m) counts of n seeds drawn with replacement from m."""
+    return rng.multinomial(n, np.full(m, 1 / m), size=resamples).astype(np.float64)
+
+
+def predictive_counts(m: int, n: int, resamples: int, rng: np.random.Generator) -> np.ndarray:
+    """(resamples, m) counts of n seeds from a Bayesian-bootstrap population: w ~ Dirichlet(1), Multinomial(n, w)."""
+    weights = rng.dirichlet(np.ones(m), size=resamples)
+    return np.stack([rng.multinomial(n, w) for w in weights]).astype(np.float64)
+
+
+def outcomes(panel: Panel, verdict: VerdictFunction, counts: np.ndarray) -> dict[str, np.ndarray]:
+    """key -> (B,) outcomes of the verdicts on the draws ``counts``, evaluated in chunks."""
+    found: dict[str, list[np.ndarray]] = {}
+    for start in range(0, len(counts), CHUNK):
+        for v in verdict(panel, counts[start : start + CHUNK]):
+            found.setdefault(v.key, []).append(v.outcome)
+    return {key: np.concatenate(parts) for key, parts in found.items()}
+
+
+@dataclass(frozen=True)
+class Reliability:
+    """A verdict's outcome on the sweep, how often it replicates, and the seeds it needs."""
+
+    verdict: Verdict  # on the sweep itself (B = 1)
+    replication: float  # bootstrap share of resamples with the same outcome, at the sweep's seeds
+    curve: pd.Series  # predicted P(same outcome) by number of seeds
+    needed: dict[float, int | None]  # target probability -> seeds
+
+    @property
+    def outcome(self) -> str:
+        return str(self.verdict.outcome[0])
+
+
+def seeds_needed(curve: pd.Series, target: float) -> int | None:
+    """The smallest n from which on the curve stays >= target; None if it ends below it."""
+    below = curve.index[curve.to_numpy() < target]
+    if len(below) == 0:
+        return int(curve.index[0])
+    after = curve.index[curve.index > below.max()]
+    return int(after[0]) if len(after) else None
+
+
+def reliability(
+    panel: Panel,
+    verdict: VerdictFunction,
+    resamples: int = 1000,
+    curve_resamples: int = 200,
+    seeds_grid: Sequence[int] = SEEDS_GRID,
+    seed: int = 0,
+) -> list[Reliability]:
+    """Every verdict of ``verdict`` on the panel, with its replication probability, its predicted
+    replication curve over ``seeds_grid`` and the seeds it needs for each of TARGETS."""
+    rng = np.random.default_rng(seed)
+    observed = verdict(panel, panel.observed())
+    m = panel.n_seeds
+    again = outcomes(panel, verdict, bootstrap_counts(m, m, resamples, rng)) if m >= 2 else {}
+    by_n = {n: outcomes(panel, verdict, predictive_counts(m, n, curve_resamples, rng)) for n in seeds_grid}
+    found = []
+    for v in observed:
+        outcome = v.outcome[0]
+        share = float(np.mean(again[v.key] == outcome)) if v.key in again else float("nan")
+        curve = pd.Series(
+            [float(np.mean(by_n[n][v.key] == outcome)) if v.key in by_n[n] else np.nan for n in seeds_grid],
+            index=list(seeds_grid),
+            name=v.key,
+        ).dropna()
+        found.append(Reliability(v, share, curve, {t: seeds_needed(curve, t) for t in TARGETS}))
+    return found
+
+
+def table(found: Sequence[Reliability]) -> pd.DataFrame:
+    """One row per verdict: outcome, estimate and CI, p, replication probability, seeds needed."""
+    rows = []
+    for r in found:
+        v = r.verdict
+        rows.append(
+            {
+                "verdict": v.key,
+                "outcome": r.outcome,
+                "estimate": float(v.estimate[0]),
+                "ci_low": float(v.low[0]),
+                "ci_high": float(v.high[0]),
+                "p": float(v.p[0]),
+                "replication": r.replication,
+                **{f"seeds_for_{t:g}": r.needed[t] for t in TARGETS},
+                "rule": v.rule,
+            }
+        )
+    return pd.DataFrame(rows)

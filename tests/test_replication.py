@@ -1,0 +1,178 @@
+"""The seed panel's weighted statistics, the verdict functions and their replication probability and seeds needed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats as scipy_stats
+
+from src.analysis import metrics, stats
+from src.analysis.panel import Panel, eta_squared, moments, paired_t, welch_t
+from src.analysis.replication import bootstrap_counts, predictive_counts, reliability, seeds_needed
+from src.analysis.verdicts import claim_1, claim_2, level_comparison, paper_claims
+
+counts_and_values = st.integers(3, 12).flatmap(
+    lambda m: st.tuples(
+        st.lists(st.integers(0, 4), min_size=m, max_size=m).filter(lambda c: sum(1 for x in c if x) >= 2),
+        st.lists(st.floats(-5, 5, allow_nan=False), min_size=m, max_size=m),
+        st.lists(st.floats(-5, 5, allow_nan=False), min_size=m, max_size=m),
+    )
+)
+
+
+def _expand(counts, values):
+    return np.repeat(np.asarray(values, dtype=float), np.asarray(counts, dtype=int))
+
+
+@settings(max_examples=60, deadline=None)
+@given(counts_and_values)
+def test_weighted_tests_equal_scipy_on_the_expanded_sample(data):
+    counts, x, y = (np.asarray(v, dtype=float) for v in data)
+    ex, ey = _expand(counts, x), _expand(counts, y)
+    n, mean, var = moments(x[None], counts[None])
+    assert n[0] == len(ex) and mean[0] == pytest.approx(ex.mean()) and var[0] == pytest.approx(ex.var(ddof=1), abs=1e-9)
+    difference, _, p = paired_t(x[None], y[None], counts[None])
+    assert difference[0] == pytest.approx((ex - ey).mean(), abs=1e-12)
+    if np.ptp(ex - ey) > 1e-6:
+        assert p[0] == pytest.approx(scipy_stats.ttest_rel(ex, ey).pvalue, rel=1e-6, abs=1e-12)
+    _, p = welch_t(x[None], y[None], counts[None], counts[None])
+    if min(np.ptp(ex), np.ptp(ey)) > 1e-6:
+        assert p[0] == pytest.approx(scipy_stats.ttest_ind(ex, ey, equal_var=False).pvalue, rel=1e-6, abs=1e-12)
+
+
+def test_paired_t_hand_computed_and_degenerate():
+    # differences 1, 2, 3: mean 2, sd 1, se 1/sqrt(3), t = 2 sqrt(3), df 2
+    mean, se, p = paired_t(np.array([[2.0, 4.0, 6.0]]), np.array([[1.0, 2.0, 3.0]]), np.ones((1, 3)))
+    assert mean[0] == 2.0 and se[0] == pytest.approx(1 / np.sqrt(3))
+    assert p[0] == pytest.approx(2 * scipy_stats.t.sf(2 * np.sqrt(3), 2))
+    _, _, p = paired_t(np.array([[1.0, 1.0]]), np.array([[1.0, 1.0]]), np.ones((1, 2)))  # identical: p = 1
+    assert p[0] == 1.0
+    _, _, p = paired_t(np.array([[2.0, 2.0]]), np.array([[1.0, 1.0]]), np.ones((1, 2)))  # constant shift: p = 0
+    assert p[0] == 0.0
+    _, _, p = paired_t(np.array([[2.0, np.nan]]), np.array([[1.0, 1.0]]), np.ones((1, 2)))  # one pair: no test
+    assert np.isnan(p[0])
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(0, 1, allow_nan=False), min_size=6, max_size=6),
+    st.lists(st.integers(1, 3), min_size=6, max_size=6),
+)
+def test_eta_squared_equals_the_unweighted_anova_on_the_expanded_sample(values, counts):
+    groups = np.array([0, 0, 1, 1, 2, 2])
+    ex, eg = _expand(counts, values), _expand(counts, groups)
+    eta, p = eta_squared(np.asarray(values)[None], np.asarray(counts, dtype=float)[None], groups)
+    eta_ref, p_ref = stats.variance_explained(ex, eg)
+    assert eta[0] == pytest.approx(eta_ref, abs=1e-9)
+    if np.isfinite(p_ref):
+        assert p[0] == pytest.approx(p_ref, rel=1e-6, abs=1e-12)
+
+
+def test_holm_along_the_last_axis_equals_it_row_by_row():
+    rng = np.random.default_rng(1)
+    p = rng.uniform(size=(5, 4))
+    assert np.allclose(stats.holm(p), np.stack([stats.holm(row) for row in p]))
+    assert np.allclose(stats.holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])  # hand: 3 x 0.01, 2 x 0.03, max
+
+
+def _jobs(curves: dict[tuple, np.ndarray], names=("replay.capacity", "agent.batch_size")) -> pd.DataFrame:
+    """A job table from {(setup params..., seed): curve}."""
+    rows = []
+    for key, curve in curves.items():
+        *setup, seed = key
+        params = dict(zip(names, map(str, setup), strict=True))
+        rows.append({"setup": "|".join(map(str, setup)), "seed": seed, "params": params, "returns": curve})
+    return pd.DataFrame(rows)
+
+
+def test_experiment_stability_of_a_draw_never_pairs_a_seed_with_itself():
+    rng = np.random.default_rng(0)
+    curves = {(500, 10, s): rng.uniform(0, 200, 8) for s in range(3)}
+    panel = Panel.from_jobs(_jobs(curves), 0.0, 200.0)
+    stacked = np.stack(list(curves.values()))
+    observed = panel.experiment_stability(panel.observed())
+    assert observed[0, 0] == pytest.approx(metrics.experiment_stability(stacked, 0.0, 200.0))
+    # seed 0 twice, seed 1 once: the two (0, 1) pairs, never (0, 0)
+    drawn = panel.experiment_stability(np.array([[2.0, 1.0, 0.0]]))
+    assert drawn[0, 0] == pytest.approx(metrics.experiment_stability(stacked[:2], 0.0, 200.0))
+    assert np.isnan(panel.experiment_stability(np.array([[3.0, 0.0, 0.0]]))[0, 0])  # one distinct seed: no pair
+
+
+def _grid(effect: float, seeds: int, rng: np.random.Generator, noise: float = 20.0) -> pd.DataFrame:
+    """A 2 x 2 grid (capacity 100/500, minibatch 10/50) whose minibatch-10 curves are ``effect`` steadier."""
+    curves = {}
+    for capacity in (100, 500):
+        for batch in (10, 50):
+            for seed in range(seeds):
+                jitter = noise * (1 + (batch == 50) * effect)
+                curves[(capacity, batch, seed)] = np.clip(100 + rng.normal(0, jitter, 20).cumsum() / 4, 0, 200)
+    return _jobs(curves)
+
+
+def test_the_observed_claim_2_tests_equal_the_reports_tests():
+    jobs = _grid(1.0, 6, np.random.default_rng(3))
+    panel = Panel.from_jobs(jobs, 0.0, 200.0)
+    found = {v.key: v for v in claim_2(panel, panel.observed())}
+    at_500 = jobs[[p["replay.capacity"] == "500" for p in jobs["params"]]]
+    s_conv = {
+        b: at_500[[p["agent.batch_size"] == b for p in at_500["params"]]].set_index("seed")["returns"]
+        for b in ("10", "50")
+    }
+    x = s_conv["10"].map(lambda c: metrics.convergence_stability(c, 0.0, 200.0))
+    y = s_conv["50"].map(lambda c: metrics.convergence_stability(c, 0.0, 200.0))
+    (comparison,) = stats.compare([("s_conv", x, y)])
+    verdict = found["claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"]
+    assert verdict.estimate[0] == pytest.approx(x.mean() - y.mean())
+    # alone in a family of two, its Holm p is min(1, 2 p) or the other's if that is larger
+    assert verdict.p[0] >= comparison.p_paired and verdict.p[0] <= min(1.0, 2 * comparison.p_paired) + 1e-12
+
+
+def test_claims_need_the_papers_axes():
+    rng = np.random.default_rng(0)
+    jobs = _jobs({("0.001", s): rng.uniform(0, 200, 10) for s in range(4)}, names=("agent.lr",))
+    panel = Panel.from_jobs(jobs, 0.0, 200.0)
+    assert paper_claims(panel, panel.observed()) == []
+    assert claim_1(Panel.from_jobs(_grid(0.5, 3, rng), 0.0, 200.0), np.ones((1, 3)))[0].key.startswith("claim 1")
+
+
+def test_a_clear_effect_replicates_and_a_null_one_needs_no_fewer_seeds():
+    rng = np.random.default_rng(5)
+    panel = Panel.from_jobs(_grid(4.0, 10, rng), 0.0, 200.0)
+    found = {r.verdict.key: r for r in reliability(panel, claim_2, resamples=200, curve_resamples=100)}
+    clear = found["claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"]
+    assert clear.outcome == "10 more stable" and clear.replication > 0.9
+    assert clear.curve.iloc[-1] > clear.curve.iloc[0]  # more seeds, more often decided the same way
+    assert clear.needed[0.8] is not None and clear.needed[0.8] <= 20
+
+
+def test_seeds_needed_hand_cases():
+    curve = pd.Series([0.5, 0.7, 0.85, 0.79, 0.9, 0.96], index=[5, 10, 20, 30, 50, 100])
+    assert seeds_needed(curve, 0.8) == 50  # it dips below 0.8 at 30, so from 50 on
+    assert seeds_needed(curve, 0.95) == 100
+    assert seeds_needed(curve, 0.97) is None
+    assert seeds_needed(curve, 0.4) == 5
+
+
+def test_draws_have_the_asked_size():
+    rng = np.random.default_rng(0)
+    for draw in (bootstrap_counts, predictive_counts):
+        counts = draw(10, 37, 50, rng)
+        assert counts.shape == (50, 10) and (counts.sum(1) == 37).all()
+
+
+def test_level_comparison_pairs_setups_that_differ_only_in_the_factor():
+    curves = {}
+    for double in ("true", "false"):
+        for batch in (10, 50):
+            for seed in range(8):
+                base = np.random.default_rng([batch, seed]).uniform(50, 150, 12)  # the pair's common part
+                curves[(double, batch, seed)] = base + (30 if double == "true" else 0)
+    jobs = _jobs(curves, names=("agent.double", "agent.batch_size"))
+    panel = Panel.from_jobs(jobs, 0.0, 200.0)
+    (verdict,) = level_comparison(panel, panel.observed(), "agent.double", "true", "false", ["mean_return"])
+    assert verdict.outcome[0] == "true higher"
+    assert verdict.estimate[0] == pytest.approx(30.0)
+    assert verdict.low[0] == pytest.approx(30.0) and verdict.high[0] == pytest.approx(30.0)  # every pair: +30
