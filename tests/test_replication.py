@@ -176,3 +176,32 @@ def test_level_comparison_pairs_setups_that_differ_only_in_the_factor():
     assert verdict.outcome[0] == "true higher"
     assert verdict.estimate[0] == pytest.approx(30.0)
     assert verdict.low[0] == pytest.approx(30.0) and verdict.high[0] == pytest.approx(30.0)  # every pair: +30
+
+
+@pytest.mark.slow
+def test_the_predicted_replication_is_calibrated_by_simulation():
+    """Effects d ~ N(0, 0.7^2) and unit noise; from 10 seeds, predict P(same verdict) at n seeds, then run a fresh
+    experiment of n seeds: on average over 200 such worlds, predicted and observed agree within 0.08 (the
+    Monte-Carlo standard error of the observed share is about 0.035)."""
+    rng = np.random.default_rng(0)
+    setups = pd.DataFrame({"setup": ["a", "b"], "f": ["a", "b"]})
+
+    def panel_of(x: np.ndarray) -> Panel:
+        n = len(x)
+        return Panel(setups, np.arange(n), {"mean_return": np.stack([x, np.zeros(n)])}, np.full((2, n, n), np.nan))
+
+    def verdict(panel, counts):
+        return level_comparison(panel, counts, "f", "a", "b", ["mean_return"])
+
+    predicted, observed = {10: [], 50: []}, {10: [], 50: []}
+    for _ in range(200):
+        d = rng.normal(0, 0.7)
+        panel = panel_of(rng.normal(d, 1, 10))
+        (seen,) = verdict(panel, panel.observed())
+        for n in predicted:
+            (drawn,) = verdict(panel, predictive_counts(10, n, 200, rng))
+            predicted[n].append(np.mean(drawn.outcome == seen.outcome[0]))
+            fresh = panel_of(rng.normal(d, 1, n))
+            observed[n].append(verdict(fresh, fresh.observed())[0].outcome[0] == seen.outcome[0])
+    for n in predicted:
+        assert abs(np.mean(predicted[n]) - np.mean(observed[n])) < 0.08, n

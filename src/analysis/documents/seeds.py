@@ -1,0 +1,198 @@
+"""Regenerate docs/seeds.md: how many seeds the paper's verdicts need, predicted from 10 seeds and observed on 100.
+
+    python -m src.seeds [--tracking-uri URI] [--out DIR]
+
+Runs the paper's grid with 100 seeds at 50 and 300 episodes, and DQN at 300 episodes (each a
+``python -m src.train`` command; a sweep already in the store is resumed, i.e. skipped), then reads them back
+and writes the document: every verdict on all 100 seeds, on 10 disjoint sets of 10 seeds, and as predicted
+from the first 10 seeds alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from src.analysis.documents.beyond import dqn_reliability
+from src.analysis.documents.reproduce import provenance, run_train, sweep_tables
+from src.analysis.panel import Panel
+from src.analysis.replication import TARGETS, Reliability, reliability
+from src.analysis.report import seeds_text
+from src.analysis.verdicts import CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH, paper_claims
+from src.tracking.runs import PROJECT_ROOT, open_experiment, tracking_uri
+
+EXPERIMENT = "seeds"
+DOCS = PROJECT_ROOT / "docs"
+SEEDS, SET = 100, 10
+SWEEPS = {  # name -> overrides of experiment=paper_grid with 100 seeds
+    "DDQN 50": [],
+    "DDQN 300": ["train.episodes=300"],
+    "DQN 300": ["agent.double=false", "train.episodes=300"],
+}
+HEADLINES = (CLAIM_1, CLAIM_2_WELCH, CLAIM_2_PAIRED)
+OBSERVED_SIZES = (10, 20, 50)  # disjoint sets of this many seeds: 10, 5 and 2 of them in 100 seeds
+
+
+def seed_sets(jobs: pd.DataFrame, size: int) -> list[pd.DataFrame]:
+    """The job table split into disjoint sets of ``size`` consecutive seeds."""
+    seeds = np.sort(jobs["seed"].unique())
+    return [jobs[jobs["seed"].isin(seeds[k : k + size])] for k in range(0, len(seeds) - size + 1, size)]
+
+
+def outcomes_on(jobs: pd.DataFrame, r_min: float, r_max: float) -> dict[str, str]:
+    """Every paper verdict's outcome on one job table."""
+    panel = Panel.from_jobs(jobs, r_min, r_max)
+    return {v.key: str(v.outcome[0]) for v in paper_claims(panel, panel.observed())}
+
+
+def estimate_cell(r: Reliability) -> str:
+    v = r.verdict
+    ci = f" [{v.low[0]:+.4f}, {v.high[0]:+.4f}]" if np.isfinite(v.low[0]) else ""
+    return f"{v.estimate[0]:+.4f}{ci}, p = {v.p[0]:.2g}"
+
+
+def grid_section(name: str, jobs: pd.DataFrame) -> tuple[list[str], dict[str, dict]]:
+    """One grid's tables: the verdicts on 100 seeds, on disjoint sets, and predicted from the first 10 seeds."""
+    full = {r.verdict.key: r for r in reliability(Panel.from_jobs(jobs, 0.0, 200.0), paper_claims)}
+    sets = {size: [outcomes_on(s, 0.0, 200.0) for s in seed_sets(jobs, size)] for size in OBSERVED_SIZES}
+    first = {r.verdict.key: r for r in reliability(Panel.from_jobs(seed_sets(jobs, SET)[0], 0.0, 200.0), paper_claims)}
+    lines = [
+        f"### {name} episodes: every verdict on {SEEDS} seeds, and on {SEEDS // SET} disjoint sets of {SET}",
+        "",
+        f"| verdict | on {SEEDS} seeds: outcome | effect [95 % CI], p | replication ({SEEDS} seeds) | "
+        f"sets of {SET} agreeing with it |",
+        "|---|---|---|---|---|",
+    ]
+    summary = {}
+    for key, r in full.items():
+        agree = sum(s.get(key) == r.outcome for s in sets[SET])
+        lines.append(
+            f"| {key} | {r.outcome} | {estimate_cell(r)} | {r.replication:.0%} | {agree} of {len(sets[SET])} |"
+        )
+        summary[key] = {"outcome": r.outcome, "agree": agree, "sets": len(sets[SET])}
+    lines += [
+        "",
+        f"Predicted from the first {SET} seeds alone, against what the other disjoint sets of the 100 seeds "
+        "gave. *Observed at n*: the share of the disjoint sets of n seeds (10 of 10, 5 of 20, 2 of 50) whose "
+        f"verdict is the one the first {SET} seeds gave.",
+        "",
+        f"| verdict | first {SET} seeds: outcome | predicted P(same) at 10 / 20 / 50 | observed at 10 / 20 / 50 | "
+        "predicted seeds for 0.8, 0.95 |",
+        "|---|---|---|---|---|",
+    ]
+    for key, r in first.items():
+        predicted = " / ".join(f"{r.curve.get(n, np.nan):.2f}" for n in OBSERVED_SIZES)
+        observed = " / ".join(f"{np.mean([s.get(key) == r.outcome for s in sets[n]]):.2f}" for n in OBSERVED_SIZES)
+        lines.append(f"| {key} | {r.outcome} | {predicted} | {observed} | {seeds_text(r)} |")
+        summary[key] |= {"first": r.outcome, "needed": {t: r.needed[t] for t in TARGETS}}
+    return [*lines, ""], summary
+
+
+def survival(summaries: dict[str, dict[str, dict]]) -> list[str]:
+    """Which of the paper's conclusions survive 100 seeds, and which were draws of 10."""
+    lines = []
+    for name, summary in summaries.items():
+        for key in HEADLINES:
+            s = summary.get(key)
+            if s is None:
+                continue
+            held = s["outcome"] == "supported"
+            steady = s["agree"] >= 0.8 * s["sets"]
+            status = (
+                "survives"
+                if held and steady
+                else "holds on 100 seeds, but 10 seeds do not show it reliably"
+                if held
+                else "does not hold on 100 seeds"
+            )
+            lines.append(
+                f"- {name} episodes, {key}: **{status}** ({s['outcome']} on {SEEDS} seeds; {s['agree']} of "
+                f"{s['sets']} disjoint sets of {SET} agree; the first {SET} seeds said {s['first']})."
+            )
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tracking-uri")
+    parser.add_argument("--out", type=Path, default=DOCS)
+    args = parser.parse_args()
+    uri = tracking_uri(args.tracking_uri)
+    start = time.perf_counter()
+    base = ["experiment=paper_grid", f"mlflow.experiment={EXPERIMENT}", f"seed=range({SEEDS})"]
+    walls = {name: run_train(uri, [*base, *overrides]) for name, overrides in SWEEPS.items()}
+    client, experiment_id = open_experiment(uri, EXPERIMENT)
+    jobs, spans = {}, {}
+    for name, overrides in SWEEPS.items():
+        _, jobs[name], spans[name] = sweep_tables(
+            client, experiment_id, [f"seed=range({SEEDS})", *overrides], EXPERIMENT
+        )
+    sections, summaries = [], {}
+    for name in ("DDQN 50", "DDQN 300"):
+        text, summaries[name.split()[1]] = grid_section(name.split()[1], jobs[name])
+        sections += text
+    dqn = dqn_reliability(jobs["DDQN 300"], jobs["DQN 300"], 0.0, 200.0)
+    dqn_first = dqn_reliability(*(seed_sets(jobs[n], SET)[0] for n in ("DDQN 300", "DQN 300")), 0.0, 200.0)
+    total = time.perf_counter() - start
+    doc = [
+        "# How many seeds does a stability verdict need?",
+        "",
+        "Generated by `python -m src.seeds`; do not edit by hand.",
+        "",
+        *provenance(),
+        f"- Wall time of each sweep, first job's start to last job's end: "
+        f"{', '.join(f'{name} {w:.0f} s' for name, w in spans.items())}. Generating this document took "
+        f"{total:.0f} s ({', '.join(f'{w:.0f}' for w in walls.values())} s per sweep command; a sweep already in "
+        "the store is resumed, i.e. only read back).",
+        f"- The grids: `experiment=paper_grid 'seed=range({SEEDS})'` (19 capacities × 4 minibatch sizes × "
+        f"{SEEDS} seeds, {len(jobs['DDQN 50'])} runs each), at 50 and 300 episodes, MLflow experiment "
+        f"`{EXPERIMENT}`.",
+        "",
+        "## The method",
+        "",
+        "- **Replication probability**: the share of 1,000 bootstrap resamples of the seeds in which a verdict "
+        "comes out the same. A resample draws seeds, not runs: a seed pairs its runs across setups (the same "
+        "initial weights, exploration, sampling and start states), so one draw of seeds serves every setup; "
+        "a seed drawn twice is never paired with itself in s_exp.",
+        "- **Predicted replication at n seeds** and **seeds needed**: bootstrapping n out of 10 seeds treats the "
+        "10 as the whole population, so every verdict would look certain at n = 100. Each replicate is drawn in "
+        "two stages instead: a population, weights w ~ Dirichlet(1, …, 1) over the observed seeds (Rubin's "
+        "Bayesian bootstrap, a draw from the posterior of the seeds' distribution), then n seeds from it. The "
+        "first stage carries the uncertainty of the effect, so the curve tends to the posterior probability of "
+        "the verdict (assurance), not to 1. Seeds needed: the n from which on the curve stays at or above 0.8 "
+        "(0.95), 200 resamples per n.",
+        "- Its calibration is checked by simulation in `tests/test_replication.py`; below it is checked against "
+        "the 100 seeds themselves.",
+        "",
+        "## The paper's claims on 100 seeds",
+        "",
+        *sections,
+        "## DQN against Double DQN at 300 episodes, 100 seeds, paired by capacity, minibatch and seed",
+        "",
+        "| metric | on 100 seeds: outcome | effect [95 % CI], p | replication | first 10 seeds: outcome | "
+        "predicted seeds for 0.8, 0.95 |",
+        "|---|---|---|---|---|---|",
+        *[
+            f"| {metric} | {r.outcome} | {estimate_cell(r)} | {r.replication:.0%} | {dqn_first[metric].outcome} | "
+            f"{seeds_text(dqn_first[metric])} |"
+            for metric, r in dqn.items()
+        ],
+        "",
+        "`true higher`: Double DQN higher. Paired t-tests over the 7,600 pairs, Holm over the four metrics.",
+        "",
+        "## What survives",
+        "",
+        *survival(summaries),
+        "",
+    ]
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "seeds.md").write_text("\n".join(doc))
+    print(f"wrote {args.out / 'seeds.md'} in {total:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
