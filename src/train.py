@@ -24,6 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from src.analysis import metrics
 from src.analysis.study import PruningPlan, TrialMonitor
 from src.config import ConfigError
+from src.config.location import CONFIG_PATH
 from src.engine.loop import engine_identity
 from src.engine.spec import AgentResult
 from src.execution.backends import Backend, LocalBackend
@@ -248,7 +249,7 @@ def train(cfg: DictConfig) -> JobOutcome:
     return hooks.values[0]
 
 
-@hydra.main(version_base="1.3", config_path="conf", config_name="train")
+@hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train")
 @batched(train_jobs)
 def main(cfg: DictConfig) -> JobOutcome:
     try:

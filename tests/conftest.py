@@ -23,7 +23,7 @@ from omegaconf import DictConfig
 
 import src.config  # noqa: F401 (registers the structured-config schema the configs' defaults lists name)
 
-CONF = Path(__file__).resolve().parents[1] / "src" / "conf"
+CONF = Path(__file__).resolve().parents[1] / "conf"
 TINY = ["train.episodes=3", "replay.capacity=50"]
 POSTGRES_PASSWORD = "s3cret-pw"
 
@@ -34,7 +34,7 @@ class RangedCartPole(CartPoleEnv):
     reward_range = (-1.0, 2.0)
 
 
-# envs without a preset in src/conf/env: one defines its reward range, one does not
+# envs without a preset in conf/env: one defines its reward range, one does not
 gym.register(id="TestRanged-v0", entry_point=RangedCartPole, max_episode_steps=20)
 gym.register(id="TestBoundless-v0", entry_point=CartPoleEnv, max_episode_steps=20)
 

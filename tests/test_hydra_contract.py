@@ -68,3 +68,24 @@ def test_each_plugin_is_listed_once(tmp_path):
     assert out.returncode == 0, out.stderr
     listed = [line.strip() for line in out.stdout.splitlines()]
     assert listed.count("PopulationLauncher") == 1 and listed.count("OptunaSweeper") == 1, out.stdout
+
+
+@pytest.mark.parametrize(
+    "entry",
+    [
+        ["-m", "src.train"],
+        ["-m", "src.evaluate"],
+        ["-c", "import sys; from src.train import main; sys.argv[0] = 'ddqn-stability'; main()"],
+    ],
+    ids=["train", "evaluate", "console-command"],
+)
+def test_a_checkout_reads_the_configs_of_its_top_level_conf(tmp_path, entry):
+    """``python -m`` (Hydra sees a file) and the console command (Hydra sees the module ``src.train``) both read
+    the checkout's ``conf/``, from any working directory: the one copy of the configs."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run(
+        [sys.executable, *entry, "--info", "searchpath"], cwd=tmp_path, env=env, capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert f"| main     | file://{ROOT / 'conf'} " in out.stdout and "pkg://src.conf" not in out.stdout, out.stdout

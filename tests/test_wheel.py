@@ -59,7 +59,8 @@ def test_the_console_command_trains_from_any_folder(installed, tmp_path):
     assert (tmp_path / "multirun").is_dir() and not (installed / "mlruns").exists()
 
 
-def test_plugins_are_found_once_and_tab_completion_works(installed, tmp_path):
+def test_configs_and_plugins_are_found_once_and_tab_completion_works(installed, tmp_path):
+    assert "| main     | pkg://src.conf " in command(installed, tmp_path, "--info", "searchpath")  # the wheel's conf/
     plugins = command(installed, tmp_path, "--info", "plugins")
     assert plugins.count("PopulationLauncher") == 1 and plugins.count("OptunaSweeper") == 1
     line = "ddqn-stability agent.batch"

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from functools import cache
-from pathlib import Path
 from typing import Any
 
 from omegaconf import OmegaConf
 
+from src.config.location import config_dir
 from src.config.schema import TrainConfig, leaves
 from src.engine.envs import check_env
 from src.engine.spec import AgentSpec, NetworkSpec, SharedSpec, agent_problems, shared_problems
@@ -48,11 +48,12 @@ def config_name(spec_field: str) -> str:
 
 @cache
 def env_presets() -> dict[str, tuple[str, float, float]]:
-    """The env presets (``src/conf/env``): env id -> (preset name, r_min, r_max)."""
+    """The env presets (``conf/env``): env id -> (preset name, r_min, r_max)."""
     presets = {}
-    for path in sorted((Path(__file__).parents[1] / "conf" / "env").glob("*.yaml")):
-        preset = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-        presets[preset["id"]] = (path.stem, float(preset["r_min"]), float(preset["r_max"]))
+    for path in sorted((p for p in (config_dir() / "env").iterdir() if p.name.endswith(".yaml")), key=str):
+        with path.open() as file:
+            preset = OmegaConf.to_container(OmegaConf.load(file), resolve=True)
+        presets[preset["id"]] = (path.name.removesuffix(".yaml"), float(preset["r_min"]), float(preset["r_max"]))
     return presets
 
 
@@ -65,7 +66,7 @@ def bounds_problem(env_id: str) -> str:
             f"apply: use env={name} (bounds {low:g}, {high:g}, with its episode limit), or set env.r_min and env.r_max"
         )
     return (
-        f"env.r_min and env.r_max: {env_id} has no preset in src/conf/env and does not define its reward range, "
+        f"env.r_min and env.r_max: {env_id} has no preset in conf/env and does not define its reward range, "
         "so the least and greatest return of its episodes (eqs. 5 and 8) are unknown: set env.r_min and env.r_max"
     )
 

@@ -92,7 +92,7 @@ class TrainLength:
 
 @dataclass
 class TrainConfig:
-    """``python -m src.train``: the defaults list of ``src/conf/train.yaml`` fills it."""
+    """``python -m src.train``: the defaults list of ``conf/train.yaml`` fills it."""
 
     env: EnvConfig = field(default_factory=EnvConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
@@ -106,7 +106,7 @@ class TrainConfig:
 
 @dataclass
 class EvaluateConfig:
-    """``python -m src.evaluate`` (``src/conf/evaluate.yaml``)."""
+    """``python -m src.evaluate`` (``conf/evaluate.yaml``)."""
 
     run_id: str = MISSING
     episodes: int = MISSING
