@@ -1,6 +1,26 @@
-"""``python -m src.beyond``: regenerate the document of ``src.analysis.documents.beyond``."""
+"""``python -m src.beyond [key=value ...]``: regenerate docs/beyond.md (``src.analysis.documents.beyond``).
 
-from src.analysis.documents.beyond import main
+The keys are ``conf/beyond.yaml``'s: ``extra`` (overrides added to every grid sweep), ``trials``,
+``random_episodes``, ``out``, ``mlflow.*``.
+"""
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from src.analysis.documents.beyond import generate
+from src.analysis.documents.reproduce import DOCS
+from src.config.location import CONFIG_PATH
+from src.tracking.runs import tracking_uri
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="beyond")
+def main(cfg: DictConfig) -> None:
+    out = DOCS if cfg.out is None else Path(cfg.out)
+    uri = tracking_uri(cfg.mlflow.tracking_uri)
+    generate(uri, cfg.mlflow.experiment, out, list(cfg.extra), cfg.trials, cfg.random_episodes)
+
 
 if __name__ == "__main__":
     main()

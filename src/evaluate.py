@@ -90,7 +90,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     cannot be loaded or the episodes cannot be played."""
     if cfg.episodes < 1 or cfg.video_episodes < 0:
         raise ValueError(f"episodes must be >= 1 and video_episodes >= 0, got {cfg.episodes}, {cfg.video_episodes}")
-    uri = tracking_uri(cfg.tracking_uri)
+    uri = tracking_uri(cfg.mlflow.tracking_uri)
     probe = MlflowClient(uri)
     job = probe.get_run(cfg.run_id)
     experiment = probe.get_experiment(job.info.experiment_id).name

@@ -1,6 +1,23 @@
-"""``python -m src.reproduce``: regenerate the document of ``src.analysis.documents.reproduce``."""
+"""``python -m src.reproduce [key=value ...]``: regenerate docs/reproduction.md (``src.analysis.documents.reproduce``).
 
-from src.analysis.documents.reproduce import main
+The keys are ``conf/reproduce.yaml``'s: ``extra`` (overrides added to every sweep), ``out``, ``mlflow.*``.
+"""
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from src.analysis.documents.reproduce import DOCS, generate
+from src.config.location import CONFIG_PATH
+from src.tracking.runs import tracking_uri
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="reproduce")
+def main(cfg: DictConfig) -> None:
+    out = DOCS if cfg.out is None else Path(cfg.out)
+    generate(tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment, out, list(cfg.extra))
+
 
 if __name__ == "__main__":
     main()

@@ -1,5 +1,6 @@
 """Chan et al.'s metrics and the statistics, against hand-computed values; the report on curves from a CSV."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -123,17 +124,23 @@ def test_setup_metrics_and_csv_report(tmp_path):
         <= values["experiment_stability"]
         <= values["experiment_stability_ci_high"]
     )
+    work = tmp_path / "work"
+    work.mkdir()
     out = subprocess.run(
-        [sys.executable, "-m", "src.report", "--curves-csv", str(path), "--out", str(tmp_path)],
-        cwd=ROOT,
+        [sys.executable, "-m", "src.report", f"curves.csv={path}", f"out={tmp_path}"],
+        cwd=work,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert out.returncode == 0, out.stderr
     text = (tmp_path / "report" / "report.md").read_text()
+    assert out.stdout.strip() == text.strip()  # it prints the report; its logs go to stderr
     assert "Claim 2: minibatch 10 is the most stable" in text and "Holm p" in text
     assert (tmp_path / "report" / "learning_curves.png").exists()
+    # Hydra writes nothing of its own: no outputs/ in the working folder, no .hydra/ or log beside the report
+    assert list(work.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["curves.csv", "report", "work"]
 
 
 def test_csv_with_missing_columns(tmp_path):

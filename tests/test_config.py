@@ -4,6 +4,8 @@ plan's fast ``${for_env:...}`` equals OmegaConf's resolver."""
 from dataclasses import replace
 
 import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
@@ -12,6 +14,7 @@ from src.config.check import KEYS, SPEC_KEY, ConfigError, agent_spec, shared_spe
 from src.config.schema import settle_for_env
 from src.engine.spec import AgentSpec, SharedSpec, check_specs
 from src.execution.plan import resolved_job
+from tests.conftest import CONF
 
 
 def test_the_schema_types_every_key_of_the_composed_config(make_cfg):
@@ -80,3 +83,35 @@ def test_the_config_check_and_the_engines_agree(changes, exploration, with_repla
     except ConfigError:
         config_accepts = False
     assert config_accepts == engines_accept
+
+
+COMMANDS = {"train": [], "evaluate": ["run_id=abc"], "report": [], "reproduce": [], "beyond": []}
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_names_the_store_with_the_same_keys(command):
+    """``mlflow.tracking_uri`` and ``mlflow.experiment`` (the mlflow group) mean the same in every command, and
+    the commands that only read or write their own outputs leave Hydra's folders out."""
+    store = ["mlflow.tracking_uri=sqlite:////tmp/elsewhere.db", "mlflow.experiment=mine"]
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(command, [*COMMANDS[command], *store], return_hydra_config=True)
+        with pytest.raises(ConfigCompositionException):  # a key of no command is refused, not ignored
+            compose(command, [*COMMANDS[command], "mlflow.tracking=x"])
+    assert cfg.mlflow.tracking_uri == "sqlite:////tmp/elsewhere.db" and cfg.mlflow.experiment == "mine"
+    if command != "train":
+        assert set(cfg.mlflow) == {"tracking_uri", "experiment"}  # no key of train's logging
+        assert cfg.hydra.run.dir == "." and cfg.hydra.output_subdir is None
+        assert "file" not in cfg.hydra.job_logging.handlers
+
+
+def test_the_report_keys_are_typed():
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("report", ["sweep_id=abc", "out=elsewhere", "curves.csv=c.csv", "curves.r_min=-500"])
+        assert (cfg.sweep_id, cfg.out, cfg.curves.csv, cfg.curves.r_min, cfg.curves.r_max) == (
+            "abc", "elsewhere", "c.csv", -500.0, 200.0
+        )  # fmt: skip
+        with pytest.raises(ConfigCompositionException, match="curves.r_max"):
+            compose("report", ["curves.r_max=high"])
+        beyond = compose("beyond", ["extra=['seed=range(3)','replay.capacity=150,500']", "trials=2"])
+    assert list(beyond.extra) == ["seed=range(3)", "replay.capacity=150,500"] and beyond.trials == 2
+    assert beyond.mlflow.experiment == "beyond" and beyond.out is None  # out=null: the project's docs/

@@ -75,9 +75,10 @@ def test_each_plugin_is_listed_once(tmp_path):
     [
         ["-m", "src.train"],
         ["-m", "src.evaluate"],
+        ["-m", "src.report"],
         ["-c", "import sys; from src.train import main; sys.argv[0] = 'ddqn-stability'; main()"],
     ],
-    ids=["train", "evaluate", "console-command"],
+    ids=["train", "evaluate", "report", "console-command"],
 )
 def test_a_checkout_reads_the_configs_of_its_top_level_conf(tmp_path, entry):
     """``python -m`` (Hydra sees a file) and the console command (Hydra sees the module ``src.train``) both read
@@ -89,3 +90,23 @@ def test_a_checkout_reads_the_configs_of_its_top_level_conf(tmp_path, entry):
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert f"| main     | file://{ROOT / 'conf'} " in out.stdout and "pkg://src.conf" not in out.stdout, out.stdout
+
+
+@pytest.mark.parametrize(
+    ("module", "line", "expected"),
+    [
+        ("src.report", "ddqn-stability-report curves.", ["curves.csv=", "curves.r_max=", "curves.r_min="]),
+        ("src.reproduce", "ddqn-stability-reproduce mlflow.", ["mlflow.experiment=", "mlflow.tracking_uri="]),
+        ("src.beyond", "ddqn-stability-beyond tr", ["trials="]),
+    ],
+)
+def test_every_command_completes_its_own_keys(tmp_path, module, line, expected):
+    """Hydra's tab completion (what ``-sc install=bash`` wires to the console commands) for the commands that
+    took argparse flags before."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COMP_LINE": line, "COMP_POINT": str(len(line))}
+    out = subprocess.run(
+        [sys.executable, "-m", module, "-sc", "query=bash"], cwd=tmp_path, env=env, capture_output=True, text=True,
+        timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert sorted(out.stdout.split()) == expected

@@ -27,11 +27,11 @@ def installed(tmp_path_factory) -> Path:
     return target
 
 
-def command(installed: Path, cwd: Path, *args: str, **env: str) -> str:
+def command(installed: Path, cwd: Path, *args: str, name: str = "ddqn-stability", **env: str) -> str:
     environment = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     environment |= {"PYTHONPATH": str(installed), **env}
     out = subprocess.run(
-        [str(installed / "bin" / "ddqn-stability"), *args],
+        [str(installed / "bin" / name), *args],
         cwd=cwd,
         env=environment,
         stdout=subprocess.PIPE,
@@ -57,6 +57,9 @@ def test_the_console_command_trains_from_any_folder(installed, tmp_path):
         ("sweep", "FINISHED"): 1,
     }
     assert (tmp_path / "multirun").is_dir() and not (installed / "mlruns").exists()
+    # the report of that sweep, from the same folder's store: its report/ and nothing of Hydra's
+    assert "# Stability report" in command(installed, tmp_path, name="ddqn-stability-report")
+    assert (tmp_path / "report" / "setups.csv").exists() and not (tmp_path / ".hydra").exists()
 
 
 def test_configs_and_plugins_are_found_once_and_tab_completion_works(installed, tmp_path):
@@ -69,3 +72,7 @@ def test_configs_and_plugins_are_found_once_and_tab_completion_works(installed, 
     assert "complete -o nospace -o default -F hydra_bash_completion ddqn-stability" in command(
         installed, tmp_path, "-sc", "install=bash"
     )
+    line = "ddqn-stability-report curves."
+    query = {"COMP_LINE": line, "COMP_POINT": str(len(line))}
+    completions = command(installed, tmp_path, "-sc", "query=bash", name="ddqn-stability-report", **query)
+    assert sorted(completions.split()) == ["curves.csv=", "curves.r_max=", "curves.r_min="]

@@ -1,4 +1,4 @@
-"""The structured-config schema of ``python -m src.train`` and ``python -m src.evaluate`` (Hydra's ConfigStore).
+"""The structured-config schema of every command (``python -m src.train``, ``src.evaluate``, ``src.report``, ...).
 
 Every public key is typed here, so Hydra refuses a value of the wrong type when it composes the config.
 A key's allowed values are stated once: on the engine spec field it feeds (``feeds``, ``src.engine.spec``),
@@ -76,12 +76,23 @@ class EngineConfig:
 
 
 @dataclass
-class MlflowConfig:
+class MlflowStore:
+    """The ``mlflow`` group (``conf/mlflow/``): the store and experiment every command reads and writes."""
+
     tracking_uri: Optional[str] = None  # noqa: UP045
     experiment: str = MISSING
-    log_curve_png: bool = True
-    log_agent: bool = True
-    parent_run_id: Optional[str] = None  # noqa: UP045
+
+
+@dataclass
+class MlflowConfig(MlflowStore):
+    """What ``python -m src.train`` logs, beside the store. The defaults are here, below every config file of the
+    defaults list, so that a preset (e.g. ``experiment=paper_grid``) or the command line overrides them."""
+
+    log_curve_png: bool = True  # the learning-curve figure of each run
+    log_agent: bool = True  # the final online network (agent/state_dict.pt), for python -m src.evaluate
+    parent_run_id: Optional[str] = None  # noqa: UP045 (set by the Optuna sweeper: a trial's seed runs are its children)
+    # a multirun resumes the sweep run of the same command (finished jobs are skipped); false: a fresh replicate,
+    # a new sweep run that trains every job again
     resume: bool = True
 
 
@@ -113,7 +124,43 @@ class EvaluateConfig:
     seed: int = MISSING
     video: bool = False
     video_episodes: int = MISSING
-    tracking_uri: Optional[str] = None  # noqa: UP045
+    mlflow: MlflowStore = field(default_factory=MlflowStore)
+
+
+@dataclass
+class CurvesInput:
+    """Learning curves from another tool, for ``python -m src.report`` instead of a sweep."""
+
+    csv: Optional[str] = None  # noqa: UP045
+    r_min: float = MISSING
+    r_max: float = MISSING
+
+
+@dataclass
+class ReportConfig:
+    """``python -m src.report`` (``conf/report.yaml``)."""
+
+    mlflow: MlflowStore = field(default_factory=MlflowStore)
+    sweep_id: Optional[str] = None  # noqa: UP045
+    out: str = MISSING
+    curves: CurvesInput = field(default_factory=CurvesInput)
+
+
+@dataclass
+class DocumentConfig:
+    """``python -m src.reproduce`` (``conf/reproduce.yaml``): a generated document and the sweeps it runs."""
+
+    mlflow: MlflowStore = field(default_factory=MlflowStore)
+    out: Optional[str] = None  # noqa: UP045
+    extra: list[str] = field(default_factory=list)
+
+
+@dataclass
+class BeyondConfig(DocumentConfig):
+    """``python -m src.beyond`` (``conf/beyond.yaml``)."""
+
+    trials: int = MISSING
+    random_episodes: int = MISSING
 
 
 def leaves(schema: type, prefix: str = "") -> dict[str, Any]:
@@ -150,9 +197,12 @@ def settle_for_env(env: DictConfig) -> None:
 
 
 def register() -> None:
-    """Put the schemas into Hydra's ConfigStore (``train_schema``, ``evaluate_schema``, the first entries of the
-    defaults lists) and the ``for_env`` resolver into OmegaConf."""
+    """Put the schemas into Hydra's ConfigStore (``train_schema``, ``evaluate_schema``, ``report_schema``, ...: the
+    first entries of the commands' defaults lists) and the ``for_env`` resolver into OmegaConf."""
     store = ConfigStore.instance()
     store.store(name="train_schema", node=TrainConfig)
     store.store(name="evaluate_schema", node=EvaluateConfig)
+    store.store(name="report_schema", node=ReportConfig)
+    store.store(name="reproduce_schema", node=DocumentConfig)
+    store.store(name="beyond_schema", node=BeyondConfig)
     OmegaConf.register_new_resolver("for_env", for_env, replace=True)

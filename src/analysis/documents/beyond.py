@@ -1,15 +1,15 @@
 """Regenerate docs/beyond.md: questions past the paper, each answered with 95 % CIs and a test.
 
-    python -m src.beyond [--tracking-uri URI] [--out DIR] [--extra OVERRIDE ...] [--trials 40]
+    python -m src.beyond ["extra=['seed=range(3)']"] [trials=40] [out=DIR] [mlflow.tracking_uri=URI]
 
 Runs paper-grid sweeps (300 and 500 episodes; DQN; Acrobot-v1) and two Optuna studies (the default objective
 and the previous one), each a ``python -m src.train`` command (a sweep already finished in the store is
-resumed, i.e. skipped), then reads everything back from MLflow and writes the document and its figures.
+resumed, i.e. skipped), then reads everything back from MLflow and writes the document and its figures. The keys
+are ``conf/beyond.yaml``'s.
 """
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import time
 from pathlib import Path
@@ -22,16 +22,14 @@ from optuna.trial import TrialState
 from scipy import stats as scipy_stats
 
 from src.analysis import metrics, stats
-from src.analysis.documents.reproduce import provenance, run_train, sweep_tables
+from src.analysis.documents.reproduce import command_line, provenance, run_train, sweep_tables
 from src.analysis.figures import variant_lines
 from src.analysis.report import format_ci, verdict
 from src.engine.envs import quiet_versions
-from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all, tracking_uri
+from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
 from src.tracking.sqlstore import metric_curves
 
-EXPERIMENT = "beyond"
-DOCS = PROJECT_ROOT / "docs"
 ENVS = {"cartpole": ("CartPole-v0", 0.0, 200.0), "acrobot": ("Acrobot-v1", -500.0, 0.0)}
 SWEEPS = {  # name -> (env preset, overrides of experiment=paper_grid)
     "DDQN 50": ("cartpole", []),
@@ -254,37 +252,32 @@ def objective_ranking(trials: pd.DataFrame, learner: pd.Series) -> tuple[list[st
     return lines, counts
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tracking-uri")
-    parser.add_argument("--out", type=Path, default=DOCS)
-    parser.add_argument("--extra", nargs="*", default=[], help="overrides added to every grid sweep")
-    parser.add_argument("--trials", type=int, default=40)
-    parser.add_argument("--random-episodes", type=int, default=1000, help="episodes of random play per env")
-    args = parser.parse_args()
-    uri = tracking_uri(args.tracking_uri)
+def generate(uri: str, experiment: str, out: Path, extra: list[str], trials: int, random_episodes: int) -> Path:
+    """Run the grids (``extra`` added to each) into ``experiment`` and the two ``trials``-trial studies into
+    ``experiment``-study of the store ``uri``, read them back and write ``out/beyond.md`` with its figures in
+    ``out/beyond/``; the document's path."""
     start = time.perf_counter()
-    base = ["experiment=paper_grid", f"mlflow.experiment={EXPERIMENT}"]
-    walls = {name: run_train(uri, [*base, *overrides, *args.extra]) for name, (_, overrides) in SWEEPS.items()}
+    base = ["experiment=paper_grid", f"mlflow.experiment={experiment}"]
+    walls = {name: run_train(uri, [*base, *overrides, *extra]) for name, (_, overrides) in SWEEPS.items()}
     storage = f"sqlite:///{Path(uri.removeprefix('sqlite:///')).parent / 'beyond-optuna.db'}"
     if not uri.startswith("sqlite:///"):
         storage = "sqlite:///" + str(PROJECT_ROOT / "mlruns" / "beyond-optuna.db")
     studies = {"stable gain": ("beyond-stable-gain", []), "previous": ("beyond-previous", OLD_OBJECTIVE)}
-    study_args = ["hparams_search=stability", "hydra/sweeper/pruner=none", f"hydra.sweeper.n_trials={args.trials}",
-                  f"hydra.sweeper.storage={storage}", f"mlflow.experiment={EXPERIMENT}-study"]  # fmt: skip
+    study_args = ["hparams_search=stability", "hydra/sweeper/pruner=none", f"hydra.sweeper.n_trials={trials}",
+                  f"hydra.sweeper.storage={storage}", f"mlflow.experiment={experiment}-study"]  # fmt: skip
     for name, (study, overrides) in studies.items():
-        if completed_trials(storage, study) < args.trials:  # a study run again would add trials: only once
+        if completed_trials(storage, study) < trials:  # a study run again would add trials: only once
             walls[f"study: {name}"] = run_train(uri, [*study_args, f"hydra.sweeper.study_name={study}", *overrides])
 
-    client, experiment_id = open_experiment(uri, EXPERIMENT)
+    client, experiment_id = open_experiment(uri, experiment)
     tables, jobs, spans = {}, {}, {}
     for name, (env, overrides) in SWEEPS.items():
         _, r_min, r_max = ENVS[env]
-        table, job_rows, span = sweep_tables(client, experiment_id, [*overrides, *args.extra], EXPERIMENT, r_min, r_max)
+        table, job_rows, span = sweep_tables(client, experiment_id, [*overrides, *extra], experiment, r_min, r_max)
         tables[name], jobs[name], spans[name] = table, per_job(job_rows, r_min, r_max), span
-    random = {env: random_play(env_id, args.random_episodes) for env, (env_id, _, _) in ENVS.items()}
+    random = {env: random_play(env_id, random_episodes) for env, (env_id, _, _) in ENVS.items()}
 
-    figures = args.out / "beyond"
+    figures = out / "beyond"
     shutil.rmtree(figures, ignore_errors=True)
     figures.mkdir(parents=True)
     for column, label in (("convergence_stability_mean", "s_conv"), ("experiment_stability", "s_exp")):
@@ -313,7 +306,7 @@ def main() -> None:
             jobs[f"DDQN {episodes}"], jobs[f"DQN {episodes}"], f"{episodes} episodes"
         )
 
-    study_client, study_experiment = open_experiment(uri, f"{EXPERIMENT}-study")
+    study_client, study_experiment = open_experiment(uri, f"{experiment}-study")
     study_lines, wrong, mixed = [], {}, {}
     for name, (study, _) in studies.items():
         trials = trial_table(study_client, study_experiment, study)
@@ -350,8 +343,7 @@ def main() -> None:
     doc = [
         "# Beyond the paper: the learning regime, DQN, a second environment, learning-aware stability",
         "",
-        f"Generated by `python -m src.beyond{' --extra ' + ' '.join(args.extra) if args.extra else ''}`; do not "
-        "edit by hand.",
+        f"Generated by `{command_line('src.beyond', extra)}`; do not edit by hand.",
         "",
         *provenance(),
         "- Wall time of each command (a sweep already in the store is only read back): "
@@ -360,9 +352,9 @@ def main() -> None:
         + ", ".join(f"{name} {s:.0f} s" for name, s in spans.items())
         + f". Generating this document took {total:.0f} s.",
         "- Every grid is `experiment=paper_grid` (19 capacities 50–950 × 4 minibatch sizes × 10 seeds, "
-        f"{len(jobs['DDQN 50'])} runs), MLflow experiment `{EXPERIMENT}`. The 500-episode grid trained in "
+        f"{len(jobs['DDQN 50'])} runs), MLflow experiment `{experiment}`. The 500-episode grid trained in "
         f"{spans['DDQN 500']:.0f} s (its first job's start to its last job's end).",
-        f"- Random play ({args.random_episodes:,} seeded episodes of uniform actions): CartPole-v0 "
+        f"- Random play ({random_episodes:,} seeded episodes of uniform actions): CartPole-v0 "
         f"{random['cartpole'][0]:.1f} ± {random['cartpole'][1]:.1f}, Acrobot-v1 {random['acrobot'][0]:.1f} ± "
         f"{random['acrobot'][1]:.1f}.",
         "",
@@ -449,7 +441,7 @@ def main() -> None:
         ],  # fmt: skip
         *metric_checks("Acrobot DDQN 50", jobs["Acrobot DDQN 50"], *random["acrobot"]),
         "",
-        f"The default Optuna objective is now stable gain (`hparams_search=stability`). Two {args.trials}-trial "
+        f"The default Optuna objective is now stable gain (`hparams_search=stability`). Two {trials}-trial "
         "studies of the default search space, without pruning so that every trial completes: one optimising "
         "stable gain, one optimising the previous default. In each, a trial *learns* when its seeds' final "
         "returns (last 5 episodes) lie above random play (one-sided t-test, p < 0.05), and *stays at random play* "
@@ -468,9 +460,7 @@ def main() -> None:
         "",
         *claim_text,
     ]
-    (args.out / "beyond.md").write_text("\n".join(doc))
-    print(f"wrote {args.out / 'beyond.md'} in {total:.0f} s")
-
-
-if __name__ == "__main__":
-    main()
+    path = out / "beyond.md"
+    path.write_text("\n".join(doc))
+    print(f"wrote {path} in {total:.0f} s")
+    return path
