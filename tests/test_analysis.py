@@ -91,7 +91,8 @@ def test_jackknife_avoids_duplicate_pairs():
     assert np.mean(naive) > estimate
 
 
-def test_setup_metrics_and_csv_report(tmp_path):
+def curves_csv(tmp_path: Path) -> Path:
+    """Learning curves of 2 setups x 4 seeds in the CSV format other tools export."""
     rng = np.random.default_rng(1)
     rows = []
     for batch in (10, 150):
@@ -109,6 +110,11 @@ def test_setup_metrics_and_csv_report(tmp_path):
             ]
     path = tmp_path / "curves.csv"
     pd.DataFrame(rows).to_csv(path, index=False)
+    return path
+
+
+def test_setup_metrics_and_csv_report(tmp_path):
+    path = curves_csv(tmp_path)
     jobs = csv_jobs(str(path))
     assert len(jobs) == 8 and sorted(jobs["seed"]) == [0, 0, 1, 1, 2, 2, 3, 3]
     table = analyze(jobs, 0, 200)
@@ -124,6 +130,11 @@ def test_setup_metrics_and_csv_report(tmp_path):
         <= values["experiment_stability"]
         <= values["experiment_stability_ci_high"]
     )
+
+
+@pytest.mark.slow
+def test_the_report_command_on_a_csv_writes_only_its_report(tmp_path):
+    path = curves_csv(tmp_path)
     work = tmp_path / "work"
     work.mkdir()
     out = subprocess.run(
