@@ -7,7 +7,7 @@ import signal
 import socket
 import subprocess
 import tempfile
-import time
+import threading
 import urllib.request
 import uuid
 from collections.abc import Callable, Iterator
@@ -108,6 +108,36 @@ def postgres_url(postgres_server: tuple[Path, str]) -> Callable[[str], str]:
     return database
 
 
+def until(
+    reached: Callable[[], bool], what: str, process: subprocess.Popen | None = None, seconds: float = 300
+) -> bool:
+    """Wait on a state, not on time: True once ``reached()`` holds, False if ``process`` ends first. Between two
+    checks it waits for ``process`` to end (an event), else for a quarter second; AssertionError after
+    ``seconds`` (a bound for a hung test, never the condition itself)."""
+    pause = threading.Event()  # never set: its wait is the pause between two checks
+    for _ in range(int(seconds * 4)):
+        if reached():
+            return True
+        if process is None:
+            pause.wait(0.25)
+            continue
+        try:
+            process.wait(timeout=0.25)
+        except subprocess.TimeoutExpired:
+            continue
+        return reached()
+    raise AssertionError(f"not reached in {seconds:.0f} s: {what}")
+
+
+def answers(url: str) -> bool:
+    """Whether a server answers ``url``."""
+    try:
+        urllib.request.urlopen(url, timeout=2)
+        return True
+    except OSError:
+        return False
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -122,16 +152,8 @@ def serving(command: list[str], health_url: str, cwd: Path) -> Iterator[None]:
         command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
     )
     try:
-        for _ in range(240):
-            if server.poll() is not None:
-                raise RuntimeError(f"{command[:3]} exited with {server.returncode}")
-            try:
-                urllib.request.urlopen(health_url, timeout=2)
-                break
-            except OSError:
-                time.sleep(0.5)
-        else:
-            raise RuntimeError(f"{command[:3]} did not answer at {health_url}")
+        if not until(lambda: answers(health_url), f"{command[:3]} answers at {health_url}", server, seconds=120):
+            raise RuntimeError(f"{command[:3]} exited with {server.returncode}")
         yield
     finally:
         for stop in (signal.SIGTERM, signal.SIGKILL):

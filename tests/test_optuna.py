@@ -4,7 +4,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
+import warnings
 from pathlib import Path
 
 import optuna
@@ -12,7 +12,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
-from tests.conftest import CONF
+from tests.conftest import CONF, until
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -180,15 +180,23 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     beat = ["hydra.sweeper.n_trials=2", "hydra.sweeper.trials_per_batch=2", "hydra.sweeper.heartbeat_interval=1",
             "hydra.sweeper.grace_period=3", "hydra/sweeper/pruner=none"]  # fmt: skip
     doomed = study_process(tmp_path, tracking_uri, "doomed", *beat, "train.episodes=400")
-    deadline = time.time() + 120
-    while time.time() < deadline and doomed.poll() is None:
-        time.sleep(0.5)
-        running = [t for t in load_or_none(tmp_path) if t.state == optuna.trial.TrialState.RUNNING]
-        if len(running) == 2:
-            break
+
+    def running() -> int:
+        return sum(t.state == optuna.trial.TrialState.RUNNING for t in load_or_none(tmp_path))
+
+    assert until(lambda: running() == 2, "the doomed worker runs its 2 trials", doomed, seconds=120)
     doomed.kill()  # SIGKILL: no cleanup, its trials stay RUNNING with a stale heartbeat
     finish(doomed)
-    time.sleep(3.5)
+    # the survivor fails and retries stale trials when it starts: wait until Optuna itself finds them stale
+    # (heartbeat older than the grace period, on the database's clock of whole seconds; the check is Optuna's
+    # private _get_stale_trial_ids, so a change of it fails here loudly)
+    with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        storage = optuna.storages.RDBStorage(
+            f"sqlite:///{tmp_path / 'optuna.db'}", heartbeat_interval=1, grace_period=3
+        )
+    study_id = storage.get_study_id_from_name("stability")
+    until(lambda: len(storage._get_stale_trial_ids(study_id)) == 2, "the doomed trials go stale", seconds=60)
     survivor = study_process(tmp_path, tracking_uri, "survivor", *beat, "train.episodes=4")
     output = finish(survivor)
     assert survivor.returncode == 0, output[-3000:]

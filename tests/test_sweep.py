@@ -5,7 +5,6 @@ import random
 import signal
 import subprocess
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -17,7 +16,7 @@ from mlflow.entities import ViewType
 from mlflow.tracking import MlflowClient
 
 from src.analysis import metrics
-from tests.conftest import CONF
+from tests.conftest import CONF, until
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = ["replay.capacity=50,100", "agent.batch_size=10,50", "seed=range(3)", "train.episodes=4"]
@@ -161,17 +160,13 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     # Create the store first: two processes creating one sqlite store race in MLflow's migrations.
     MlflowClient(tracking_uri).search_experiments()
     process = multirun(tmp_path, tracking_uri, *slow, wait=False)
-    db = Path(tracking_uri.removeprefix("sqlite:///"))
-    deadline = time.time() + 300
-    while time.time() < deadline and process.poll() is None:
-        time.sleep(0.2)
-        if db.exists():
-            try:
-                finished = [r for r in runs_by_kind(tracking_uri).get("job", []) if r.info.status == "FINISHED"]
-            except Exception:  # no experiment yet
-                continue
-            if len(finished) >= 2:
-                break
+
+    def jobs_finished() -> int:
+        if not MlflowClient(tracking_uri).get_experiment_by_name("ddqn-stability"):
+            return 0
+        return sum(r.info.status == "FINISHED" for r in runs_by_kind(tracking_uri).get("job", []))
+
+    until(lambda: jobs_finished() >= 2, "2 jobs finished", process)
     process.send_signal(signal.SIGTERM)
     output, _ = process.communicate(timeout=120)
     kinds = runs_by_kind(tracking_uri)
@@ -195,16 +190,17 @@ def test_an_interrupt_at_a_random_moment_loses_nothing(tmp_path, tracking_uri, d
     """Ctrl-C or SIGTERM at a random moment of a sweep (start-up, training, recording, the report): no run is left
     RUNNING, a finished job's run stays FINISHED, and the same command then finishes each job exactly once."""
     rng = random.Random(draw)
-    delay, stop = rng.uniform(0.5, 9.0), rng.choice([signal.SIGINT, signal.SIGTERM])
+    # the moment: right after the sweep printed its k-th line (an event in its output, not a time)
+    lines, stop = rng.randint(1, 16), rng.choice([signal.SIGINT, signal.SIGTERM])
     slow = ["train.episodes=40", "hydra.launcher.population_size=4"]
     MlflowClient(tracking_uri).search_experiments()  # create the store first (MLflow's migrations race)
     process = multirun(tmp_path, tracking_uri, *slow, wait=False)
-    time.sleep(delay)
+    printed = [line for _, line in zip(range(lines), process.stdout, strict=False)]
     process.send_signal(stop)
-    output, _ = process.communicate(timeout=120)
+    output = "".join(printed) + process.communicate(timeout=120)[0]
     kinds = runs_by_kind(tracking_uri) if MlflowClient(tracking_uri).get_experiment_by_name("ddqn-stability") else {}
     statuses = Counter((kind, r.info.status) for kind, runs in kinds.items() for r in runs)
-    where = f"{stop.name} after {delay:.1f}s (exit {process.returncode}), {dict(statuses)}:\n{output[-2000:]}"
+    where = f"{stop.name} after line {lines} (exit {process.returncode}), {dict(statuses)}:\n{output[-2000:]}"
     assert not [r for runs in kinds.values() for r in runs if r.info.status == "RUNNING"], where
     finished = {r.info.run_id for r in kinds.get("job", []) if r.info.status == "FINISHED"}
 

@@ -6,7 +6,6 @@ import re
 import socket
 import subprocess
 import sys
-import time
 import urllib.request
 from pathlib import Path
 from types import SimpleNamespace
@@ -24,7 +23,7 @@ from src.engine.kernels import build_identity
 from src.engine.loop import engine_source
 from src.tracking import runs as tracking
 from src.train import job_names, train
-from tests.conftest import TINY
+from tests.conftest import TINY, answers, until
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -275,19 +274,13 @@ def test_mlflow_ui_shows_the_run(make_cfg, tracking_uri, tmp_path):
         stderr=subprocess.DEVNULL,
     )
     try:
-        body = None
-        for _ in range(120):
-            try:
-                request = urllib.request.Request(
-                    f"http://127.0.0.1:{port}/api/2.0/mlflow/runs/search",
-                    data=json.dumps({"experiment_ids": ["1"]}).encode(),
-                    headers={"Content-Type": "application/json"},
-                )
-                body = json.load(urllib.request.urlopen(request, timeout=5))
-                break
-            except OSError:
-                time.sleep(0.5)
-        assert body is not None, "mlflow ui did not answer"
+        request = urllib.request.Request(
+            f"http://127.0.0.1:{port}/api/2.0/mlflow/runs/search",
+            data=json.dumps({"experiment_ids": ["1"]}).encode(),
+            headers={"Content-Type": "application/json"},
+        )
+        assert until(lambda: answers(f"http://127.0.0.1:{port}/health"), "mlflow ui answers", ui, seconds=60)
+        body = json.load(urllib.request.urlopen(request, timeout=5))
         (run,) = body["runs"]
         assert run["info"]["status"] == "FINISHED"
     finally:
