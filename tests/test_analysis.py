@@ -1,5 +1,6 @@
 """Chan et al.'s metrics and the statistics, against hand-computed values; the report on curves from a CSV."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -90,7 +91,8 @@ def test_jackknife_avoids_duplicate_pairs():
     assert np.mean(naive) > estimate
 
 
-def test_setup_metrics_and_csv_report(tmp_path):
+def curves_csv(tmp_path: Path) -> Path:
+    """Learning curves of 2 setups x 4 seeds in the CSV format other tools export."""
     rng = np.random.default_rng(1)
     rows = []
     for batch in (10, 150):
@@ -108,6 +110,11 @@ def test_setup_metrics_and_csv_report(tmp_path):
             ]
     path = tmp_path / "curves.csv"
     pd.DataFrame(rows).to_csv(path, index=False)
+    return path
+
+
+def test_setup_metrics_and_csv_report(tmp_path):
+    path = curves_csv(tmp_path)
     jobs = csv_jobs(str(path))
     assert len(jobs) == 8 and sorted(jobs["seed"]) == [0, 0, 1, 1, 2, 2, 3, 3]
     table = analyze(jobs, 0, 200)
@@ -123,17 +130,28 @@ def test_setup_metrics_and_csv_report(tmp_path):
         <= values["experiment_stability"]
         <= values["experiment_stability_ci_high"]
     )
+
+
+@pytest.mark.slow
+def test_the_report_command_on_a_csv_writes_only_its_report(tmp_path):
+    path = curves_csv(tmp_path)
+    work = tmp_path / "work"
+    work.mkdir()
     out = subprocess.run(
-        [sys.executable, "-m", "src.report", "--curves-csv", str(path), "--out", str(tmp_path)],
-        cwd=ROOT,
+        [sys.executable, "-m", "src.report", f"curves.csv={path}", f"out={tmp_path}"],
+        cwd=work,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
         capture_output=True,
         text=True,
         timeout=300,
     )
     assert out.returncode == 0, out.stderr
     text = (tmp_path / "report" / "report.md").read_text()
+    assert out.stdout.strip() == text.strip()  # it prints the report; its logs go to stderr
     assert "Claim 2: minibatch 10 is the most stable" in text and "Holm p" in text
     assert (tmp_path / "report" / "learning_curves.png").exists()
+    # Hydra writes nothing of its own: no outputs/ in the working folder, no .hydra/ or log beside the report
+    assert list(work.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["curves.csv", "report", "work"]
 
 
 def test_csv_with_missing_columns(tmp_path):

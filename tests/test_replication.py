@@ -205,3 +205,18 @@ def test_the_predicted_replication_is_calibrated_by_simulation():
             observed[n].append(verdict(fresh, fresh.observed())[0].outcome[0] == seen.outcome[0])
     for n in predicted:
         assert abs(np.mean(predicted[n]) - np.mean(observed[n])) < 0.08, n
+
+
+def test_the_seeds_document_checks_each_verdict_on_disjoint_sets():
+    from src.analysis.documents.seeds import grid_section, seed_sets, survival
+
+    jobs = _grid(3.0, 8, np.random.default_rng(4))
+    assert [sorted(s["seed"].unique()) for s in seed_sets(jobs, 4)] == [[0, 1, 2, 3], [4, 5, 6, 7]]
+    lines, summary = grid_section("50", jobs, 4)
+    text = "\n".join(lines)
+    assert "every verdict on 8 seeds, and on 2 disjoint sets of 4" in text
+    key = "claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"
+    assert summary[key]["outcome"] == "10 more stable" and summary[key]["sets"] == 2
+    assert 0 <= summary[key]["agree"] <= 2 and summary[key]["first"] in ("10 more stable", "no difference")
+    assert "nan" not in text.split("Predicted from the first")[1]  # the prediction at the sets' own size exists
+    assert all(line.startswith("- 50 episodes, claim") for line in survival({"50": summary}, 8, 4))

@@ -5,7 +5,6 @@ import random
 import signal
 import subprocess
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
@@ -17,7 +16,7 @@ from mlflow.entities import ViewType
 from mlflow.tracking import MlflowClient
 
 from src.analysis import metrics
-from tests.conftest import CONF
+from tests.conftest import CONF, until
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = ["replay.capacity=50,100", "agent.batch_size=10,50", "seed=range(3)", "train.episodes=4"]
@@ -117,7 +116,7 @@ def test_population_sweep(tmp_path, tracking_uri):
 
     # the report again, later, from the command line
     again = subprocess.run(
-        [sys.executable, "-m", "src.report", "--tracking-uri", tracking_uri, "--out", str(tmp_path / "later")],
+        [sys.executable, "-m", "src.report", f"mlflow.tracking_uri={tracking_uri}", f"out={tmp_path / 'later'}"],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -161,17 +160,13 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     # Create the store first: two processes creating one sqlite store race in MLflow's migrations.
     MlflowClient(tracking_uri).search_experiments()
     process = multirun(tmp_path, tracking_uri, *slow, wait=False)
-    db = Path(tracking_uri.removeprefix("sqlite:///"))
-    deadline = time.time() + 300
-    while time.time() < deadline and process.poll() is None:
-        time.sleep(0.2)
-        if db.exists():
-            try:
-                finished = [r for r in runs_by_kind(tracking_uri).get("job", []) if r.info.status == "FINISHED"]
-            except Exception:  # no experiment yet
-                continue
-            if len(finished) >= 2:
-                break
+
+    def jobs_finished() -> int:
+        if not MlflowClient(tracking_uri).get_experiment_by_name("ddqn-stability"):
+            return 0
+        return sum(r.info.status == "FINISHED" for r in runs_by_kind(tracking_uri).get("job", []))
+
+    until(lambda: jobs_finished() >= 2, "2 jobs finished", process)
     process.send_signal(signal.SIGTERM)
     output, _ = process.communicate(timeout=120)
     kinds = runs_by_kind(tracking_uri)
@@ -195,16 +190,17 @@ def test_an_interrupt_at_a_random_moment_loses_nothing(tmp_path, tracking_uri, d
     """Ctrl-C or SIGTERM at a random moment of a sweep (start-up, training, recording, the report): no run is left
     RUNNING, a finished job's run stays FINISHED, and the same command then finishes each job exactly once."""
     rng = random.Random(draw)
-    delay, stop = rng.uniform(0.5, 9.0), rng.choice([signal.SIGINT, signal.SIGTERM])
+    # the moment: right after the sweep printed its k-th line (an event in its output, not a time)
+    lines, stop = rng.randint(1, 16), rng.choice([signal.SIGINT, signal.SIGTERM])
     slow = ["train.episodes=40", "hydra.launcher.population_size=4"]
     MlflowClient(tracking_uri).search_experiments()  # create the store first (MLflow's migrations race)
     process = multirun(tmp_path, tracking_uri, *slow, wait=False)
-    time.sleep(delay)
+    printed = [line for _, line in zip(range(lines), process.stdout, strict=False)]
     process.send_signal(stop)
-    output, _ = process.communicate(timeout=120)
+    output = "".join(printed) + process.communicate(timeout=120)[0]
     kinds = runs_by_kind(tracking_uri) if MlflowClient(tracking_uri).get_experiment_by_name("ddqn-stability") else {}
     statuses = Counter((kind, r.info.status) for kind, runs in kinds.items() for r in runs)
-    where = f"{stop.name} after {delay:.1f}s (exit {process.returncode}), {dict(statuses)}:\n{output[-2000:]}"
+    where = f"{stop.name} after line {lines} (exit {process.returncode}), {dict(statuses)}:\n{output[-2000:]}"
     assert not [r for runs in kinds.values() for r in runs if r.info.status == "RUNNING"], where
     finished = {r.info.run_id for r in kinds.get("job", []) if r.info.status == "FINISHED"}
 
@@ -238,17 +234,19 @@ def test_notebook_runs_headless_on_a_tiny_sweep(tmp_path, tracking_uri, monkeypa
     assert any("image/png" in o.get("data", {}) for cell in notebook.cells for o in cell.get("outputs", []))
 
 
-def generate(module: str, tracking_uri: str, out: Path, *arguments: str) -> str:
+def generate(module: str, tracking_uri: str, out: Path, batches: str, *arguments: str) -> str:
     """Run a document generator (``python -m src.reproduce`` or ``src.beyond``) on a small grid; its text."""
-    extra = ["seed=range(3)", "train.episodes=4", "replay.capacity=150,500"]
-    command = [sys.executable, "-m", module, "--tracking-uri", tracking_uri, "--out", str(out), "--extra", *extra]
-    done = subprocess.run([*command, *arguments], cwd=ROOT, capture_output=True, text=True, timeout=1200)
+    extra = f"extra=['seed=range(3)','train.episodes=4','replay.capacity=150,500','agent.batch_size={batches}']"
+    command = [sys.executable, "-m", module, f"mlflow.tracking_uri={tracking_uri}", f"out={out}", extra, *arguments]
+    done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stderr[-3000:] + done.stdout[-3000:]
-    return (out / f"{module.removeprefix('src.').replace('reproduce', 'reproduction')}.md").read_text()
+    text = (out / f"{module.removeprefix('src.').replace('reproduce', 'reproduction')}.md").read_text()
+    assert f'Generated by `python -m {module} "{extra}"`' in text  # the command as typed, to run it again
+    return text
 
 
 def test_reproduction_report_on_a_small_grid(tmp_path, tracking_uri):
-    text = generate("src.reproduce", tracking_uri, tmp_path, "agent.batch_size=10,50,150")
+    text = generate("src.reproduce", tracking_uri, tmp_path, "10,50,150")
     for heading in ("Our values beside the paper's", "The two claims tested", "Sensitivity", "confound"):
         assert heading in text
     assert "0.9545" in text and "| 150 |" in text and "sampling without replacement" in text
@@ -256,8 +254,7 @@ def test_reproduction_report_on_a_small_grid(tmp_path, tracking_uri):
 
 
 def test_beyond_report_on_a_small_grid(tmp_path, tracking_uri):
-    text = generate("src.beyond", tracking_uri, tmp_path, "agent.batch_size=10,150", "--trials", "2",
-                    "--random-episodes", "5")  # fmt: skip
+    text = generate("src.beyond", tracking_uri, tmp_path, "10,150", "trials=2", "random_episodes=5")
     for heading in ("learning regime", "DQN against Double DQN", "Acrobot-v1", "Learning-aware stability"):
         assert heading in text
     assert text.count("**Verdict") >= 6 and "Study optimising the stable gain objective** (2 completed" in text

@@ -1,0 +1,15 @@
+# Regenerate docs/seeds.md: the paper's grid with 100 seeds at 50 and 300 episodes and DQN at 300 (each a
+# python -m src.train sweep; one already finished in the store is skipped), then the document:
+#   python -m src.seeds [seeds=100] [set_size=10] [out=DIR] [mlflow.tracking_uri=URI]
+defaults:
+  - seeds_schema          # src/config/schema.py
+  - mlflow: local
+  - no_hydra_outputs
+  - _self_
+
+mlflow:
+  experiment: seeds       # the experiment the sweeps go to and are read back from
+out: null                 # null: the project's docs/; the document is OUT/seeds.md
+extra: []                 # overrides added to every sweep, e.g. "extra=['train.episodes=4']"
+seeds: 100                # seeds of each grid (seed=range(seeds))
+set_size: 10              # the disjoint sets of seeds each verdict is checked on, and the seeds it is predicted from
