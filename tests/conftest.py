@@ -17,11 +17,16 @@ from pathlib import Path
 import gymnasium as gym
 import pytest
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+from hypothesis import settings
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
 import src.config  # noqa: F401 (registers the structured-config schema the configs' defaults lists name)
+
+# No time limit per example: a busy CI machine must not fail a property test on its clock.
+settings.register_profile("no_deadline", deadline=None)
+settings.load_profile("no_deadline")
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 TINY = ["train.episodes=3", "replay.capacity=50"]
