@@ -17,8 +17,8 @@ from pathlib import Path
 import gymnasium as gym
 import pytest
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
-from hypothesis import settings
 from hydra import compose, initialize_config_dir
+from hypothesis import settings
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
