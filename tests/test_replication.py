@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from scipy import stats as scipy_stats
 
 from src.analysis import metrics, stats
-from src.analysis.panel import Panel, eta_squared, moments, paired_t, welch_t
+from src.analysis.panel import Panel, eta_squared, eta_squared_runs, moments, paired_t, welch_t
 from src.analysis.replication import bootstrap_counts, predictive_counts, reliability, seeds_needed
 from src.analysis.verdicts import claim_1, claim_2, level_comparison, paper_claims
 
@@ -69,6 +69,30 @@ def test_eta_squared_equals_the_unweighted_anova_on_the_expanded_sample(values, 
     assert eta[0] == pytest.approx(eta_ref, abs=1e-9)
     if np.isfinite(p_ref):
         assert p[0] == pytest.approx(p_ref, rel=1e-6, abs=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(0, 1, allow_nan=False), min_size=12, max_size=12),
+    st.lists(st.integers(0, 3), min_size=3, max_size=3).filter(lambda c: sum(c) >= 2),
+)
+def test_eta_squared_of_runs_from_setup_sums_equals_the_anova_of_every_drawn_run(values, counts):
+    runs = np.asarray(values).reshape(4, 3)  # 4 setups x 3 seeds
+    runs[3, 2] = np.nan  # a missing run
+    groups = np.array([0, 0, 1, 1])
+    c = np.asarray(counts, dtype=float)
+    eta, p = eta_squared_runs(runs, c[None], groups)
+    expanded = [
+        (v, g)
+        for row, g in zip(runs, groups, strict=True)
+        for v, k in zip(row, c, strict=True)
+        for _ in range(int(k))
+        if not np.isnan(v)
+    ]
+    eta_ref, p_ref = stats.variance_explained([v for v, _ in expanded], [g for _, g in expanded])
+    assert eta[0] == pytest.approx(eta_ref, abs=1e-9)
+    if np.isfinite(p_ref):
+        assert p[0] == pytest.approx(p_ref, rel=1e-5, abs=1e-9)
 
 
 def test_holm_along_the_last_axis_equals_it_row_by_row():

@@ -86,11 +86,16 @@ class Panel:
         statistic); with counts c, the pairs of distinct seeds weigh c_k c_l.
         """
         present = ~np.isnan(self.pairwise)  # (S, m, m)
-        p = np.where(present, self.pairwise, 0.0)
-        total = np.einsum("bk,skl,bl->bs", counts, p, counts, optimize=True)
-        pairs = np.einsum("bk,skl,bl->bs", counts, present.astype(np.float64), counts, optimize=True)
+        total = _quadratic(counts, np.where(present, self.pairwise, 0.0))
+        pairs = _quadratic(counts, present.astype(np.float64))
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(pairs > 0, total / pairs, np.nan)
+
+
+def _quadratic(counts: np.ndarray, matrices: np.ndarray) -> np.ndarray:
+    """(B, S): c_b^T M_s c_b for counts (B, m) and matrices (S, m, m), as one matrix product (BLAS)."""
+    weighted = np.tensordot(counts, matrices, axes=([1], [1]))  # (B, S, m): sum_k c_bk M_skl
+    return np.einsum("bsl,bl->bs", weighted, counts)
 
 
 def moments(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -146,15 +151,35 @@ def eta_squared(x: np.ndarray, w: np.ndarray, groups: np.ndarray) -> tuple[np.nd
     w = np.where(present, w, 0.0)
     x0 = np.where(present, x, 0.0)
     total = (w * (x0 - mean[..., None]) ** 2).sum(-1)
-    between = np.zeros_like(total)
-    for level in np.unique(groups):
-        g = groups == level
-        n_g = w[..., g].sum(-1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean_g = (w[..., g] * x0[..., g]).sum(-1) / n_g
-        between += np.where(n_g > 0, n_g * (mean_g - mean) ** 2, 0.0)
-    k = len(np.unique(groups))
+    levels, index = np.unique(groups, return_inverse=True)
+    one_hot = np.eye(len(levels))[index]  # (N, k)
+    n_g = w @ one_hot  # (..., k)
     with np.errstate(invalid="ignore", divide="ignore"):
+        mean_g = ((w * x0) @ one_hot) / n_g
+    between = np.where(n_g > 0, n_g * (mean_g - mean[..., None]) ** 2, 0.0).sum(-1)
+    k = len(levels)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        eta = np.where(total > 0, between / total, 0.0)
+        f = (between / (k - 1)) / ((total - between) / (n - k))
+        p = stats.f.sf(f, k - 1, n - k)
+    return eta, p
+
+
+def eta_squared_runs(values: np.ndarray, counts: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``eta_squared`` of per-run values (S, m) under draws of seeds (B, m), grouped by a factor of the setups
+    (S,), from each setup's weighted sums (three matrix products, not B x S x m arrays)."""
+    present = ~np.isnan(values)
+    x = np.where(present, values, 0.0)
+    n_s, s1, s2 = counts @ present.T.astype(np.float64), counts @ x.T, counts @ (x**2).T  # (B, S)
+    levels, index = np.unique(groups, return_inverse=True)
+    one_hot = np.eye(len(levels))[index]  # (S, k)
+    n, total_sum = n_s.sum(-1), s1.sum(-1)
+    k = len(levels)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        correction = total_sum**2 / n
+        total = s2.sum(-1) - correction
+        n_g, sum_g = n_s @ one_hot, s1 @ one_hot
+        between = np.where(n_g > 0, sum_g**2 / n_g, 0.0).sum(-1) - correction
         eta = np.where(total > 0, between / total, 0.0)
         f = (between / (k - 1)) / ((total - between) / (n - k))
         p = stats.f.sf(f, k - 1, n - k)

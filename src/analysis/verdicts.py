@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from src.analysis.panel import Panel, eta_squared, paired_t, welch_t
+from src.analysis.panel import Panel, eta_squared, eta_squared_runs, paired_t, welch_t
 from src.analysis.stats import holm
 
 ALPHA = 0.05
@@ -56,24 +56,23 @@ def _levels(panel: Panel, factor: str) -> np.ndarray:
     return panel.setups[factor].astype(float).to_numpy()
 
 
-def claim_1(panel: Panel, counts: np.ndarray) -> list[Verdict]:
+def claim_1(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -> list[Verdict]:
     """The paper's claim 1: minibatch size explains more variance than capacity (eta^2, one-way ANOVA), with
-    ANOVA p < 0.05, for convergence stability per run and experiment stability per setup."""
+    ANOVA p < 0.05, for convergence stability per run and experiment stability per setup. ``s_exp``: the draws'
+    experiment stability (B, S), where the caller has it already."""
     if not {CAPACITY, BATCH} <= set(panel.setups) or min(panel.setups[[CAPACITY, BATCH]].nunique()) < 2:
         return []
     batch, capacity = _levels(panel, BATCH), _levels(panel, CAPACITY)
-    B, m = counts.shape
-    s_conv = np.broadcast_to(panel.values["convergence_stability"], (B, *panel.values["convergence_stability"].shape))
-    w_conv = np.broadcast_to(counts[:, None, :], s_conv.shape).reshape(B, -1)
-    s_conv = s_conv.reshape(B, -1)
-    s_exp = panel.experiment_stability(counts)
+    B = len(counts)
+    s_conv = panel.values["convergence_stability"]
+    s_exp = panel.experiment_stability(counts) if s_exp is None else s_exp
     parts = []
-    for name, x, w, repeat in [
-        ("s_conv per run", s_conv, w_conv, m),
-        ("s_exp per setup", s_exp, np.ones_like(s_exp), 1),
+    for name, eta in [
+        ("s_conv per run", lambda groups: eta_squared_runs(s_conv, counts, groups)),
+        ("s_exp per setup", lambda groups: eta_squared(s_exp, np.ones_like(s_exp), groups)),
     ]:
-        eta_b, p_b = eta_squared(x, w, np.repeat(batch, repeat))
-        eta_c, _ = eta_squared(x, w, np.repeat(capacity, repeat))
+        eta_b, p_b = eta(batch)
+        eta_c, _ = eta(capacity)
         holds = (eta_b > eta_c) & (p_b < ALPHA)
         nan = np.full(B, np.nan)
         parts.append(
@@ -100,11 +99,12 @@ def claim_1(panel: Panel, counts: np.ndarray) -> list[Verdict]:
     return [overall, *parts]
 
 
-def claim_2(panel: Panel, counts: np.ndarray) -> list[Verdict]:
+def claim_2(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -> list[Verdict]:
     """The paper's claim 2: minibatch 10 is the most stable. s_conv of minibatch 10 against each other
     minibatch (at capacity 500, else pooled over capacities; paired by capacity and seed), and s_exp per
     capacity (paired by capacity); Holm over the family. Supported where 10 beats every other minibatch, by
-    Welch's tests (the paper's unpaired rule) and by paired t-tests (common random numbers)."""
+    Welch's tests (the paper's unpaired rule) and by paired t-tests (common random numbers). ``s_exp`` as for
+    ``claim_1``."""
     if not {CAPACITY, BATCH} <= set(panel.setups):
         return []
     batch, capacity = _levels(panel, BATCH), _levels(panel, CAPACITY)
@@ -116,7 +116,7 @@ def claim_2(panel: Panel, counts: np.ndarray) -> list[Verdict]:
         return []
     B, m = counts.shape
     s_conv = panel.values["convergence_stability"]
-    s_exp = panel.experiment_stability(counts)
+    s_exp = panel.experiment_stability(counts) if s_exp is None else s_exp
     comparisons = []  # (key, x, y, weights), each (B, pairs)
     for b in others:
         caps = sorted(set(capacity[unit & (batch == 10)]) & set(capacity[unit & (batch == b)]))
@@ -182,7 +182,8 @@ def claim_2(panel: Panel, counts: np.ndarray) -> list[Verdict]:
 
 def paper_claims(panel: Panel, counts: np.ndarray) -> list[Verdict]:
     """The paper's two claims, where the sweep has the paper's axes."""
-    return [*claim_1(panel, counts), *claim_2(panel, counts)]
+    s_exp = panel.experiment_stability(counts)
+    return [*claim_1(panel, counts, s_exp), *claim_2(panel, counts, s_exp)]
 
 
 def report_verdicts(panel: Panel, counts: np.ndarray) -> list[Verdict]:
