@@ -1,6 +1,23 @@
-"""``python -m src.seeds``: regenerate docs/seeds.md (``src.analysis.documents.seeds``)."""
+"""``python -m src.seeds [key=value ...]``: regenerate docs/seeds.md (``src.analysis.documents.seeds``).
 
-from src.analysis.documents.seeds import main
+The keys are ``conf/seeds.yaml``'s: ``out``, ``mlflow.*``.
+"""
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from src.analysis.documents.reproduce import DOCS
+from src.analysis.documents.seeds import generate
+from src.config.location import CONFIG_PATH
+from src.tracking.runs import tracking_uri
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="seeds")
+def main(cfg: DictConfig) -> None:
+    generate(tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment, DOCS if cfg.out is None else Path(cfg.out))
+
 
 if __name__ == "__main__":
     main()

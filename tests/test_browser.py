@@ -82,7 +82,8 @@ def test_optuna_dashboard_shows_the_study(tmp_path, tracking_uri, browser):
         page.goto(f"http://127.0.0.1:{port}/dashboard")
         page.get_by_text("1. stability", exact=True).click()
         page.locator(".js-plotly-plot .scatterlayer path").first.wait_for(timeout=60_000)  # the history, drawn
-        page.wait_for_timeout(1000)
+        page.get_by_text("Hyperparameter Importance").first.wait_for(timeout=60_000)  # the page's last panels
+        page.get_by_text("agent.lr").first.wait_for(timeout=60_000)
         body = page.inner_text("body")
         assert "stability (id=1)" in body and "Hyperparameter Importance" in body and "agent.lr" in body
         screenshot(page, "optuna_dashboard_study")

@@ -85,7 +85,7 @@ def test_the_config_check_and_the_engines_agree(changes, exploration, with_repla
     assert config_accepts == engines_accept
 
 
-COMMANDS = {"train": [], "evaluate": ["run_id=abc"], "report": [], "reproduce": [], "beyond": []}
+COMMANDS = {"train": [], "evaluate": ["run_id=abc"], "report": [], "reproduce": [], "beyond": [], "seeds": []}
 
 
 @pytest.mark.parametrize("command", COMMANDS)

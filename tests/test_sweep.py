@@ -1,7 +1,6 @@
 """The grid as a Hydra multirun through the real command line: runs, setups, report, launchers, resume."""
 
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -185,22 +184,34 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     assert sweep.info.status == "FINISHED"
 
 
-@pytest.mark.parametrize("draw", range(4))
-def test_an_interrupt_at_a_random_moment_loses_nothing(tmp_path, tracking_uri, draw):
-    """Ctrl-C or SIGTERM at a random moment of a sweep (start-up, training, recording, the report): no run is left
-    RUNNING, a finished job's run stays FINISHED, and the same command then finishes each job exactly once."""
-    rng = random.Random(draw)
-    # the moment: right after the sweep printed its k-th line (an event in its output, not a time)
-    lines, stop = rng.randint(1, 16), rng.choice([signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize(
+    ("moment", "stop"),
+    [
+        ("] sweep ", signal.SIGINT),  # start-up: the sweep run is open, no job run yet
+        ("] Launching ", signal.SIGTERM),  # the job runs opening, the first parts starting
+        ("] jobs finished ", signal.SIGINT),  # training, some jobs recorded
+        ("] 12 jobs trained, recorded and ended", signal.SIGTERM),  # the setup report
+    ],
+    ids=["start-up", "launch", "training", "report"],
+)
+def test_an_interrupt_at_any_moment_loses_nothing(tmp_path, tracking_uri, moment, stop):
+    """Ctrl-C or SIGTERM at each moment of a sweep (start-up, training, recording, the report): no run is left
+    RUNNING, a finished job's run stays FINISHED, and the same command then finishes each job exactly once. The
+    moment is the line the sweep prints there (an event in its output, not a time)."""
     slow = ["train.episodes=40", "hydra.launcher.population_size=4"]
     MlflowClient(tracking_uri).search_experiments()  # create the store first (MLflow's migrations race)
     process = multirun(tmp_path, tracking_uri, *slow, wait=False)
-    printed = [line for _, line in zip(range(lines), process.stdout, strict=False)]
+    printed = []
+    for line in process.stdout:
+        printed.append(line)
+        if moment in line:
+            break
     process.send_signal(stop)
     output = "".join(printed) + process.communicate(timeout=120)[0]
     kinds = runs_by_kind(tracking_uri) if MlflowClient(tracking_uri).get_experiment_by_name("ddqn-stability") else {}
     statuses = Counter((kind, r.info.status) for kind, runs in kinds.items() for r in runs)
-    where = f"{stop.name} after line {lines} (exit {process.returncode}), {dict(statuses)}:\n{output[-2000:]}"
+    where = f"{stop.name} after {moment!r} (exit {process.returncode}), {dict(statuses)}:\n{output[-2000:]}"
+    assert printed and moment in printed[-1], where  # interrupted there, not after the end
     assert not [r for runs in kinds.values() for r in runs if r.info.status == "RUNNING"], where
     finished = {r.info.run_id for r in kinds.get("job", []) if r.info.status == "FINISHED"}
 

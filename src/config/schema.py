@@ -148,15 +148,21 @@ class ReportConfig:
 
 @dataclass
 class DocumentConfig:
-    """``python -m src.reproduce`` (``conf/reproduce.yaml``): a generated document and the sweeps it runs."""
+    """``python -m src.seeds`` (``conf/seeds.yaml``): a generated document, the store of its sweeps, its folder."""
 
     mlflow: MlflowStore = field(default_factory=MlflowStore)
     out: Optional[str] = None  # noqa: UP045
+
+
+@dataclass
+class ReproduceConfig(DocumentConfig):
+    """``python -m src.reproduce`` (``conf/reproduce.yaml``): and the overrides added to every sweep."""
+
     extra: list[str] = field(default_factory=list)
 
 
 @dataclass
-class BeyondConfig(DocumentConfig):
+class BeyondConfig(ReproduceConfig):
     """``python -m src.beyond`` (``conf/beyond.yaml``)."""
 
     trials: int = MISSING
@@ -203,6 +209,7 @@ def register() -> None:
     store.store(name="train_schema", node=TrainConfig)
     store.store(name="evaluate_schema", node=EvaluateConfig)
     store.store(name="report_schema", node=ReportConfig)
-    store.store(name="reproduce_schema", node=DocumentConfig)
+    store.store(name="reproduce_schema", node=ReproduceConfig)
+    store.store(name="seeds_schema", node=DocumentConfig)
     store.store(name="beyond_schema", node=BeyondConfig)
     OmegaConf.register_new_resolver("for_env", for_env, replace=True)

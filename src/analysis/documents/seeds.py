@@ -1,16 +1,15 @@
 """Regenerate docs/seeds.md: how many seeds the paper's verdicts need, predicted from 10 seeds and observed on 100.
 
-    python -m src.seeds [--tracking-uri URI] [--out DIR]
+    python -m src.seeds [out=DIR] [mlflow.tracking_uri=URI] [mlflow.experiment=NAME]
 
 Runs the paper's grid with 100 seeds at 50 and 300 episodes, and DQN at 300 episodes (each a
 ``python -m src.train`` command; a sweep already in the store is resumed, i.e. skipped), then reads them back
 and writes the document: every verdict on all 100 seeds, on 10 disjoint sets of 10 seeds, and as predicted
-from the first 10 seeds alone.
+from the first 10 seeds alone. The keys are ``conf/seeds.yaml``'s.
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
@@ -23,10 +22,8 @@ from src.analysis.panel import Panel
 from src.analysis.replication import TARGETS, Reliability, reliability
 from src.analysis.report import seeds_text
 from src.analysis.verdicts import CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH, paper_claims
-from src.tracking.runs import PROJECT_ROOT, open_experiment, tracking_uri
+from src.tracking.runs import open_experiment
 
-EXPERIMENT = "seeds"
-DOCS = PROJECT_ROOT / "docs"
 SEEDS, SET = 100, 10
 SWEEPS = {  # name -> overrides of experiment=paper_grid with 100 seeds
     "DDQN 50": [],
@@ -116,20 +113,17 @@ def survival(summaries: dict[str, dict[str, dict]]) -> list[str]:
     return lines
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tracking-uri")
-    parser.add_argument("--out", type=Path, default=DOCS)
-    args = parser.parse_args()
-    uri = tracking_uri(args.tracking_uri)
+def generate(uri: str, experiment: str, out: Path) -> Path:
+    """Run the 100-seed grids into ``experiment`` of the store ``uri``, read them back and write ``out/seeds.md``;
+    the document's path."""
     start = time.perf_counter()
-    base = ["experiment=paper_grid", f"mlflow.experiment={EXPERIMENT}", f"seed=range({SEEDS})"]
+    base = ["experiment=paper_grid", f"mlflow.experiment={experiment}", f"seed=range({SEEDS})"]
     walls = {name: run_train(uri, [*base, *overrides]) for name, overrides in SWEEPS.items()}
-    client, experiment_id = open_experiment(uri, EXPERIMENT)
+    client, experiment_id = open_experiment(uri, experiment)
     jobs, spans = {}, {}
     for name, overrides in SWEEPS.items():
         _, jobs[name], spans[name] = sweep_tables(
-            client, experiment_id, [f"seed=range({SEEDS})", *overrides], EXPERIMENT
+            client, experiment_id, [f"seed=range({SEEDS})", *overrides], experiment
         )
     sections, summaries = [], {}
     for name in ("DDQN 50", "DDQN 300"):
@@ -150,7 +144,7 @@ def main() -> None:
         "the store is resumed, i.e. only read back).",
         f"- The grids: `experiment=paper_grid 'seed=range({SEEDS})'` (19 capacities × 4 minibatch sizes × "
         f"{SEEDS} seeds, {len(jobs['DDQN 50'])} runs each), at 50 and 300 episodes, MLflow experiment "
-        f"`{EXPERIMENT}`.",
+        f"`{experiment}`.",
         "",
         "## The method",
         "",
@@ -189,10 +183,8 @@ def main() -> None:
         *survival(summaries),
         "",
     ]
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "seeds.md").write_text("\n".join(doc))
-    print(f"wrote {args.out / 'seeds.md'} in {total:.0f} s")
-
-
-if __name__ == "__main__":
-    main()
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "seeds.md"
+    path.write_text("\n".join(doc))
+    print(f"wrote {path} in {total:.0f} s")
+    return path
