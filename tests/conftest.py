@@ -152,7 +152,7 @@ def serving(command: list[str], health_url: str, cwd: Path) -> Iterator[None]:
         command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
     )
     try:
-        if not until(lambda: answers(health_url), f"{command[:3]} answers at {health_url}", server, seconds=120):
+        if not until(lambda: answers(health_url), f"{command[:3]} answers at {health_url}", server):
             raise RuntimeError(f"{command[:3]} exited with {server.returncode}")
         yield
     finally:

@@ -279,7 +279,7 @@ def test_mlflow_ui_shows_the_run(make_cfg, tracking_uri, tmp_path):
             data=json.dumps({"experiment_ids": ["1"]}).encode(),
             headers={"Content-Type": "application/json"},
         )
-        assert until(lambda: answers(f"http://127.0.0.1:{port}/health"), "mlflow ui answers", ui, seconds=60)
+        assert until(lambda: answers(f"http://127.0.0.1:{port}/health"), "mlflow ui answers", ui)
         body = json.load(urllib.request.urlopen(request, timeout=5))
         (run,) = body["runs"]
         assert run["info"]["status"] == "FINISHED"
