@@ -13,3 +13,4 @@ out: null                 # null: the project's docs/; the document is OUT/seeds
 extra: []                 # overrides added to every sweep, e.g. "extra=['train.episodes=4']"
 seeds: 100                # seeds of each grid (seed=range(seeds))
 set_size: 10              # the disjoint sets of seeds each verdict is checked on, and the seeds it is predicted from
+sweeps: [DDQN 50, DDQN 300, DQN 300]  # the grids it runs: Double DQN at 50 and 300 episodes, DQN at 300

@@ -1,7 +1,7 @@
 """``python -m src.seeds [key=value ...]``: regenerate docs/seeds.md (``src.analysis.documents.seeds``).
 
-The keys are ``conf/seeds.yaml``'s: ``seeds``, ``set_size``, ``extra`` (overrides added to every sweep), ``out``,
-``mlflow.*``.
+The keys are ``conf/seeds.yaml``'s: ``seeds``, ``set_size``, ``sweeps``, ``extra`` (overrides added to every
+sweep), ``out``, ``mlflow.*``.
 """
 
 from pathlib import Path

@@ -175,6 +175,7 @@ class SeedsConfig(ReproduceConfig):
 
     seeds: int = MISSING
     set_size: int = MISSING
+    sweeps: list[str] = MISSING
 
 
 def leaves(schema: type, prefix: str = "") -> dict[str, Any]:

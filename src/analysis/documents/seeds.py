@@ -118,11 +118,35 @@ def survival(summaries: dict[str, dict[str, dict]], seeds: int, size: int) -> li
     return lines
 
 
-def generate(uri: str, experiment: str, out: Path, extra: list[str], seeds: int, size: int) -> Path:
-    """Run the sweeps (``extra`` added to each) into ``experiment`` of the store ``uri`` with ``seeds`` seeds, read
-    them back and write ``out/seeds.md``; the document's path."""
+def dqn_section(ddqn: pd.DataFrame, dqn: pd.DataFrame, seeds: int, size: int) -> list[str]:
+    """Double DQN against DQN at 300 episodes on all seeds, and as predicted from the first ``size``."""
+    found = dqn_reliability(ddqn, dqn, 0.0, 200.0)
+    first = dqn_reliability(seed_sets(ddqn, size)[0], seed_sets(dqn, size)[0], 0.0, 200.0)
+    return [
+        f"## DQN against Double DQN at 300 episodes, {seeds} seeds, paired by capacity, minibatch and seed",
+        "",
+        f"| metric | on {seeds} seeds: outcome | effect [95 % CI], p | replication | first {size} seeds: outcome | "
+        "predicted seeds for 0.8, 0.95 |",
+        "|---|---|---|---|---|---|",
+        *[
+            f"| {metric} | {r.outcome} | {estimate_cell(r)} | {r.replication:.0%} | {first[metric].outcome} | "
+            f"{seeds_text(first[metric])} |"
+            for metric, r in found.items()
+        ],
+        "",
+        f"`true higher`: Double DQN higher. Paired t-tests over the {len(dqn)} pairs, Holm over the four metrics.",
+        "",
+    ]
+
+
+def generate(uri: str, experiment: str, out: Path, extra: list[str], seeds: int, size: int, sweeps: list[str]) -> Path:
+    """Run the ``sweeps`` (names of SWEEPS; ``extra`` added to each) into ``experiment`` of the store ``uri`` with
+    ``seeds`` seeds, read them back and write ``out/seeds.md``; the document's path."""
+    unknown = set(sweeps) - set(SWEEPS)
+    if unknown:
+        raise ValueError(f"unknown sweeps {sorted(unknown)}: choose among {list(SWEEPS)}")
     start = time.perf_counter()
-    tasks = {name: [f"seed=range({seeds})", *overrides, *extra] for name, overrides in SWEEPS.items()}
+    tasks = {name: [f"seed=range({seeds})", *SWEEPS[name], *extra] for name in sweeps}
     base = ["experiment=paper_grid", f"mlflow.experiment={experiment}"]
     walls = {name: run_train(uri, [*base, *task]) for name, task in tasks.items()}
     client, experiment_id = open_experiment(uri, experiment)
@@ -130,11 +154,12 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], seeds: int,
     for name, task in tasks.items():
         _, jobs[name], spans[name] = sweep_tables(client, experiment_id, task, experiment)
     sections, summaries = [], {}
-    for name in ("DDQN 50", "DDQN 300"):
+    for name in [n for n in sweeps if n.startswith("DDQN")]:
         text, summaries[name.split()[1]] = grid_section(name.split()[1], jobs[name], size)
         sections += text
-    dqn = dqn_reliability(jobs["DDQN 300"], jobs["DQN 300"], 0.0, 200.0)
-    dqn_first = dqn_reliability(*(seed_sets(jobs[n], size)[0] for n in ("DDQN 300", "DQN 300")), 0.0, 200.0)
+    if {"DDQN 300", "DQN 300"} <= set(jobs):
+        sections += dqn_section(jobs["DDQN 300"], jobs["DQN 300"], seeds, size)
+    first = jobs[sweeps[0]]
     total = time.perf_counter() - start
     doc = [
         "# How many seeds does a stability verdict need?",
@@ -146,8 +171,8 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], seeds: int,
         f"{', '.join(f'{name} {w:.0f} s' for name, w in spans.items())}. Generating this document took "
         f"{total:.0f} s ({', '.join(f'{w:.0f}' for w in walls.values())} s per sweep command; a sweep already in "
         "the store is resumed, i.e. only read back).",
-        f"- The grids: `experiment=paper_grid 'seed=range({seeds})'` ({len(jobs['DDQN 50']) // seeds} setups × "
-        f"{seeds} seeds, {len(jobs['DDQN 50'])} runs each), at 50 and 300 episodes, MLflow experiment "
+        f"- The grids: `experiment=paper_grid 'seed=range({seeds})'` ({len(first) // seeds} setups × "
+        f"{seeds} seeds, {len(first)} runs each): {', '.join(sweeps)} episodes, MLflow experiment "
         f"`{experiment}`.",
         "",
         "## The method",
@@ -169,20 +194,6 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], seeds: int,
         f"## The paper's claims on {seeds} seeds",
         "",
         *sections,
-        f"## DQN against Double DQN at 300 episodes, {seeds} seeds, paired by capacity, minibatch and seed",
-        "",
-        f"| metric | on {seeds} seeds: outcome | effect [95 % CI], p | replication | first {size} seeds: outcome | "
-        "predicted seeds for 0.8, 0.95 |",
-        "|---|---|---|---|---|---|",
-        *[
-            f"| {metric} | {r.outcome} | {estimate_cell(r)} | {r.replication:.0%} | {dqn_first[metric].outcome} | "
-            f"{seeds_text(dqn_first[metric])} |"
-            for metric, r in dqn.items()
-        ],
-        "",
-        f"`true higher`: Double DQN higher. Paired t-tests over the {len(jobs['DQN 300'])} pairs, Holm over the four "
-        "metrics.",
-        "",
         "## What survives",
         "",
         *survival(summaries, seeds, size),
