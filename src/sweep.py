@@ -75,8 +75,11 @@ class SweepCallback(Callback):
 
         assert self.sweep is not None and self.tracker is not None
         jobs = outcome_table(list(self.outcomes.values())) if self.outcomes else None
-        with self.tracker.ending_open_runs():  # a report that fails fails the sweep run
-            report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs)
+        if jobs is None and not self._finished_jobs():  # e.g. a study rerun that only confirms, from finished runs
+            log.info("sweep %s finished no job: no report", self.sweep.sweep_id)
+        else:
+            with self.tracker.ending_open_runs():  # a report that fails fails the sweep run
+                report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs)
         self._close(Record())
 
     def _close(self, record: Record | None) -> None:
@@ -93,6 +96,12 @@ class SweepCallback(Callback):
             self.tracker.finish({self.sweep.run_id: record})
         Sweep.remove()
         self.sweep = None
+
+    def _finished_jobs(self) -> bool:
+        """Whether any job run of the sweep is FINISHED (those of other processes included)."""
+        assert self.tracker is not None and self.sweep is not None
+        wanted = runs_filter(RunKind.JOB, self.sweep.sweep_id, "FINISHED")
+        return bool(self.tracker.client.search_runs([self.tracker.experiment_id], wanted, max_results=1))
 
     def _joined(self) -> bool:
         """Whether any run belongs to the sweep besides its own."""

@@ -10,11 +10,11 @@ import logging
 import math
 import threading
 import time
+import uuid
 import warnings
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import optuna
 import yaml
 from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -23,9 +23,17 @@ from hydra.core.utils import JobStatus
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
-from src.analysis import metrics
-from src.analysis.report import setup_metrics
-from src.analysis.study import METRIC, PruningPlan, from_target, make_pruner, scalar_objective
+from hydra_plugins.ddqn_stability import _confirm
+from src.analysis.study import (
+    METRIC,
+    PruningPlan,
+    fresh_seeds,
+    from_target,
+    healthy_metrics,
+    make_pruner,
+    scalar_objective,
+    top_trials,
+)
 from src.execution.progress import Progress
 from src.tracking.runs import Record, Tracker, base_tags, search_all, summary_metrics, tracking_uri
 from src.tracking.schema import RunKind, Tag, runs_filter
@@ -98,6 +106,10 @@ class OptunaStudySweeper:
         self.storage: str = settings.storage or f"sqlite:///{Path.cwd() / 'mlruns' / 'optuna.db'}"
         self.config: DictConfig | None = None
         self.launcher = None
+        self.worker = uuid.uuid4().hex  # tells this worker's trials apart (``_confirm.confirms``)
+        if settings.confirm.enabled:  # bad values fail here, before any run exists
+            top_trials({}, settings.confirm.top_k)
+            fresh_seeds((), settings.confirm.seeds)
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         from hydra.core.plugins import Plugins
@@ -172,7 +184,10 @@ class OptunaStudySweeper:
                     job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
                 counts = {"complete": self.completed, "pruned": self.pruned, "failed": self.failed}
                 progress.update(len(trials), counts | self._best(study))
-        self._summarize(study, tracker, sweep)
+            confirmed = None
+            if s.confirm.enabled:
+                confirmed = _confirm.Confirmation(self, tracker, sweep).run(study, arguments, job_idx)
+        self._summarize(study, tracker, sweep, confirmed)
         if self.completed == 0 and self.failed > 0:
             raise RuntimeError(
                 f"every trial of this worker failed ({self.failed} of study {s.study_name!r}); see the log above"
@@ -205,6 +220,8 @@ class OptunaStudySweeper:
         runs = tracker.open([self._trial_run(sweep, t) for t in trials])
         for trial, run_id in zip(trials, runs, strict=True):
             trial.set_user_attr("mlflow_run_id", run_id)
+            trial.set_user_attr(_confirm.SEEDS, list(range(self.settings.seeds_per_trial)))
+            trial.set_user_attr(_confirm.ARGUMENTS, list(arguments))
         jobs = {
             t.number: [
                 [
@@ -274,6 +291,7 @@ class OptunaStudySweeper:
     def _tell(self, study: optuna.Study, trial: optuna.Trial, *args: Any, **kwargs: Any) -> None:
         """``study.tell``; a sampler that ends the study (the grid sampler, once its grid is done) calls
         ``study.stop``, which raises outside ``optimize``: the trial is stored all the same, and no more are asked."""
+        trial.set_user_attr(_confirm.WORKER, self.worker)
         try:
             study.tell(trial, *args, **kwargs)
         except RuntimeError as error:
@@ -288,14 +306,13 @@ class OptunaStudySweeper:
         if isinstance(job_returns, Exception) or any(r.status != JobStatus.COMPLETED for r in job_returns):
             return None
         outcomes = [r.return_value for r in job_returns]
-        healthy = [o.episode_return for o in outcomes if not o.summary.get("diverged_at_episode")]
-        if not healthy:
-            return None
         cfg = job_returns[0].cfg
-        bounds = (cfg.env.r_min, cfg.env.r_max)
-        values = setup_metrics(metrics.clip_to_bounds(np.stack(healthy), *bounds)[0], *bounds)
-        values["n_diverged"] = float(len(outcomes) - len(healthy))
-        share = len(healthy) / len(outcomes)
+        diverged = [bool(o.summary.get("diverged_at_episode")) for o in outcomes]
+        healthy = healthy_metrics([o.episode_return for o in outcomes], diverged, cfg.env.r_min, cfg.env.r_max)
+        if healthy is None:
+            return None
+        share, values = healthy
+        values["n_diverged"] = float(sum(diverged))
         s = self.settings
         if s.mode == "multi":
             out = [share * values.get(METRIC[name], math.nan) for name in s.directions]
@@ -307,8 +324,11 @@ class OptunaStudySweeper:
         names = list(self.settings.directions) if self.settings.mode == "multi" else ["objective"]
         return summary_metrics(dict(zip(names, values, strict=True)) | metrics_of_setup)
 
-    def _summarize(self, study: optuna.Study, tracker: Tracker, sweep: Sweep | None) -> None:
-        """Best params as a reusable experiment config, the Pareto front, and Optuna's plots."""
+    def _summarize(
+        self, study: optuna.Study, tracker: Tracker, sweep: Sweep | None, confirmed: list[_confirm.Confirmed] | None
+    ) -> None:
+        """Best params as a reusable experiment config (the confirmed winner's, after a confirmation), the
+        confirmation table, the Pareto front, and Optuna's plots."""
         folder = Path(str(self.config.hydra.sweep.dir)) / "optuna"
         (folder / "conf" / "experiment").mkdir(parents=True, exist_ok=True)
         complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
@@ -321,6 +341,12 @@ class OptunaStudySweeper:
             (folder / "pareto_front.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(front)))
             log.info("Pareto front of study %s: trials %s", study.study_name, [t.number for t in best])
         chosen = max(best, key=lambda t: sum(t.values))
+        lines = [f"Best trial {chosen.number} of Optuna study {study.study_name!r}, values {list(chosen.values)}."]
+        if confirmed:
+            _confirm.write_table(confirmed, folder / "confirmation.csv")
+            lines = self._confirmation_lines(study, chosen, confirmed)
+            confirmed_best = _confirm.winner(confirmed)
+            chosen = chosen if confirmed_best is None else study.trials[confirmed_best.trial]
         nested: dict = {}
         for key, value in chosen.params.items():
             node = nested
@@ -329,17 +355,34 @@ class OptunaStudySweeper:
                 node = node.setdefault(part, {})
             node[leaf] = yaml.safe_load(value) if isinstance(value, str) and value.startswith("[") else value
         name = f"{self.settings.study_name}_best"
-        header = (
-            f"# @package _global_\n# Best trial {chosen.number} of Optuna study {study.study_name!r}, values "
-            f"{list(chosen.values)}.\n# python -m src.train hydra.searchpath=[file://{folder / 'conf'}] "
-            f"experiment={name}\n"
-        )
+        run = f"python -m src.train hydra.searchpath=[file://{folder / 'conf'}] experiment={name}"
+        header = "".join(f"# {line}\n" for line in ["@package _global_", *lines, run])
         path = folder / "conf" / "experiment" / f"{name}.yaml"
         path.write_text(header + OmegaConf.to_yaml(OmegaConf.create(nested)))
         log.info("best params of study %s (trial %d) -> %s", study.study_name, chosen.number, path)
         self._plots(study, folder)
         if sweep is not None:
             tracker.log_artifacts(sweep.run_id, str(folder), "optuna")
+
+    def _confirmation_lines(
+        self, study: optuna.Study, best: optuna.trial.FrozenTrial, confirmed: list[_confirm.Confirmed]
+    ) -> list[str]:
+        """The best-params file's header after a confirmation: which trial won the study, which won confirmation."""
+        c, seeds = _confirm.winner(confirmed), confirmed[0].seeds
+        top = "the mean objective" if self.settings.mode == "multi" else "the objective"
+        lines = [
+            f"Optuna study {study.study_name!r}: its top {len(confirmed)} trials trained again on {len(seeds)} fresh "
+            f"seeds ({seeds[0]}-{seeds[-1]}, none of the study's); {top} there, 95 % CI a bootstrap over those seeds:",
+            *(
+                f"  trial {r.trial}: study {r.study_value:.4f} (rank {r.study_rank}), fresh seeds {r.fresh_value:.4f} "
+                f"[{r.fresh_ci_low:.4f}, {r.fresh_ci_high:.4f}]"
+                for r in confirmed
+            ),
+            f"Study winner: trial {best.number} (study {_confirm.trial_score(best):.4f}).",
+        ]
+        if c is None:
+            return [*lines, "Confirmed winner: none (every fresh seed diverged): these are the study winner's params."]
+        return [*lines, f"Confirmed winner: trial {c.trial} (best on the fresh seeds): these are its params."]
 
     def _plots(self, study: optuna.Study, folder: Path) -> None:
         import matplotlib

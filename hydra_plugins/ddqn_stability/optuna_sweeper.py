@@ -37,6 +37,15 @@ PRUNERS = {
 
 
 @dataclass
+class ConfirmConf:
+    """After the study, its top trials trained again on fresh seeds (docs/optuna_confirm.md)."""
+
+    enabled: bool = False  # on in hparams_search=stability
+    top_k: int = 3  # the study's best trials to confirm
+    seeds: int = 30  # fresh seeds, each confirmed trial trains them all: those after the largest any trial trained
+
+
+@dataclass
 class OptunaSweeperConf:
     _target_: str = "hydra_plugins.ddqn_stability.optuna_sweeper.OptunaSweeper"
     _recursive_: bool = False  # the sampler and pruner stay configs: the study makes them (worker seeds)
@@ -63,6 +72,7 @@ class OptunaSweeperConf:
     pruner: Any = MISSING  # a _target_ node: hydra/sweeper/pruner=median (default), none, hyperband, ... (scalar mode)
     prune_every: int = 10  # episodes per reported block of the intermediate objective
     params: dict[str, str] = field(default_factory=dict)
+    confirm: ConfirmConf = field(default_factory=ConfirmConf)
 
 
 for _name, _target in SAMPLERS.items():

@@ -9,14 +9,16 @@ have finished another block of episodes, and stops the seeds of a trial the prun
 from __future__ import annotations
 
 import json
+import math
 import os
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 import optuna
 
-from src.analysis import metrics
+from src.analysis import metrics, stats
 
 ENV = "DDQN_STABILITY_PRUNING"
 # the setup metric (src.analysis.report.setup_metrics) behind each objective name
@@ -42,6 +44,76 @@ def curves_objective(curves: np.ndarray, r_min: float, r_max: float, weights: di
     from src.analysis.report import setup_metrics
 
     return scalar_objective(setup_metrics(metrics.clip_to_bounds(curves, r_min, r_max)[0], r_min, r_max), weights)
+
+
+def healthy_metrics(
+    curves: Sequence[np.ndarray], diverged: Sequence[bool], r_min: float, r_max: float
+) -> tuple[float, dict[str, float]] | None:
+    """The setup metrics of the seeds that did not diverge (returns clipped to the bounds), and those seeds' share of
+    all seeds: a trial's objective is that share times the objective of its metrics. None if every seed diverged."""
+    from src.analysis.report import setup_metrics
+
+    healthy = [c for c, d in zip(curves, diverged, strict=True) if not d]
+    if not healthy:
+        return None
+    values = setup_metrics(metrics.clip_to_bounds(np.stack(healthy), r_min, r_max)[0], r_min, r_max)
+    return len(healthy) / len(curves), values
+
+
+def seeds_objective(
+    curves: Sequence[np.ndarray], diverged: Sequence[bool], r_min: float, r_max: float, weights: dict[str, float]
+) -> float:
+    """The scalar objective of these seeds: the share that did not diverge times ``scalar_objective`` of their
+    metrics; NaN if all diverged."""
+    healthy = healthy_metrics(curves, diverged, r_min, r_max)
+    return math.nan if healthy is None else healthy[0] * scalar_objective(healthy[1], weights)
+
+
+def objective_ci(
+    curves: Sequence[np.ndarray],
+    diverged: Sequence[bool],
+    r_min: float,
+    r_max: float,
+    weights: dict[str, float],
+    confidence: float = 0.95,
+) -> tuple[float, float, float]:
+    """The scalar objective of these seeds with a CI over the seeds: (value, low, high).
+
+    When every weighted metric is a mean over seeds (stable gain, s_conv, ...), the objective is the mean of
+    each seed's own score (the weighted mean of its metrics; 0 for a seed that diverged), and the CI is a
+    percentile bootstrap of that mean over the seeds (``stats.bootstrap_ci``): seeds are independent draws,
+    and the scores, bounded and often piled at 0, need no normal approximation. A statistic of all seeds
+    together (experiment stability) has no per-seed score and would pair a resampled seed with its own
+    copy: then a jackknife over the seeds (``stats.jackknife_ci``), as ``setup_metrics`` does for it.
+    """
+    if len(curves) < 3:
+        raise ValueError(f"a CI of the objective needs at least 3 seeds, got {len(curves)}")
+    value = seeds_objective(curves, diverged, r_min, r_max, weights)
+    pairs = zip(curves, diverged, strict=True)
+    scores = [0.0 if d else seeds_objective([c], [d], r_min, r_max, weights) for c, d in pairs]
+    if all(math.isfinite(s) for s in scores):
+        return value, *stats.bootstrap_ci(scores, confidence=confidence)
+
+    def statistic(seeds: np.ndarray) -> float:
+        return seeds_objective([curves[i] for i in seeds], [diverged[i] for i in seeds], r_min, r_max, weights)
+
+    _, low, high = stats.jackknife_ci(np.arange(len(curves)), statistic, confidence)
+    return value, low, high
+
+
+def fresh_seeds(used: Iterable[int], n: int) -> list[int]:
+    """``n`` seeds that a study never used: those after the largest seed any of its trials trained."""
+    if n < 3:
+        raise ValueError(f"hydra.sweeper.confirm.seeds must be at least 3 (a CI over seeds), got {n}")
+    start = max(used, default=-1) + 1
+    return list(range(start, start + n))
+
+
+def top_trials(scores: Mapping[int, float], k: int) -> list[int]:
+    """The numbers of the ``k`` trials of highest score, best first; a tie goes to the earlier trial."""
+    if k < 1:
+        raise ValueError(f"hydra.sweeper.confirm.top_k must be at least 1, got {k}")
+    return sorted(scores, key=lambda number: (-scores[number], number))[:k]
 
 
 def make_pruner(config: dict) -> optuna.pruners.BasePruner:

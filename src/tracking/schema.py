@@ -13,6 +13,7 @@ class RunKind(StrEnum):
     JOB = "job"  # one trained agent
     SETUP = "setup"  # the seeds of one config of a sweep, aggregated
     TRIAL = "trial"  # one Optuna trial; its seeds' job runs are its children
+    CONFIRMATION = "confirmation"  # a top trial of a study rerun on fresh seeds; those seeds' job runs are its children
     EVALUATION = "evaluation"  # greedy episodes of a job's saved agent (python -m src.evaluate), a child of the job
 
 
@@ -30,6 +31,8 @@ class Tag(StrEnum):
     TRIAL_NUMBER = "trial_number"
     STUDY_NAME = "study_name"
     STUDY_STORAGE = "study_storage"  # redacted of any password
+    CONFIRM_ID = "confirm_id"  # a confirmation's identity: study, trial, its config and the fresh seeds (a hash)
+    CONFIRM_SEEDS = "confirm_seeds"  # the fresh seeds of a confirmation, first-last
     JOINED = "study_joined"  # when an Optuna worker's sweep run joined its study (ns since the epoch)
     PARENT = "mlflow.parentRunId"
     RUN_NAME = "mlflow.runName"

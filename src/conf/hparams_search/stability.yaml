@@ -28,6 +28,10 @@ hydra:
       convergence_stability: maximize
       experiment_stability: maximize
       normalized_auc: maximize
+    confirm:                      # the winner's curse: the top trials trained again on fresh seeds, after the study
+      enabled: true               # stability_best.yaml holds the best on those seeds (docs/optuna_confirm.md)
+      top_k: 3
+      seeds: 30                   # the seeds after the largest any trial trained, the same for each confirmed trial
     prune_every: 10               # report the intermediate objective every 10 episodes
     params:
       replay.capacity: range(50,1000,50)
