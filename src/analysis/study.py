@@ -77,7 +77,7 @@ def objective_ci(
     weights: dict[str, float],
     confidence: float = 0.95,
 ) -> tuple[float, float, float]:
-    """The scalar objective of these seeds with a CI over the seeds: (value, low, high).
+    """The scalar objective of these seeds with a CI over the seeds: (value, low, high); NaN if all diverged.
 
     When every weighted metric is a mean over seeds (stable gain, s_conv, ...), the objective is the mean of
     each seed's own score (the weighted mean of its metrics; 0 for a seed that diverged), and the CI is a
@@ -89,16 +89,19 @@ def objective_ci(
     if len(curves) < 3:
         raise ValueError(f"a CI of the objective needs at least 3 seeds, got {len(curves)}")
     value = seeds_objective(curves, diverged, r_min, r_max, weights)
+    if all(diverged):  # no objective, as for a trial whose seeds all diverged
+        return value, math.nan, math.nan
     pairs = zip(curves, diverged, strict=True)
     scores = [0.0 if d else seeds_objective([c], [d], r_min, r_max, weights) for c, d in pairs]
     if all(math.isfinite(s) for s in scores):
         return value, *stats.bootstrap_ci(scores, confidence=confidence)
 
-    def statistic(seeds: np.ndarray) -> float:
-        return seeds_objective([curves[i] for i in seeds], [diverged[i] for i in seeds], r_min, r_max, weights)
+    def statistic(seeds: np.ndarray) -> float:  # the seeds' indices (as floats: jackknife_ci casts)
+        kept = seeds.astype(int)
+        return seeds_objective([curves[i] for i in kept], [diverged[i] for i in kept], r_min, r_max, weights)
 
     _, low, high = stats.jackknife_ci(np.arange(len(curves)), statistic, confidence)
-    return value, low, high
+    return value, float(low), float(high)
 
 
 def fresh_seeds(used: Iterable[int], n: int) -> list[int]:

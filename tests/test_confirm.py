@@ -1,0 +1,126 @@
+"""The confirmation stage's pure parts (``hydra.sweeper.confirm``): fresh seeds, ranking, the objective's CI,
+which worker confirms, the confirmed winner. The end-to-end study is in tests/test_optuna.py (slow)."""
+
+import datetime
+
+import numpy as np
+import optuna
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hydra_plugins.ddqn_stability._confirm import Confirmed, confirms, trial_score, winner
+from src.analysis.study import fresh_seeds, objective_ci, seeds_objective, top_trials
+
+# 10 episodes in [0, 10]: the end windows are one episode, so stable gain = max(0, (R_n - R_1) / 10) x s_conv
+RISE = np.array([0.0] * 9 + [10.0])  # never decreases: s_conv 1, stable gain 1
+HALF = np.array([0.0] * 9 + [5.0])  # stable gain 0.5
+FLAT = np.zeros(10)  # stable gain 0
+
+
+def test_fresh_seeds_start_after_the_largest_seed_used():
+    assert fresh_seeds([0, 1, 2, 3, 4, 5, 6, 7, 8, 9], 4) == [10, 11, 12, 13]
+    assert fresh_seeds([3, 0, 7], 3) == [8, 9, 10]  # the largest, not the count
+    assert fresh_seeds([], 3) == [0, 1, 2]
+
+
+def test_fresh_seeds_need_three():
+    with pytest.raises(ValueError, match="confirm.seeds must be at least 3"):
+        fresh_seeds([0], 2)
+
+
+@given(st.sets(st.integers(0, 10_000), max_size=50), st.integers(3, 200))
+def test_fresh_seeds_are_new_distinct_and_consecutive(used, n):
+    seeds = fresh_seeds(used, n)
+    assert len(set(seeds)) == n and not set(seeds) & used and seeds == list(range(seeds[0], seeds[0] + n))
+
+
+def test_top_trials_best_first_ties_to_the_earlier_trial():
+    scores = {0: 0.2, 1: 0.5, 2: 0.1, 3: 0.5, 4: 0.4}
+    assert top_trials(scores, 3) == [1, 3, 4]
+    assert top_trials(scores, 10) == [1, 3, 4, 0, 2]
+    with pytest.raises(ValueError, match="top_k must be at least 1"):
+        top_trials(scores, 0)
+
+
+def test_objective_ci_is_a_bootstrap_of_the_seeds_scores_with_diverged_seeds_at_zero():
+    # seeds' stable gains 1, 0.5, 0 and a diverged seed: objective 3/4 x mean(1, 0.5, 0) = mean(1, 0.5, 0, 0)
+    curves, diverged = [RISE, HALF, FLAT, RISE], [False, False, False, True]
+    value, low, high = objective_ci(curves, diverged, 0.0, 10.0, {"stable_gain": 1.0})
+    assert value == pytest.approx(0.375)
+    assert value == pytest.approx(seeds_objective(curves, diverged, 0.0, 10.0, {"stable_gain": 1.0}))
+    assert 0.0 <= low < value < high <= 1.0  # a percentile bootstrap stays within the scores' range
+
+
+def test_objective_ci_of_a_statistic_of_all_seeds_is_a_jackknife():
+    # experiment stability of RISE, HALF, FLAT: pairs 0.95 (RISE-HALF), 0.9, 0.95 -> 0.9333; x 3/4 healthy = 0.7.
+    # Leave-one-out: 2/3 x 0.95, 2/3 x 0.9, 2/3 x 0.95, 0.9333 (mean 0.7); se = sqrt(3/4 x 0.073333) = 0.234521;
+    # t(0.975, 3) = 3.182446: half-width 0.746350.
+    curves, diverged = [RISE, HALF, FLAT, RISE], [False, False, False, True]
+    value, low, high = objective_ci(curves, diverged, 0.0, 10.0, {"experiment_stability": 1.0})
+    assert value == pytest.approx(0.7)
+    assert (low, high) == pytest.approx((0.7 - 0.746350, 0.7 + 0.746350), abs=1e-5)
+
+
+def test_objective_ci_needs_three_seeds():
+    with pytest.raises(ValueError, match="at least 3 seeds"):
+        objective_ci([RISE, FLAT], [False, False], 0.0, 10.0, {"stable_gain": 1.0})
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["rise", "half", "flat"]), st.booleans()), min_size=3, max_size=8))
+def test_objective_ci_holds_the_objective(seeds):
+    curves = [{"rise": RISE, "half": HALF, "flat": FLAT}[name] for name, _ in seeds]
+    diverged = [d for _, d in seeds]
+    value, low, high = objective_ci(curves, diverged, 0.0, 10.0, {"stable_gain": 1.0})
+    if all(diverged):
+        assert np.isnan([value, low, high]).all()  # no objective, as for a trial that fails
+    else:
+        assert 0.0 <= low <= value + 1e-12 and value <= high + 1e-12 <= 1.0 + 1e-12
+
+
+State = optuna.trial.TrialState
+DONE, RUNNING, WAITING, FAILED = State.COMPLETE, State.RUNNING, State.WAITING, State.FAIL
+
+
+def trial(number: int, state: State, worker: str | None, minute: int) -> optuna.trial.FrozenTrial:
+    value = 0.5 if state == State.COMPLETE else None
+    made = optuna.trial.create_trial(state=state, value=value, user_attrs={"worker": worker} if worker else {})
+    made.number = number
+    if state.is_finished():
+        made.datetime_complete = datetime.datetime(2026, 1, 1, 12, minute)
+    return made
+
+
+def test_the_worker_that_told_last_confirms():
+    trials = [trial(0, DONE, "a", 1), trial(1, DONE, "b", 2), trial(2, DONE, "a", 3)]
+    assert confirms(trials, "a") and not confirms(trials, "b")
+
+
+def test_no_worker_confirms_while_a_trial_runs_or_waits():
+    for other in (RUNNING, WAITING):
+        trials = [trial(0, DONE, "a", 1), trial(1, other, None, 0)]
+        assert not confirms(trials, "a")
+
+
+def test_a_dead_workers_trials_do_not_count_and_a_worker_that_told_none_confirms_when_nothing_runs():
+    # trial 1 was failed (stale heartbeat) by another worker: it carries no teller, though it ended last
+    trials = [trial(0, DONE, "a", 1), trial(1, FAILED, None, 5)]
+    assert confirms(trials, "a")
+    assert confirms(trials, "rerun")  # told no trial: confirms, nothing runs
+    assert not confirms([*trials, trial(2, RUNNING, None, 0)], "rerun")
+
+
+def confirmed(number: int, rank: int, fresh: float) -> Confirmed:
+    return Confirmed(number, rank, 1.0 - rank / 10, [10, 11, 12], fresh, fresh - 0.1, fresh + 0.1, "run", False)
+
+
+def test_the_confirmed_winner_is_the_best_on_fresh_seeds():
+    results = [confirmed(4, 1, 0.3), confirmed(7, 2, 0.6), confirmed(1, 3, 0.6), confirmed(2, 4, float("nan"))]
+    assert winner(results).trial == 7  # the tie at 0.6 goes to the better study rank
+    assert winner([confirmed(2, 1, float("nan"))]) is None
+
+
+def test_a_trials_score_is_its_value_or_the_mean_of_its_values():
+    assert trial_score(optuna.trial.create_trial(value=0.25)) == 0.25
+    assert trial_score(optuna.trial.create_trial(values=[0.2, 0.4, 0.9])) == pytest.approx(0.5)
