@@ -7,23 +7,29 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import optuna
+import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
+from src.analysis.study import seeds_objective
 from tests.conftest import CONF
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
 
-def study_command(tmp_path: Path, uri: str, *overrides: str, name: str = "study", exit_code: int = 0) -> str:
+def study_command(
+    tmp_path: Path, uri: str, *overrides: str, name: str = "study", exit_code: int = 0, confirm: bool = False
+) -> str:
+    """A tiny study (4 trials of 2 seeds x 4 episodes); without the preset's confirmation unless ``confirm``."""
     command = [
         sys.executable, "-m", "src.train", "-m", "hparams_search=stability",
         "hydra.sweeper.n_trials=4", "hydra.sweeper.trials_per_batch=4", "hydra.sweeper.seeds_per_trial=2",
         f"hydra.sweeper.storage=sqlite:///{tmp_path / 'optuna.db'}", "train.episodes=4",
-        f"hydra.sweep.dir={tmp_path / name}", *overrides,
+        f"hydra.sweep.dir={tmp_path / name}", f"hydra.sweeper.confirm.enabled={str(confirm).lower()}", *overrides,
     ]  # fmt: skip
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     out = subprocess.run(command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -76,6 +82,55 @@ def test_study_trials_runs_resume_and_best_params(tmp_path, tracking_uri):
     assert cfg.agent.lr == pytest.approx(best.params["agent.lr"])
     assert cfg.replay.capacity == best.params["replay.capacity"]
     assert str(list(cfg.agent.network.hidden_sizes)).replace(" ", "") == best.params["agent.network.hidden_sizes"]
+
+
+def test_confirmation_trains_the_top_trials_again_on_fresh_seeds_and_resumes(tmp_path, tracking_uri):
+    confirm = ["hydra.sweeper.confirm.top_k=2", "hydra.sweeper.confirm.seeds=4", "train.episodes=10"]
+    study_command(tmp_path, tracking_uri, *confirm, confirm=True)
+    study = load(tmp_path)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    top = sorted(complete, key=lambda t: (-t.value, t.number))[:2]
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    (sweep,) = client.search_runs([experiment], "tags.run_kind = 'sweep'")
+    runs = client.search_runs([experiment], "tags.run_kind = 'confirmation'")
+    assert sorted(int(r.data.tags["trial_number"]) for r in runs) == sorted(t.number for t in top)
+    study_seeds = {int(j.data.tags["seed"]) for j in client.search_runs([experiment], "tags.run_kind = 'job'")
+                   if client.get_run(j.data.tags["mlflow.parentRunId"]).data.tags["run_kind"] == "trial"}  # fmt: skip
+    assert study_seeds == {0, 1}
+    fresh = {}
+    for run in runs:
+        trial = study.trials[int(run.data.tags["trial_number"])]
+        assert run.info.status == "FINISHED" and run.data.tags["mlflow.parentRunId"] == sweep.info.run_id
+        assert run.data.params == {k: str(v) for k, v in trial.params.items()}
+        m = run.data.metrics
+        assert m["study_value"] == pytest.approx(trial.value)
+        assert m["fresh_ci_low"] <= m["fresh_value"] <= m["fresh_ci_high"]
+        jobs = client.search_runs([experiment], f"tags.mlflow.parentRunId = '{run.info.run_id}'")
+        assert sorted(int(j.data.tags["seed"]) for j in jobs) == [2, 3, 4, 5]  # after the study's seeds 0-1
+        assert all(j.data.params["agent.lr"] == str(trial.params["agent.lr"]) for j in jobs)
+        curves = [np.array([x.value for x in client.get_metric_history(j.info.run_id, "episode_return")]) for j in jobs]
+        diverged = [bool(j.data.metrics["diverged_at_episode"]) for j in jobs]
+        assert m["fresh_value"] == pytest.approx(seeds_objective(curves, diverged, 0.0, 200.0, {"stable_gain": 1.0}))
+        fresh[trial.number] = m["fresh_value"]
+    confirmed = min(top, key=lambda t: (-fresh[t.number], -t.value, t.number)).number
+    best = tmp_path / "study" / "optuna" / "conf" / "experiment" / "stability_best.yaml"
+    text = best.read_text()
+    assert f"Study winner: trial {study.best_trial.number} " in text
+    assert f"Confirmed winner: trial {confirmed} (best on the fresh seeds)" in text
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[f"hydra.searchpath=[file://{best.parents[1]}]",
+                                                       "experiment=stability_best"])  # fmt: skip
+    assert cfg.agent.lr == pytest.approx(study.trials[confirmed].params["agent.lr"])
+    table = pd.read_csv(tmp_path / "study" / "optuna" / "confirmation.csv")
+    assert table.loc[table["confirmed_winner"], "trial"].tolist() == [confirmed]
+
+    before = {r.info.run_id for r in client.search_runs([experiment], "tags.run_kind != 'sweep'", max_results=1000)}
+    out = study_command(tmp_path, tracking_uri, *confirm, "hydra.sweeper.n_trials=0", name="again", confirm=True)
+    after = {r.info.run_id for r in client.search_runs([experiment], "tags.run_kind != 'sweep'", max_results=1000)}
+    assert after == before and "(2 read back from finished runs)" in out  # the rerun trains and adds nothing
+    again = tmp_path / "again" / "optuna" / "conf" / "experiment" / "stability_best.yaml"
+    assert f"Confirmed winner: trial {confirmed} " in again.read_text()
 
 
 def test_multi_objective_pareto_front(tmp_path, tracking_uri):
@@ -156,7 +211,8 @@ def create_stores(tmp_path: Path, uri: str) -> None:
 
 def test_two_workers_at_once_share_the_study(tmp_path, tracking_uri):
     create_stores(tmp_path, tracking_uri)
-    small = ["hydra.sweeper.n_trials=4", "hydra.sweeper.trials_per_batch=2", "train.episodes=4"]
+    small = ["hydra.sweeper.n_trials=4", "hydra.sweeper.trials_per_batch=2", "train.episodes=4",
+             "hydra.sweeper.confirm.seeds=4"]  # fmt: skip
     workers = [study_process(tmp_path, tracking_uri, f"worker{k}", *small) for k in range(2)]
     outputs = [finish(w) for w in workers]
     assert [w.returncode for w in workers] == [0, 0], [o[-2000:] for o in outputs]
@@ -173,12 +229,17 @@ def test_two_workers_at_once_share_the_study(tmp_path, tracking_uri):
     for trial in trials:
         run = client.get_run(trial.user_attrs["mlflow_run_id"])
         assert run.data.tags["trial_number"] == str(trial.number) and run.data.tags["study_name"] == "stability"
+    # the worker that told the last trial confirmed the study's top 3, and no confirmation was trained twice
+    confirmations = [r for r in runs if r.data.tags["run_kind"] == "confirmation"]
+    top = sorted(trials, key=lambda t: (-t.value, t.number))[:3]
+    assert {r.data.tags["trial_number"] for r in confirmations} >= {str(t.number) for t in top}
+    assert len({r.data.tags["confirm_id"] for r in confirmations}) == len(confirmations)
 
 
 def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     create_stores(tmp_path, tracking_uri)
     beat = ["hydra.sweeper.n_trials=2", "hydra.sweeper.trials_per_batch=2", "hydra.sweeper.heartbeat_interval=1",
-            "hydra.sweeper.grace_period=3", "hydra/sweeper/pruner=none"]  # fmt: skip
+            "hydra.sweeper.grace_period=3", "hydra/sweeper/pruner=none", "hydra.sweeper.confirm.seeds=4"]  # fmt: skip
     doomed = study_process(tmp_path, tracking_uri, "doomed", *beat, "train.episodes=400")
     deadline = time.time() + 120
     while time.time() < deadline and doomed.poll() is None:
