@@ -85,7 +85,8 @@ DONE, RUNNING, WAITING, FAILED = State.COMPLETE, State.RUNNING, State.WAITING, S
 
 def trial(number: int, state: State, worker: str | None, minute: int) -> optuna.trial.FrozenTrial:
     value = 0.5 if state == State.COMPLETE else None
-    made = optuna.trial.create_trial(state=state, value=value, user_attrs={"worker": worker} if worker else {})
+    told = {"told": {"worker": worker}} if worker else {}
+    made = optuna.trial.create_trial(state=state, value=value, user_attrs=told)
     made.number = number
     if state.is_finished():
         made.datetime_complete = datetime.datetime(2026, 1, 1, 12, minute)

@@ -33,9 +33,9 @@ from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep
 
 log = logging.getLogger(__name__)
-WORKER = "worker"  # a trial's user attr: the worker that told it (an id per sweeper)
-SEEDS = "seeds"  # a trial's user attr: the seeds it trained
-ARGUMENTS = "arguments"  # a trial's user attr: the overrides every trial of its command had
+# A trial's user attr, set as it is told (one write): {"worker": the id of the sweeper that told it, "seeds": the
+# seeds it trained, "arguments": the overrides every trial of its command had}
+TOLD = "told"
 FINISHED = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.FAIL)
 
 
@@ -58,13 +58,13 @@ def confirms(trials: list[optuna.trial.FrozenTrial], worker: str) -> bool:
     """Whether this worker confirms the study: no trial is running or waiting (no live worker will tell another),
     and the last trial told by any worker was told by this one. Every worker tells its trials before it asks
     this, so of workers that finish together exactly one sees itself last; a worker that told no trial (a rerun
-    adding none) confirms when nothing runs. Trials failed for a dead worker carry no ``worker`` and count not."""
+    adding none) confirms when nothing runs. Trials failed for a dead worker carry no ``told`` and count not."""
     if any(t.state in (optuna.trial.TrialState.RUNNING, optuna.trial.TrialState.WAITING) for t in trials):
         return False
-    told = [t for t in trials if t.state in FINISHED and WORKER in t.user_attrs and t.datetime_complete]
-    if not any(t.user_attrs[WORKER] == worker for t in told):
+    told = [t for t in trials if t.state in FINISHED and TOLD in t.user_attrs and t.datetime_complete]
+    if not any(t.user_attrs[TOLD]["worker"] == worker for t in told):
         return True
-    return max(told, key=lambda t: (t.datetime_complete, t.number)).user_attrs[WORKER] == worker
+    return max(told, key=lambda t: (t.datetime_complete, t.number)).user_attrs[TOLD]["worker"] == worker
 
 
 def trial_score(trial: optuna.trial.FrozenTrial) -> float:
@@ -79,7 +79,7 @@ def confirm_id(study: optuna.Study, storage: str, trial: optuna.trial.FrozenTria
         "storage": redact(storage),
         "trial": trial.number,
         "params": trial.params,
-        "arguments": trial.user_attrs.get(ARGUMENTS),
+        "arguments": trial.user_attrs.get(TOLD, {}).get("arguments"),
         "seeds": seeds,
     }
     return hashlib.sha1(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -105,7 +105,8 @@ class Confirmation:
             return None
         top = [complete[n] for n in top_trials({n: trial_score(t) for n, t in complete.items()}, self.conf.top_k)]
         per_trial = self.sweeper.settings.seeds_per_trial
-        seeds = fresh_seeds((s for t in trials for s in t.user_attrs.get(SEEDS, range(per_trial))), self.conf.seeds)
+        used = (s for t in trials for s in t.user_attrs.get(TOLD, {}).get("seeds", range(per_trial)))
+        seeds = fresh_seeds(used, self.conf.seeds)
         ids = {t.number: confirm_id(study, self.sweeper.storage, t, seeds) for t in top}
         done = self._finished(list(ids.values()))
         todo = [t for t in top if ids[t.number] not in done]
@@ -154,7 +155,7 @@ class Confirmation:
         runs = self.tracker.open([self._run(study, t, ids[t.number], seeds) for t in todo])
         jobs = [
             [
-                *t.user_attrs.get(ARGUMENTS, arguments),
+                *t.user_attrs.get(TOLD, {}).get("arguments", arguments),
                 *(f"{k}={v}" for k, v in t.params.items()),
                 f"seed={seed}",
                 f"mlflow.parent_run_id={run_id}",

@@ -106,6 +106,7 @@ class OptunaStudySweeper:
         self.storage: str = settings.storage or f"sqlite:///{Path.cwd() / 'mlruns' / 'optuna.db'}"
         self.config: DictConfig | None = None
         self.launcher = None
+        self.arguments: list[str] = []  # the overrides every trial of this command has
         self.worker = uuid.uuid4().hex  # tells this worker's trials apart (``_confirm.confirms``)
         if settings.confirm.enabled:  # bad values fail here, before any run exists
             top_trials({}, settings.confirm.top_k)
@@ -164,7 +165,7 @@ class OptunaStudySweeper:
         space |= {o.key_or_group: distribution(o.value()) for o in overrides if o.is_sweep_override()}
         fixed = [o for o in overrides if not o.is_sweep_override()]
         space = {key: d for key, d in space.items() if key not in {o.key_or_group for o in fixed}}
-        arguments = [o.input_line for o in fixed]
+        arguments = self.arguments = [o.input_line for o in fixed]
         tracker = Tracker(tracking_uri(self.config.mlflow.tracking_uri), self.config.mlflow.experiment)
         sweep = current_sweep(tracker.experiment_id)
         rank = self._worker_rank(tracker, sweep)
@@ -220,8 +221,6 @@ class OptunaStudySweeper:
         runs = tracker.open([self._trial_run(sweep, t) for t in trials])
         for trial, run_id in zip(trials, runs, strict=True):
             trial.set_user_attr("mlflow_run_id", run_id)
-            trial.set_user_attr(_confirm.SEEDS, list(range(self.settings.seeds_per_trial)))
-            trial.set_user_attr(_confirm.ARGUMENTS, list(arguments))
         jobs = {
             t.number: [
                 [
@@ -291,7 +290,8 @@ class OptunaStudySweeper:
     def _tell(self, study: optuna.Study, trial: optuna.Trial, *args: Any, **kwargs: Any) -> None:
         """``study.tell``; a sampler that ends the study (the grid sampler, once its grid is done) calls
         ``study.stop``, which raises outside ``optimize``: the trial is stored all the same, and no more are asked."""
-        trial.set_user_attr(_confirm.WORKER, self.worker)
+        seeds = list(range(self.settings.seeds_per_trial))
+        trial.set_user_attr(_confirm.TOLD, {"worker": self.worker, "seeds": seeds, "arguments": self.arguments})
         try:
             study.tell(trial, *args, **kwargs)
         except RuntimeError as error:
