@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import time
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -91,11 +92,13 @@ class Confirmation:
     def __init__(self, sweeper: Any, tracker: Tracker, sweep: Sweep | None) -> None:
         self.sweeper, self.tracker, self.sweep = sweeper, tracker, sweep
         self.conf = sweeper.settings.confirm
-        self.seconds = 0.0
 
     def run(self, study: optuna.Study, arguments: list[str], job_idx: int) -> list[Confirmed] | None:
         """Confirm the study's top trials; None when this worker leaves it to another or no trial is complete."""
         start = time.perf_counter()
+        with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)  # a dead worker's trials: failed (and queued again)
         trials = study.get_trials(deepcopy=False)
         if not confirms(trials, self.sweeper.worker):
             log.info("confirmation left to the study's last worker (trials still running, or told after ours)")
@@ -121,13 +124,12 @@ class Confirmation:
             else trained[t.number]
             for k, t in enumerate(top, start=1)
         ]
-        self.seconds = time.perf_counter() - start
         for c in results:
             log.info(
                 "trial %d: study %.4f (rank %d), fresh seeds %.4f [%.4f, %.4f]",
                 c.trial, c.study_value, c.study_rank, c.fresh_value, c.fresh_ci_low, c.fresh_ci_high,
             )  # fmt: skip
-        log.info("confirmation took %.1fs", self.seconds)
+        log.info("confirmation took %.1fs", time.perf_counter() - start)
         return results
 
     def _finished(self, ids: list[str]) -> dict[str, Confirmed]:
