@@ -125,3 +125,16 @@ def test_the_confirmed_winner_is_the_best_on_fresh_seeds():
 def test_a_trials_score_is_its_value_or_the_mean_of_its_values():
     assert trial_score(optuna.trial.create_trial(value=0.25)) == 0.25
     assert trial_score(optuna.trial.create_trial(values=[0.2, 0.4, 0.9])) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize(("key", "value", "message"), [("top_k", 0, "top_k must be at least 1"),
+                                                        ("seeds", 2, "seeds must be at least 3")])  # fmt: skip
+def test_bad_confirm_settings_fail_when_the_sweeper_is_made(tmp_path, key, value, message):
+    from hydra_plugins.ddqn_stability._optuna import OptunaStudySweeper
+    from hydra_plugins.ddqn_stability.optuna_sweeper import ConfirmConf, OptunaSweeperConf
+
+    confirm = ConfirmConf(enabled=True, **{key: value})
+    with pytest.raises(ValueError, match=message):
+        OptunaStudySweeper(OptunaSweeperConf(storage=f"sqlite:///{tmp_path / 'optuna.db'}", confirm=confirm))
+    assert not list(tmp_path.iterdir())  # no storage made
+    OptunaStudySweeper(OptunaSweeperConf(confirm=ConfirmConf(enabled=False, **{key: value})))  # off: not checked
