@@ -372,7 +372,8 @@ class OptunaStudySweeper:
         top = "the mean objective" if self.settings.mode == "multi" else "the objective"
         lines = [
             f"Optuna study {study.study_name!r}: its top {len(confirmed)} trials trained again on {len(seeds)} fresh "
-            f"seeds ({seeds[0]}-{seeds[-1]}, none of the study's); {top} there, 95 % CI a bootstrap over those seeds:",
+            f"seeds ({seeds[0]}-{seeds[-1]}, none of the study's); {top} there with its 95 % CI over those seeds",
+            "(a bootstrap; a jackknife where it weights experiment stability: src.analysis.study.objective_ci):",
             *(
                 f"  trial {r.trial}: study {r.study_value:.4f} (rank {r.study_rank}), fresh seeds {r.fresh_value:.4f} "
                 f"[{r.fresh_ci_low:.4f}, {r.fresh_ci_high:.4f}]"
