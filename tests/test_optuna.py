@@ -2,9 +2,11 @@
 
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
+from contextlib import closing
 from pathlib import Path
 
 import numpy as np
@@ -245,7 +247,7 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     while time.time() < deadline and doomed.poll() is None:
         time.sleep(0.5)
         running = [t for t in load_or_none(tmp_path) if t.state == optuna.trial.TrialState.RUNNING]
-        if len(running) == 2:
+        if len(running) == 2 and heartbeats(tmp_path) == 2:  # both trials asked and beating: a worker mid-trial
             break
     doomed.kill()  # SIGKILL: no cleanup, its trials stay RUNNING with a stale heartbeat
     finish(doomed)
@@ -258,6 +260,12 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     retried = [optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(t) for t in trials]
     assert len(failed) == 2 and sorted(n for n in retried if n is not None) == sorted(t.number for t in failed)
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in trials if t not in failed), trials
+
+
+def heartbeats(tmp_path: Path) -> int:
+    """How many trials of the storage have a heartbeat (Optuna's RDB schema: its table trial_heartbeats)."""
+    with closing(sqlite3.connect(tmp_path / "optuna.db")) as db:
+        return db.execute("select count(*) from trial_heartbeats").fetchone()[0]
 
 
 def load_or_none(tmp_path: Path) -> list:
