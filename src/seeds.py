@@ -18,9 +18,8 @@ from src.tracking.runs import tracking_uri
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="seeds")
 def main(cfg: DictConfig) -> None:
     out = DOCS if cfg.out is None else Path(cfg.out)
-    generate(
-        tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment, out, list(cfg.extra), cfg.seeds, cfg.set_size
-    )
+    uri = tracking_uri(cfg.mlflow.tracking_uri)
+    generate(uri, cfg.mlflow.experiment, out, list(cfg.extra), cfg.seeds, cfg.set_size, list(cfg.sweeps))
 
 
 if __name__ == "__main__":
