@@ -1,6 +1,6 @@
 """``python -m src.seeds [key=value ...]``: regenerate docs/seeds.md (``src.analysis.documents.seeds``).
 
-The keys are ``conf/seeds.yaml``'s: ``seeds``, ``set_size``, ``sweeps``, ``extra`` (overrides added to every
+The keys are ``conf/seeds.yaml``'s: ``seeds``, ``set_size``, ``sweeps``, ``study``, ``extra`` (overrides added to every
 sweep), ``out``, ``mlflow.*``.
 """
 
@@ -19,7 +19,7 @@ from src.tracking.runs import tracking_uri
 def main(cfg: DictConfig) -> None:
     out = DOCS if cfg.out is None else Path(cfg.out)
     uri = tracking_uri(cfg.mlflow.tracking_uri)
-    generate(uri, cfg.mlflow.experiment, out, list(cfg.extra), cfg.seeds, cfg.set_size, list(cfg.sweeps))
+    generate(uri, cfg.mlflow.experiment, out, list(cfg.extra), cfg.seeds, cfg.set_size, list(cfg.sweeps), cfg.study)
 
 
 if __name__ == "__main__":

@@ -176,6 +176,7 @@ class SeedsConfig(ReproduceConfig):
     seeds: int = MISSING
     set_size: int = MISSING
     sweeps: list[str] = MISSING
+    study: bool = MISSING
 
 
 def leaves(schema: type, prefix: str = "") -> dict[str, Any]:

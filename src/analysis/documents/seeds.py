@@ -16,13 +16,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from src.analysis.documents.beyond import dqn_reliability
+from src.analysis.documents.beyond import completed_trials, dqn_reliability
 from src.analysis.documents.reproduce import command_line, provenance, run_train, sweep_tables
 from src.analysis.panel import Panel
 from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, reliability
 from src.analysis.report import seeds_text
 from src.analysis.verdicts import CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH, paper_claims
-from src.tracking.runs import open_experiment
+from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
+from src.tracking.schema import RunKind, runs_filter
 
 SWEEPS = {  # name -> overrides of experiment=paper_grid with seed=range(seeds)
     "DDQN 50": [],
@@ -139,9 +140,56 @@ def dqn_section(ddqn: pd.DataFrame, dqn: pd.DataFrame, seeds: int, size: int) ->
     ]
 
 
-def generate(uri: str, experiment: str, out: Path, extra: list[str], seeds: int, size: int, sweeps: list[str]) -> Path:
+STUDY = "seeds-stability"  # the default study, confirmed on fresh seeds (hydra.sweeper.confirm)
+
+
+def run_study(uri: str, experiment: str) -> None:
+    """The default Optuna study (``hparams_search=stability``, its confirmation on) into ``<experiment>-study``,
+    once: a study that has its trials already is not run again (that would add trials)."""
+    storage = f"sqlite:///{Path(uri.removeprefix('sqlite:///')).parent / 'seeds-optuna.db'}"
+    if not uri.startswith("sqlite:///"):
+        storage = "sqlite:///" + str(PROJECT_ROOT / "mlruns" / "seeds-optuna.db")
+    if completed_trials(storage, STUDY) == 0:
+        run_train(uri, ["hparams_search=stability", f"hydra.sweeper.storage={storage}",
+                        f"hydra.sweeper.study_name={STUDY}", f"mlflow.experiment={experiment}-study"])  # fmt: skip
+
+
+def confirmation_section(uri: str, experiment: str) -> list[str]:
+    """The study's top trials on fresh seeds: each trial's study value beside its value on the fresh seeds."""
+    client, experiment_id = open_experiment(uri, f"{experiment}-study")
+    runs = search_all(client, experiment_id, runs_filter(RunKind.CONFIRMATION, status="FINISHED", study_name=STUDY))
+    rows = sorted(runs, key=lambda r: r.data.metrics["study_rank"])
+    lines = [
+        "## The Optuna winner on fresh seeds",
+        "",
+        f"`python -m src.train -m hparams_search=stability` (the default study, here named {STUDY}), then its top "
+        "trials trained again on fresh seeds (`hydra.sweeper.confirm`, [optuna_confirm.md](optuna_confirm.md)): "
+        "each trial's objective on its study seeds beside the same objective on seeds the study never used "
+        "(percentile bootstrap CI over the fresh seeds).",
+        "",
+        "| study rank | trial | study value | fresh seeds: value [95 % CI] | change |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        m = r.data.metrics
+        lines.append(
+            f"| {int(m['study_rank'])} | {r.data.tags['trial_number']} | {m['study_value']:.4f} | "
+            f"{m['fresh_value']:.4f} [{m['fresh_ci_low']:.4f}, {m['fresh_ci_high']:.4f}] | "
+            f"{m['fresh_value'] - m['study_value']:+.4f} |"
+        )
+    if rows:
+        best = max(rows, key=lambda r: r.data.metrics["fresh_value"])
+        lines += ["", f"The confirmed winner is trial {best.data.tags['trial_number']} (study rank "
+                  f"{int(best.data.metrics['study_rank'])})."]  # fmt: skip
+    return [*lines, ""]
+
+
+def generate(
+    uri: str, experiment: str, out: Path, extra: list[str], seeds: int, size: int, sweeps: list[str], study: bool
+) -> Path:
     """Run the ``sweeps`` (names of SWEEPS; ``extra`` added to each) into ``experiment`` of the store ``uri`` with
-    ``seeds`` seeds, read them back and write ``out/seeds.md``; the document's path."""
+    ``seeds`` seeds, and with ``study`` the default Optuna study and its confirmation; read them back and write
+    ``out/seeds.md``; the document's path."""
     unknown = set(sweeps) - set(SWEEPS)
     if unknown:
         raise ValueError(f"unknown sweeps {sorted(unknown)}: choose among {list(SWEEPS)}")
@@ -149,6 +197,8 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], seeds: int,
     tasks = {name: [f"seed=range({seeds})", *SWEEPS[name], *extra] for name in sweeps}
     base = ["experiment=paper_grid", f"mlflow.experiment={experiment}"]
     walls = {name: run_train(uri, [*base, *task]) for name, task in tasks.items()}
+    if study:
+        run_study(uri, experiment)
     client, experiment_id = open_experiment(uri, experiment)
     jobs, spans = {}, {}
     for name, task in tasks.items():
@@ -159,6 +209,8 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], seeds: int,
         sections += text
     if {"DDQN 300", "DQN 300"} <= set(jobs):
         sections += dqn_section(jobs["DDQN 300"], jobs["DQN 300"], seeds, size)
+    if study:
+        sections += confirmation_section(uri, experiment)
     first = jobs[sweeps[0]]
     total = time.perf_counter() - start
     doc = [
