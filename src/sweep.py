@@ -72,11 +72,13 @@ class SweepCallback(Callback):
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         from src.analysis.report import outcome_table, report
+        from src.analysis.sequential import plan_of
 
         assert self.sweep is not None and self.tracker is not None
         jobs = outcome_table(list(self.outcomes.values())) if self.outcomes else None
         with self.tracker.ending_open_runs():  # a report that fails fails the sweep run
-            report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs)
+            plan = plan_of(config.hydra.sweeper)  # seeds=auto: when each verdict was decided
+            report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs, plan=plan)
         self._close(Record())
 
     def _close(self, record: Record | None) -> None:

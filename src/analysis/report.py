@@ -21,6 +21,7 @@ from src.analysis.figures import learning_curves, learnings_vs_instability, repl
 from src.analysis.panel import Panel
 from src.analysis.replication import TARGETS, Reliability, reliability
 from src.analysis.replication import table as reliability_table
+from src.analysis.sequential import Decision, Plan, decide_jobs, sequential_columns, sequential_section
 from src.analysis.verdicts import CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH, report_verdicts
 from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, ui_link
 from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
@@ -131,12 +132,13 @@ def assess(jobs: pd.DataFrame, r_min: float, r_max: float, seed: int = 0) -> lis
 
 
 def write_outputs(
-    table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: float, r_max: float
-) -> list[Reliability]:
+    table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: float, r_max: float, plan: Plan | None = None
+) -> tuple[list[Reliability], list[Decision]]:
     """setups.csv (tidy: the params that vary, and the metrics), verdicts.csv (every verdict with its replication
     probability and the seeds it needs), report.md (CIs and the verdicts), figures (power.png: each verdict's
     predicted replication by seeds); the diverged runs are left out of all of them but their count
-    (``n_diverged``). Returns the verdicts."""
+    (``n_diverged``). With a ``plan`` (``seeds=auto``), the seeds at which each verdict was decided, or that it is
+    open, in both. Returns the verdicts and the sequential decisions."""
     folder.mkdir(parents=True, exist_ok=True)
     params = list(jobs["params"].iloc[0])
     constant = [c for c in params if c not in NAMED_ALWAYS and table[c].nunique() == 1 and len(table) > 1]
@@ -144,8 +146,11 @@ def write_outputs(
     tidy.to_csv(folder / "setups.csv", index=False)
     healthy = jobs[~jobs["diverged"]] if "diverged" in jobs else jobs
     found = assess(healthy, r_min, r_max) if len(healthy) else []
-    reliability_table(found).to_csv(folder / "verdicts.csv", index=False)
+    decisions = decide_jobs(jobs, plan) if plan is not None else []
+    sequential_columns(reliability_table(found), decisions).to_csv(folder / "verdicts.csv", index=False)
     text = markdown_report(tidy, healthy, [c for c in params if c not in constant], r_min, r_max, found)
+    if plan is not None:
+        text += "\n" + "\n".join(sequential_section(decisions, plan, int(jobs["seed"].nunique())))
     if len(healthy) < len(jobs):
         note = (
             f"{len(jobs) - len(healthy)} runs diverged (a non-finite loss or Q-value): they are left out of every "
@@ -157,27 +162,39 @@ def write_outputs(
     if found:
         curves = {r.verdict.key: r.curve for r in found if len(r.curve)}
         replication_curves(curves, int(healthy["seed"].nunique()), folder / "power.png")
-    return found
+    return found, decisions
 
 
-def sweep_metrics(found: list[Reliability]) -> dict[str, float]:
-    """The sweep run's metrics: each verdict's replication probability and the seeds it needs (MLflow keys)."""
+def _slug(key: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", key.lower()).strip("_")
+
+
+def sweep_metrics(found: list[Reliability], decisions: list[Decision] = ()) -> dict[str, float]:
+    """The sweep run's metrics: each verdict's replication probability and the seeds it needs (MLflow keys); with
+    ``seeds=auto``, the seeds at which each verdict was decided (``decided_at_seeds/``), or 1 under ``open/``."""
     values = {}
     for r in found:
-        slug = re.sub(r"[^a-z0-9]+", "_", r.verdict.key.lower()).strip("_")
+        slug = _slug(r.verdict.key)
         values[f"replication/{slug}"] = r.replication
         for target, n in r.needed.items():
             if n is not None:
                 values[f"seeds_needed_{target:g}/{slug}"] = float(n)
+    for d in decisions:
+        values[f"decided_at_seeds/{_slug(d.key)}" if d.decided else f"open/{_slug(d.key)}"] = float(d.seeds or 1)
     return values
 
 
 def report(
-    tracker: Tracker, sweep: Sweep, out_dir: str | None = None, jobs: pd.DataFrame | None = None
+    tracker: Tracker,
+    sweep: Sweep,
+    out_dir: str | None = None,
+    jobs: pd.DataFrame | None = None,
+    plan: Plan | None = None,
 ) -> pd.DataFrame:
     """Aggregate a sweep: a setup run per setup (child of the sweep run), setups.csv and the figures.
 
     ``jobs`` is the sweep's job table from memory; without it, it is read from the sweep's job runs in MLflow.
+    ``plan``: the sweep added seeds in batches (``seeds=auto``): the report says when each verdict was decided.
     """
     start = time.perf_counter()
     client, experiment_id = tracker.client, tracker.experiment_id
@@ -213,8 +230,8 @@ def report(
         }
     )
     folder = Path(out_dir or ".") / "report"
-    found = write_outputs(table, jobs, folder, r_min, r_max)
-    tracker.log_metrics(sweep.run_id, sweep_metrics(found))
+    found, decisions = write_outputs(table, jobs, folder, r_min, r_max, plan)
+    tracker.log_metrics(sweep.run_id, sweep_metrics(found, decisions))
     tracker.log_artifacts(sweep.run_id, str(folder), "report")
     log.info(
         "report of sweep %s: %d setups, %d jobs in %.1fs -> %s; in MLflow's UI: %s",

@@ -28,15 +28,17 @@ from __future__ import annotations
 import copy
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import pandas as pd
 from adastop import MultipleAgentsComparator
 from scipy import optimize, stats
 
 from src.analysis.panel import Panel, _t_p, eta_squared, moments
-from src.analysis.verdicts import BATCH, CAPACITY, CLAIM_1
+from src.analysis.verdicts import BATCH, CAPACITY, CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH
 
 SPENDINGS = ("obrien_fleming", "pocock", "bonferroni")
 OPEN = "open"
@@ -333,3 +335,69 @@ def decide(panel: Panel, plan: Plan) -> list[Decision]:
 def finished(decisions: Sequence[Decision], seeds: int, plan: Plan) -> bool:
     """Whether the sweep stops: every verdict decided, or the cap reached."""
     return seeds >= plan.cap or all(d.decided for d in decisions)
+
+
+def decide_jobs(jobs: pd.DataFrame, plan: Plan) -> list[Decision]:
+    """``decide`` on a sweep's job table (``src.analysis.report.outcome_table`` or ``job_table``). A diverged run
+    keeps its score here (from its returns clipped to the env's bounds): a sequential test cannot drop a run of a
+    look it has made, and AdaStop needs every seed's score."""
+    params = jobs["params"].iloc[0]
+    panel = Panel.from_jobs(
+        jobs.drop(columns="diverged", errors="ignore"), float(params["env.r_min"]), float(params["env.r_max"])
+    )
+    return decide(panel, plan)
+
+
+def plan_of(sweeper: Mapping[str, Any]) -> Plan | None:
+    """The plan of a sweeper config with a ``seeds`` node (``hydra/sweeper=seeds``), else None."""
+    node = sweeper.get("seeds")
+    return Plan(**{k: node[k] for k in node}) if isinstance(node, Mapping) else None
+
+
+def sequential_columns(table: pd.DataFrame, decisions: Sequence[Decision]) -> pd.DataFrame:
+    """verdicts.csv with the sequential decisions beside the verdicts of the same key (claim 2's decision beside
+    both its Welch and paired verdicts): ``sequential`` (the outcome, or open), ``decided_at_seeds``, ``method``."""
+    if not decisions:
+        return table
+    by_key = {d.key: d for d in decisions}
+    by_key |= {key: by_key[CLAIM_2] for key in (CLAIM_2_WELCH, CLAIM_2_PAIRED) if CLAIM_2 in by_key}
+    rows = set(table["verdict"]) if "verdict" in table else set()
+    covered = rows | ({CLAIM_2} if {CLAIM_2_WELCH, CLAIM_2_PAIRED} & rows else set())
+    extra = pd.DataFrame({"verdict": [d.key for d in decisions if d.key not in covered]})
+    table = pd.concat([table, extra], ignore_index=True)
+    found = [by_key.get(key) for key in table["verdict"]]
+    return table.assign(
+        sequential=[d.outcome if d else None for d in found],
+        decided_at_seeds=pd.array([d.seeds if d else None for d in found], dtype="Int64"),
+        sequential_method=[d.method if d else None for d in found],
+    )
+
+
+def sequential_section(decisions: Sequence[Decision], plan: Plan, seeds: int) -> list[str]:
+    """report.md's section on the looks: for each verdict, the seeds at which it was decided, or that it is open."""
+    stopped = (
+        "every verdict was decided"
+        if decisions and all(d.decided for d in decisions)
+        else f"the cap of {plan.cap} seeds was reached"
+        if seeds >= plan.cap
+        else f"it stopped before the cap of {plan.cap} (interrupted, or still running)"
+    )
+    open_text = f"open at the cap ({plan.cap} seeds)" if seeds >= plan.cap else f"open at {seeds} seeds"
+    lines = [
+        "## Seeds added until decided (seeds=auto)",
+        "",
+        f"Seeds in batches of {plan.batch} up to {plan.cap}, every verdict looked at again after each batch, at a "
+        f"family-wise error rate of {plan.alpha:g} over every verdict and every look: AdaStop (B = "
+        f"{plan.permutations}) for claim 2's s_conv comparisons at capacity 500, group-sequential t-tests with "
+        f"{plan.spending.replace('_', '-')} spending for claim 1's η² (per seed; for s_exp per pair of seeds) and "
+        "claim 2's s_exp per capacity (per pair of seeds), Bonferroni over the hypotheses (`src.analysis.sequential`). "
+        f"{seeds} seeds ran; the sweep stopped because {stopped}. A verdict that is not decided is open: no test "
+        "here accepts a null hypothesis.",
+        "",
+        "| verdict | decided | at seeds | effect at the decision | method |",
+        "|---|---|---|---|---|",
+    ]
+    for d in decisions:
+        outcome = d.outcome if d.decided else open_text
+        lines.append(f"| {d.key} | {outcome} | {d.seeds or '–'} | {d.estimate:.4f} | {d.method} |")
+    return [*lines, ""]
