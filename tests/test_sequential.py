@@ -166,3 +166,29 @@ def test_adastop_keeps_its_error_rate_under_the_null():
         found = adastop_decisions(plan, alpha, [10, 50, 100], rng.normal(size=(3, 15)), 3)
         rejected += any(d.decided for d in found)
     assert rejected / replicates <= alpha + 3 * np.sqrt(alpha * (1 - alpha) / replicates)
+
+
+def test_the_report_columns_and_section():
+    from src.analysis.sequential import sequential_columns, sequential_section
+    from src.analysis.verdicts import CLAIM_2_PAIRED, CLAIM_2_WELCH
+
+    table = pd.DataFrame({"verdict": [CLAIM_1, CLAIM_2_WELCH, CLAIM_2_PAIRED], "outcome": ["supported"] * 3})
+    decisions = [
+        Decision(CLAIM_1, "supported", 20, 0.1, "its parts"),
+        Decision(CLAIM_2, OPEN, None, -0.01, "its parts"),
+        Decision("claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)", "10 more stable", 30, 0.02, "A"),
+    ]
+    out = sequential_columns(table, decisions)
+    assert list(out["verdict"])[3] == decisions[2].key  # a decision without a fixed-sample row gets its own
+    assert list(out["sequential"]) == ["supported", OPEN, OPEN, "10 more stable"]
+    assert list(out["decided_at_seeds"].astype(object).where(out["decided_at_seeds"].notna(), None)) == [
+        20,
+        None,
+        None,
+        30,
+    ]
+    text = "\n".join(sequential_section(decisions, Plan(batch=10, cap=40), 40))
+    assert f"| {CLAIM_1} | supported | 20 | 0.1000 | its parts |" in text
+    assert f"| {CLAIM_2} | open at the cap (40 seeds) | – |" in text
+    assert "the cap of 40 seeds was reached" in text
+    assert "open at 30 seeds" in "\n".join(sequential_section(decisions, Plan(batch=10, cap=40), 30))
