@@ -1,5 +1,5 @@
 # @package _global_
-# Seeds in batches until every verdict is decided (hydra/sweeper=seeds, docs/seeds.md):
+# Seeds in batches until every verdict is decided (hydra/sweeper=seeds, docs/seeds_auto.md):
 #   python -m src.train experiment=paper_grid seeds=auto
 # The grid at seeds 0-9, then 10-19, ... up to the cap; after each batch every verdict of the report is looked at
 # again (AdaStop; group-sequential t-tests), at a family-wise error rate alpha over every verdict and every look.
