@@ -104,7 +104,7 @@ class SeedsSweeper(Sweeper):
             outcomes += [r.return_value for r in results]  # a failed job raises here, as in the basic sweeper
             returns.append(results)
             decisions = decide_jobs(outcome_table(outcomes), plan)
-            decided = [f"{d.key.split(':')[0]}: {d.outcome}" for d in decisions if d.decided]
+            decided = [f"{d.key.split(' (')[0]}: {d.outcome}" for d in decisions if d.decided]
             log.info(
                 "seeds=auto, look %d of %d at %d seeds (%.1fs): %d of %d verdicts decided%s",
                 look,
