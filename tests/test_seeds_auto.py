@@ -34,6 +34,9 @@ def test_seeds_auto_composes_the_seeds_sweeper():
     assert cfg.hydra.sweeper._target_.endswith("SeedsSweeper")
     assert plan_of(cfg.hydra.sweeper) == Plan(batch=10, cap=100, alpha=0.05)
     assert cfg.hydra.sweeper.params["agent.batch_size"] == "10,50,100,150"
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        plain = compose(config_name="train", overrides=["experiment=paper_grid"], return_hydra_config=True)
+    assert plan_of(plain.hydra.sweeper) is None  # the basic sweeper's report has no sequential section
 
 
 def test_bad_seeds_keys_fail_before_any_run():
