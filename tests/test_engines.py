@@ -14,7 +14,7 @@ from scipy.stats import ttest_ind
 
 from src.analysis.metrics import convergence_stability
 from src.engine import networks, rng
-from src.engine.envs import PopulationEnv
+from src.engine.envs import GymnasiumEnvs
 from src.engine.loop import train_population
 from src.engine.native import (
     NativePopulation,
@@ -66,7 +66,7 @@ def test_random_bits_match_the_kernels_at_the_edges():
 def test_cartpole_starts_are_the_same_from_either_generator():
     """The native engine draws the envs' start states in the kernels, the torch engine in numpy."""
     seeds = np.array([0, 7, BIG_SEED], dtype=np.uint64)
-    envs = [PopulationEnv("CartPole-v0", seeds, draw_bits=draw) for draw in (rng.random_bits, kernel_random_bits)]
+    envs = [GymnasiumEnvs("CartPole-v0", seeds, draw_bits=draw) for draw in (rng.random_bits, kernel_random_bits)]
     starts = [env.reset() for env in envs]
     np.testing.assert_array_equal(starts[1], starts[0])
     assert len(np.unique(starts[0][:, 0])) == len(seeds)

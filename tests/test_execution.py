@@ -112,11 +112,16 @@ def test_the_kernels_build_is_part_of_a_jobs_identity(monkeypatch):
         "seed": 0,
         "agent": {"lr": 0.001},
         "engine": {"name": "native", "device": "cpu"},
+        "env": {"id": "Acrobot-v1", "backend": "gymnasium"},
         "mlflow": {"experiment": "x"},
     }
     here = config_hash(resolved)
     assert config_hash({**resolved, "mlflow": {"experiment": "y"}}) == here  # tracking keys are not identity
     assert config_hash({**resolved, "engine": {"name": "torch", "device": "cpu"}}) != here  # nor mixes engines
+    envpool = {**resolved, "env": {"id": "Acrobot-v1", "backend": "envpool"}}
+    assert (with_envpool := config_hash(envpool)) != here  # nor env backends
+    with patch("src.execution.plan.env_backend_identity", lambda backend: f"{backend} 0.0.1"):
+        assert config_hash(envpool) != with_envpool  # nor their versions
     with patch("src.engine.loop.engine_source", lambda: "another version"):
         engine_identity.cache_clear()
         assert config_hash(resolved) != here  # the engine's code: an upgrade that changes numbers trains again

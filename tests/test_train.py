@@ -179,19 +179,24 @@ def test_failed_or_interrupted_run_is_not_left_running(make_cfg, client, monkeyp
 
 
 @pytest.mark.parametrize(
-    "preset, env_id, limit",
+    "preset, env_id, limit, auto",
     [
-        ("cartpole", "CartPole-v0", 200),
-        ("cartpole_v1", "CartPole-v1", 500),
-        ("acrobot", "Acrobot-v1", 500),
-        ("mountaincar", "MountainCar-v0", 200),
-        ("lunarlander", "LunarLander-v3", 1000),
+        ("cartpole", "CartPole-v0", 200, "gymnasium"),
+        ("cartpole_v1", "CartPole-v1", 500, "gymnasium"),
+        ("acrobot", "Acrobot-v1", 500, "envpool"),
+        ("mountaincar", "MountainCar-v0", 200, "envpool"),
+        ("lunarlander", "LunarLander-v3", 1000, "envpool"),
     ],
 )
-def test_env_presets_train_to_a_finished_run(make_cfg, client, preset, env_id, limit):
-    outcome = train(make_cfg(f"env={preset}", "train.episodes=2", "replay.capacity=50"))
+@pytest.mark.parametrize(
+    "backend", ["auto", *(pytest.param(b, marks=pytest.mark.slow) for b in ("gymnasium", "envpool"))]
+)
+def test_env_presets_train_to_a_finished_run(make_cfg, client, preset, env_id, limit, auto, backend):
+    """Each preset on each env backend; auto is CartPole's own batched path for CartPole, else EnvPool."""
+    outcome = train(make_cfg(f"env={preset}", f"env.backend={backend}", "train.episodes=2", "replay.capacity=50"))
     run = only_run(client)
     assert run.info.status == "FINISHED" and run.data.params["env.id"] == env_id
+    assert run.data.params["env.backend"] == (auto if backend == "auto" else backend)
     assert run.data.params["env.max_episode_steps"] == str(limit)
     lengths = [m.value for m in client.get_metric_history(run.info.run_id, "episode_length")]
     assert len(lengths) == 2 and max(lengths) <= limit

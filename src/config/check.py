@@ -9,7 +9,7 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from src.config.schema import TrainConfig, leaves
-from src.engine.envs import check_env
+from src.engine.envs import check_env, check_env_backend
 from src.engine.spec import AgentSpec, NetworkSpec, SharedSpec, agent_problems, shared_problems
 
 KEYS = leaves(TrainConfig)  # dotted key -> its schema field
@@ -91,6 +91,8 @@ def validate(job: dict[str, Any]) -> tuple[SharedSpec, AgentSpec]:
     if isinstance(env_id, str) and env_id:  # else the spec check said what it must be
         try:
             check_env(env_id)
+            if "env.backend" not in reported:
+                check_env_backend(lookup(job, "env.backend"), env_id)
             if r_min is None or r_max is None:
                 problems.append(bounds_problem(env_id))
         except ValueError as error:

@@ -15,7 +15,7 @@ import yaml
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf, open_dict, read_write
 
-from src.engine.spec import ENGINES, NUMBER, Allowed, one_of
+from src.engine.spec import ENGINES, ENV_BACKENDS, NUMBER, Allowed, one_of
 
 
 def feeds(spec_field: str, own: Allowed | None = None) -> Any:
@@ -37,6 +37,8 @@ class EnvConfig:
     r_min: Optional[float] = checked(Allowed("a number", lambda v: v is None or NUMBER.accepts(v)))  # noqa: UP045
     r_max: Optional[float] = checked(Allowed("a number", lambda v: v is None or NUMBER.accepts(v)))  # noqa: UP045
     truncation_as_terminal: bool = feeds("truncation_as_terminal")
+    # what steps the envs; the plan replaces auto by the backend that runs (src.engine.envs.resolve_env_backend)
+    backend: str = feeds("env_backend", own=one_of("auto", *ENV_BACKENDS))
 
 
 @dataclass

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from src.engine.envs import PopulationEnv, check_env
+from src.engine.envs import check_env, population_env
 from src.engine.kernels import build_identity, cpu_model, library
 from src.engine.spec import AgentResult, AgentSpec, SharedSpec, check_specs
 from src.engine.state import EPISODE_SUMS, PopulationState
@@ -143,7 +143,7 @@ def train_population(
     results: list[AgentResult] = [None] * n  # type: ignore[list-item]
     filling = np.ones(n, dtype=np.bool_)  # its memory not yet full (or no reset since): no training episode yet
     n_filling = n
-    env = PopulationEnv(shared.env_id, pop.seeds, shared.max_episode_steps, pop.random_bits)
+    env = population_env(shared.env_backend, shared.env_id, pop.seeds, shared.max_episode_steps, pop.random_bits)
     pop.obs[:] = env.reset()
     step = 0
     while pop.n_running:

@@ -19,12 +19,13 @@ from numpy.typing import ArrayLike, NDArray
 
 
 class Stream(IntEnum):
-    """The random sources of one agent; each gets its own stream (numbered as in population.c)."""
+    """The random sources of one agent; each gets its own stream (numbered as in population.c, which draws 2 and 3)."""
 
     INIT = 1
     EXPLORE = 2
     SAMPLE = 3
     RESET = 4
+    ENV = 5  # an env library's own generator seed (EnvPool's), which then draws the start states
 
 
 WORD = np.uint64(0xFFFFFFFF)

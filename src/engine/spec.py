@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 MLP = "src.engine.networks.MLP"  # the network the native kernels implement
 ENGINES = ("native", "torch")
+ENV_BACKENDS = ("gymnasium", "envpool")  # what steps the envs (src.engine.envs)
 LOSSES = ("mse", "huber")
 FIT_TARGETS = ("minibatch", "chunk")
 EXPLORATIONS = ("boltzmann", "epsilon_greedy")
@@ -81,6 +82,7 @@ class SharedSpec:
 
     env_id: str = allowed(Allowed("a gymnasium environment id", lambda v: isinstance(v, str) and v), "CartPole-v0")
     max_episode_steps: int | None = allowed(OPTIONAL_COUNT, None)  # None: the env's registered limit
+    env_backend: str = allowed(one_of(*ENV_BACKENDS), "gymnasium")
     network: NetworkSpec = field(default_factory=NetworkSpec)
     episodes: int = allowed(
         Allowed("an integer >= 2 (stability needs two episodes)", lambda v: is_int(v) and v >= 2), 50

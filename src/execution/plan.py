@@ -13,9 +13,9 @@ from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from src.config import ConfigError, validate
 from src.config.schema import settle_for_env
-from src.engine.envs import return_bounds
+from src.engine.envs import env_backend_identity, resolve_env_backend, return_bounds
 from src.engine.loop import check_network, engine_identity, resolve_engine
-from src.engine.spec import ENGINES, MLP, AgentSpec, SharedSpec
+from src.engine.spec import ENGINES, ENV_BACKENDS, MLP, AgentSpec, SharedSpec
 from src.execution.split import balanced_split, population_cost
 from src.tracking.runs import tracking_uri
 
@@ -32,11 +32,12 @@ def resolved_job(cfg: DictConfig) -> dict[str, Any]:
 
 
 def config_hash(resolved: dict[str, Any]) -> str:
-    """Identity of a job: its resolved config without the tracking keys (with the engine that runs it), and
-    that engine's build (its numbers are bit-identical per build: a sweep resumed on another CPU, compiler or
-    torch trains its jobs again)."""
+    """Identity of a job: its resolved config without the tracking keys (with the engine and env backend that
+    run it), that engine's build (its numbers are bit-identical per build: a sweep resumed on another CPU,
+    compiler or torch trains its jobs again) and the env backend's version."""
     job = {k: v for k, v in resolved.items() if k != "mlflow"}
     identity = engine_identity(job["engine"]["name"], job["engine"]["device"])
+    identity += " | " + env_backend_identity(job["env"]["backend"])
     return hashlib.sha1((json.dumps(job, sort_keys=True) + identity).encode()).hexdigest()[:16]
 
 
@@ -84,6 +85,24 @@ def use_engine(cfg: DictConfig, chosen: dict[tuple, tuple[str, str]]) -> None:
         cfg.engine.name, cfg.engine.device = chosen[name, device]
 
 
+def use_env_backend(cfg: DictConfig, chosen: dict[tuple, str]) -> None:
+    """Set ``env.backend`` to the backend that will step the job's envs, so its params and identity say which ran
+    (``auto``: ``resolve_env_backend``); one log line per choice (``chosen`` caches them). An unknown backend or
+    env is left for the config check to report."""
+    backend, env_id = cfg.env.backend, cfg.env.id
+    if backend not in ("auto", *ENV_BACKENDS) or not isinstance(env_id, str):
+        return
+    if (backend, env_id) not in chosen:
+        try:
+            resolved, why = resolve_env_backend(backend, env_id)
+        except ValueError:  # an unusable env: the config check says why
+            return
+        log.info("env backend for %s: %s%s", env_id, resolved, f" (auto: {why})" if why else "")
+        chosen[backend, env_id] = resolved
+    with read_write(cfg), open_dict(cfg):
+        cfg.env.backend = chosen[backend, env_id]
+
+
 def use_env_bounds(cfg: DictConfig) -> None:
     """Null return bounds (an env without a preset, or ``env.id`` changed alone) become the env's own, where it
     defines its reward range; else they stay null for the config check to report."""
@@ -104,11 +123,13 @@ def plan_jobs(cfgs: Sequence[DictConfig]) -> list[Job]:
     tracked for a job that cannot train."""
     problems = []
     chosen: dict[tuple, tuple[str, str]] = {}
+    backends: dict[tuple, str] = {}
     planned: list[tuple[dict[str, Any], SharedSpec, AgentSpec]] = []
     for index, cfg in enumerate(cfgs):
         try:
             use_engine(cfg, chosen)
             settle_for_env(cfg.env)
+            use_env_backend(cfg, backends)
             use_env_bounds(cfg)
             resolved = resolved_job(cfg)
             # the schema's rules and the engine's own limits, before any run exists

@@ -4,3 +4,4 @@ max_episode_steps: ${for_env:Acrobot-v1,500}
 r_min: ${for_env:Acrobot-v1,-500.0}   # never reaches the goal
 r_max: ${for_env:Acrobot-v1,0.0}
 truncation_as_terminal: false
+backend: auto

@@ -7,3 +7,4 @@ max_episode_steps: ${for_env:CartPole-v0,200}   # the episode limit (null: the e
 r_min: ${for_env:CartPole-v0,0.0}   # the paper's return bounds (eqs. 5 and 8): +1 per step
 r_max: ${for_env:CartPole-v0,200.0}
 truncation_as_terminal: false   # true: no bootstrap at the time limit, as old gym code did
+backend: auto   # gymnasium | envpool | auto: CartPole's own batched gymnasium path, else EnvPool where it has the env

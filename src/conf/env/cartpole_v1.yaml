@@ -4,3 +4,4 @@ max_episode_steps: ${for_env:CartPole-v1,500}
 r_min: ${for_env:CartPole-v1,0.0}   # +1 per step
 r_max: ${for_env:CartPole-v1,500.0}
 truncation_as_terminal: false
+backend: auto

@@ -6,3 +6,4 @@ max_episode_steps: ${for_env:LunarLander-v3,1000}
 r_min: ${for_env:LunarLander-v3,-1000.0}
 r_max: ${for_env:LunarLander-v3,350.0}
 truncation_as_terminal: false
+backend: auto
