@@ -5,7 +5,8 @@ populations, and compare each env's agent-steps/s with CartPole's (issue 25, par
         [--episodes 50] [--workers 2] [--backend auto] [--repeats 1] [--against REF]
 
 Prints one line per env and run (the envs alternate within a run, best of ``--repeats``), then each env's
-agent-steps/s against CartPole's. ``--backend`` is gymnasium, envpool or auto (auto: CartPole's own batched
+agent-steps/s against CartPole's, per second of wall time and per second of the workers' CPU time (which other
+load on the machine affects less). ``--backend`` is gymnasium, envpool or auto (auto: CartPole's own batched
 gymnasium path, EnvPool for the others). With ``--against REF`` it first runs this file on the code of commit
 REF (a temporary git worktree; a commit without env backends steps every env with gymnasium), its lines prefixed
 by REF, then prints how much faster this checkout trains each env's grid. Agent-steps count every env step an
@@ -66,10 +67,10 @@ def run_env(env_id: str, backend: str, args: argparse.Namespace) -> tuple[float,
     print(
         f"{env_id} backend={chosen} agents={len(agents)} processes={args.workers} wall={wall:.1f}s "
         f"agent_steps={steps:.0f} agent_steps_per_s={steps / wall:.0f} training_steps_per_s={training / wall:.0f} "
-        f"cpu={cpu:.1f}s",
+        f"cpu={cpu:.1f}s agent_steps_per_cpu_s={steps / cpu:.0f}",
         flush=True,
     )
-    return steps / wall, wall, cpu
+    return steps / wall, wall, cpu, steps / cpu
 
 
 def run_against(ref: str, arguments: list[str]) -> dict[str, tuple[float, float]]:
@@ -102,21 +103,21 @@ def main() -> None:
     arguments = [f"--{name.replace('_', '-')}={value}" for name, value in vars(args).items() if name != "against"]
     against = run_against(args.against, arguments) if args.against else {}
     envs = [CARTPOLE, *(e for e in args.envs.split(",") if e != CARTPOLE)]
-    runs: dict[str, list[tuple[float, float, float]]] = {env_id: [] for env_id in envs}
+    runs: dict[str, list[tuple[float, float, float, float]]] = {env_id: [] for env_id in envs}
     for _ in range(args.repeats):
         for env_id in envs:
             runs[env_id].append(run_env(env_id, args.backend, args))
     best = {env_id: max(r) for env_id, r in runs.items()}
-    for env_id, (rate, wall, cpu) in best.items():
-        ratio = best[CARTPOLE][0] / rate
+    for env_id, (rate, wall, cpu, per_cpu) in best.items():
         print(
-            f"{env_id} best of {args.repeats} agent_steps_per_s={rate:.0f} cartpole/this={ratio:.2f}x "
+            f"{env_id} best of {args.repeats} agent_steps_per_s={rate:.0f} cartpole/this={best[CARTPOLE][0] / rate:.2f}x "
+            f"agent_steps_per_cpu_s={per_cpu:.0f} by_cpu cartpole/this={best[CARTPOLE][3] / per_cpu:.2f}x "
             f"wall={wall:.1f}s cpu={cpu:.1f}s",
             flush=True,
         )
     for env_id, (wall, cpu) in against.items():
         if env_id in best:
-            now_wall, now_cpu = best[env_id][1:]
+            now_wall, now_cpu = best[env_id][1:3]
             print(
                 f"{env_id} speed-up against {args.against}: wall {wall:.1f}s -> {now_wall:.1f}s "
                 f"({wall / now_wall:.2f}x), cpu {cpu:.1f}s -> {now_cpu:.1f}s ({cpu / now_cpu:.2f}x)"
