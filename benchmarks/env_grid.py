@@ -110,7 +110,8 @@ def main() -> None:
     best = {env_id: max(r) for env_id, r in runs.items()}
     for env_id, (rate, wall, cpu, per_cpu) in best.items():
         print(
-            f"{env_id} best of {args.repeats} agent_steps_per_s={rate:.0f} cartpole/this={best[CARTPOLE][0] / rate:.2f}x "
+            f"{env_id} best of {args.repeats} agent_steps_per_s={rate:.0f} "
+            f"cartpole/this={best[CARTPOLE][0] / rate:.2f}x "
             f"agent_steps_per_cpu_s={per_cpu:.0f} by_cpu cartpole/this={best[CARTPOLE][3] / per_cpu:.2f}x "
             f"wall={wall:.1f}s cpu={cpu:.1f}s",
             flush=True,
