@@ -35,6 +35,7 @@ VALUES = {
     "env": ["cartpole", "cartpole_v1", "acrobot", "mountaincar"],
     "env.max_episode_steps": ["null", "20", "0"],
     "env.truncation_as_terminal": ["true", "false"],
+    "env.backend": ["auto", "gymnasium", "envpool", "jax"],
     "env.r_min": ["0", "-500", "300"],
     "env.r_max": ["200", "0", "-1", "null"],
     "env.id": ["CartPole-v0", "Acrobot-v1", "TestRanged-v0", "TestBoundless-v0", "NoSuchEnv-v0"],
