@@ -128,6 +128,21 @@ def test_envpool_episodes_depend_only_on_the_agents_seed():
         reset_step, reset_alone = term | trunc, term_alone | trunc_alone
 
 
+def test_envpool_steps_only_the_running_agents_envs_and_theirs_alike():
+    """The loop passes the agents still running: a finished agent's env stops, the others step as before."""
+    seeds = np.arange(4, dtype=np.uint64)
+    every, some = EnvPoolEnvs("MountainCar-v0", seeds, 50), EnvPoolEnvs("MountainCar-v0", seeds, 50)
+    every.reset(), some.reset()
+    running, reset_all, reset_some = np.array([0, 2]), np.zeros(4, dtype=np.bool_), np.zeros(4, dtype=np.bool_)
+    for a in np.random.default_rng(0).integers(0, 3, (120, 4)):  # through two resets
+        out_all, out_some = every.step(a, reset_all), some.step(a, reset_some, running)
+        for x, y in zip(out_all, out_some, strict=True):
+            np.testing.assert_array_equal(x[running], y[running])
+        assert not out_some[3][[1, 3]].any()  # the others neither step nor end
+        reset_all, reset_some = out_all[2] | out_all[3], out_some[2] | out_some[3]
+    np.testing.assert_array_equal(some.elapsed[[1, 3]], [0, 0])
+
+
 def test_auto_is_cartpoles_own_path_else_envpool_where_it_has_the_env():
     assert resolve_env_backend("auto", "CartPole-v0")[0] == "gymnasium"
     for env_id in ("Acrobot-v1", "MountainCar-v0", "LunarLander-v3"):

@@ -86,8 +86,11 @@ class PopulationEnv(ABC):
         """Every env's first observation, [agents, obs size]."""
 
     @abstractmethod
-    def step(self, actions: NDArray[np.int64], reset_step: NDArray[np.bool_]) -> Step:
-        """Step every env: (next observation, reward, terminated, truncated). ``reset_step`` marks the envs whose
+    def step(
+        self, actions: NDArray[np.int64], reset_step: NDArray[np.bool_], running: NDArray[np.int64] | None = None
+    ) -> Step:
+        """Step the envs of the ``running`` agents (None: all; a backend may step the others too, whose outputs
+        mean nothing): (next observation, reward, terminated, truncated). ``reset_step`` marks the envs whose
         previous step ended an episode: they return their next first observation, reward 0, neither flag."""
 
     env: Any  # the library's batch of envs
@@ -205,8 +208,10 @@ class GymnasiumEnvs(PopulationEnv):
             obs = self._draw_cartpole_starts(np.arange(len(self.seeds)))
         return np.asarray(obs, dtype=np.float32)
 
-    def step(self, actions: NDArray[np.int64], reset_step: NDArray[np.bool_]) -> Step:
-        obs, reward, terminated, truncated, _ = self.env.step(actions)
+    def step(
+        self, actions: NDArray[np.int64], reset_step: NDArray[np.bool_], running: NDArray[np.int64] | None = None
+    ) -> Step:
+        obs, reward, terminated, truncated, _ = self.env.step(actions)  # all: a vector env steps every env
         obs = np.asarray(obs, dtype=np.float32)
         if self._cartpole and reset_step.any():
             agents = np.flatnonzero(reset_step)
@@ -259,20 +264,25 @@ class EnvPoolEnvs(PopulationEnv):
         self.elapsed[:], self.ended[:] = 0, False
         return np.asarray(obs, dtype=np.float32)
 
-    def step(self, actions: NDArray[np.int64], reset_step: NDArray[np.bool_]) -> Step:
-        cut = reset_step & ~self.ended  # truncated here, still running in EnvPool
-        if cut.any():
-            obs = np.empty((len(actions), self.obs_size), dtype=np.float32)
-            reward, terminated = np.zeros(len(actions), dtype=np.float32), np.zeros(len(actions), dtype=np.bool_)
-            first, info = self.env.reset(np.flatnonzero(cut))
-            obs[info["env_id"]] = first
-            rest = np.flatnonzero(~cut)
-            if len(rest):
-                stepped, reward[rest], terminated[rest], _, info = self.env.step(actions[rest], rest)
-                obs[info["env_id"]] = stepped
-        else:
+    def step(
+        self, actions: NDArray[np.int64], reset_step: NDArray[np.bool_], running: NDArray[np.int64] | None = None
+    ) -> Step:
+        active = np.zeros(len(actions), dtype=np.bool_)
+        active[slice(None) if running is None else running] = True
+        cut = active & reset_step & ~self.ended  # truncated here, still running in EnvPool: reset here
+        stepped = np.flatnonzero(active & ~cut)
+        if len(stepped) == len(actions):
             obs, reward, terminated, _, _ = self.env.step(actions)
-        self.elapsed = np.where(reset_step, 0, self.elapsed + 1)
+        else:
+            obs, reward = np.zeros((len(actions), self.obs_size), dtype=np.float32), np.zeros(len(actions), np.float32)
+            terminated = np.zeros(len(actions), dtype=np.bool_)
+            if cut.any():
+                first, info = self.env.reset(np.flatnonzero(cut))
+                obs[info["env_id"]] = first
+            if len(stepped):
+                after, r, term, _, info = self.env.step(actions[stepped], stepped)
+                obs[info["env_id"]], reward[info["env_id"]], terminated[info["env_id"]] = after, r, term
+        self.elapsed = np.where(reset_step, 0, self.elapsed + active)
         self.ended = np.asarray(terminated, dtype=np.bool_)
-        truncated = self.elapsed >= (self.limit or NO_LIMIT)
+        truncated = active & (self.elapsed >= (self.limit or NO_LIMIT))
         return np.asarray(obs, dtype=np.float32), np.asarray(reward, dtype=np.float32), self.ended.copy(), truncated

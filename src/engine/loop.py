@@ -148,7 +148,7 @@ def train_population(
     step = 0
     while pop.n_running:
         pop.act(step)
-        next_obs, reward, terminated, truncated = env.step(pop.actions, pop.reset_step)
+        next_obs, reward, terminated, truncated = env.step(pop.actions, pop.reset_step, pop.running_now)
         pop.next_obs[:], pop.reward[:], pop.terminated[:], pop.truncated[:] = next_obs, reward, terminated, truncated
         pop.remember_and_learn(step)
 
