@@ -17,7 +17,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 from scipy.stats import ks_2samp, ttest_ind
 
-from src.analysis.metrics import convergence_stability
+from src.analysis.metrics import clip_to_bounds, convergence_stability
 from src.config import ConfigError
 from src.engine import rng
 from src.engine.envs import (
@@ -214,8 +214,9 @@ def test_random_play_has_the_same_distributions_on_both_backends(env_id):
     [("CartPole-v0", (0, 200), 30), ("Acrobot-v1", (-500, 0), 10), ("LunarLander-v3", (-1000, 350), 20)],
 )
 def test_a_small_grid_trains_alike_on_both_backends(env_id, bounds, episodes):
-    """20 seeds x minibatch 10 and 150: Welch's t-test on convergence stability (eqs. 4-6) and mean return per
-    seed. MountainCar is left out: no agent reaches the flag in so few episodes, so every return is -200."""
+    """20 seeds x minibatch 10 and 150: Welch's t-test on convergence stability (eqs. 4-6, on returns clipped to
+    the bounds, as runs compute it) and mean return per seed. MountainCar is left out: no agent reaches the flag
+    in so few episodes, so every return is -200."""
     agents = [AgentSpec(seed=s, capacity=200, batch_size=b) for b in (10, 150) for s in range(20)]
     results, seconds = {}, {}
     for backend in BACKENDS:
@@ -224,7 +225,7 @@ def test_a_small_grid_trains_alike_on_both_backends(env_id, bounds, episodes):
         seconds[backend] = time.perf_counter() - start
     p_values = {}
     metrics = {
-        "s_conv": lambda r: convergence_stability(r.episode_return, *bounds),
+        "s_conv": lambda r: convergence_stability(clip_to_bounds(r.episode_return, *bounds)[0], *bounds),
         "mean": lambda r: r.episode_return.mean(),
     }
     for k, batch in enumerate((10, 150)):
