@@ -6,12 +6,13 @@ import shutil
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import time
+import urllib.parse
 import urllib.request
 import uuid
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import gymnasium as gym
@@ -114,33 +115,67 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@contextmanager
-def serving(command: list[str], health_url: str, cwd: Path) -> Iterator[None]:
-    """A server started in a session of its own, once ``health_url`` answers; then it and every process it
-    started (``mlflow server`` starts job consumers) are stopped."""
-    server = subprocess.Popen(
-        command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
-    )
-    try:
-        for _ in range(240):
-            if server.poll() is not None:
-                raise RuntimeError(f"{command[:3]} exited with {server.returncode}")
-            try:
-                urllib.request.urlopen(health_url, timeout=2)
+class Server:
+    """A server in a session of its own, that a test can stop (with every process it started: ``mlflow server``
+    starts workers) and start again on the same port."""
+
+    def __init__(self, command: list[str], health_url: str, cwd: Path, env: dict[str, str] | None = None) -> None:
+        self.command, self.health_url, self.cwd, self.env = command, health_url, cwd, env
+        parts = urllib.parse.urlsplit(health_url)
+        self.url = f"{parts.scheme}://{parts.netloc}"  # where it serves
+        self.process: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        """Start it and return once ``health_url`` answers (bounded: about 4 minutes on a loaded machine)."""
+        self.process = subprocess.Popen(
+            self.command, cwd=self.cwd, env=self.env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )  # fmt: skip
+        for _ in range(480):
+            if self.process.poll() is not None:
                 break
+            try:
+                urllib.request.urlopen(self.health_url, timeout=2)
+                return
             except OSError:
                 time.sleep(0.5)
-        else:
-            raise RuntimeError(f"{command[:3]} did not answer at {health_url}")
-        yield
-    finally:
-        for stop in (signal.SIGTERM, signal.SIGKILL):
+        code = self.process.poll()
+        self.stop()
+        raise RuntimeError(f"{self.command[:3]} {f'exited with {code}' if code is not None else 'did not answer'}")
+
+    def stop(self, first: signal.Signals = signal.SIGTERM) -> None:
+        """``first`` to its process group, then SIGKILL to what is left; waits until the server has exited."""
+        if self.process is None:
+            return
+        for stop in (first, signal.SIGKILL):
             try:
-                os.killpg(server.pid, stop)
+                os.killpg(self.process.pid, stop)
             except ProcessLookupError:  # all gone already
                 break
-            if stop == signal.SIGTERM:
-                try:
-                    server.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    pass
+            try:
+                self.process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                pass
+        self.process.wait()
+        self.process = None
+
+    def __enter__(self) -> "Server":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+serving = Server  # ``with serving(command, health_url, cwd):`` a server for the block
+
+
+def mlflow_server(tmp_path: Path, *options: str, port: int = 0, env: dict[str, str] | None = None) -> Server:
+    """``mlflow server`` on 127.0.0.1 with a sqlite database backend and its own artifact destination in
+    ``tmp_path`` (not started); MLflow's GenAI job runners off, which these tests do not use."""
+    port = port or free_port()
+    command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
+               "--artifacts-destination", (tmp_path / "server-artifacts").as_uri(), "--host", "127.0.0.1",
+               "--port", str(port), "--workers", "1", *options]  # fmt: skip
+    env = {**(env or os.environ), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    return Server(command, f"http://127.0.0.1:{port}/health", tmp_path, env)

@@ -1,13 +1,12 @@
 """A sweep on Ray recorded on a real ``mlflow server`` (a database backend, artifacts through the server)."""
 
-import sys
 from collections import Counter
 from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
 
-from tests.conftest import free_port, serving
+from tests.conftest import mlflow_server
 from tests.test_sweep import curves_by_job, multirun
 
 pytest.importorskip("ray")
@@ -15,18 +14,13 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture
-def mlflow_server(tmp_path):
-    """``mlflow server`` on 127.0.0.1 with a sqlite database backend and its own artifact destination."""
-    port, artifacts = free_port(), tmp_path / "server-artifacts"
-    url = f"http://127.0.0.1:{port}"
-    command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
-               "--artifacts-destination", artifacts.as_uri(), "--host", "127.0.0.1", "--port", str(port)]  # fmt: skip
-    with serving(command, f"{url}/health", tmp_path):
-        yield url, artifacts
+def server(tmp_path):
+    with mlflow_server(tmp_path) as server:
+        yield server
 
 
-def test_a_sweep_on_ray_records_every_run_on_a_tracking_server(tmp_path, mlflow_server, monkeypatch):
-    url, artifacts = mlflow_server
+def test_a_sweep_on_ray_records_every_run_on_a_tracking_server(tmp_path, server, monkeypatch):
+    url, artifacts = server.url, tmp_path / "server-artifacts"
     monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     local = f"sqlite:///{tmp_path / 'local' / 'mlflow.db'}"
     multirun(tmp_path, local, name="local")

@@ -11,6 +11,7 @@ server), through MLflow's client.
 
 from __future__ import annotations
 
+import configparser
 import os
 import re
 import signal
@@ -25,6 +26,7 @@ from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any, TypeVar
+from urllib.parse import urlsplit
 
 import mlflow
 from mlflow.entities import Metric, Param, RunStatus, RunTag
@@ -127,9 +129,55 @@ def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     raise AssertionError("unreachable")
 
 
+CREDENTIALS_FROM = (
+    "set MLFLOW_TRACKING_USERNAME and MLFLOW_TRACKING_PASSWORD in the environment, or put them in MLflow's "
+    "credentials file ~/.mlflow/credentials (an [mlflow] section with mlflow_tracking_username and "
+    "mlflow_tracking_password)"
+)
+
+
+class TrackingAccessError(PermissionError):
+    """The tracking server refused this client: no credentials, wrong ones, or no permission."""
+
+
+def _is_server(uri: str) -> bool:
+    return uri.startswith(("http://", "https://"))
+
+
+def refuse_url_credentials(uri: str) -> None:
+    """A tracking server's credentials never come in its URL (a command line, a config, ``.hydra``, a shell's
+    history): only from the environment or MLflow's credentials file."""
+    if _is_server(uri) and "@" in urlsplit(uri).netloc:
+        raise ValueError(f"the tracking URI {redact(uri)} holds credentials: {CREDENTIALS_FROM} instead")
+
+
+def credentials_given() -> bool:
+    """Whether MLflow's client has a username to send: from the environment or its credentials file."""
+    if os.environ.get("MLFLOW_TRACKING_USERNAME"):
+        return True
+    parser = configparser.ConfigParser()
+    parser.read(Path("~/.mlflow/credentials").expanduser())
+    return parser.has_option("mlflow", "mlflow_tracking_username")
+
+
+def access_error(uri: str, error: mlflow.exceptions.MlflowException) -> TrackingAccessError | None:
+    """What to tell the user when the server answers 401 or 403 (MLflow's ``--app-name basic-auth``), else None."""
+    status = error.get_http_status_code()
+    if status not in (401, 403):
+        return None
+    if status == 403:
+        what = "accepted the credentials but does not let this user work in the experiment (ask its admin)"
+    elif credentials_given():
+        what = "rejected the credentials (a wrong username or password)"
+    else:
+        what = f"asks for credentials and none were given: {CREDENTIALS_FROM}"
+    return TrackingAccessError(f"the tracking server {redact(uri)} {what}; nothing was trained")
+
+
 @cache
 def client_for(uri: str) -> MlflowClient:
     """One client per store in this process: a database store is opened (and its schema checked) once."""
+    refuse_url_credentials(uri)
     if uri.startswith("sqlite:///"):
         Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     client = MlflowClient(tracking_uri=uri)
@@ -141,7 +189,13 @@ def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
     """A client and the id of experiment ``name``, created if missing; artifacts go beside a sqlite db. The
     experiment is tagged a model-training one, so that MLflow's UI opens it on its runs (not as GenAI)."""
     client = client_for(uri)
-    experiment = retry(client.get_experiment_by_name, name)
+    try:
+        experiment = retry(client.get_experiment_by_name, name)
+    except mlflow.exceptions.MlflowException as error:
+        refused = access_error(uri, error)
+        if refused is None:
+            raise
+        raise refused from None
     if experiment is None:
         location = None
         if uri.startswith("sqlite:///"):
