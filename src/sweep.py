@@ -19,10 +19,10 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from src.execution.batch import JobOutcome
-from src.tracking.runs import Record, Tracker, base_tags, search_all, tracking_uri
+from src.tracking.runs import Record, Tracker, base_tags, search_all, server_lost, tracking_uri
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep import Sweep, sweep_id_of
+from src.tracking.sweep import Sweep, driver_gone, driver_identity, sweep_id_of
 
 log = logging.getLogger(__name__)
 
@@ -41,22 +41,33 @@ class SweepCallback(Callback):
         atexit.register(self._close, None)
         self.tracker = tracker = Tracker(tracking_uri(config.mlflow.tracking_uri), config.mlflow.experiment)
         sweep_id = sweep_id_of(config)
-        # A sweep run still RUNNING belongs to another live process of the same command: never share it.
-        ended = [
-            r
-            for r in search_all(tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, sweep_id))
-            if r.info.status != "RUNNING"
-        ]
+        # A sweep run still RUNNING belongs to another live process of the same command: never share it; unless
+        # that process is gone (SIGKILLed, or it gave up on an unreachable tracking server): its runs end FAILED.
+        ended = []
+        for r in search_all(tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, sweep_id)):
+            driver = r.data.tags.get(Tag.DRIVER, "")
+            if r.info.status == "RUNNING" and config.mlflow.resume and driver_gone(driver):
+                reason = f"its driver {driver} exited without ending it (killed, or the tracking server was down)"
+                left = tracker.end_abandoned([r.info.run_id], reason)
+                log.warning("sweep %s: %d runs its exited driver left RUNNING ended FAILED", sweep_id, len(left))
+            elif r.info.status == "RUNNING":
+                continue
+            ended.append(r)
         if config.mlflow.resume and ended:
             run_id = max(ended, key=lambda r: r.info.start_time).info.run_id
             tracker.reopen(run_id)
+            tracker.set_tags(run_id, {Tag.DRIVER: driver_identity()})
             log.info("resuming sweep %s (MLflow run %s)", sweep_id, run_id)
         else:
             if not config.mlflow.resume:  # a fresh replicate: its own identity, so that no job is skipped
                 sweep_id = f"{sweep_id}-{uuid.uuid4().hex[:8]}"
             overrides = " ".join(config.hydra.overrides.task)
             tags = base_tags(
-                RunKind.SWEEP, sweep_id=sweep_id, overrides=overrides, sweep_dir=str(config.hydra.sweep.dir)
+                RunKind.SWEEP,
+                sweep_id=sweep_id,
+                overrides=overrides,
+                sweep_dir=str(config.hydra.sweep.dir),
+                driver=driver_identity(),
             )
             (run_id,) = tracker.open([NewRun(f"sweep-{sweep_id}", tags, {})])
             self.created = True
@@ -83,7 +94,7 @@ class SweepCallback(Callback):
         """End the sweep run: FINISHED with ``record``, or (None, at exit after an interrupt or an error)
         KILLED; a new sweep run that no job or trial run joined (an invalid config stopped the multirun before
         any) is deleted, so that nothing is tracked for it."""
-        if self.tracker is None:
+        if self.tracker is None or server_lost():  # the rerun ends what is left RUNNING there
             return
         if record is None and self.created and self.sweep is not None and not self._joined():
             self.tracker.remove([self.sweep.run_id])

@@ -179,3 +179,18 @@ def mlflow_server(tmp_path: Path, *options: str, port: int = 0, env: dict[str, s
                "--port", str(port), "--workers", "1", *options]  # fmt: skip
     env = {**(env or os.environ), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     return Server(command, f"http://127.0.0.1:{port}/health", tmp_path, env)
+
+
+@pytest.fixture
+def two_nodes(monkeypatch: pytest.MonkeyPatch) -> Iterator:
+    """A real two-node Ray cluster on 127.0.0.1 (``ray.cluster_utils.Cluster``), one CPU each."""
+    ray = pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    yield cluster
+    ray.shutdown()
+    cluster.shutdown()

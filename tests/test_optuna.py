@@ -5,13 +5,16 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import optuna
+import pandas as pd
 import pytest
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
+from src.analysis.report import job_table
 from tests.conftest import CONF
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -180,13 +183,12 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     beat = ["hydra.sweeper.n_trials=2", "hydra.sweeper.trials_per_batch=2", "hydra.sweeper.heartbeat_interval=1",
             "hydra.sweeper.grace_period=3", "hydra/sweeper/pruner=none"]  # fmt: skip
     doomed = study_process(tmp_path, tracking_uri, "doomed", *beat, "train.episodes=400")
-    deadline = time.time() + 120
-    while time.time() < deadline and doomed.poll() is None:
-        time.sleep(0.5)
-        running = [t for t in load_or_none(tmp_path) if t.state == optuna.trial.TrialState.RUNNING]
-        if len(running) == 2:
+    client = MlflowClient(tracking_uri)
+    for _ in range(240):  # until its trials train: 4 job runs RUNNING
+        if doomed.poll() is not None or len(running_jobs(client)) == 4:
             break
-    doomed.kill()  # SIGKILL: no cleanup, its trials stay RUNNING with a stale heartbeat
+        time.sleep(0.5)
+    doomed.kill()  # SIGKILL: no cleanup, its trials stay RUNNING with a stale heartbeat, its runs RUNNING
     finish(doomed)
     time.sleep(3.5)
     survivor = study_process(tmp_path, tracking_uri, "survivor", *beat, "train.episodes=4")
@@ -197,6 +199,36 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     retried = [optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(t) for t in trials]
     assert len(failed) == 2 and sorted(n for n in retried if n is not None) == sorted(t.number for t in failed)
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in trials if t not in failed), trials
+    # the survivor ended the dead worker's runs FAILED, with the reason; none is left RUNNING
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    runs = client.search_runs([experiment], max_results=1000)
+    assert not [r for r in runs if r.info.status == "RUNNING"]
+    (dead,) = [r for r in runs if r.data.tags["run_kind"] == "sweep" and r.data.tags["sweep_dir"].endswith("doomed")]
+    sweep_id = dead.data.tags["sweep_id"]
+    abandoned = [r for r in runs if r.data.tags.get("sweep_id") == sweep_id]
+    assert Counter(r.data.tags["run_kind"] for r in abandoned) == {"sweep": 1, "trial": 2, "job": 4}
+    assert all(r.info.status == "FAILED" and "no heartbeat" in r.data.tags["end_reason"] for r in abandoned)
+    assert {t.user_attrs["mlflow_run_id"] for t in failed} <= {r.info.run_id for r in abandoned}
+    # the same command again (a new sweep run: a study's command adds trials) resumes the study; its report and
+    # every later one ignore the failed runs, which stay as they ended
+    again = study_process(tmp_path, tracking_uri, "doomed", *beat, "train.episodes=400")
+    output = finish(again)
+    assert again.returncode == 0, output[-3000:]
+    assert all(client.get_run(r.info.run_id).info.status == "FAILED" for r in abandoned)
+    (rerun,) = client.search_runs([experiment], "tags.run_kind = 'sweep' and attributes.status = 'FINISHED'"
+                                  f" and tags.sweep_dir = '{tmp_path / 'doomed'}'")  # fmt: skip
+    reported = job_table(client, experiment, rerun.data.tags["sweep_id"])
+    assert len(reported) == 4 and not set(reported["run_id"]) & {r.info.run_id for r in abandoned}
+    assert len(pd.read_csv(tmp_path / "doomed" / "report" / "setups.csv")) == 2
+    assert not [r for r in client.search_runs([experiment], max_results=1000) if r.info.status == "RUNNING"]
+    assert len(load(tmp_path).trials) == 6  # 2 failed, 2 retried, 2 new
+
+
+def running_jobs(client: MlflowClient) -> list:
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    if experiment is None:
+        return []
+    return client.search_runs([experiment.experiment_id], "tags.run_kind = 'job' and attributes.status = 'RUNNING'")
 
 
 def load_or_none(tmp_path: Path) -> list:

@@ -15,20 +15,6 @@ pytestmark = pytest.mark.slow
 LOOPBACK = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}  # Ray on 127.0.0.1 only
 
 
-@pytest.fixture
-def two_nodes(monkeypatch):
-    from ray.cluster_utils import Cluster
-
-    for key, value in LOOPBACK.items():
-        monkeypatch.setenv(key, value)
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
-    cluster.add_node(num_cpus=1)
-    cluster.wait_for_nodes()
-    yield cluster
-    ray.shutdown()
-    cluster.shutdown()
-
-
 def test_parts_run_on_both_nodes_with_the_local_results(two_nodes):
     from src.execution.ray_backend import RayBackend
 

@@ -98,6 +98,7 @@ class OptunaStudySweeper:
         self.storage: str = settings.storage or f"sqlite:///{Path.cwd() / 'mlruns' / 'optuna.db'}"
         self.config: DictConfig | None = None
         self.launcher = None
+        self.stale = _StaleTrials()
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         from hydra.core.plugins import Plugins
@@ -121,7 +122,7 @@ class OptunaStudySweeper:
                     self.storage,
                     heartbeat_interval=s.heartbeat_interval,
                     grace_period=s.grace_period,
-                    heartbeat_stale_trial_callback=retry,
+                    heartbeat_stale_trial_callback=self.stale.noting(retry),
                 )
         if s.mode not in ("scalar", "multi"):
             raise ValueError(f"hydra.sweeper.mode must be scalar or multi, got {s.mode!r}")
@@ -167,6 +168,7 @@ class OptunaStudySweeper:
                     warnings.filterwarnings("ignore", message="Heartbeat of storage")  # _Heartbeats beats for ask
                     optuna.storages.fail_stale_trials(study)  # a dead worker's trials: failed, and queued again
                     trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+                self.stale.end_runs(tracker, s.grace_period)
                 asked += len(trials)
                 with _Heartbeats(self.heartbeats, trials, s.heartbeat_interval):
                     job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
@@ -371,6 +373,34 @@ class OptunaStudySweeper:
                 plt.close(figure)
             except (ValueError, RuntimeError) as error:  # e.g. importances need 2 complete trials
                 log.info("no %s plot: %s", filename, error)
+
+
+class _StaleTrials:
+    """The trials this worker failed as stale (their worker died, even by SIGKILL): their MLflow runs, and the
+    dead worker's sweep run with everything it left RUNNING, end FAILED with the reason (``end_reason``)."""
+
+    def __init__(self) -> None:
+        self.found: list[optuna.trial.FrozenTrial] = []
+
+    def noting(self, callback: Any) -> Any:
+        """Optuna's stale-trial callback, noting each trial before it calls ``callback`` (which queues it again)."""
+
+        def note(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+            self.found.append(trial)
+            callback(study, trial)
+
+        return note
+
+    def end_runs(self, tracker: Tracker, grace_period: int) -> None:
+        found, self.found = self.found, []
+        for trial in found:
+            run_id = trial.user_attrs.get("mlflow_run_id")
+            if run_id is None:  # its worker died before it opened the trial's run
+                continue
+            parent = tracker.client.get_run(run_id).data.tags.get(Tag.PARENT)
+            reason = f"trial {trial.number}: no heartbeat from its worker for {grace_period} s (it died); retried"
+            ended = tracker.end_abandoned([run_id, *([parent] if parent else [])], reason)
+            log.warning("trial %d's worker died: %d runs it left RUNNING ended FAILED", trial.number, len(ended))
 
 
 class _Heartbeats:

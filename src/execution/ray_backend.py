@@ -25,7 +25,10 @@ log = logging.getLogger(__name__)
 _END = None
 
 
-@ray.remote(num_cpus=1, num_returns="streaming", scheduling_strategy="SPREAD")
+# A part whose node dies (its raylet killed, the host lost) runs again on a node that is alive, up to 3 times
+# (Ray's retries of system failures; an error in training is never retried): training is deterministic, so its
+# results are those the lost node would have sent.
+@ray.remote(num_cpus=1, num_returns="streaming", scheduling_strategy="SPREAD", max_retries=3)
 def _execute(part: Part) -> Iterator[tuple[str, int, AgentResult]]:
     """One part on a Ray worker, as a streaming task: (node id, key, result) for each agent as it finishes.
 

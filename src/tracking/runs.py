@@ -12,6 +12,8 @@ server), through MLflow's client.
 from __future__ import annotations
 
 import configparser
+import errno
+import logging
 import os
 import re
 import signal
@@ -26,7 +28,7 @@ from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any, TypeVar
-from urllib.parse import urlsplit
+from urllib.parse import unquote, urlsplit
 
 import mlflow
 from mlflow.entities import Metric, Param, RunStatus, RunTag
@@ -38,6 +40,7 @@ from src.tracking import sqlstore
 from src.tracking.schema import EXPERIMENT_TAGS, RunKind, Tag
 from src.tracking.sqlstore import NewRun
 
+log = logging.getLogger(__name__)
 T = TypeVar("T")
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 METRICS_PER_CALL = 1000  # MLflow's limit for one log_batch
@@ -116,17 +119,67 @@ def interrupts_held() -> Iterator[None]:
             signal.raise_signal(noted[0])
 
 
+PATIENCE = "DDQN_STABILITY_SERVER_PATIENCE"  # s to wait for an unreachable tracking server (default 300)
+# What MLflow's REST client raises, once its own retries are spent, for a server that is down or restarting.
+_UNREACHABLE = re.compile(r"Max retries exceeded|Connection (refused|aborted)|Read timed out|error code 50[234]")
+_given_up = threading.Event()  # this process gave up on the server: later calls fail at once
+
+
+class TrackingUnreachable(ConnectionError):
+    """The tracking server stayed unreachable for longer than the patience."""
+
+
+def unreachable(error: Exception) -> bool:
+    return bool(_UNREACHABLE.search(str(error)))
+
+
 def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-    """Call a store method with interrupts held, retrying while another process holds the sqlite write lock."""
-    with interrupts_held():
-        for attempt in range(40):
-            try:
-                return call(*args, **kwargs)
-            except Exception as error:  # MlflowException or sqlalchemy's OperationalError
-                if "database is locked" not in str(error) or attempt == 39:
-                    raise
-                time.sleep(0.05 * (attempt + 1))
+    """Call a store method with interrupts held, retrying while another process holds the sqlite write lock, and
+    waiting (interruptible, with a message every 30 s) while the tracking server is unreachable, for up to
+    ``$DDQN_STABILITY_SERVER_PATIENCE`` s; then ``TrackingUnreachable``. The caller's results wait meanwhile."""
+    started = None
+    while True:
+        try:
+            with interrupts_held():
+                result = _retry_locked(call, *args, **kwargs)
+        except Exception as error:
+            if not unreachable(error):
+                raise
+            patience = float(os.environ.get(PATIENCE, "300"))
+            now = time.monotonic()
+            started = now if started is None else started
+            if _given_up.is_set() or now - started >= patience:
+                _given_up.set()
+                raise TrackingUnreachable(
+                    f"the tracking server stayed unreachable for {now - started:.0f} s (patience: {PATIENCE}="
+                    f"{patience:.0f}); stopping. Run the same command again once it is back: it resumes the sweep, "
+                    f"keeping the jobs recorded FINISHED (last error: {redact(str(error))[:300]})"
+                ) from None
+            if now == started:
+                log.warning("the tracking server is unreachable; waiting up to %.0f s for it (%s)", patience, PATIENCE)
+            elif int(now - started) // 30 > int(now - started - 2) // 30:
+                log.warning("still waiting for the tracking server (%.0f of %.0f s)", now - started, patience)
+            time.sleep(min(2.0, max(0.0, started + patience - now)))
+            continue
+        if started is not None:
+            log.warning("the tracking server is back after %.0f s: carrying on", time.monotonic() - started)
+        return result
+
+
+def _retry_locked(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    for attempt in range(40):
+        try:
+            return call(*args, **kwargs)
+        except Exception as error:  # MlflowException or sqlalchemy's OperationalError
+            if "database is locked" not in str(error) or attempt == 39:
+                raise
+            time.sleep(0.05 * (attempt + 1))
     raise AssertionError("unreachable")
+
+
+def server_lost() -> bool:
+    """Whether this process gave up on the tracking server (its open runs cannot be ended there)."""
+    return _given_up.is_set()
 
 
 CREDENTIALS_FROM = (
@@ -178,6 +231,9 @@ def access_error(uri: str, error: mlflow.exceptions.MlflowException) -> Tracking
 def client_for(uri: str) -> MlflowClient:
     """One client per store in this process: a database store is opened (and its schema checked) once."""
     refuse_url_credentials(uri)
+    if _is_server(uri):  # MLflow's own retries (about 2 min, silent) short: ours, with a message, take over
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "2")
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR", "1")
     if uri.startswith("sqlite:///"):
         Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     client = MlflowClient(tracking_uri=uri)
@@ -243,6 +299,22 @@ def system_tags() -> dict[str, str]:
     ``start_run`` sets them) and the project's git commit where it is a checkout."""
     commit = git_commit()
     return resolve_tags() | ({Tag.GIT_COMMIT: commit} if commit != "unknown" else {})
+
+
+def _write_artifacts(uri: str, folder: Path) -> None:
+    """The staged files into a run's artifact folder on this host; a full disk names where, and the run (still
+    open) then ends FAILED with the error, never FINISHED."""
+    try:
+        get_artifact_repository(uri).log_artifacts(str(folder))
+    except OSError as error:
+        if error.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        where = error.filename or unquote(urlsplit(uri).path)
+        raise OSError(
+            error.errno,
+            f"no space left for the run's artifacts in {where}: free space there (or point the store elsewhere), "
+            "then run the same command again (it resumes: the runs FINISHED so far are kept)",
+        ) from error
 
 
 @dataclass
@@ -333,7 +405,7 @@ class Tracker:
         """Runs created in bulk end in one transaction; the others through the client, a pool thread each."""
         fresh = {i: r for i, r in records.items() if i in self.fresh}
         for run_id in fresh.keys() & folders.keys():  # a local store: files straight into the run's folder
-            get_artifact_repository(self.open_runs[run_id]).log_artifacts(str(folders[run_id]))
+            _write_artifacts(self.open_runs[run_id], folders[run_id])
         end = now_ms()
         with interrupts_held():
             if fresh:
@@ -350,7 +422,7 @@ class Tracker:
         if folder is not None:
             uri = self.open_runs[run_id]
             if uri.startswith("file:"):
-                get_artifact_repository(uri).log_artifacts(str(folder))
+                _write_artifacts(uri, folder)
             else:
                 retry(self.client.log_artifacts, run_id, str(folder))
         tags = [mlflow.entities.RunTag(k, v) for k, v in record.tags.items()]
@@ -383,9 +455,31 @@ class Tracker:
         for run_id in run_ids:
             self.open_runs.pop(run_id, None)
 
+    def end_abandoned(self, run_ids: Sequence[str], reason: str) -> list[str]:
+        """End FAILED, tagged ``end_reason``, runs that a dead process left RUNNING (a SIGKILLed Optuna worker's
+        trial and sweep runs), with their RUNNING descendants; ended runs and this tracker's own open runs are
+        left alone. The ids ended, in the order they ended (parents first)."""
+        ended: list[str] = []
+        todo = list(run_ids)
+        while todo:
+            run = retry(self.client.get_run, todo.pop(0))
+            run_id = run.info.run_id
+            if run.info.status != "RUNNING" or run_id in self.open_runs or run_id in ended:
+                continue
+            children = f"tags.`{Tag.PARENT}` = '{run_id}' and attributes.status = 'RUNNING'"
+            todo += [child.info.run_id for child in search_all(self.client, self.experiment_id, children)]
+            with interrupts_held():
+                retry(self.client.set_tag, run_id, Tag.END_REASON, redact(reason))
+                retry(self.client.set_terminated, run_id, RunStatus.to_string(RunStatus.FAILED))
+            ended.append(run_id)
+        return ended
+
     def end_open_runs(self, error: BaseException | None) -> None:
-        """End every run still open here: KILLED after an interrupt, FAILED after an error."""
-        if self.open_runs:
+        """End every run still open here: KILLED after an interrupt, FAILED after an error; on a server given up
+        on, they stay RUNNING, and the sweep's rerun ends them (``end_abandoned``)."""
+        if self.open_runs and server_lost():
+            log.error("%d runs stay RUNNING on the unreachable tracking server", len(self.open_runs))
+        elif self.open_runs:
             interrupted = error is None or isinstance(error, KeyboardInterrupt)
             (self.kill if interrupted else self.fail)(list(self.open_runs))
 

@@ -31,6 +31,8 @@ class Tag(StrEnum):
     STUDY_NAME = "study_name"
     STUDY_STORAGE = "study_storage"  # redacted of any password
     JOINED = "study_joined"  # when an Optuna worker's sweep run joined its study (ns since the epoch)
+    DRIVER = "driver"  # host/pid/start of the process that runs a sweep (its rerun ends what a dead one left)
+    END_REASON = "end_reason"  # why another process ended this run (its own died: Tracker.end_abandoned)
     PARENT = "mlflow.parentRunId"
     RUN_NAME = "mlflow.runName"
     GIT_COMMIT = "mlflow.source.git.commit"

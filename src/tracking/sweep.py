@@ -9,7 +9,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import socket
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
@@ -62,3 +64,26 @@ def sweep_id_of(config: DictConfig) -> str:
         "experiment": config.mlflow.experiment,
     }
     return hashlib.sha1(json.dumps(identity, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def _started(pid: int) -> str | None:
+    """When process ``pid`` started (clock ticks since boot, /proc's field 22); None if it is gone or unknown."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def driver_identity() -> str:
+    """This process, as a sweep run's ``driver`` tag: host, pid and start time."""
+    return f"{socket.gethostname()}/{os.getpid()}/{_started(os.getpid())}"
+
+
+def driver_gone(identity: str) -> bool:
+    """Whether the process a ``driver`` tag names is known to have exited: it ran on this host and its pid is
+    gone or now another process's. A driver on another host (or on a host without /proc) may still run."""
+    host, _, rest = identity.partition("/")
+    pid, _, started = rest.partition("/")
+    if host != socket.gethostname() or not pid.isdigit() or started == "None":
+        return False
+    return _started(int(pid)) != started
