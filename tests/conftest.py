@@ -14,6 +14,7 @@ import urllib.request
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import gymnasium as gym
 import pytest
@@ -67,11 +68,17 @@ def _as_postgres(*command: str) -> list[str]:
     return ["runuser", "-u", "postgres", "--", *command] if os.geteuid() == 0 else list(command)
 
 
+class PostgresServer(NamedTuple):
+    bin_dir: Path
+    url: str  # without a database
+    restart: Callable[[], None]
+
+
 @pytest.fixture(scope="session")
-def postgres_server() -> Iterator[tuple[Path, str]]:
-    """A real PostgreSQL server on 127.0.0.1 (Debian's ``postgresql``; ``.ci/run`` installs it): its bin folder
-    and base URL. The URL holds a password that trust authentication ignores, so tests can check it is never
-    recorded."""
+def postgres_server() -> Iterator[PostgresServer]:
+    """A real PostgreSQL server on 127.0.0.1 (Debian's ``postgresql``; ``.ci/run`` installs it): its bin folder,
+    base URL and a restart. The URL holds a password that trust authentication ignores, so tests can check it is
+    never recorded."""
     found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
     assert found, "PostgreSQL is not installed: apt-get install -y postgresql (.ci/run does)"
     bin_dir = Path(found[-1]).parent
@@ -87,17 +94,22 @@ def postgres_server() -> Iterator[tuple[Path, str]]:
     options = f"-p {port} -k {data} -c listen_addresses=127.0.0.1"
     start = [str(bin_dir / "pg_ctl"), "-D", str(data), "-l", str(data / "server.log"), "-o", options, "-w"]
     subprocess.run(_as_postgres(*start, "start"), **quiet)
+
+    def restart() -> None:
+        """A fast restart (its clients' connections cut), once the server accepts connections again."""
+        subprocess.run(_as_postgres(*start, "-m", "fast", "restart"), **quiet)
+
     try:
-        yield bin_dir, f"postgresql://postgres:{POSTGRES_PASSWORD}@127.0.0.1:{port}"
+        yield PostgresServer(bin_dir, f"postgresql://postgres:{POSTGRES_PASSWORD}@127.0.0.1:{port}", restart)
     finally:
         subprocess.run(_as_postgres(str(bin_dir / "pg_ctl"), "-D", str(data), "-m", "fast", "stop"), **quiet)
         shutil.rmtree(data, ignore_errors=True)
 
 
 @pytest.fixture
-def postgres_url(postgres_server: tuple[Path, str]) -> Callable[[str], str]:
+def postgres_url(postgres_server: PostgresServer) -> Callable[[str], str]:
     """Makes a fresh database on the test server and returns its URL."""
-    bin_dir, base = postgres_server
+    bin_dir, base, _ = postgres_server
     port = base.rsplit(":", 1)[1]
 
     def database(name: str) -> str:

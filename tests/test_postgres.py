@@ -4,6 +4,7 @@ on one study, and no password in any run, tag, param or log line."""
 import os
 import subprocess
 import sys
+import time
 from collections import Counter
 
 import optuna
@@ -48,3 +49,60 @@ def test_two_workers_on_postgres_record_no_password(tmp_path, postgres_url):
     recorded = [v for r in runs for v in (r.info.run_name, *r.data.tags.values(), *r.data.params.values())]
     assert not [v for v in recorded if POSTGRES_PASSWORD in v]
     assert any("postgres:***@127.0.0.1" in v for v in recorded), [v for v in recorded if "127.0.0.1" in v]
+
+
+def test_two_workers_carry_on_through_a_postgres_restart(tmp_path, postgres_url, postgres_server):
+    """PostgreSQL (the study and the MLflow store) restarts while two workers run trials: both carry on (their
+    calls wait for the database and reconnect); no trial is lost or counted twice, and every run ends."""
+    storage, tracking = postgres_url("optuna"), postgres_url("mlflow")
+    MlflowClient(tracking).search_experiments()
+    optuna.create_study(study_name="other", storage=storage)
+    command = [sys.executable, "-m", "src.train", "-m", "hparams_search=stability", "hydra.sweeper.n_trials=4",
+               "hydra.sweeper.trials_per_batch=2", "hydra.sweeper.seeds_per_trial=2", "train.episodes=150",
+               "hydra.sweeper.heartbeat_interval=1", "hydra/sweeper/pruner=none",
+               f"hydra.sweeper.storage={storage}"]  # fmt: skip
+    env = {**os.environ, "MLFLOW_TRACKING_URI": tracking}
+    workers = [
+        subprocess.Popen(
+            [*command, f"hydra.sweep.dir={tmp_path / f'w{k}'}"],
+            cwd=tmp_path,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )  # fmt: skip
+        for k in range(2)
+    ]
+    try:
+        for _ in range(1200):  # until a trial is complete and both workers are still at it (bounded: 10 min)
+            trials = optuna.load_study(study_name="stability", storage=storage).trials if _study(storage) else []
+            complete = any(t.state == optuna.trial.TrialState.COMPLETE for t in trials)
+            if complete or any(w.poll() is not None for w in workers):
+                break
+            time.sleep(0.5)
+        assert all(w.poll() is None for w in workers), "a worker ended before the restart"
+        begin = time.monotonic()
+        postgres_server.restart()
+        restarted = time.monotonic() - begin
+        outputs = [w.communicate(timeout=900)[0] for w in workers]
+    finally:
+        for w in workers:
+            if w.poll() is None:
+                w.kill()
+    assert [w.returncode for w in workers] == [0, 0], [o[-3000:] for o in outputs]
+    trials = optuna.load_study(study_name="stability", storage=storage).trials
+    assert len(trials) == 8 and all(t.state == optuna.trial.TrialState.COMPLETE for t in trials), trials
+    assert len({tuple(sorted(t.params.items())) for t in trials}) == 8  # none twice
+    client = MlflowClient(tracking)
+    runs = client.search_runs([client.get_experiment_by_name("ddqn-stability").experiment_id], max_results=1000)
+    assert Counter((r.data.tags["run_kind"], r.info.status) for r in runs) == {
+        ("sweep", "FINISHED"): 2, ("trial", "FINISHED"): 8, ("job", "FINISHED"): 16, ("setup", "FINISHED"): 8,
+    }  # fmt: skip
+    trial_runs = {r.info.run_id for r in runs if r.data.tags["run_kind"] == "trial"}
+    assert {t.user_attrs["mlflow_run_id"] for t in trials} == trial_runs
+    waited = sum(o.count("is unreachable; waiting") for o in outputs)
+    print(f"\nPostgreSQL restarted in {restarted:.1f} s mid-study: {waited} calls waited for it, runs lost 0")
+
+
+def _study(storage: str) -> bool:
+    return any(s.study_name == "stability" for s in optuna.get_all_study_summaries(storage))

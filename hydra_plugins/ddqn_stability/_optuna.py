@@ -27,7 +27,7 @@ from src.analysis import metrics
 from src.analysis.report import setup_metrics
 from src.analysis.study import METRIC, PruningPlan, from_target, make_pruner, scalar_objective
 from src.execution.progress import Progress
-from src.tracking.runs import Record, Tracker, base_tags, search_all, summary_metrics, tracking_uri
+from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, tracking_uri
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep, current_sweep
@@ -117,12 +117,12 @@ class OptunaStudySweeper:
         if "://" in self.storage and not self.storage.startswith(("redis", "file")):
             with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=s.retries)
+                requeue = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=s.retries)
                 storage = self.heartbeats = optuna.storages.RDBStorage(
                     self.storage,
                     heartbeat_interval=s.heartbeat_interval,
                     grace_period=s.grace_period,
-                    heartbeat_stale_trial_callback=self.stale.noting(retry),
+                    heartbeat_stale_trial_callback=self.stale.noting(requeue),
                 )
         if s.mode not in ("scalar", "multi"):
             raise ValueError(f"hydra.sweeper.mode must be scalar or multi, got {s.mode!r}")
@@ -166,8 +166,8 @@ class OptunaStudySweeper:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     warnings.filterwarnings("ignore", message="Heartbeat of storage")  # _Heartbeats beats for ask
-                    optuna.storages.fail_stale_trials(study)  # a dead worker's trials: failed, and queued again
-                    trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+                    retry(optuna.storages.fail_stale_trials, study)  # a dead worker's trials: failed, queued again
+                    trials = [retry(study.ask, space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
                 self.stale.end_runs(tracker, s.grace_period)
                 asked += len(trials)
                 with _Heartbeats(self.heartbeats, trials, s.heartbeat_interval):
@@ -206,7 +206,7 @@ class OptunaStudySweeper:
     def _run_batch(self, study, trials, arguments, tracker: Tracker, sweep: Sweep | None, job_idx: int) -> int:
         runs = tracker.open([self._trial_run(sweep, t) for t in trials])
         for trial, run_id in zip(trials, runs, strict=True):
-            trial.set_user_attr("mlflow_run_id", run_id)
+            retry(trial.set_user_attr, "mlflow_run_id", run_id)
         jobs = {
             t.number: [
                 [
@@ -277,7 +277,7 @@ class OptunaStudySweeper:
         """``study.tell``; a sampler that ends the study (the grid sampler, once its grid is done) calls
         ``study.stop``, which raises outside ``optimize``: the trial is stored all the same, and no more are asked."""
         try:
-            study.tell(trial, *args, **kwargs)
+            retry(study.tell, trial, *args, **kwargs)
         except RuntimeError as error:
             if "Study.stop" not in str(error):
                 raise
@@ -417,7 +417,7 @@ class _Heartbeats:
             return
         while True:
             for trial in self.trials:
-                self.storage.record_heartbeat(trial._trial_id)
+                retry(self.storage.record_heartbeat, trial._trial_id)  # waits out a database restart
             if self.stop.wait(self.interval):
                 return
 

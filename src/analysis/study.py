@@ -17,6 +17,7 @@ import numpy as np
 import optuna
 
 from src.analysis import metrics
+from src.tracking.runs import retry
 
 ENV = "DDQN_STABILITY_PRUNING"
 # the setup metric (src.analysis.report.setup_metrics) behind each objective name
@@ -117,8 +118,8 @@ class TrialMonitor:
             self.study = optuna.load_study(study_name=self.plan.study_name, storage=self.plan.storage, pruner=pruner)
         trial = optuna.trial.Trial(self.study, self.plan.trials[run_id])
         curves = np.stack([self.returns[k][:steps] for k in seeds])
-        trial.report(curves_objective(curves, *self.bounds, self.plan.weights), steps)
-        if trial.should_prune():
+        retry(trial.report, curves_objective(curves, *self.bounds, self.plan.weights), steps)  # a restart waited out
+        if retry(trial.should_prune):
             self.pruned.add(run_id)
             return True
         return False

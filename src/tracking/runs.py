@@ -120,8 +120,11 @@ def interrupts_held() -> Iterator[None]:
 
 
 PATIENCE = "DDQN_STABILITY_SERVER_PATIENCE"  # s to wait for an unreachable tracking server (default 300)
-# What MLflow's REST client raises, once its own retries are spent, for a server that is down or restarting.
-_UNREACHABLE = re.compile(r"Max retries exceeded|Connection (refused|aborted)|Read timed out|error code 50[234]")
+# What MLflow's REST client (once its own retries are spent) and psycopg raise for a server down or restarting.
+_UNREACHABLE = re.compile(
+    r"Max retries exceeded|Connection (refused|aborted)|Read timed out|error code 50[234]|connection failed"
+    r"|server closed the connection|terminating connection|the database system is (starting|shutting|in recovery)"
+)
 _given_up = threading.Event()  # this process gave up on the server: later calls fail at once
 
 
@@ -129,8 +132,13 @@ class TrackingUnreachable(ConnectionError):
     """The tracking server stayed unreachable for longer than the patience."""
 
 
-def unreachable(error: Exception) -> bool:
-    return bool(_UNREACHABLE.search(str(error)))
+def unreachable(error: BaseException | None) -> bool:
+    """Whether the error, or one it came from (Optuna wraps SQLAlchemy's), says the server cannot be reached."""
+    while error is not None:
+        if _UNREACHABLE.search(str(error)):
+            return True
+        error = error.__cause__ or error.__context__
+    return False
 
 
 def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
