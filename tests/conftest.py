@@ -72,6 +72,7 @@ class PostgresServer(NamedTuple):
     bin_dir: Path
     url: str  # without a database
     restart: Callable[[], None]
+    data: Path
 
 
 @pytest.fixture(scope="session")
@@ -100,7 +101,7 @@ def postgres_server() -> Iterator[PostgresServer]:
         subprocess.run(_as_postgres(*start, "-m", "fast", "restart"), **quiet)
 
     try:
-        yield PostgresServer(bin_dir, f"postgresql://postgres:{POSTGRES_PASSWORD}@127.0.0.1:{port}", restart)
+        yield PostgresServer(bin_dir, f"postgresql://postgres:{POSTGRES_PASSWORD}@127.0.0.1:{port}", restart, data)
     finally:
         subprocess.run(_as_postgres(str(bin_dir / "pg_ctl"), "-D", str(data), "-m", "fast", "stop"), **quiet)
         shutil.rmtree(data, ignore_errors=True)
@@ -109,7 +110,7 @@ def postgres_server() -> Iterator[PostgresServer]:
 @pytest.fixture
 def postgres_url(postgres_server: PostgresServer) -> Callable[[str], str]:
     """Makes a fresh database on the test server and returns its URL."""
-    bin_dir, base, _ = postgres_server
+    bin_dir, base = postgres_server.bin_dir, postgres_server.url
     port = base.rsplit(":", 1)[1]
 
     def database(name: str) -> str:
@@ -182,11 +183,13 @@ class Server:
 serving = Server  # ``with serving(command, health_url, cwd):`` a server for the block
 
 
-def mlflow_server(tmp_path: Path, *options: str, port: int = 0, env: dict[str, str] | None = None) -> Server:
-    """``mlflow server`` on 127.0.0.1 with a sqlite database backend and its own artifact destination in
-    ``tmp_path`` (not started); MLflow's GenAI job runners off, which these tests do not use."""
-    port = port or free_port()
-    command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
+def mlflow_server(
+    tmp_path: Path, *options: str, port: int = 0, env: dict[str, str] | None = None, backend: str | None = None
+) -> Server:
+    """``mlflow server`` on 127.0.0.1 with a database backend (default sqlite in ``tmp_path``) and its own artifact
+    destination in ``tmp_path`` (not started); MLflow's GenAI job runners off, which these tests do not use."""
+    port, backend = port or free_port(), backend or f"sqlite:///{tmp_path / 'server.db'}"
+    command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", backend,
                "--artifacts-destination", (tmp_path / "server-artifacts").as_uri(), "--host", "127.0.0.1",
                "--port", str(port), "--workers", "1", *options]  # fmt: skip
     env = {**(env or os.environ), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
