@@ -100,7 +100,7 @@ def test_the_tracking_server_stops_mid_sweep_and_comes_back(tmp_path, undisturbe
         noticed = until(sweep, seen, "the tracking server is unreachable; waiting up to 300 s")
         server.start()
         restarted = time.monotonic()
-        back = until(sweep, seen, "the tracking server is back after")
+        back = until(sweep, seen, "the store answers again after")
         seen += sweep.communicate(timeout=600)[0]
         assert sweep.returncode == 0, "".join(seen)[-3000:]
         curves, kinds = outcome(server.url)

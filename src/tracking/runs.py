@@ -129,7 +129,7 @@ _given_up = threading.Event()  # this process gave up on the server: later calls
 
 
 class TrackingUnreachable(ConnectionError):
-    """The tracking server stayed unreachable for longer than the patience."""
+    """The tracking server or database stayed unreachable for longer than the patience."""
 
 
 def unreachable(error: BaseException | None) -> bool:
@@ -156,21 +156,22 @@ def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
             patience = float(os.environ.get(PATIENCE, "300"))
             now = time.monotonic()
             started = now if started is None else started
+            what = "the tracking server" if "API request to" in str(error) else "the database"
             if _given_up.is_set() or now - started >= patience:
                 _given_up.set()
                 raise TrackingUnreachable(
-                    f"the tracking server stayed unreachable for {now - started:.0f} s (patience: {PATIENCE}="
+                    f"{what} stayed unreachable for {now - started:.0f} s (patience: {PATIENCE}="
                     f"{patience:.0f}); stopping. Run the same command again once it is back: it resumes the sweep, "
                     f"keeping the jobs recorded FINISHED (last error: {redact(str(error))[:300]})"
                 ) from None
             if now == started:
-                log.warning("the tracking server is unreachable; waiting up to %.0f s for it (%s)", patience, PATIENCE)
+                log.warning("%s is unreachable; waiting up to %.0f s for it (%s)", what, patience, PATIENCE)
             elif int(now - started) // 30 > int(now - started - 2) // 30:
-                log.warning("still waiting for the tracking server (%.0f of %.0f s)", now - started, patience)
+                log.warning("still waiting for %s (%.0f of %.0f s)", what, now - started, patience)
             time.sleep(min(2.0, max(0.0, started + patience - now)))
             continue
         if started is not None:
-            log.warning("the tracking server is back after %.0f s: carrying on", time.monotonic() - started)
+            log.warning("the store answers again after %.0f s: carrying on", time.monotonic() - started)
         return result
 
 
@@ -317,7 +318,7 @@ def _write_artifacts(uri: str, folder: Path) -> None:
     except OSError as error:
         if error.errno not in (errno.ENOSPC, errno.EDQUOT):
             raise
-        where = error.filename or unquote(urlsplit(uri).path)
+        where = error.filename2 or unquote(urlsplit(uri).path)  # where it was copying to
         raise OSError(
             error.errno,
             f"no space left for the run's artifacts in {where}: free space there (or point the store elsewhere), "
