@@ -199,9 +199,13 @@ def test_the_disk_fills_while_artifacts_are_written(tmp_path, undisturbed, small
         assert {a.path for a in client.list_artifacts(run.info.run_id)} == complete
 
     resize(64 * 2**20)  # space freed
+    start = time.monotonic()
     out = multirun(tmp_path, uri, *SLOW, name="again")
+    rerun = time.monotonic() - start
     curves, kinds = outcome(uri)
     assert f"{before['job', 'FINISHED']} jobs already finished" in out
     assert curves == undisturbed
     assert kinds[("job", "FINISHED")] == 12 and kinds[("sweep", "FINISHED")] == 1 and kinds[("setup", "FINISHED")] == 4
     assert not [k for k in kinds if k[1] == "RUNNING"], kinds
+    print(f"\ndisk full: stopped at the failing write ({before['job', 'FINISHED']} jobs FINISHED before it, "
+          f"{before['job', 'FAILED']} FAILED); the rerun after freeing space: {rerun:.1f} s, runs lost 0")  # fmt: skip

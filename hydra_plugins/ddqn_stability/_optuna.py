@@ -167,7 +167,7 @@ class OptunaStudySweeper:
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     warnings.filterwarnings("ignore", message="Heartbeat of storage")  # _Heartbeats beats for ask
                     retry(optuna.storages.fail_stale_trials, study)  # a dead worker's trials: failed, queued again
-                    trials = [retry(study.ask, space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+                    trials = [_ask(study, space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
                 self.stale.end_runs(tracker, s.grace_period)
                 asked += len(trials)
                 with _Heartbeats(self.heartbeats, trials, s.heartbeat_interval):
@@ -373,6 +373,20 @@ class OptunaStudySweeper:
                 plt.close(figure)
             except (ValueError, RuntimeError) as error:  # e.g. importances need 2 complete trials
                 log.info("no %s plot: %s", filename, error)
+
+
+def _ask(study: optuna.Study, space: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Trial:
+    """``study.ask(space)`` in steps that each wait out a database restart (``retry``): the trial, then each param
+    (a suggestion asked again returns the stored value), so that a restart midway leaves no trial half made."""
+    trial = retry(study.ask)
+    for name, d in space.items():
+        if isinstance(d, optuna.distributions.FloatDistribution):
+            retry(trial.suggest_float, name, d.low, d.high, step=d.step, log=d.log)
+        elif isinstance(d, optuna.distributions.IntDistribution):
+            retry(trial.suggest_int, name, d.low, d.high, step=d.step, log=d.log)
+        else:
+            retry(trial.suggest_categorical, name, d.choices)
+    return trial
 
 
 class _StaleTrials:
