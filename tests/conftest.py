@@ -8,7 +8,7 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
+import threading
 import urllib.parse
 import urllib.request
 import uuid
@@ -20,12 +20,17 @@ import gymnasium as gym
 import pytest
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 from hydra import compose, initialize_config_dir
+from hypothesis import settings
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
 import src.config  # noqa: F401 (registers the structured-config schema the configs' defaults lists name)
 
-CONF = Path(__file__).resolve().parents[1] / "src" / "conf"
+# No time limit per example: a busy CI machine must not fail a property test on its clock.
+settings.register_profile("no_deadline", deadline=None)
+settings.load_profile("no_deadline")
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
 TINY = ["train.episodes=3", "replay.capacity=50"]
 POSTGRES_PASSWORD = "s3cret-pw"
 
@@ -36,7 +41,7 @@ class RangedCartPole(CartPoleEnv):
     reward_range = (-1.0, 2.0)
 
 
-# envs without a preset in src/conf/env: one defines its reward range, one does not
+# envs without a preset in conf/env: one defines its reward range, one does not
 gym.register(id="TestRanged-v0", entry_point=RangedCartPole, max_episode_steps=20)
 gym.register(id="TestBoundless-v0", entry_point=CartPoleEnv, max_episode_steps=20)
 
@@ -122,6 +127,36 @@ def postgres_url(postgres_server: PostgresServer) -> Callable[[str], str]:
     return database
 
 
+def until(
+    reached: Callable[[], bool], what: str, process: subprocess.Popen | None = None, seconds: float = 300
+) -> bool:
+    """Wait on a state, not on time: True once ``reached()`` holds, False if ``process`` ends first. Between two
+    checks it waits for ``process`` to end (an event), else for a quarter second; AssertionError after
+    ``seconds`` (a bound for a hung test, never the condition itself)."""
+    pause = threading.Event()  # never set: its wait is the pause between two checks
+    for _ in range(int(seconds * 4)):
+        if reached():
+            return True
+        if process is None:
+            pause.wait(0.25)
+            continue
+        try:
+            process.wait(timeout=0.25)
+        except subprocess.TimeoutExpired:
+            continue
+        return reached()
+    raise AssertionError(f"not reached in {seconds:.0f} s: {what}")
+
+
+def answers(url: str) -> bool:
+    """Whether a server answers ``url``."""
+    try:
+        urllib.request.urlopen(url, timeout=2)
+        return True
+    except OSError:
+        return False
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -144,17 +179,16 @@ class Server:
             self.command, cwd=self.cwd, env=self.env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
             start_new_session=True,
         )  # fmt: skip
-        for _ in range(480):
-            if self.process.poll() is not None:
-                break
-            try:
-                urllib.request.urlopen(self.health_url, timeout=2)
+        what = f"{self.command[:3]} answers at {self.health_url}"
+        try:
+            if until(lambda: answers(self.health_url), what, self.process, seconds=240):
                 return
-            except OSError:
-                time.sleep(0.5)
+        except AssertionError:
+            self.stop()
+            raise
         code = self.process.poll()
         self.stop()
-        raise RuntimeError(f"{self.command[:3]} {f'exited with {code}' if code is not None else 'did not answer'}")
+        raise RuntimeError(f"{self.command[:3]} exited with {code}")
 
     def stop(self, first: signal.Signals = signal.SIGTERM) -> None:
         """``first`` to its process group, then SIGKILL to what is left; waits until the server has exited."""

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from tests.conftest import free_port, mlflow_server
+from tests.conftest import free_port, mlflow_server, until
 from tests.test_sweep import GRID, ROOT, curve, multirun
 
 pytestmark = pytest.mark.slow
@@ -42,7 +42,7 @@ def lines(process: subprocess.Popen, seen: list[str]) -> Iterator[str]:
         yield line
 
 
-def until(process: subprocess.Popen, seen: list[str], text: str) -> float:
+def read_until(process: subprocess.Popen, seen: list[str], text: str) -> float:
     """Read the output until a line holds ``text``: when it came (time.monotonic)."""
     for line in lines(process, seen):
         if text in line:
@@ -51,15 +51,14 @@ def until(process: subprocess.Popen, seen: list[str], text: str) -> float:
 
 
 def wait_for_finished_jobs(uri: str, count: int, process: subprocess.Popen) -> None:
-    """Until the sweep has recorded ``count`` jobs FINISHED (bounded: 10 min)."""
+    """Until the sweep has recorded ``count`` jobs FINISHED, while it runs."""
     client = MlflowClient(uri)
-    for _ in range(1200):
-        assert process.poll() is None, "the sweep ended before the fault"
+
+    def finished() -> bool:
         experiment = client.get_experiment_by_name("ddqn-stability")
-        if experiment and len(client.search_runs([experiment.experiment_id], FINISHED_JOBS)) >= count:
-            return
-        time.sleep(0.5)
-    raise AssertionError(f"no {count} finished jobs")
+        return bool(experiment) and len(client.search_runs([experiment.experiment_id], FINISHED_JOBS)) >= count
+
+    assert until(finished, f"{count} jobs FINISHED", process, seconds=600), "the sweep ended before the fault"
 
 
 FINISHED_JOBS = "tags.run_kind = 'job' and attributes.status = 'FINISHED'"
@@ -97,10 +96,10 @@ def test_the_tracking_server_stops_mid_sweep_and_comes_back(tmp_path, undisturbe
         wait_for_finished_jobs(server.url, 2, sweep)
         server.stop()
         stopped = time.monotonic()
-        noticed = until(sweep, seen, "the tracking server is unreachable; waiting up to 300 s")
+        noticed = read_until(sweep, seen, "the tracking server is unreachable; waiting up to 300 s")
         server.start()
         restarted = time.monotonic()
-        back = until(sweep, seen, "the store answers again after")
+        back = read_until(sweep, seen, "the store answers again after")
         seen += sweep.communicate(timeout=600)[0]
         assert sweep.returncode == 0, "".join(seen)[-3000:]
         curves, kinds = outcome(server.url)
@@ -121,8 +120,8 @@ def test_a_server_down_beyond_the_patience_stops_the_sweep_and_a_rerun_resumes(t
         wait_for_finished_jobs(server.url, 2, sweep)
         server.stop()
         stopped = time.monotonic()
-        until(sweep, seen, "waiting up to 5 s")
-        gave_up = until(sweep, seen, "the tracking server stayed unreachable for")
+        read_until(sweep, seen, "waiting up to 5 s")
+        gave_up = read_until(sweep, seen, "the tracking server stayed unreachable for")
         seen += sweep.communicate(timeout=600)[0]
         assert sweep.returncode != 0 and "Run the same command again once it is back" in "".join(seen)
         server.start()

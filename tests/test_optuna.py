@@ -4,7 +4,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
+import warnings
 from collections import Counter
 from pathlib import Path
 
@@ -15,7 +15,7 @@ from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
 from src.analysis.report import job_table
-from tests.conftest import CONF
+from tests.conftest import CONF, until
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -184,13 +184,20 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
             "hydra.sweeper.grace_period=3", "hydra/sweeper/pruner=none"]  # fmt: skip
     doomed = study_process(tmp_path, tracking_uri, "doomed", *beat, "train.episodes=400")
     client = MlflowClient(tracking_uri)
-    for _ in range(240):  # until its trials train: 4 job runs RUNNING
-        if doomed.poll() is not None or len(running_jobs(client)) == 4:
-            break
-        time.sleep(0.5)
+    reached = until(lambda: len(running_jobs(client)) == 4, "the doomed worker trains its 4 seeds", doomed, seconds=120)
+    assert reached, "the doomed worker ended first"
     doomed.kill()  # SIGKILL: no cleanup, its trials stay RUNNING with a stale heartbeat, its runs RUNNING
     finish(doomed)
-    time.sleep(3.5)
+    # the survivor fails and retries stale trials when it starts: wait until Optuna itself finds them stale
+    # (heartbeat older than the grace period, on the database's clock of whole seconds; the check is Optuna's
+    # private _get_stale_trial_ids, so a change of it fails here loudly)
+    with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        storage = optuna.storages.RDBStorage(
+            f"sqlite:///{tmp_path / 'optuna.db'}", heartbeat_interval=1, grace_period=3
+        )
+    study_id = storage.get_study_id_from_name("stability")
+    until(lambda: len(storage._get_stale_trial_ids(study_id)) == 2, "the doomed trials go stale", seconds=60)
     survivor = study_process(tmp_path, tracking_uri, "survivor", *beat, "train.episodes=4")
     output = finish(survivor)
     assert survivor.returncode == 0, output[-3000:]

@@ -11,7 +11,7 @@ import optuna
 import pytest
 from mlflow.tracking import MlflowClient
 
-from tests.conftest import POSTGRES_PASSWORD
+from tests.conftest import POSTGRES_PASSWORD, until
 
 pytestmark = pytest.mark.slow
 
@@ -74,12 +74,11 @@ def test_two_workers_carry_on_through_a_postgres_restart(tmp_path, postgres_url,
         for k in range(2)
     ]
     try:
-        for _ in range(1200):  # until a trial is complete and both workers are still at it (bounded: 10 min)
+        def complete() -> bool:  # a trial is complete (the workers still at their others)
             trials = optuna.load_study(study_name="stability", storage=storage).trials if _study(storage) else []
-            complete = any(t.state == optuna.trial.TrialState.COMPLETE for t in trials)
-            if complete or any(w.poll() is not None for w in workers):
-                break
-            time.sleep(0.5)
+            return any(t.state == optuna.trial.TrialState.COMPLETE for t in trials)
+
+        until(complete, "a complete trial", workers[0], seconds=600)
         assert all(w.poll() is None for w in workers), "a worker ended before the restart"
         begin = time.monotonic()
         postgres_server.restart()
@@ -89,7 +88,9 @@ def test_two_workers_carry_on_through_a_postgres_restart(tmp_path, postgres_url,
         for w in workers:
             if w.poll() is None:
                 w.kill()
-    assert [w.returncode for w in workers] == [0, 0], [o[-3000:] for o in outputs]
+    for k, output in enumerate(outputs):
+        (tmp_path / f"w{k}.log").write_text(output)
+    assert [w.returncode for w in workers] == [0, 0], [tmp_path / f"w{k}.log" for k in range(2)]
     trials = optuna.load_study(study_name="stability", storage=storage).trials
     assert len(trials) == 8 and all(t.state == optuna.trial.TrialState.COMPLETE for t in trials), trials
     assert len({tuple(sorted(t.params.items())) for t in trials}) == 8  # none twice
