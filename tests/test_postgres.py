@@ -74,6 +74,7 @@ def test_two_workers_carry_on_through_a_postgres_restart(tmp_path, postgres_url,
         for k in range(2)
     ]
     try:
+
         def complete() -> bool:  # a trial is complete (the workers still at their others)
             trials = optuna.load_study(study_name="stability", storage=storage).trials if _study(storage) else []
             return any(t.state == optuna.trial.TrialState.COMPLETE for t in trials)
