@@ -148,15 +148,21 @@ class ReportConfig:
 
 @dataclass
 class DocumentConfig:
-    """``python -m src.reproduce`` (``conf/reproduce.yaml``): a generated document and the sweeps it runs."""
+    """A generated document: the store of its sweeps, its folder."""
 
     mlflow: MlflowStore = field(default_factory=MlflowStore)
     out: Optional[str] = None  # noqa: UP045
+
+
+@dataclass
+class ReproduceConfig(DocumentConfig):
+    """``python -m src.reproduce`` (``conf/reproduce.yaml``): and the overrides added to every sweep."""
+
     extra: list[str] = field(default_factory=list)
 
 
 @dataclass
-class BeyondConfig(DocumentConfig):
+class BeyondConfig(ReproduceConfig):
     """``python -m src.beyond`` (``conf/beyond.yaml``)."""
 
     trials: int = MISSING
@@ -164,11 +170,12 @@ class BeyondConfig(DocumentConfig):
 
 
 @dataclass
-class SeedsConfig(DocumentConfig):
+class SeedsConfig(ReproduceConfig):
     """``python -m src.seeds`` (``conf/seeds.yaml``)."""
 
     seeds: int = MISSING
     set_size: int = MISSING
+    sweeps: list[str] = MISSING
 
 
 def leaves(schema: type, prefix: str = "") -> dict[str, Any]:
@@ -211,7 +218,7 @@ def register() -> None:
     store.store(name="train_schema", node=TrainConfig)
     store.store(name="evaluate_schema", node=EvaluateConfig)
     store.store(name="report_schema", node=ReportConfig)
-    store.store(name="reproduce_schema", node=DocumentConfig)
+    store.store(name="reproduce_schema", node=ReproduceConfig)
     store.store(name="beyond_schema", node=BeyondConfig)
     store.store(name="seeds_schema", node=SeedsConfig)
     OmegaConf.register_new_resolver("for_env", for_env, replace=True)
