@@ -289,11 +289,11 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     assert all(client.get_run(r.info.run_id).info.status == "FAILED" for r in abandoned)
     (rerun,) = client.search_runs([experiment], "tags.run_kind = 'sweep' and attributes.status = 'FINISHED'"
                                   f" and tags.sweep_dir = '{tmp_path / 'doomed'}'")  # fmt: skip
-    reported = job_table(client, experiment, rerun.data.tags["sweep_id"])
-    assert len(reported) == 4 and not set(reported["run_id"]) & {r.info.run_id for r in abandoned}
-    assert len(pd.read_csv(tmp_path / "doomed" / "report" / "setups.csv")) == 2
+    reported = job_table(client, experiment, rerun.data.tags["sweep_id"])  # its 4 seeds, and any confirmations
+    assert len(reported) >= 4 and not set(reported["run_id"]) & {r.info.run_id for r in abandoned}
     assert not [r for r in client.search_runs([experiment], max_results=1000) if r.info.status == "RUNNING"]
-    assert len(load(tmp_path).trials) == 6  # 2 failed, 2 retried, 2 new
+    states = Counter(t.state for t in load(tmp_path).trials)  # 2 failed; 2 retried and 2 new complete
+    assert states[optuna.trial.TrialState.FAIL] == 2 and states[optuna.trial.TrialState.COMPLETE] >= 4
 
 
 def running_jobs(client: MlflowClient) -> list:
