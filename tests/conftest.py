@@ -6,13 +6,15 @@ import shutil
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import threading
+import urllib.parse
 import urllib.request
 import uuid
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
+from typing import NamedTuple
 
 import gymnasium as gym
 import pytest
@@ -71,11 +73,18 @@ def _as_postgres(*command: str) -> list[str]:
     return ["runuser", "-u", "postgres", "--", *command] if os.geteuid() == 0 else list(command)
 
 
+class PostgresServer(NamedTuple):
+    bin_dir: Path
+    url: str  # without a database
+    restart: Callable[[], None]
+    data: Path
+
+
 @pytest.fixture(scope="session")
-def postgres_server() -> Iterator[tuple[Path, str]]:
-    """A real PostgreSQL server on 127.0.0.1 (Debian's ``postgresql``; ``.ci/run`` installs it): its bin folder
-    and base URL. The URL holds a password that trust authentication ignores, so tests can check it is never
-    recorded."""
+def postgres_server() -> Iterator[PostgresServer]:
+    """A real PostgreSQL server on 127.0.0.1 (Debian's ``postgresql``; ``.ci/run`` installs it): its bin folder,
+    base URL and a restart. The URL holds a password that trust authentication ignores, so tests can check it is
+    never recorded."""
     found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"))
     assert found, "PostgreSQL is not installed: apt-get install -y postgresql (.ci/run does)"
     bin_dir = Path(found[-1]).parent
@@ -91,17 +100,22 @@ def postgres_server() -> Iterator[tuple[Path, str]]:
     options = f"-p {port} -k {data} -c listen_addresses=127.0.0.1"
     start = [str(bin_dir / "pg_ctl"), "-D", str(data), "-l", str(data / "server.log"), "-o", options, "-w"]
     subprocess.run(_as_postgres(*start, "start"), **quiet)
+
+    def restart() -> None:
+        """A fast restart (its clients' connections cut), once the server accepts connections again."""
+        subprocess.run(_as_postgres(*start, "-m", "fast", "restart"), **quiet)
+
     try:
-        yield bin_dir, f"postgresql://postgres:{POSTGRES_PASSWORD}@127.0.0.1:{port}"
+        yield PostgresServer(bin_dir, f"postgresql://postgres:{POSTGRES_PASSWORD}@127.0.0.1:{port}", restart, data)
     finally:
         subprocess.run(_as_postgres(str(bin_dir / "pg_ctl"), "-D", str(data), "-m", "fast", "stop"), **quiet)
         shutil.rmtree(data, ignore_errors=True)
 
 
 @pytest.fixture
-def postgres_url(postgres_server: tuple[Path, str]) -> Callable[[str], str]:
+def postgres_url(postgres_server: PostgresServer) -> Callable[[str], str]:
     """Makes a fresh database on the test server and returns its URL."""
-    bin_dir, base = postgres_server
+    bin_dir, base = postgres_server.bin_dir, postgres_server.url
     port = base.rsplit(":", 1)[1]
 
     def database(name: str) -> str:
@@ -149,25 +163,83 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@contextmanager
-def serving(command: list[str], health_url: str, cwd: Path) -> Iterator[None]:
-    """A server started in a session of its own, once ``health_url`` answers; then it and every process it
-    started (``mlflow server`` starts job consumers) are stopped."""
-    server = subprocess.Popen(
-        command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
-    )
-    try:
-        if not until(lambda: answers(health_url), f"{command[:3]} answers at {health_url}", server):
-            raise RuntimeError(f"{command[:3]} exited with {server.returncode}")
-        yield
-    finally:
-        for stop in (signal.SIGTERM, signal.SIGKILL):
+class Server:
+    """A server in a session of its own, that a test can stop (with every process it started: ``mlflow server``
+    starts workers) and start again on the same port."""
+
+    def __init__(self, command: list[str], health_url: str, cwd: Path, env: dict[str, str] | None = None) -> None:
+        self.command, self.health_url, self.cwd, self.env = command, health_url, cwd, env
+        parts = urllib.parse.urlsplit(health_url)
+        self.url = f"{parts.scheme}://{parts.netloc}"  # where it serves
+        self.process: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        """Start it and return once ``health_url`` answers (bounded: about 4 minutes on a loaded machine)."""
+        self.process = subprocess.Popen(
+            self.command, cwd=self.cwd, env=self.env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )  # fmt: skip
+        what = f"{self.command[:3]} answers at {self.health_url}"
+        try:
+            if until(lambda: answers(self.health_url), what, self.process, seconds=240):
+                return
+        except AssertionError:
+            self.stop()
+            raise
+        code = self.process.poll()
+        self.stop()
+        raise RuntimeError(f"{self.command[:3]} exited with {code}")
+
+    def stop(self, first: signal.Signals = signal.SIGTERM) -> None:
+        """``first`` to its process group, then SIGKILL to what is left; waits until the server has exited."""
+        if self.process is None:
+            return
+        for stop in (first, signal.SIGKILL):
             try:
-                os.killpg(server.pid, stop)
+                os.killpg(self.process.pid, stop)
             except ProcessLookupError:  # all gone already
                 break
-            if stop == signal.SIGTERM:
-                try:
-                    server.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    pass
+            try:
+                self.process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                pass
+        self.process.wait()
+        self.process = None
+
+    def __enter__(self) -> "Server":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+serving = Server  # ``with serving(command, health_url, cwd):`` a server for the block
+
+
+def mlflow_server(
+    tmp_path: Path, *options: str, port: int = 0, env: dict[str, str] | None = None, backend: str | None = None
+) -> Server:
+    """``mlflow server`` on 127.0.0.1 with a database backend (default sqlite in ``tmp_path``) and its own artifact
+    destination in ``tmp_path`` (not started); MLflow's GenAI job runners off, which these tests do not use."""
+    port, backend = port or free_port(), backend or f"sqlite:///{tmp_path / 'server.db'}"
+    command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", backend,
+               "--artifacts-destination", (tmp_path / "server-artifacts").as_uri(), "--host", "127.0.0.1",
+               "--port", str(port), "--workers", "1", *options]  # fmt: skip
+    env = {**(env or os.environ), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    return Server(command, f"http://127.0.0.1:{port}/health", tmp_path, env)
+
+
+@pytest.fixture
+def two_nodes(monkeypatch: pytest.MonkeyPatch) -> Iterator:
+    """A real two-node Ray cluster on 127.0.0.1 (``ray.cluster_utils.Cluster``), one CPU each."""
+    ray = pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    yield cluster
+    ray.shutdown()
+    cluster.shutdown()

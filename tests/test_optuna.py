@@ -6,6 +6,7 @@ import sqlite3
 import subprocess
 import sys
 import warnings
+from collections import Counter
 from contextlib import closing
 from pathlib import Path
 
@@ -16,6 +17,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
+from src.analysis.report import job_table
 from src.analysis.study import seeds_objective
 from tests.conftest import CONF, until
 
@@ -243,14 +245,13 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     beat = ["hydra.sweeper.n_trials=2", "hydra.sweeper.trials_per_batch=2", "hydra.sweeper.heartbeat_interval=1",
             "hydra.sweeper.grace_period=3", "hydra/sweeper/pruner=none", "hydra.sweeper.confirm.seeds=4"]  # fmt: skip
     doomed = study_process(tmp_path, tracking_uri, "doomed", *beat, "train.episodes=400")
+    client = MlflowClient(tracking_uri)
 
-    def running() -> int:
-        return sum(t.state == optuna.trial.TrialState.RUNNING for t in load_or_none(tmp_path))
+    def beating() -> bool:  # its 4 seeds train, both trials beating (a trial killed mid-ask would never go stale)
+        return len(running_jobs(client)) == 4 and heartbeats(tmp_path) == 2
 
-    # both trials asked and beating (killed mid-ask, a trial never gets a heartbeat to go stale)
-    beating = "the doomed worker runs its 2 trials"
-    assert until(lambda: running() == 2 and heartbeats(tmp_path) == 2, beating, doomed, seconds=120)
-    doomed.kill()  # SIGKILL: no cleanup, its trials stay RUNNING with a stale heartbeat
+    assert until(beating, "the doomed worker trains its 2 trials", doomed, seconds=120), "the doomed worker ended"
+    doomed.kill()  # SIGKILL: no cleanup, its trials stay RUNNING with a stale heartbeat, its runs RUNNING
     finish(doomed)
     # the survivor fails and retries stale trials when it starts: wait until Optuna itself finds them stale
     # (heartbeat older than the grace period, on the database's clock of whole seconds; the check is Optuna's
@@ -270,6 +271,36 @@ def test_a_dead_workers_trials_are_retried_by_another(tmp_path, tracking_uri):
     retried = [optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(t) for t in trials]
     assert len(failed) == 2 and sorted(n for n in retried if n is not None) == sorted(t.number for t in failed)
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in trials if t not in failed), trials
+    # the survivor ended the dead worker's runs FAILED, with the reason; none is left RUNNING
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    runs = client.search_runs([experiment], max_results=1000)
+    assert not [r for r in runs if r.info.status == "RUNNING"]
+    (dead,) = [r for r in runs if r.data.tags["run_kind"] == "sweep" and r.data.tags["sweep_dir"].endswith("doomed")]
+    sweep_id = dead.data.tags["sweep_id"]
+    abandoned = [r for r in runs if r.data.tags.get("sweep_id") == sweep_id]
+    assert Counter(r.data.tags["run_kind"] for r in abandoned) == {"sweep": 1, "trial": 2, "job": 4}
+    assert all(r.info.status == "FAILED" and "no heartbeat" in r.data.tags["end_reason"] for r in abandoned)
+    assert {t.user_attrs["mlflow_run_id"] for t in failed} <= {r.info.run_id for r in abandoned}
+    # the same command again (a new sweep run: a study's command adds trials) resumes the study; its report and
+    # every later one ignore the failed runs, which stay as they ended
+    again = study_process(tmp_path, tracking_uri, "doomed", *beat, "train.episodes=400")
+    output = finish(again)
+    assert again.returncode == 0, output[-3000:]
+    assert all(client.get_run(r.info.run_id).info.status == "FAILED" for r in abandoned)
+    (rerun,) = client.search_runs([experiment], "tags.run_kind = 'sweep' and attributes.status = 'FINISHED'"
+                                  f" and tags.sweep_dir = '{tmp_path / 'doomed'}'")  # fmt: skip
+    reported = job_table(client, experiment, rerun.data.tags["sweep_id"])  # its 4 seeds, and any confirmations
+    assert len(reported) >= 4 and not set(reported["run_id"]) & {r.info.run_id for r in abandoned}
+    assert not [r for r in client.search_runs([experiment], max_results=1000) if r.info.status == "RUNNING"]
+    states = Counter(t.state for t in load(tmp_path).trials)  # 2 failed; 2 retried and 2 new complete
+    assert states[optuna.trial.TrialState.FAIL] == 2 and states[optuna.trial.TrialState.COMPLETE] >= 4
+
+
+def running_jobs(client: MlflowClient) -> list:
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    if experiment is None:
+        return []
+    return client.search_runs([experiment.experiment_id], "tags.run_kind = 'job' and attributes.status = 'RUNNING'")
 
 
 def heartbeats(tmp_path: Path) -> int:

@@ -35,7 +35,7 @@ from src.analysis.study import (
     top_trials,
 )
 from src.execution.progress import Progress
-from src.tracking.runs import Record, Tracker, base_tags, search_all, summary_metrics, tracking_uri
+from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, tracking_uri
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep, current_sweep
@@ -106,6 +106,7 @@ class OptunaStudySweeper:
         self.storage: str = settings.storage or f"sqlite:///{Path.cwd() / 'mlruns' / 'optuna.db'}"
         self.config: DictConfig | None = None
         self.launcher = None
+        self.stale = _StaleTrials()
         self.arguments: list[str] = []  # the overrides every trial of this command has
         self.worker = uuid.uuid4().hex  # tells this worker's trials apart (``_confirm.confirms``)
         if settings.confirm.enabled:  # bad values fail here, before any run exists
@@ -129,12 +130,12 @@ class OptunaStudySweeper:
         if "://" in self.storage and not self.storage.startswith(("redis", "file")):
             with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=s.retries)
+                requeue = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=s.retries)
                 storage = self.heartbeats = optuna.storages.RDBStorage(
                     self.storage,
                     heartbeat_interval=s.heartbeat_interval,
                     grace_period=s.grace_period,
-                    heartbeat_stale_trial_callback=retry,
+                    heartbeat_stale_trial_callback=self.stale.noting(requeue),
                 )
         if s.mode not in ("scalar", "multi"):
             raise ValueError(f"hydra.sweeper.mode must be scalar or multi, got {s.mode!r}")
@@ -178,8 +179,9 @@ class OptunaStudySweeper:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     warnings.filterwarnings("ignore", message="Heartbeat of storage")  # _Heartbeats beats for ask
-                    optuna.storages.fail_stale_trials(study)  # a dead worker's trials: failed, and queued again
-                    trials = [study.ask(space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+                    retry(optuna.storages.fail_stale_trials, study)  # a dead worker's trials: failed, queued again
+                    trials = [_ask(study, space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+                self.stale.end_runs(tracker, s.grace_period)
                 asked += len(trials)
                 with _Heartbeats(self.heartbeats, trials, s.heartbeat_interval):
                     job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
@@ -220,7 +222,7 @@ class OptunaStudySweeper:
     def _run_batch(self, study, trials, arguments, tracker: Tracker, sweep: Sweep | None, job_idx: int) -> int:
         runs = tracker.open([self._trial_run(sweep, t) for t in trials])
         for trial, run_id in zip(trials, runs, strict=True):
-            trial.set_user_attr("mlflow_run_id", run_id)
+            retry(trial.set_user_attr, "mlflow_run_id", run_id)
         jobs = {
             t.number: [
                 [
@@ -293,7 +295,7 @@ class OptunaStudySweeper:
         seeds = list(range(self.settings.seeds_per_trial))
         trial.set_user_attr(_confirm.TOLD, {"worker": self.worker, "seeds": seeds, "arguments": self.arguments})
         try:
-            study.tell(trial, *args, **kwargs)
+            retry(study.tell, trial, *args, **kwargs)
         except RuntimeError as error:
             if "Study.stop" not in str(error):
                 raise
@@ -417,6 +419,48 @@ class OptunaStudySweeper:
                 log.info("no %s plot: %s", filename, error)
 
 
+def _ask(study: optuna.Study, space: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Trial:
+    """``study.ask(space)`` in steps that each wait out a database restart (``retry``): the trial, then each param
+    (a suggestion asked again returns the stored value), so that a restart midway leaves no trial half made."""
+    trial = retry(study.ask)
+    for name, d in space.items():
+        if isinstance(d, optuna.distributions.FloatDistribution):
+            retry(trial.suggest_float, name, d.low, d.high, step=d.step, log=d.log)
+        elif isinstance(d, optuna.distributions.IntDistribution):
+            retry(trial.suggest_int, name, d.low, d.high, step=d.step, log=d.log)
+        else:
+            retry(trial.suggest_categorical, name, d.choices)
+    return trial
+
+
+class _StaleTrials:
+    """The trials this worker failed as stale (their worker died, even by SIGKILL): their MLflow runs, and the
+    dead worker's sweep run with everything it left RUNNING, end FAILED with the reason (``end_reason``)."""
+
+    def __init__(self) -> None:
+        self.found: list[optuna.trial.FrozenTrial] = []
+
+    def noting(self, callback: Any) -> Any:
+        """Optuna's stale-trial callback, noting each trial before it calls ``callback`` (which queues it again)."""
+
+        def note(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+            self.found.append(trial)
+            callback(study, trial)
+
+        return note
+
+    def end_runs(self, tracker: Tracker, grace_period: int) -> None:
+        found, self.found = self.found, []
+        for trial in found:
+            run_id = trial.user_attrs.get("mlflow_run_id")
+            if run_id is None:  # its worker died before it opened the trial's run
+                continue
+            parent = tracker.client.get_run(run_id).data.tags.get(Tag.PARENT)
+            reason = f"trial {trial.number}: no heartbeat from its worker for {grace_period} s (it died); retried"
+            ended = tracker.end_abandoned([run_id, *([parent] if parent else [])], reason)
+            log.warning("trial %d's worker died: %d runs it left RUNNING ended FAILED", trial.number, len(ended))
+
+
 class _Heartbeats:
     """While its block runs, a thread records a heartbeat for each trial every ``interval`` seconds
     (Optuna's ``optimize`` does this for its own trials; ask-and-tell leaves it to the caller)."""
@@ -431,7 +475,7 @@ class _Heartbeats:
             return
         while True:
             for trial in self.trials:
-                self.storage.record_heartbeat(trial._trial_id)
+                retry(self.storage.record_heartbeat, trial._trial_id)  # waits out a database restart
             if self.stop.wait(self.interval):
                 return
 

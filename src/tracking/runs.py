@@ -11,6 +11,9 @@ server), through MLflow's client.
 
 from __future__ import annotations
 
+import configparser
+import errno
+import logging
 import os
 import re
 import signal
@@ -25,6 +28,7 @@ from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any, TypeVar
+from urllib.parse import unquote, urlsplit
 
 import mlflow
 from mlflow.entities import Metric, Param, RunStatus, RunTag
@@ -36,6 +40,7 @@ from src.tracking import sqlstore
 from src.tracking.schema import EXPERIMENT_TAGS, RunKind, Tag
 from src.tracking.sqlstore import NewRun
 
+log = logging.getLogger(__name__)
 T = TypeVar("T")
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 METRICS_PER_CALL = 1000  # MLflow's limit for one log_batch
@@ -114,22 +119,130 @@ def interrupts_held() -> Iterator[None]:
             signal.raise_signal(noted[0])
 
 
+PATIENCE = "DDQN_STABILITY_SERVER_PATIENCE"  # s to wait for an unreachable tracking server (default 300)
+# What MLflow's REST client (once its own retries are spent) and psycopg raise for a server down or restarting.
+_UNREACHABLE = re.compile(
+    r"Max retries exceeded|Connection (refused|aborted)|Read timed out|error code 50[234]|connection failed"
+    r"|server closed the connection|terminating connection|the database system is (starting|shutting|in recovery)"
+)
+_given_up = threading.Event()  # this process gave up on the server: later calls fail at once
+
+
+class TrackingUnreachable(ConnectionError):
+    """The tracking server or database stayed unreachable for longer than the patience."""
+
+
+def unreachable(error: BaseException | None) -> bool:
+    """Whether the error, or one it came from (Optuna wraps SQLAlchemy's), says the server cannot be reached."""
+    while error is not None:
+        if _UNREACHABLE.search(str(error)):
+            return True
+        error = error.__cause__ or error.__context__
+    return False
+
+
 def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-    """Call a store method with interrupts held, retrying while another process holds the sqlite write lock."""
-    with interrupts_held():
-        for attempt in range(40):
-            try:
-                return call(*args, **kwargs)
-            except Exception as error:  # MlflowException or sqlalchemy's OperationalError
-                if "database is locked" not in str(error) or attempt == 39:
-                    raise
-                time.sleep(0.05 * (attempt + 1))
+    """Call a store method with interrupts held, retrying while another process holds the sqlite write lock, and
+    waiting (interruptible, with a message every 30 s) while the tracking server is unreachable, for up to
+    ``$DDQN_STABILITY_SERVER_PATIENCE`` s; then ``TrackingUnreachable``. The caller's results wait meanwhile."""
+    started = None
+    while True:
+        try:
+            with interrupts_held():
+                result = _retry_locked(call, *args, **kwargs)
+        except Exception as error:
+            if not unreachable(error):
+                raise
+            patience = float(os.environ.get(PATIENCE, "300"))
+            now = time.monotonic()
+            started = now if started is None else started
+            what = "the tracking server" if "API request to" in str(error) else "the database"
+            if _given_up.is_set() or now - started >= patience:
+                _given_up.set()
+                raise TrackingUnreachable(
+                    f"{what} stayed unreachable for {now - started:.0f} s (patience: {PATIENCE}="
+                    f"{patience:.0f}); stopping. Run the same command again once it is back: it resumes the sweep, "
+                    f"keeping the jobs recorded FINISHED (last error: {redact(str(error))[:300]})"
+                ) from None
+            if now == started:
+                log.warning("%s is unreachable; waiting up to %.0f s for it (%s)", what, patience, PATIENCE)
+            elif int(now - started) // 30 > int(now - started - 2) // 30:
+                log.warning("still waiting for %s (%.0f of %.0f s)", what, now - started, patience)
+            time.sleep(min(2.0, max(0.0, started + patience - now)))
+            continue
+        if started is not None:
+            log.warning("the store answers again after %.0f s: carrying on", time.monotonic() - started)
+        return result
+
+
+def _retry_locked(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    for attempt in range(40):
+        try:
+            return call(*args, **kwargs)
+        except Exception as error:  # MlflowException or sqlalchemy's OperationalError
+            if "database is locked" not in str(error) or attempt == 39:
+                raise
+            time.sleep(0.05 * (attempt + 1))
     raise AssertionError("unreachable")
+
+
+def server_lost() -> bool:
+    """Whether this process gave up on the tracking server (its open runs cannot be ended there)."""
+    return _given_up.is_set()
+
+
+CREDENTIALS_FROM = (
+    "set MLFLOW_TRACKING_USERNAME and MLFLOW_TRACKING_PASSWORD in the environment, or put them in MLflow's "
+    "credentials file ~/.mlflow/credentials (an [mlflow] section with mlflow_tracking_username and "
+    "mlflow_tracking_password)"
+)
+
+
+class TrackingAccessError(PermissionError):
+    """The tracking server refused this client: no credentials, wrong ones, or no permission."""
+
+
+def _is_server(uri: str) -> bool:
+    return uri.startswith(("http://", "https://"))
+
+
+def refuse_url_credentials(uri: str) -> None:
+    """A tracking server's credentials never come in its URL (a command line, a config, ``.hydra``, a shell's
+    history): only from the environment or MLflow's credentials file."""
+    if _is_server(uri) and "@" in urlsplit(uri).netloc:
+        raise ValueError(f"the tracking URI {redact(uri)} holds credentials: {CREDENTIALS_FROM} instead")
+
+
+def credentials_given() -> bool:
+    """Whether MLflow's client has a username to send: from the environment or its credentials file."""
+    if os.environ.get("MLFLOW_TRACKING_USERNAME"):
+        return True
+    parser = configparser.ConfigParser()
+    parser.read(Path("~/.mlflow/credentials").expanduser())
+    return parser.has_option("mlflow", "mlflow_tracking_username")
+
+
+def access_error(uri: str, error: mlflow.exceptions.MlflowException) -> TrackingAccessError | None:
+    """What to tell the user when the server answers 401 or 403 (MLflow's ``--app-name basic-auth``), else None."""
+    status = error.get_http_status_code()
+    if status not in (401, 403):
+        return None
+    if status == 403:
+        what = "accepted the credentials but does not let this user work in the experiment (ask its admin)"
+    elif credentials_given():
+        what = "rejected the credentials (a wrong username or password)"
+    else:
+        what = f"asks for credentials and none were given: {CREDENTIALS_FROM}"
+    return TrackingAccessError(f"the tracking server {redact(uri)} {what}; nothing was trained")
 
 
 @cache
 def client_for(uri: str) -> MlflowClient:
     """One client per store in this process: a database store is opened (and its schema checked) once."""
+    refuse_url_credentials(uri)
+    if _is_server(uri):  # MLflow's own retries (about 2 min, silent) short: ours, with a message, take over
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "2")
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR", "1")
     if uri.startswith("sqlite:///"):
         Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     client = MlflowClient(tracking_uri=uri)
@@ -141,7 +254,13 @@ def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
     """A client and the id of experiment ``name``, created if missing; artifacts go beside a sqlite db. The
     experiment is tagged a model-training one, so that MLflow's UI opens it on its runs (not as GenAI)."""
     client = client_for(uri)
-    experiment = retry(client.get_experiment_by_name, name)
+    try:
+        experiment = retry(client.get_experiment_by_name, name)
+    except mlflow.exceptions.MlflowException as error:
+        refused = access_error(uri, error)
+        if refused is None:
+            raise
+        raise refused from None
     if experiment is None:
         location = None
         if uri.startswith("sqlite:///"):
@@ -189,6 +308,22 @@ def system_tags() -> dict[str, str]:
     ``start_run`` sets them) and the project's git commit where it is a checkout."""
     commit = git_commit()
     return resolve_tags() | ({Tag.GIT_COMMIT: commit} if commit != "unknown" else {})
+
+
+def _write_artifacts(uri: str, folder: Path) -> None:
+    """The staged files into a run's artifact folder on this host; a full disk names where, and the run (still
+    open) then ends FAILED with the error, never FINISHED."""
+    try:
+        get_artifact_repository(uri).log_artifacts(str(folder))
+    except OSError as error:
+        if error.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        where = error.filename2 or unquote(urlsplit(uri).path)  # where it was copying to
+        raise OSError(
+            error.errno,
+            f"no space left for the run's artifacts in {where}: free space there (or point the store elsewhere), "
+            "then run the same command again (it resumes: the runs FINISHED so far are kept)",
+        ) from error
 
 
 @dataclass
@@ -279,7 +414,7 @@ class Tracker:
         """Runs created in bulk end in one transaction; the others through the client, a pool thread each."""
         fresh = {i: r for i, r in records.items() if i in self.fresh}
         for run_id in fresh.keys() & folders.keys():  # a local store: files straight into the run's folder
-            get_artifact_repository(self.open_runs[run_id]).log_artifacts(str(folders[run_id]))
+            _write_artifacts(self.open_runs[run_id], folders[run_id])
         end = now_ms()
         with interrupts_held():
             if fresh:
@@ -296,7 +431,7 @@ class Tracker:
         if folder is not None:
             uri = self.open_runs[run_id]
             if uri.startswith("file:"):
-                get_artifact_repository(uri).log_artifacts(str(folder))
+                _write_artifacts(uri, folder)
             else:
                 retry(self.client.log_artifacts, run_id, str(folder))
         tags = [mlflow.entities.RunTag(k, v) for k, v in record.tags.items()]
@@ -334,9 +469,31 @@ class Tracker:
         for run_id in run_ids:
             self.open_runs.pop(run_id, None)
 
+    def end_abandoned(self, run_ids: Sequence[str], reason: str) -> list[str]:
+        """End FAILED, tagged ``end_reason``, runs that a dead process left RUNNING (a SIGKILLed Optuna worker's
+        trial and sweep runs), with their RUNNING descendants; ended runs and this tracker's own open runs are
+        left alone. The ids ended, in the order they ended (parents first)."""
+        ended: list[str] = []
+        todo = list(run_ids)
+        while todo:
+            run = retry(self.client.get_run, todo.pop(0))
+            run_id = run.info.run_id
+            if run.info.status != "RUNNING" or run_id in self.open_runs or run_id in ended:
+                continue
+            children = f"tags.`{Tag.PARENT}` = '{run_id}' and attributes.status = 'RUNNING'"
+            todo += [child.info.run_id for child in search_all(self.client, self.experiment_id, children)]
+            with interrupts_held():
+                retry(self.client.set_tag, run_id, Tag.END_REASON, redact(reason))
+                retry(self.client.set_terminated, run_id, RunStatus.to_string(RunStatus.FAILED))
+            ended.append(run_id)
+        return ended
+
     def end_open_runs(self, error: BaseException | None) -> None:
-        """End every run still open here: KILLED after an interrupt, FAILED after an error."""
-        if self.open_runs:
+        """End every run still open here: KILLED after an interrupt, FAILED after an error; on a server given up
+        on, they stay RUNNING, and the sweep's rerun ends them (``end_abandoned``)."""
+        if self.open_runs and server_lost():
+            log.error("%d runs stay RUNNING on the unreachable tracking server", len(self.open_runs))
+        elif self.open_runs:
             interrupted = error is None or isinstance(error, KeyboardInterrupt)
             (self.kill if interrupted else self.fail)(list(self.open_runs))
 
