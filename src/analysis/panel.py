@@ -18,6 +18,7 @@ from scipy.spatial.distance import squareform
 
 from src.analysis import metrics
 
+U_STATISTIC_SCALE = 2.0  # the standard error of a mean of runs' shares of eqs. 7-9, over the naive one
 PER_RUN = {  # per-run metrics a verdict may test: name -> f(curve, r_min, r_max)
     "convergence_stability": metrics.convergence_stability,
     "stable_gain": metrics.stable_gain,
@@ -92,6 +93,19 @@ class Panel:
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(pairs > 0, total / pairs, np.nan)
 
+    def run_experiment_stability(self, counts: np.ndarray) -> np.ndarray:
+        """(B, S, m): each run's share of eqs. 7-9 on each draw, its mean with the drawn runs of its setup's other
+        seeds (weights c_l). On the observed sweep with every run present, a setup's mean over its runs is its
+        experiment stability. The shares of one setup are not independent (each pair counts twice): the mean of
+        m of them, a U-statistic of degree 2, has about 4 times the variance an independent sample's would
+        (Hoeffding's projection), which the tests on them allow for (``U_STATISTIC_SCALE``)."""
+        present = ~np.isnan(self.pairwise)
+        p = np.where(present, self.pairwise, 0.0)
+        total = np.einsum("skl,bl->bsk", p, counts, optimize=True)
+        pairs = np.einsum("skl,bl->bsk", present.astype(np.float64), counts, optimize=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(pairs > 0, total / pairs, np.nan)
+
 
 def moments(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(n, mean, variance with ddof 1) along the last axis of ``x`` with weights ``w``; NaNs in x are left out."""
@@ -113,27 +127,40 @@ def _t_p(t: np.ndarray, df: np.ndarray, difference: np.ndarray, se: np.ndarray) 
     return np.where(degenerate, np.where(difference == 0, 1.0, 0.0), p)
 
 
-def paired_t(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def paired_t(
+    x: np.ndarray, y: np.ndarray, w: np.ndarray, scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Paired t-test over the last axis (pairs where both are present), weights w: (mean difference, its
-    standard error, two-sided p). NaN where fewer than 2 pairs."""
+    standard error, two-sided p). NaN where fewer than 2 pairs. ``scale`` multiplies the standard error (for
+    values that are not independent, ``U_STATISTIC_SCALE``)."""
     n, mean, var = moments(x - y, w)
     with np.errstate(invalid="ignore", divide="ignore"):
-        se = np.sqrt(var / n)
+        se = scale * np.sqrt(var / n)
         t = mean / se
     p = _t_p(t, n - 1, mean, se)
     return mean, se, np.where(n >= 2, p, np.nan)
 
 
-def welch_t(x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Welch's t-test over the last axis: (difference of means, two-sided p). NaN where a side has < 2 runs."""
+def welch(
+    x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray, scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Welch's t-test over the last axis: (difference of means, its standard error, Welch-Satterthwaite degrees
+    of freedom, two-sided p). NaN where a side has < 2 runs. ``scale`` multiplies the standard error."""
     nx, mx, vx = moments(x, wx)
     ny, my, vy = moments(y, wy)
     with np.errstate(invalid="ignore", divide="ignore"):
         se2 = vx / nx + vy / ny
         df = se2**2 / ((vx / nx) ** 2 / (nx - 1) + (vy / ny) ** 2 / (ny - 1))
-        t = (mx - my) / np.sqrt(se2)
+        se = scale * np.sqrt(se2)
+        t = (mx - my) / se
     p = _t_p(t, np.where(se2 > 0, df, 1.0), mx - my, se2)
-    return mx - my, np.where((nx >= 2) & (ny >= 2), p, np.nan)
+    return mx - my, se, df, np.where((nx >= 2) & (ny >= 2), p, np.nan)
+
+
+def welch_t(x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Welch's t-test over the last axis: (difference of means, two-sided p). NaN where a side has < 2 runs."""
+    difference, _, _, p = welch(x, y, wx, wy)
+    return difference, p
 
 
 def eta_squared(x: np.ndarray, w: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

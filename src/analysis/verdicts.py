@@ -12,9 +12,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 from scipy import stats
 
-from src.analysis.panel import Panel, eta_squared, paired_t, welch_t
+from src.analysis.panel import U_STATISTIC_SCALE, Panel, eta_squared, moments, paired_t, welch, welch_t
 from src.analysis.stats import holm
 
 ALPHA = 0.05
@@ -46,10 +47,15 @@ def _direction(estimate: np.ndarray, p: np.ndarray, more: str, less: str, none: 
     return np.where(decided & (estimate > 0), more, np.where(decided & (estimate < 0), less, none))
 
 
-def _t_interval(mean: np.ndarray, se: np.ndarray, n: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+def _interval(mean: np.ndarray, se: np.ndarray, df: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """The 95 % t interval of a mean with standard error ``se`` on ``df`` degrees of freedom (at least 1)."""
     with np.errstate(invalid="ignore"):
-        half = stats.t.ppf(1 - ALPHA / 2, np.maximum(np.asarray(n) - 1, 1)) * se
+        half = stats.t.ppf(1 - ALPHA / 2, np.maximum(np.asarray(df), 1)) * se
     return mean - half, mean + half
+
+
+def _t_interval(mean: np.ndarray, se: np.ndarray, n: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    return _interval(mean, se, np.asarray(n) - 1)
 
 
 def _levels(panel: Panel, factor: str) -> np.ndarray:
@@ -185,9 +191,180 @@ def paper_claims(panel: Panel, counts: np.ndarray) -> list[Verdict]:
     return [*claim_1(panel, counts), *claim_2(panel, counts)]
 
 
+STABILITY = {"convergence_stability": "s_conv", "experiment_stability": "s_exp", "stable_gain": "stable gain"}
+FACTOR_PREFIX = "factor "  # every key of factor_comparisons starts with it
+
+
+def varying_factors(panel: Panel) -> list[str]:
+    """The params in which the panel's setups differ."""
+    return [c for c in panel.setups.columns if c != "setup" and panel.setups[c].astype(str).nunique() >= 2]
+
+
+def ordered_levels(values: pd.Series) -> list[str]:
+    """A factor's levels as strings, in numeric order where they are all numbers, else in text order."""
+    levels = list(values.astype(str).unique())
+    try:
+        return sorted(levels, key=float)
+    except ValueError:
+        return sorted(levels)
+
+
+def _run_values(panel: Panel, counts: np.ndarray, metric: str) -> tuple[np.ndarray, float]:
+    """(B, S, m) per-run values of a stability metric on each draw, and the scale of their standard errors:
+    s_exp per run is its share of eqs. 7-9 (``Panel.run_experiment_stability``)."""
+    if metric == "experiment_stability":
+        return panel.run_experiment_stability(counts), U_STATISTIC_SCALE
+    values = panel.values[metric]
+    return np.broadcast_to(values, (len(counts), *values.shape)), 1.0
+
+
+def _runs_of(values: np.ndarray, counts: np.ndarray, rows: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """The runs of the setups ``rows`` as (B, rows x m) values and their weights, the seeds' counts."""
+    return values[:, rows].reshape(len(counts), -1), np.tile(counts, len(rows))
+
+
+def _level_means(values: np.ndarray, counts: np.ndarray, rows: dict[str, np.ndarray], scale: float) -> dict:
+    """level -> (mean, CI low, CI high) over its runs on each draw (t interval)."""
+    found = {}
+    for level, index in rows.items():
+        n, mean, var = moments(*_runs_of(values, counts, index))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            found[level] = (mean, *_interval(mean, scale * np.sqrt(var / n), n - 1))
+    return found
+
+
+def _against(
+    panel: Panel, counts: np.ndarray, values: tuple[np.ndarray, np.ndarray, float], factor: str, pair: tuple, rows: dict
+) -> tuple:
+    """Level ``pair[0]`` against the most stable level ``pair[1]`` on one metric (``values``: its per-run values on
+    the draws and on the observed sweep, and their scale): paired by seed and the other params where the sweep has
+    at least 2 such pairs, Welch's t-test on all their runs otherwise. (how, difference, low, high, p)."""
+    (drawn, seen, scale), (level, best) = values, pair
+    ia, ib = matched_rows(panel, factor, level, best)
+    if ia and np.count_nonzero(~np.isnan(seen[0, ia] - seen[0, ib])) >= 2:
+        x, w = _runs_of(drawn, counts, ia)
+        y, _ = _runs_of(drawn, counts, ib)
+        mean, se, p = paired_t(x, y, w, scale)
+        n = np.where(np.isnan(x - y), 0.0, w).sum(-1)
+        return ("paired", mean, *_t_interval(mean, se, n), p)
+    (x, wx), (y, wy) = _runs_of(drawn, counts, rows[level]), _runs_of(drawn, counts, rows[best])
+    mean, se, df, p = welch(x, y, wx, wy, scale)
+    return ("Welch", mean, *_interval(mean, se, df), p)
+
+
+def _variance_explained(values: np.ndarray, counts: np.ndarray, groups: np.ndarray, scale: float) -> tuple:
+    """(eta^2, ANOVA p) of the per-run values by a factor's level; for s_exp's shares F / scale^2."""
+    x, w = _runs_of(values, counts, np.arange(values.shape[1]))
+    eta, p = eta_squared(x, w, groups)
+    if scale == 1.0:
+        return eta, p
+    k, n = len(np.unique(groups)), np.where(np.isnan(x), 0.0, w).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = (eta / (k - 1)) / ((1 - eta) / (n - k))
+    return eta, stats.f.sf(f / scale**2, k - 1, n - k)
+
+
+def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
+    """For every param the sweep varies and each stability metric (s_conv, s_exp, stable gain, all per run):
+    its levels ranked, each with its mean and 95 % CI; each level against the most stable one (chosen on the
+    observed sweep, so the keys are the same on every draw: paired t-test by seed and the other params where
+    seeds pair, Welch's otherwise, Holm over the factor's levels); eta^2 of the factor with its one-way ANOVA p;
+    and, where several factors vary, which explains most variance (the paper's claim 1, generalised)."""
+    factors = varying_factors(panel)
+    B, m = counts.shape
+    nan = np.full(B, np.nan)
+    found: list[Verdict] = []
+    for metric, label in STABILITY.items():
+        values, scale = _run_values(panel, counts, metric)
+        seen, _ = _run_values(panel, panel.observed(), metric)
+        etas = []
+        for factor in factors:
+            level_of = panel.setups[factor].astype(str).to_numpy()
+            rows = {level: np.flatnonzero(level_of == level) for level in ordered_levels(panel.setups[factor])}
+            means = _level_means(values, counts, rows, scale)
+            observed = {level: float(v[0][0]) for level, v in _level_means(seen, panel.observed(), rows, scale).items()}
+            best = max(observed, key=lambda level: -np.inf if np.isnan(observed[level]) else observed[level])
+            stacked = np.stack([np.nan_to_num(means[level][0], nan=-np.inf) for level in rows], axis=-1)
+            ranks = (-stacked).argsort(axis=-1, kind="stable").argsort(axis=-1) + 1
+            for k, level in enumerate(rows):
+                mean, low, high = means[level]
+                key = f"{FACTOR_PREFIX}{factor}={level}: rank by {label}"
+                found.append(
+                    Verdict(
+                        key,
+                        np.char.add("rank ", ranks[:, k].astype(str)),
+                        mean,
+                        low,
+                        high,
+                        nan,
+                        "rank of the mean over the level's runs (1: most stable)",
+                    )
+                )
+            tests = [
+                (level, *_against(panel, counts, (values, seen, scale), factor, (level, best), rows))
+                for level in rows
+                if level != best
+            ]
+            if tests:
+                adjusted = holm(np.stack([t[5] for t in tests], axis=-1))
+                for k, (level, how, mean, low, high, _) in enumerate(tests):
+                    found.append(
+                        Verdict(
+                            f"{FACTOR_PREFIX}{factor}={level} vs {best} (the most stable), {label}",
+                            _direction(mean, adjusted[:, k], "more stable", "less stable", "no difference"),
+                            mean,
+                            low,
+                            high,
+                            adjusted[:, k],
+                            f"{how} t-test, Holm over the factor's levels, p < 0.05",
+                        )
+                    )
+            eta, p = _variance_explained(values, counts, np.repeat(level_of, m), scale)
+            etas.append(eta)
+            found.append(
+                Verdict(
+                    f"{FACTOR_PREFIX}{factor}: variance of {label} explained (eta^2)",
+                    np.where(p < ALPHA, "explains variance", "no evidence"),
+                    eta,
+                    nan,
+                    nan,
+                    p,
+                    "one-way ANOVA over the runs, p < 0.05"
+                    + (" (F / 4 for the shares of s_exp)" if scale != 1 else ""),
+                )
+            )
+        if len(factors) >= 2:
+            stacked = np.stack(etas, axis=-1)
+            found.append(
+                Verdict(
+                    f"{FACTOR_PREFIX}explaining most variance of {label}",
+                    np.asarray(factors)[np.argmax(stacked, axis=-1)],
+                    stacked.max(axis=-1),
+                    nan,
+                    nan,
+                    nan,
+                    "the largest eta^2",
+                )
+            )
+    return found
+
+
 def report_verdicts(panel: Panel, counts: np.ndarray) -> list[Verdict]:
-    """Every verdict of the stability report."""
-    return paper_claims(panel, counts)
+    """Every verdict of the stability report: the paper's claims where its axes are present, and the comparisons
+    of every factor the sweep varies."""
+    return [*paper_claims(panel, counts), *factor_comparisons(panel, counts)]
+
+
+def matched_rows(panel: Panel, factor: str, a: str, b: str) -> tuple[list[int], list[int]]:
+    """The panel rows of the setups at level ``a`` and at level ``b`` of ``factor`` that differ only in it, matched
+    in order (empty where no setup at ``a`` has a partner at ``b``)."""
+    others = [c for c in panel.setups.columns if c not in ("setup", factor)]
+    key = panel.setups[others].astype(str).agg("|".join, axis=1) if others else panel.setups["setup"].map(lambda _: "")
+    level = panel.setups[factor].astype(str)
+    rows_a = {k: i for i, k in enumerate(key) if level.iloc[i] == str(a)}
+    rows_b = {k: i for i, k in enumerate(key) if level.iloc[i] == str(b)}
+    common = [k for k in rows_a if k in rows_b]
+    return [rows_a[k] for k in common], [rows_b[k] for k in common]
 
 
 def level_comparison(
@@ -202,22 +379,16 @@ def level_comparison(
     """Level ``a`` against level ``b`` of one factor, per run metric: the runs of setups that differ only in
     ``factor`` are paired by those setups' other params and the seed (paired t-test over the pairs, Holm over
     ``metrics``). Outcome: "<a> higher", "<a> lower" or "no difference"."""
-    others = [c for c in panel.setups.columns if c not in ("setup", factor)]
-    key = panel.setups[others].astype(str).agg("|".join, axis=1) if others else panel.setups["setup"].map(lambda _: "")
-    level = panel.setups[factor].astype(str)
-    rows_a = {k: i for i, k in enumerate(key) if level.iloc[i] == str(a)}
-    rows_b = {k: i for i, k in enumerate(key) if level.iloc[i] == str(b)}
-    common = [k for k in rows_a if k in rows_b]
-    if not common:
+    ia, ib = matched_rows(panel, factor, a, b)
+    if not ia:
         return []
-    ia, ib = [rows_a[k] for k in common], [rows_b[k] for k in common]
     B, m = counts.shape
-    w = np.tile(counts, len(common))
+    w = np.tile(counts, len(ia))
     tests = []
     for metric in metrics:
         values = panel.values[metric]
-        x = np.broadcast_to(values[ia].reshape(-1), (B, len(common) * m))
-        y = np.broadcast_to(values[ib].reshape(-1), (B, len(common) * m))
+        x = np.broadcast_to(values[ia].reshape(-1), (B, len(ia) * m))
+        y = np.broadcast_to(values[ib].reshape(-1), (B, len(ia) * m))
         n = np.where(~np.isnan(x - y), w, 0.0).sum(-1)
         tests.append((metric, *paired_t(x, y, w), n))
     adjusted = holm(np.stack([t[3] for t in tests], axis=-1))
