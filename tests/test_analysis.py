@@ -13,7 +13,9 @@ from hypothesis.extra.numpy import arrays
 from scipy import stats as scipy_stats
 
 from src.analysis import metrics, stats
-from src.analysis.report import analyze, csv_jobs, setup_metrics, write_outputs
+from src.analysis.aligned import align
+from src.analysis.report import analyze, setup_metrics, write_outputs
+from src.sources.read import SourceSpec, read
 
 CURVE = np.array([0, 10, 5, 20, 15, 30, 10, 40, 50, 45.0])  # diffs 10 -5 15 -5 15 -20 30 10 -5
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,6 +101,7 @@ def test_setup_metrics_and_csv_report(tmp_path):
             rows += [
                 {
                     "run_id": f"{batch}-{seed}",
+                    "seed": seed,
                     "episode": e + 1,
                     "return": r,
                     "agent.batch_size": batch,
@@ -108,11 +111,12 @@ def test_setup_metrics_and_csv_report(tmp_path):
             ]
     path = tmp_path / "curves.csv"
     pd.DataFrame(rows).to_csv(path, index=False)
-    jobs = csv_jobs(str(path))
+    spec = SourceSpec("table", path=[str(path)], run_column="run_id", step_column="episode")
+    jobs = align(read(spec)).jobs
     assert len(jobs) == 8 and sorted(jobs["seed"]) == [0, 0, 1, 1, 2, 2, 3, 3]
     table = analyze(jobs, 0, 200)
     assert len(table) == 2
-    curves = np.stack(jobs[jobs["params"].map(lambda p: p["agent.batch_size"]) == 10]["returns"].to_list())
+    curves = np.stack(jobs[jobs["params"].map(lambda p: p["agent.batch_size"]) == "10"]["returns"].to_list())
     values = setup_metrics(curves, 0, 200)
     assert values["convergence_stability_ci_low"] <= values["convergence_stability_mean"]
     for name in ("dispersion_across_time_mean", "max_drawdown_mean", "dispersion_across_runs", "risk_across_runs"):
@@ -124,7 +128,8 @@ def test_setup_metrics_and_csv_report(tmp_path):
         <= values["experiment_stability_ci_high"]
     )
     out = subprocess.run(
-        [sys.executable, "-m", "src.report", "--curves-csv", str(path), "--out", str(tmp_path)],
+        [sys.executable, "-m", "src.report", "--source", "table", "--path", str(path), "--run-column", "run_id"]
+        + ["--step-column", "episode", "--r-min", "0", "--r-max", "200", "--no-import", "--out", str(tmp_path)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -134,13 +139,6 @@ def test_setup_metrics_and_csv_report(tmp_path):
     text = (tmp_path / "report" / "report.md").read_text()
     assert "Claim 2: minibatch 10 is the most stable" in text and "Holm p" in text
     assert (tmp_path / "report" / "learning_curves.png").exists()
-
-
-def test_csv_with_missing_columns(tmp_path):
-    path = tmp_path / "bad.csv"
-    pd.DataFrame({"run_id": [1], "episode": [1]}).to_csv(path, index=False)
-    with pytest.raises(ValueError, match="missing columns"):
-        csv_jobs(str(path))
 
 
 def test_jackknife_of_the_mean_is_the_standard_error():

@@ -112,3 +112,30 @@ def replication_curves(curves: dict[str, pd.Series], n_seeds: int, path: Path) -
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def factor_levels(factor: str, levels: pd.DataFrame, path: Path) -> Path:
+    """One panel per stability metric: each level's mean over its runs with its 95 % CI, the most stable level
+    filled (``levels``: metric, level, mean, low, high, best; levels in order). Numeric levels on a numeric axis
+    (logarithmic where they span more than a factor of 20), others evenly spaced."""
+    metrics = list(dict.fromkeys(levels["metric"]))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.3), squeeze=False)
+    for ax, metric in zip(axes[0], metrics, strict=True):
+        data = levels[levels["metric"] == metric]
+        try:
+            x = data["level"].astype(float).to_numpy()
+            log = x.min() > 0 and x.max() / x.min() > 20
+        except ValueError:
+            x, log = np.arange(len(data), dtype=float), False
+            ax.set_xticks(x, data["level"], rotation=30, fontsize=7)
+        error = np.vstack([data["mean"] - data["low"], data["high"] - data["mean"]]).clip(min=0)
+        ax.errorbar(x, data["mean"], yerr=np.nan_to_num(error), color="tab:blue", marker="o", ms=4, capsize=3, lw=1)
+        best = data["best"].to_numpy(dtype=bool)
+        ax.plot(x[best], data["mean"].to_numpy()[best], "o", ms=9, mfc="none", color="tab:red", label="most stable")
+        ax.set(xlabel=factor, ylabel=metric, xscale="log" if log else "linear")
+        ax.legend(fontsize=7)
+    fig.suptitle("mean over the level's runs, 95 % CI", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

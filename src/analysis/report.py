@@ -6,10 +6,10 @@ points they need.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import re
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,11 +17,31 @@ import pandas as pd
 from mlflow.tracking import MlflowClient
 
 from src.analysis import metrics, stats
-from src.analysis.figures import learning_curves, learnings_vs_instability, replication_curves, stability_lines
-from src.analysis.panel import Panel
+from src.analysis.figures import (
+    factor_levels,
+    learning_curves,
+    learnings_vs_instability,
+    replication_curves,
+    stability_lines,
+)
+from src.analysis.panel import PER_RUN, Panel
 from src.analysis.replication import TARGETS, Reliability, reliability
 from src.analysis.replication import table as reliability_table
-from src.analysis.verdicts import CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH, report_verdicts
+from src.analysis.verdicts import (
+    CLAIM_1,
+    CLAIM_2_PAIRED,
+    CLAIM_2_WELCH,
+    FACTOR_PREFIX,
+    STABILITY,
+    eta_key,
+    most_key,
+    ordered_levels,
+    rank_key,
+    report_verdicts,
+    test_key,
+    varying_factors,
+)
+from src.sources.curves import setup_key
 from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, ui_link
 from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
 from src.tracking.sqlstore import NewRun, metric_curves
@@ -35,8 +55,7 @@ CURVE = "episode_return"
 
 def setup_of(params: dict[str, str]) -> str:
     """A setup's key: a hash of every param that defines it (all but the seed and the tracking keys)."""
-    setup = {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
-    return hashlib.sha1(repr(sorted(setup.items())).encode()).hexdigest()[:12]
+    return setup_key({k: v for k, v in params.items() if not k.startswith(NOT_SETUP)})
 
 
 def _row(run_id: str, params: dict[str, str], returns: np.ndarray, summary: dict[str, float]) -> dict:
@@ -131,44 +150,85 @@ def assess(jobs: pd.DataFrame, r_min: float, r_max: float, seed: int = 0) -> lis
 
 
 def write_outputs(
-    table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: float, r_max: float
+    table: pd.DataFrame,
+    jobs: pd.DataFrame,
+    folder: Path,
+    r_min: float,
+    r_max: float,
+    notes: Sequence[str] = (),
+    skipped: pd.DataFrame | None = None,
 ) -> list[Reliability]:
-    """setups.csv (tidy: the params that vary, and the metrics), verdicts.csv (every verdict with its replication
-    probability and the seeds it needs), report.md (CIs and the verdicts), figures (power.png: each verdict's
-    predicted replication by seeds); the diverged runs are left out of all of them but their count
-    (``n_diverged``). Returns the verdicts."""
+    """setups.csv (tidy: the params that vary, and the metrics), runs.csv (each run's own metrics, and the runs
+    ``skipped`` with the reason), verdicts.csv (every verdict with its replication probability and the seeds it
+    needs), report.md (CIs and the verdicts, after the ``notes``), figures (power.png: each verdict's predicted
+    replication by seeds; factor_<param>.png: each varied param's levels); the diverged runs are left out of all
+    of them but their count (``n_diverged``). Returns the verdicts."""
     folder.mkdir(parents=True, exist_ok=True)
     params = list(jobs["params"].iloc[0])
     constant = [c for c in params if c not in NAMED_ALWAYS and table[c].nunique() == 1 and len(table) > 1]
     tidy = table.drop(columns=constant)
     tidy.to_csv(folder / "setups.csv", index=False)
     healthy = jobs[~jobs["diverged"]] if "diverged" in jobs else jobs
+    run_table(healthy, [c for c in params if c not in constant], r_min, r_max, skipped).to_csv(
+        folder / "runs.csv", index=False
+    )
     found = assess(healthy, r_min, r_max) if len(healthy) else []
     reliability_table(found).to_csv(folder / "verdicts.csv", index=False)
     text = markdown_report(tidy, healthy, [c for c in params if c not in constant], r_min, r_max, found)
+    notes = list(notes)
     if len(healthy) < len(jobs):
-        note = (
+        notes.append(
             f"{len(jobs) - len(healthy)} runs diverged (a non-finite loss or Q-value): they are left out of every "
             "metric, test and figure here, and counted per setup in setups.csv (`n_diverged`)."
         )
-        text = text.replace("\n\n", f"\n\n{note}\n\n", 1)
+    if notes:
+        text = text.replace("\n\n", "\n\n" + "\n\n".join(notes) + "\n\n", 1)
     (folder / "report.md").write_text(text)
     draw_figures(table, healthy, folder)
     if found:
-        curves = {r.verdict.key: r.curve for r in found if len(r.curve)}
+        curves = {r.verdict.key: r.curve for r in found if len(r.curve) and ": rank by " not in r.verdict.key}
         replication_curves(curves, int(healthy["seed"].nunique()), folder / "power.png")
+        for factor in varying_factors(Panel.from_jobs(healthy, r_min, r_max)):
+            factor_levels(factor, level_estimates(found, factor, tidy), folder / f"factor_{slug(factor)}.png")
     return found
+
+
+def slug(text: str) -> str:
+    """``agent.lr`` -> ``agent_lr``: a name for files and MLflow keys."""
+    return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+
+
+def run_table(
+    jobs: pd.DataFrame, params: list[str], r_min: float, r_max: float, skipped: pd.DataFrame | None
+) -> pd.DataFrame:
+    """One row per run: its setup, seed, the params that vary and its per-run metrics (eqs. 4-6, Appendix A,
+    stable gain); then the runs left out, with the reason (column ``skipped``)."""
+    rows = [
+        {
+            "run_id": job["run_id"],
+            "setup": job["setup"],
+            "seed": job["seed"],
+            **{k: job["params"].get(k) for k in params},
+            **{name: PER_RUN[name](np.asarray(job["returns"]), r_min, r_max) for name in PER_RUN},
+            "points": len(job["returns"]),
+        }
+        for _, job in jobs.iterrows()
+    ]
+    runs = pd.DataFrame(rows)
+    if skipped is not None and len(skipped):
+        runs = pd.concat([runs, skipped.rename(columns={"run": "run_id", "reason": "skipped"})], ignore_index=True)
+    return runs
 
 
 def sweep_metrics(found: list[Reliability]) -> dict[str, float]:
     """The sweep run's metrics: each verdict's replication probability and the seeds it needs (MLflow keys)."""
     values = {}
     for r in found:
-        slug = re.sub(r"[^a-z0-9]+", "_", r.verdict.key.lower()).strip("_")
-        values[f"replication/{slug}"] = r.replication
+        key = slug(r.verdict.key)
+        values[f"replication/{key}"] = r.replication
         for target, n in r.needed.items():
             if n is not None:
-                values[f"seeds_needed_{target:g}/{slug}"] = float(n)
+                values[f"seeds_needed_{target:g}/{key}"] = float(n)
     return values
 
 
@@ -386,8 +446,106 @@ def verdict_line(r: Reliability | None, rule: str) -> str:
     )
 
 
+def level_estimates(found: list[Reliability], factor: str, table: pd.DataFrame) -> pd.DataFrame:
+    """One row per level of ``factor`` and stability metric: its mean and 95 % CI on the sweep, its rank, and
+    its test against the most stable level (the level ranked 1), from the verdicts ``found``."""
+    by_key = {r.verdict.key: r for r in found}
+    rows = []
+    for label in STABILITY.values():
+        levels = ordered_levels(table[factor])
+        ranks = {level: by_key.get(rank_key(factor, level, label)) for level in levels}
+        best = next((level for level, r in ranks.items() if r is not None and r.outcome == "rank 1"), None)
+        for level, r in ranks.items():
+            if r is None:
+                continue
+            test = by_key.get(test_key(factor, level, best, label))
+            v = r.verdict
+            rows.append(
+                {
+                    "metric": label,
+                    "level": level,
+                    "mean": v.estimate[0],
+                    "low": v.low[0],
+                    "high": v.high[0],
+                    "rank": r,
+                    "test": test,
+                    "best": level == best,
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def _interval_cell(estimate: float, low: float, high: float) -> str:
+    return f"{estimate:.4f} [{low:.4f}, {high:.4f}]" if np.isfinite(low) else f"{estimate:.4f}"
+
+
+def factor_section(found: list[Reliability], table: pd.DataFrame) -> list[str]:
+    """Comparisons of every factor the sweep varies, markdown lines: eta^2 per factor and metric, which factor
+    explains most, and each factor's levels ranked with their tests against the most stable level."""
+    factors = [f for f in table.columns if any(r.verdict.key.startswith(f"{FACTOR_PREFIX}{f}=") for r in found)]
+    if not factors:
+        return []
+    by_key = {r.verdict.key: r for r in found}
+    lines = [
+        "## Comparisons of every factor",
+        "",
+        "For each param that the runs vary and each stability metric (per run; s_exp per run is its share of "
+        "eqs. 7-9, its mean with the other seeds of its setup): the factor's eta² (one-way ANOVA over the runs; "
+        "for s_exp's shares, which are not independent, F / 4), then its levels ranked by their mean over their "
+        "runs (95 % t CI), each tested against the most stable level: a paired t-test by seed and the other "
+        "params where the sweep has such pairs, Welch's t-test otherwise, Holm-corrected over the factor's "
+        "levels. Replication and seeds as in the section below. Figures: `factor_<param>.png`.",
+        "",
+        "| factor | metric | eta² | ANOVA p | outcome (replication) | seeds for 0.8 |",
+        "|---|---|---|---|---|---|",
+    ]
+    for factor in factors:
+        for label in STABILITY.values():
+            r = by_key.get(eta_key(factor, label))
+            if r is not None:
+                lines.append(
+                    f"| {factor} | {label} | {r.verdict.estimate[0]:.3f} | {r.verdict.p[0]:.2g} | "
+                    f"{outcome_cell(r)} | {r.needed[TARGETS[0]] or '–'} |"
+                )
+    most = [(label, by_key.get(most_key(label))) for label in STABILITY.values()]
+    if any(r for _, r in most):
+        lines += [
+            "",
+            "Which factor explains most variance: "
+            + "; ".join(f"{label}: {outcome_cell(r)}" for label, r in most if r is not None)
+            + ".",
+        ]
+    for factor in factors:
+        levels = level_estimates(found, factor, table)
+        lines += ["", f"### {factor}", "", f"![levels of {factor}](factor_{slug(factor)}.png)", ""]
+        lines += [
+            "| metric | level | mean [95 % CI] | rank (replication) | − most stable [95 % CI] | Holm p | test | "
+            "outcome (replication) | seeds for 0.8 |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for _, row in levels.iterrows():
+            test = row["test"]
+            cells = [row["metric"], row["level"], _interval_cell(row["mean"], row["low"], row["high"])]
+            cells.append(outcome_cell(row["rank"]))
+            if test is None:
+                cells += ["most stable", "", "", "", ""]
+            else:
+                v = test.verdict
+                cells += [
+                    _interval_cell(v.estimate[0], v.low[0], v.high[0]),
+                    f"{v.p[0]:.2g}",
+                    v.rule.split(" t-test")[0],
+                    outcome_cell(test),
+                    str(test.needed[TARGETS[0]] or "–"),
+                ]
+            lines.append("| " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
 def reliability_section(found: list[Reliability]) -> list[str]:
-    """Every verdict with its estimate, p, replication probability and the seeds it needs; markdown lines."""
+    """Every verdict but the factor comparisons (their own section) with its estimate, p, replication probability
+    and the seeds it needs; markdown lines."""
+    found = [r for r in found if not r.verdict.key.startswith(FACTOR_PREFIX)]
     if not found:
         return []
     lines = [
@@ -465,40 +623,10 @@ def markdown_report(
         "",
         *verdict(table, jobs, r_min, r_max, {r.verdict.key: r for r in found}),
         "",
+        *factor_section(found, table),
         *reliability_section(found),
     ]
     return "\n".join(lines)
-
-
-def csv_jobs(path: str) -> pd.DataFrame:
-    """A job table from learning curves of any tool: columns run_id, episode, return, and setup columns."""
-    frame = pd.read_csv(path)
-    missing = {"run_id", "episode", "return"} - set(frame.columns)
-    if missing:
-        raise ValueError(f"{path}: missing columns {sorted(missing)}; need run_id, episode, return and setup columns")
-    setup_columns = [c for c in frame.columns if c not in ("run_id", "episode", "return", "seed")]
-    rows = []
-    for run_id, run in frame.groupby("run_id", sort=False):
-        run = run.sort_values("episode")
-        params = {c: run[c].iloc[0] for c in setup_columns}
-        rows.append(
-            {
-                "run_id": run_id,
-                "params": params,
-                "returns": run["return"].to_numpy(dtype=float),
-                "setup": hashlib.sha1(repr(sorted(params.items())).encode()).hexdigest()[:12],
-            }
-        )
-    jobs = pd.DataFrame(rows)
-    lengths = {len(r) for r in jobs["returns"]}
-    if len(lengths) > 1:
-        raise ValueError(f"{path}: runs have different numbers of episodes {sorted(lengths)}")
-    jobs["seed"] = (
-        jobs.groupby("setup").cumcount()
-        if "seed" not in frame
-        else [int(frame.loc[frame["run_id"] == r, "seed"].iloc[0]) for r in jobs["run_id"]]
-    )
-    return jobs
 
 
 def find_sweep(tracker: Tracker, sweep_id: str | None) -> Sweep:

@@ -195,6 +195,22 @@ STABILITY = {"convergence_stability": "s_conv", "experiment_stability": "s_exp",
 FACTOR_PREFIX = "factor "  # every key of factor_comparisons starts with it
 
 
+def rank_key(factor: str, level: str, label: str) -> str:
+    return f"{FACTOR_PREFIX}{factor}={level}: rank by {label}"
+
+
+def test_key(factor: str, level: str, best: str, label: str) -> str:
+    return f"{FACTOR_PREFIX}{factor}={level} vs {best} (the most stable), {label}"
+
+
+def eta_key(factor: str, label: str) -> str:
+    return f"{FACTOR_PREFIX}{factor}: variance of {label} explained (eta^2)"
+
+
+def most_key(label: str) -> str:
+    return f"{FACTOR_PREFIX}explaining most variance of {label}"
+
+
 def varying_factors(panel: Panel) -> list[str]:
     """The params in which the panel's setups differ."""
     return [c for c in panel.setups.columns if c != "setup" and panel.setups[c].astype(str).nunique() >= 2]
@@ -288,10 +304,9 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
             ranks = (-stacked).argsort(axis=-1, kind="stable").argsort(axis=-1) + 1
             for k, level in enumerate(rows):
                 mean, low, high = means[level]
-                key = f"{FACTOR_PREFIX}{factor}={level}: rank by {label}"
                 found.append(
                     Verdict(
-                        key,
+                        rank_key(factor, level, label),
                         np.char.add("rank ", ranks[:, k].astype(str)),
                         mean,
                         low,
@@ -310,7 +325,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                 for k, (level, how, mean, low, high, _) in enumerate(tests):
                     found.append(
                         Verdict(
-                            f"{FACTOR_PREFIX}{factor}={level} vs {best} (the most stable), {label}",
+                            test_key(factor, level, best, label),
                             _direction(mean, adjusted[:, k], "more stable", "less stable", "no difference"),
                             mean,
                             low,
@@ -323,7 +338,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
             etas.append(eta)
             found.append(
                 Verdict(
-                    f"{FACTOR_PREFIX}{factor}: variance of {label} explained (eta^2)",
+                    eta_key(factor, label),
                     np.where(p < ALPHA, "explains variance", "no evidence"),
                     eta,
                     nan,
@@ -337,7 +352,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
             stacked = np.stack(etas, axis=-1)
             found.append(
                 Verdict(
-                    f"{FACTOR_PREFIX}explaining most variance of {label}",
+                    most_key(label),
                     np.asarray(factors)[np.argmax(stacked, axis=-1)],
                     stacked.max(axis=-1),
                     nan,

@@ -14,6 +14,7 @@ class RunKind(StrEnum):
     SETUP = "setup"  # the seeds of one config of a sweep, aggregated
     TRIAL = "trial"  # one Optuna trial; its seeds' job runs are its children
     EVALUATION = "evaluation"  # greedy episodes of a job's saved agent (python -m src.evaluate), a child of the job
+    IMPORTED = "imported"  # a run another tool trained, imported from its files (src.sources.imports)
 
 
 class Tag(StrEnum):
@@ -34,6 +35,8 @@ class Tag(StrEnum):
     PARENT = "mlflow.parentRunId"
     RUN_NAME = "mlflow.runName"
     GIT_COMMIT = "mlflow.source.git.commit"
+    SOURCE = "source"  # an imported run's source: monitor, tensorboard, table
+    SOURCE_PATH = "source_path"  # the files it came from (a table's runs: path#run); importing them again adds nothing
 
 
 # Run names: the paper's grid axes always, then any other setting that varies, then the seed.

@@ -179,8 +179,14 @@ def _end(connection: sqlalchemy.Connection, run_ids: list[str], status: int, end
 
 
 def metric_curves(client: MlflowClient, run_ids: list[str], key: str) -> dict[str, np.ndarray]:
-    """Metric ``key`` of each run as an array ordered by step: one Core query per 500 runs on a database store
-    (MLflow's bulk history builds an ORM object per value: 27 s for 7,600 runs of 50 values), else the client."""
+    """Metric ``key`` of each run as an array ordered by step (``metric_points`` without the steps)."""
+    return {run_id: values for run_id, (_, values) in metric_points(client, run_ids, key).items()}
+
+
+def metric_points(client: MlflowClient, run_ids: list[str], key: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Metric ``key`` of each run as (steps, values) ordered by step: one Core query per 500 runs on a database
+    store (MLflow's bulk history builds an ORM object per value: 27 s for 7,600 runs of 50 values), else the
+    client."""
     points: dict[str, list[tuple[int, float]]] = {run_id: [] for run_id in run_ids}
     engine = sql_engine(client)
     if engine is None:
@@ -195,4 +201,8 @@ def metric_curves(client: MlflowClient, run_ids: list[str], key: str) -> dict[st
                 query = sqlalchemy.select(*columns).where(table.c.key == key, table.c.run_uuid.in_(chunk))
                 for run_id, step, value, is_nan in connection.execute(query):
                     points[run_id].append((step, math.nan if is_nan else value))
-    return {run_id: np.array([value for _, value in sorted(steps)]) for run_id, steps in points.items()}
+    found = {}
+    for run_id, logged in points.items():
+        ordered = sorted(logged)
+        found[run_id] = (np.array([s for s, _ in ordered], dtype=np.int64), np.array([v for _, v in ordered]))
+    return found
