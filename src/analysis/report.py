@@ -33,12 +33,12 @@ from src.analysis.verdicts import (
     CLAIM_2_WELCH,
     FACTOR_PREFIX,
     STABILITY,
+    comparison_key,
     eta_key,
     most_key,
     ordered_levels,
     rank_key,
     report_verdicts,
-    test_key,
     varying_factors,
 )
 from src.sources.curves import setup_key
@@ -458,7 +458,7 @@ def level_estimates(found: list[Reliability], factor: str, table: pd.DataFrame) 
         for level, r in ranks.items():
             if r is None:
                 continue
-            test = by_key.get(test_key(factor, level, best, label))
+            test = by_key.get(comparison_key(factor, level, best, label))
             v = r.verdict
             rows.append(
                 {

@@ -199,7 +199,7 @@ def rank_key(factor: str, level: str, label: str) -> str:
     return f"{FACTOR_PREFIX}{factor}={level}: rank by {label}"
 
 
-def test_key(factor: str, level: str, best: str, label: str) -> str:
+def comparison_key(factor: str, level: str, best: str, label: str) -> str:
     return f"{FACTOR_PREFIX}{factor}={level} vs {best} (the most stable), {label}"
 
 
@@ -325,7 +325,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                 for k, (level, how, mean, low, high, _) in enumerate(tests):
                     found.append(
                         Verdict(
-                            test_key(factor, level, best, label),
+                            comparison_key(factor, level, best, label),
                             _direction(mean, adjusted[:, k], "more stable", "less stable", "no difference"),
                             mean,
                             low,

@@ -1,0 +1,370 @@
+"""Runs this project did not train: the sources' curve tables, their alignment, the importer, bad input, the
+comparisons of any factor; and (slow) the report on real Stable-Baselines3 output."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from mlflow.tracking import MlflowClient
+from scipy import stats as scipy_stats
+
+from src import report as report_command
+from src.analysis import metrics, stats
+from src.analysis.aligned import align, bounds
+from src.analysis.panel import Panel
+from src.analysis.replication import bootstrap_counts
+from src.analysis.verdicts import comparison_key, eta_key, factor_comparisons, rank_key
+from src.sources.curves import Curves, RunCurve, SourceError, curve_table, match_folder
+from src.sources.imports import import_runs
+from src.sources.read import SourceSpec, read
+from src.tracking.runs import Tracker
+from src.tracking.schema import RunKind, Tag, runs_filter
+
+
+def _curves(runs: dict[str, tuple[list, list]], seeds: dict[str, int] | None = None) -> Curves:
+    """A curve table of runs {name: (steps, returns)}, one setup, seeds in order unless given."""
+    seeds = seeds or {name: k for k, name in enumerate(runs)}
+    table = curve_table([RunCurve(n, str(seeds[n]), {}, n, s, r) for n, (s, r) in runs.items()], "test")
+    return Curves(table, "table", "return", "the column step")
+
+
+def test_align_on_episodes_cuts_to_the_shortest_kept_run_and_lists_the_short_one():
+    aligned = align(_curves({"a": ([10, 20, 30, 40], [1, 2, 3, 4]), "b": ([15, 25, 35], [5, 6, 7]), "c": ([1], [9])}))
+    assert [list(c) for c in aligned.jobs["returns"]] == [[1, 2, 3], [5, 6, 7]]
+    assert list(aligned.skipped["run"]) == ["c"] and "too short: 1 points" in aligned.skipped["reason"].iloc[0]
+
+
+def test_align_on_steps_reads_each_run_on_a_common_grid():
+    runs = {"a": ([10, 20, 30, 40], [1, 2, 3, 4]), "b": ([15, 25, 35], [5, 6, 7])}
+    # grid from 15 (the latest first step) to 35 (the earliest last step); a's latest value at or before each step
+    aligned = align(_curves(runs), "steps")
+    assert [list(c) for c in aligned.jobs["returns"]] == [[1, 3], [5, 7]]  # 2 points: a has 2 in [15, 35]
+    aligned = align(_curves(runs), "steps", points=3)
+    assert [list(c) for c in aligned.jobs["returns"]] == [[1, 2, 3], [5, 6, 7]]
+    assert "common grid of 3 points" in aligned.note
+
+
+def test_a_run_without_the_metric_is_listed_and_skipped():
+    aligned = align(_curves({"a": ([1, 2, 3], [1, 2, 3]), "b": ([1, 2, 3], [3, 2, 1]), "none": ([], [])}))
+    assert list(aligned.jobs["run_id"]) == ["a", "b"]
+    assert aligned.skipped.set_index("run").at["none", "reason"] == "no point of return"
+
+
+@pytest.mark.parametrize(
+    ("runs", "axis", "message"),
+    [
+        ({"a": ([], []), "b": ([], [])}, "episodes", "empty curves: none of the 2 runs"),
+        ({"a": ([1, 2], [1, 2]), "b": ([5, 6], [1, 2])}, "steps", "curves not aligned: the kept runs' steps do not"),
+        ({"a": ([1, 1, 2], [1, 2, 3]), "b": ([1, 2], [1, 2])}, "steps", "logs step 1 more than once"),
+        ({"a": ([1, 2], [1, 2])}, "time", "unknown axis 'time'"),
+    ],
+)
+def test_bad_curves_get_a_clear_error(runs, axis, message):
+    with pytest.raises(SourceError, match=message):
+        align(_curves(runs), axis)
+
+
+def test_folder_pattern_names_seed_and_settings():
+    assert match_folder("lr=0.001/seed3", r"lr=(?P<agent__lr>[^/]+)/seed(?P<seed>\d+)$", "seed") == (
+        "3",
+        {"agent.lr": "0.001"},
+    )
+    seed, settings = match_folder("dqn/run_7", r"(?:(?P<setup>.+)/)?[^/]*?(?P<seed>\d+)$", "seed")
+    assert (seed, settings) == ("7", {"setup": "dqn"})
+    with pytest.raises(SourceError, match="does not match the pattern"):
+        match_folder("nothing", r"seed(?P<seed>\d+)", "seed")
+    with pytest.raises(SourceError, match="no group"):
+        match_folder("lr=1", r"lr=(?P<lr>\d+)", "seed")
+
+
+def _table(tmp_path: Path, name: str = "curves.csv", **columns) -> Path:
+    rows = [
+        {"run": f"{lr}-{seed}", "seed": seed, "lr": lr, "step": step, "return": float(step * (seed + 1) % 7)}
+        for lr in (0.1, 0.2)
+        for seed in range(3)
+        for step in range(1, 11)
+    ]
+    frame = pd.DataFrame(rows).rename(columns=columns)
+    path = tmp_path / name
+    frame.to_parquet(path) if name.endswith(".parquet") else frame.to_csv(path, index=False)
+    return path
+
+
+def test_a_table_source_reads_csv_and_parquet_alike(tmp_path):
+    csv = read(SourceSpec("table", path=[str(_table(tmp_path))]))
+    parquet = read(SourceSpec("table", path=[str(_table(tmp_path, "curves.parquet"))]))
+    assert csv.settings == ["lr"] and csv.table["run"].nunique() == 6 and len(csv.table) == 60
+    pd.testing.assert_frame_equal(csv.table.drop(columns="source_path"), parquet.table.drop(columns="source_path"))
+    assert csv.table["source_path"].iloc[0].endswith("curves.csv#0.1-0")
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        (SourceSpec("wandb", path=["x"]), "unknown source 'wandb': one of mlflow, monitor, tensorboard, table"),
+        (SourceSpec("table", path=["missing.csv"]), "no such file or folder"),
+        (SourceSpec("table", path=["CURVES"], metric="reward"), r"no column \['reward'\]"),
+        (SourceSpec("table", path=["CURVES"], seed="trial"), r"no column \['trial'\]"),
+        (SourceSpec("table", path=["CURVES"], setup=["gamma"]), r"no setting \['gamma'\]"),
+        (SourceSpec("monitor", path=["CURVES"]), "no files \\*monitor.csv"),
+        (SourceSpec("tensorboard", path=[]), "give the path of its files"),
+        (SourceSpec("mlflow"), "give the experiment to read"),
+    ],
+)
+def test_bad_sources_get_a_clear_error(tmp_path, monkeypatch, spec, message):
+    monkeypatch.chdir(tmp_path)
+    _table(tmp_path, "CURVES.csv")
+    spec.path = [p.replace("CURVES", str(tmp_path / "CURVES.csv")) for p in spec.path]
+    if spec.source == "monitor":
+        spec.path = [str(tmp_path)]
+    with pytest.raises(SourceError, match=message):
+        read(spec)
+
+
+def test_bounds_come_from_the_keys_the_env_or_the_runs(tmp_path):
+    curves = read(SourceSpec("table", path=[str(_table(tmp_path))]))
+    assert bounds(curves, 0, 10, None) == (0.0, 10.0, "given")
+    assert bounds(curves, None, None, "CartPole-v1")[:2] == (0.0, 500.0)
+    with pytest.raises(SourceError, match="give r_min and r_max, or env_id"):
+        bounds(curves, None, None, None)
+    with pytest.raises(SourceError, match="unknown environment"):
+        bounds(curves, None, None, "NoSuchEnv-v9")
+    with pytest.raises(SourceError, match="give both"):
+        bounds(curves, 0, None, None)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> str:
+    """One sqlite store for this module's MLflow tests (a fresh one costs seconds)."""
+    return f"sqlite:///{tmp_path_factory.mktemp('store') / 'mlflow.db'}"
+
+
+def test_import_writes_ui_runs_once_and_the_mlflow_source_reads_them_back(tmp_path, store):
+    curves = read(SourceSpec("table", path=[str(_table(tmp_path))]))
+    tracker = Tracker(store, "imported-table")
+    new, held = import_runs(tracker, curves)
+    assert len(new) == 6 and held == 0
+    assert import_runs(tracker, curves) == ([], 6)  # the same files again: nothing added
+    runs = tracker.client.search_runs([tracker.experiment_id], runs_filter(RunKind.IMPORTED))
+    assert len(runs) == 6 and all(r.info.status == "FINISHED" for r in runs)
+    assert {r.data.tags[Tag.SOURCE] for r in runs} == {"table"}
+    assert {r.data.tags[Tag.SOURCE_PATH] for r in runs} == set(curves.table["source_path"])
+    back = read(SourceSpec("mlflow", experiment="imported-table", metric="return"), tracker.client)
+    mine = align(curves).jobs.set_index(["seed", "setup"])
+    theirs = align(back).jobs.set_index(["seed", "setup"])
+    for key, job in mine.iterrows():
+        assert list(theirs.loc[key, "returns"]) == list(job["returns"])
+
+
+def test_mlflow_runs_without_seed_or_metric_get_a_clear_error(store):
+    client = MlflowClient(store)
+    experiment = client.create_experiment("foreign")
+    run = client.create_run(experiment)
+    client.log_param(run.info.run_id, "lr", "0.1")
+    client.log_metric(run.info.run_id, "reward", 1.0, step=1)
+    client.set_terminated(run.info.run_id)
+    with pytest.raises(SourceError, match="no param or tag 'seed' naming the seed"):
+        read(SourceSpec("mlflow", experiment="foreign"), client)
+    client.log_param(run.info.run_id, "seed", "1")
+    with pytest.raises(SourceError, match=r"no run logs the metric 'episode_return'; they log \['reward'\]"):
+        read(SourceSpec("mlflow", experiment="foreign"), client)
+    with pytest.raises(SourceError, match="no experiment named 'absent'"):
+        read(SourceSpec("mlflow", experiment="absent"), client)
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["--source", "wandb", "--path", "CSV"], "unknown source 'wandb'"),
+        (["--source", "table", "--path", "CSV", "--metric", "reward"], "no column ['reward']"),
+        (["--source", "table", "--path", "CSV", "--seed-key", "trial"], "no column ['trial']"),
+        (["--source", "table", "--path", "CSV", "--axis", "steps", "--min-fraction", "2"], "empty curves"),
+        (["--source", "table", "--path", "CSV"], "the return bounds (eqs. 5 and 8) are unknown"),
+    ],
+)
+def test_the_command_says_what_is_wrong_and_writes_nothing(tmp_path, monkeypatch, capsys, arguments, message):
+    csv = _table(tmp_path)
+    uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    arguments = [str(csv) if a == "CSV" else a for a in arguments]
+    monkeypatch.setattr(sys, "argv", ["src.report", *arguments, "--tracking-uri", uri, "--out", str(tmp_path / "o")])
+    with pytest.raises(SystemExit) as exit_:
+        report_command.main()
+    assert message in str(exit_.value)
+    assert not (tmp_path / "o").exists() and not (tmp_path / "mlruns").exists()
+
+
+def _one_factor_jobs(seeds_b: range) -> pd.DataFrame:
+    """lr 0.1 (seeds 0-5) steadier than lr 0.2 (seeds ``seeds_b``): curves with noise 10 and 40."""
+    rows = []
+    for lr, noise, seeds in (("0.1", 10, range(6)), ("0.2", 40, seeds_b)):
+        for seed in seeds:
+            rng = np.random.default_rng(seed)
+            curve = np.clip(np.linspace(20, 180, 25) + rng.normal(0, noise, 25), 0, 200)
+            rows.append({"setup": lr, "seed": seed, "params": {"agent.lr": lr}, "returns": curve})
+    return pd.DataFrame(rows)
+
+
+def _s_conv(jobs: pd.DataFrame, lr: str) -> pd.Series:
+    at = jobs[jobs["setup"] == lr].set_index("seed")["returns"]
+    return at.map(lambda c: metrics.convergence_stability(c, 0.0, 200.0))
+
+
+@pytest.mark.parametrize(("seeds_b", "how"), [(range(6), "paired"), (range(6, 12), "Welch")])
+def test_a_factor_is_compared_paired_by_seed_where_seeds_pair_and_by_welch_otherwise(seeds_b, how):
+    jobs = _one_factor_jobs(seeds_b)
+    panel = Panel.from_jobs(jobs, 0.0, 200.0)
+    found = {v.key: v for v in factor_comparisons(panel, panel.observed())}
+    x, y = _s_conv(jobs, "0.2"), _s_conv(jobs, "0.1")
+    test = found[comparison_key("agent.lr", "0.2", "0.1", "s_conv")]
+    reference = scipy_stats.ttest_rel(x, y) if how == "paired" else scipy_stats.ttest_ind(x, y, equal_var=False)
+    assert test.rule.startswith(how) and test.p[0] == pytest.approx(reference.pvalue)  # one comparison: Holm = p
+    assert test.estimate[0] == pytest.approx(x.mean() - y.mean()) and test.outcome[0] == "less stable"
+    assert found[rank_key("agent.lr", "0.1", "s_conv")].outcome[0] == "rank 1"
+    eta = found[eta_key("agent.lr", "s_conv")]
+    reference_eta, reference_p = stats.variance_explained(np.r_[y, x], ["0.1"] * len(y) + ["0.2"] * len(x))
+    assert eta.estimate[0] == pytest.approx(reference_eta) and eta.p[0] == pytest.approx(reference_p)
+    s_exp = found[rank_key("agent.lr", "0.1", "s_exp")]  # its shares' mean is eqs. 7-9 of the level's runs
+    curves = np.stack(jobs[jobs["setup"] == "0.1"]["returns"].to_list())
+    assert s_exp.estimate[0] == pytest.approx(metrics.experiment_stability(curves, 0.0, 200.0))
+
+
+def test_factor_verdicts_keep_their_keys_on_every_draw_and_holm_over_levels():
+    jobs = pd.concat(
+        [
+            _one_factor_jobs(range(6)),
+            _one_factor_jobs(range(6))
+            .query("setup == '0.2'")
+            .assign(
+                setup="0.3",
+                params=[{"agent.lr": "0.3"}] * 6,
+                returns=lambda f: f["returns"].map(lambda c: c[::-1].copy()),
+            ),
+        ]
+    )
+    panel = Panel.from_jobs(jobs, 0.0, 200.0)
+    observed = factor_comparisons(panel, panel.observed())
+    drawn = factor_comparisons(panel, bootstrap_counts(6, 6, 40, np.random.default_rng(0)))
+    assert [v.key for v in drawn] == [v.key for v in observed]
+    assert all(v.outcome.shape == (40,) for v in drawn)
+    tests = [v for v in observed if v.key.endswith("(the most stable), s_conv")]
+    raw = [scipy_stats.ttest_rel(_s_conv(jobs, lr), _s_conv(jobs, "0.1")).pvalue for lr in ("0.2", "0.3")]
+    assert [t.p[0] for t in tests] == pytest.approx(list(stats.holm(raw)))
+
+
+def _monitor_returns(folder: Path) -> np.ndarray:
+    return pd.read_csv(folder / "monitor.csv", skiprows=1)["r"].to_numpy(dtype=float)
+
+
+def _event_points(folder: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
+    """A TensorBoard tag's (steps, values), read with tensorboard's own EventAccumulator (not tbparse)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(folder))
+    events.Reload()
+    scalars = events.Scalars(tag)
+    return np.array([s.step for s in scalars], dtype=float), np.array([s.value for s in scalars])
+
+
+def _grid(points: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The documented alignment on steps, computed again: from the latest first step to the earliest last one,
+    as many points as the sparsest run has there, each run's latest value at or before each grid step."""
+    start, end = max(s[0] for s, _ in points.values()), min(s[-1] for s, _ in points.values())
+    n = min(int(((s >= start) & (s <= end)).sum()) for s, _ in points.values())
+    grid = np.linspace(start, end, n)
+    return {run: v[np.searchsorted(s, grid, side="right") - 1] for run, (s, v) in points.items()}
+
+
+def _check_report(folder: Path, curves: dict[str, np.ndarray], setup_of: dict[str, str], r_max: float) -> None:
+    """The report's per-run s_conv (runs.csv) and per-setup s_exp (setups.csv) against src.metrics on ``curves``
+    (run -> the curve the source files give, aligned as documented)."""
+    runs = pd.read_csv(folder / "runs.csv")
+    assert runs["skipped"].isna().all() if "skipped" in runs else True
+    by_run = {Path(str(r)).as_posix(): row for r, row in runs.set_index("run_id").iterrows()}
+    assert set(by_run) == set(curves)
+    for run, curve in curves.items():
+        assert by_run[run]["convergence_stability"] == pytest.approx(metrics.convergence_stability(curve, 0, r_max))
+    setups = pd.read_csv(folder / "setups.csv")
+    for level, group in pd.Series(setup_of).groupby(pd.Series(setup_of)):
+        expected = metrics.experiment_stability(np.stack([curves[r] for r in group.index]), 0, r_max)
+        assert setups.loc[setups["lr"].astype(str) == level, "experiment_stability"].item() == pytest.approx(expected)
+    text = (folder / "report.md").read_text()
+    assert "## Comparisons of every factor" in text and (folder / "factor_lr.png").exists()
+
+
+@pytest.mark.slow
+def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys):
+    """SB3 DQN on CartPole-v1, 2 learning rates x 3 seeds, with Monitor and SB3's TensorBoard logger, and a plain
+    loop logging to MLflow; each source imported and reported by the command, its per-run s_conv and per-setup
+    s_exp checked against src.metrics on the source files."""
+    from examples.sb3_dqn import plain_loop, train_dqn
+
+    for lr in (1e-4, 1e-3):
+        for seed in range(3):
+            train_dqn(tmp_path / "sb3", lr, seed, 2500)
+    uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+
+    def command(out: str, *arguments: str) -> Path:
+        argv = ["src.report", *arguments, "--tracking-uri", uri, "--out", str(tmp_path / out), "--env-id", ENV]
+        monkeypatch.setattr(sys, "argv", argv)
+        report_command.main()
+        return tmp_path / out / "report"
+
+    ENV = "CartPole-v1"  # noqa: N806
+    folders = {
+        f"lr={lr}/seed{seed}": tmp_path / "sb3" / "monitor" / f"lr={lr}" / f"seed{seed}"
+        for lr in ("0.0001", "0.001")
+        for seed in range(3)
+    }
+    setup_of = {run: run.split("/")[0].removeprefix("lr=") for run in folders}
+    pattern = r"lr=(?P<lr>[^/]+)/seed(?P<seed>\d+)"
+    # SB3 Monitor, per episode (axis episodes: each run cut to the fewest episodes)
+    returns = {run: _monitor_returns(folder) for run, folder in folders.items()}
+    n = min(map(len, returns.values()))
+    monitor = str(tmp_path / "sb3" / "monitor")
+    folder = command("monitor", "--source", "monitor", "--path", monitor, "--pattern", pattern, "--experiment", "sb3")
+    _check_report(folder, {run: r[:n] for run, r in returns.items()}, setup_of, 500.0)
+    # the same on environment steps
+    steps = {
+        run: pd.read_csv(f / "monitor.csv", skiprows=1)["l"].cumsum().to_numpy(float) for run, f in folders.items()
+    }
+    arguments = ("--source", "monitor", "--path", monitor, "--pattern", pattern, "--axis", "steps", "--no-import")
+    folder = command("monitor_steps", *arguments)
+    _check_report(folder, _grid({run: (steps[run], returns[run]) for run in folders}), setup_of, 500.0)
+    # importing the Monitor files again adds nothing; the imported runs report alike through the mlflow source
+    command("again", "--source", "monitor", "--path", monitor, "--pattern", pattern, "--experiment", "sb3")
+    client = MlflowClient(uri)
+    imported = client.search_runs([client.get_experiment_by_name("sb3").experiment_id], runs_filter(RunKind.IMPORTED))
+    assert len(imported) == 6 and {r.data.tags[Tag.SOURCE] for r in imported} == {"monitor"}
+    folder = command("mlflow", "--source", "mlflow", "--experiment", "sb3", "--setup", "lr")
+    runs = pd.read_csv(folder / "runs.csv").set_index("seed")
+    assert sorted(runs["convergence_stability"]) == pytest.approx(
+        sorted(metrics.convergence_stability(r[:n], 0, 500) for r in returns.values())
+    )
+    # SB3's TensorBoard logger: rollout/ep_rew_mean on environment steps
+    tb_root = tmp_path / "sb3" / "tb"
+    tb = {f.parent.relative_to(tb_root).as_posix(): f.parent for f in tb_root.rglob("events.out.tfevents.*")}
+    points = {run: _event_points(folder, "rollout/ep_rew_mean") for run, folder in tb.items()}
+    arguments = ("--source", "tensorboard", "--path", str(tb_root), "--axis", "steps", "--experiment", "sb3-tb")
+    folder = command("tb", *arguments, "--pattern", pattern + r"_\d+$")
+    _check_report(folder, _grid(points), {run: run.split("/")[0].removeprefix("lr=") for run in tb}, 500.0)
+    # a table of the Monitor files' episodes
+    rows = [
+        {"run": run, "seed": int(run[-1]), "lr": setup_of[run], "step": e + 1, "return": r}
+        for run, curve in returns.items()
+        for e, r in enumerate(curve)
+    ]
+    pd.DataFrame(rows).to_csv(tmp_path / "table.csv", index=False)
+    folder = command("table", "--source", "table", "--path", str(tmp_path / "table.csv"), "--experiment", "table")
+    _check_report(folder, {run: r[:n] for run, r in returns.items()}, setup_of, 500.0)
+    # a plain loop that logs to MLflow itself
+    run_ids = plain_loop(uri, "plain-loop", range(3))
+    folder = command("plain", "--source", "mlflow", "--experiment", "plain-loop")
+    history = {r: np.array([m.value for m in client.get_metric_history(r, "episode_return")]) for r in run_ids}
+    runs = pd.read_csv(folder / "runs.csv").set_index("run_id")
+    for run_id, curve in history.items():
+        assert runs.at[run_id, "convergence_stability"] == pytest.approx(metrics.convergence_stability(curve, 0, 500))
+    assert "noise" in (folder / "report.md").read_text()
