@@ -2,7 +2,7 @@
 logger per run; and a plain loop that logs its runs to MLflow directly. The runs of docs/your_own_runs.md and of
 the SB3 test (tests/test_sources.py).
 
-    python -m examples.sb3_dqn OUT [--steps 3000] [--seeds 0 1 2] [--lr 0.0001 0.001]
+    python -m examples.sb3_dqn OUT [--steps 3000] [--seeds 0 1 2] [--lr 0.0001 0.001] [--episodes N]
 
 writes OUT/monitor/lr=<lr>/seed<seed>/monitor.csv and OUT/tb/lr=<lr>/seed<seed>_1/events.out.tfevents.*
 """
@@ -20,11 +20,13 @@ import numpy as np
 ENV_ID = "CartPole-v1"
 
 
-def train_dqn(out: Path, lr: float, seed: int, steps: int) -> None:
-    """One SB3 DQN run (SB3's defaults but the learning rate, a shorter warm-up and exploration schedule and a
-    more frequent target update, for runs of a few thousand steps), on one thread (a small MLP trains faster so)."""
+def train_dqn(out: Path, lr: float, seed: int, steps: int, episodes: int | None = None) -> None:
+    """One SB3 DQN run of ``steps`` environment steps, or until ``episodes`` episodes (SB3's
+    ``StopTrainingOnMaxEpisodes``): SB3's defaults but the learning rate, a shorter warm-up and exploration
+    schedule and a more frequent target update, on one thread (a small MLP trains faster so)."""
     import torch
     from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
     from stable_baselines3.common.monitor import Monitor
 
     torch.set_num_threads(1)
@@ -43,7 +45,8 @@ def train_dqn(out: Path, lr: float, seed: int, steps: int) -> None:
         device="cpu",
         tensorboard_log=str(out / "tb" / f"lr={lr:g}"),
     )
-    model.learn(total_timesteps=steps, tb_log_name=f"seed{seed}", log_interval=1)
+    stop = StopTrainingOnMaxEpisodes(episodes) if episodes else None
+    model.learn(total_timesteps=steps, callback=stop, tb_log_name=f"seed{seed}", log_interval=1)
     env.close()
 
 
@@ -78,10 +81,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--lr", type=float, nargs="+", default=[1e-4, 1e-3])
+    parser.add_argument("--episodes", type=int, help="stop each run after this many episodes")
     args = parser.parse_args()
     for lr in args.lr:
         for seed in args.seeds:
-            train_dqn(args.out, lr, seed, args.steps)
+            train_dqn(args.out, lr, seed, args.steps, args.episodes)
 
 
 if __name__ == "__main__":

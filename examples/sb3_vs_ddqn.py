@@ -1,0 +1,89 @@
+"""SB3's DQN against this project's Double DQN on CartPole-v1, on the same budget of episodes, by the same
+metrics: the runs and the report of docs/sb3_vs_ddqn.md.
+
+    python -m examples.sb3_vs_ddqn OUT [--episodes 100] [--seeds 5]
+
+trains this project's DDQN (the paper's settings, ``env=cartpole_v1``; MLflow store OUT/mlruns) and SB3's DQN
+(the RL Zoo's tuned CartPole-v1 hyperparameters, SB3 ``Monitor`` files in OUT/sb3), each for ``--episodes``
+episodes per seed; writes both as one curve table, OUT/curves.csv (run, seed, algo, step, return), and its report
+(``python -m src.report --source table``) in OUT/report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import pandas as pd
+
+from src.sources.read import SourceSpec, read
+from src.tracking.runs import client_for
+
+ENV_ID = "CartPole-v1"
+SB3_SEED_OFFSET = 100  # another codebase's seed 0 shares no random numbers with ours: distinct seeds, Welch's test
+# rl-baselines3-zoo, hyperparams/dqn.yml, CartPole-v1 (its budget: 5e4 steps)
+ZOO = dict(
+    learning_rate=2.3e-3,
+    batch_size=64,
+    buffer_size=100_000,
+    learning_starts=1000,
+    gamma=0.99,
+    target_update_interval=10,
+    train_freq=256,
+    gradient_steps=128,
+    exploration_fraction=0.16,
+    exploration_final_eps=0.04,
+    policy_kwargs=dict(net_arch=[256, 256]),
+)
+
+
+def train_sb3(out: Path, seed: int, episodes: int) -> Path:
+    """SB3 DQN with the Zoo's hyperparameters until ``episodes`` episodes; its Monitor folder."""
+    import torch
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
+    from stable_baselines3.common.monitor import Monitor
+
+    torch.set_num_threads(1)
+    folder = out / "sb3" / f"seed{seed}"
+    folder.mkdir(parents=True, exist_ok=True)
+    env = Monitor(gym.make(ENV_ID), str(folder))
+    model = DQN("MlpPolicy", env, seed=seed, device="cpu", **ZOO)
+    model.learn(total_timesteps=episodes * 500, callback=StopTrainingOnMaxEpisodes(episodes))
+    env.close()
+    return folder
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seeds", type=int, default=5)
+    args = parser.parse_args()
+    out = args.out.resolve()
+    uri = f"sqlite:///{out / 'mlruns' / 'mlflow.db'}"
+    seeds = range(args.seeds)
+    train = [sys.executable, "-m", "src.train", "-m", "env=cartpole_v1", f"train.episodes={args.episodes}"]
+    train += [f"seed={','.join(map(str, seeds))}", f"mlflow.tracking_uri={uri}", f"hydra.sweep.dir={out / 'multirun'}"]
+    subprocess.run(train, check=True)
+    for seed in seeds:
+        train_sb3(out, SB3_SEED_OFFSET + seed, args.episodes)
+    ours = read(SourceSpec("mlflow", experiment="ddqn-stability", filter="tags.run_kind = 'job'"), client_for(uri))
+    theirs = read(SourceSpec("monitor", path=[str(out / "sb3")]))
+    columns = ["run", "seed", "step", "return"]
+    table = pd.concat(
+        [
+            ours.table[columns].assign(algo="DDQN (this project)"),
+            theirs.table[columns].assign(algo="SB3 DQN (RL Zoo)", step=lambda t: t.groupby("run").cumcount() + 1),
+        ]
+    )
+    table[["run", "seed", "algo", "step", "return"]].to_csv(out / "curves.csv", index=False)
+    report = [sys.executable, "-m", "src.report", "--source", "table", "--path", str(out / "curves.csv")]
+    subprocess.run([*report, "--env-id", ENV_ID, "--no-import", "--out", str(out)], check=True)
+
+
+if __name__ == "__main__":
+    main()
