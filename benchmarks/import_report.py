@@ -37,9 +37,9 @@ def main() -> None:
     walls, cpus = [], []
     for _ in range(args.repeats):
         with tempfile.TemporaryDirectory() as folder:
-            command = [sys.executable, "-m", "src.report", "--source", "monitor", "--path", str(args.monitor)]
-            command += ["--pattern", PATTERN, "--env-id", "CartPole-v1", "--out", folder]
-            command += ["--tracking-uri", f"sqlite:///{folder}/mlruns/mlflow.db", "--experiment", "sb3"]
+            command = [sys.executable, "-m", "src.report", "source.kind=monitor", f"source.path={args.monitor}"]
+            command += [f"source.pattern='{PATTERN}'", "curves.env_id=CartPole-v1", f"out={folder}"]
+            command += [f"mlflow.tracking_uri=sqlite:///{folder}/mlruns/mlflow.db", "mlflow.experiment=sb3"]
             start, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
             subprocess.run(command, cwd=ROOT, check=True, capture_output=True)
             walls.append(time.perf_counter() - start)

@@ -6,7 +6,7 @@ metrics: the runs and the report of docs/sb3_vs_ddqn.md.
 trains this project's DDQN (the paper's settings, ``env=cartpole_v1``; MLflow store OUT/mlruns) and SB3's DQN
 (the RL Zoo's tuned CartPole-v1 hyperparameters, SB3 ``Monitor`` files in OUT/sb3), each for ``--episodes``
 episodes per seed; writes both as one curve table, OUT/curves.csv (run, seed, algo, step, return), and its report
-(``python -m src.report --source table``) in OUT/report.
+(``python -m src.report source.kind=table``) in OUT/report.
 """
 
 from __future__ import annotations
@@ -81,8 +81,8 @@ def main() -> None:
         ]
     )
     table[["run", "seed", "algo", "step", "return"]].to_csv(out / "curves.csv", index=False)
-    report = [sys.executable, "-m", "src.report", "--source", "table", "--path", str(out / "curves.csv")]
-    subprocess.run([*report, "--env-id", ENV_ID, "--no-import", "--out", str(out)], check=True)
+    report = [sys.executable, "-m", "src.report", "source.kind=table", f"source.path={out / 'curves.csv'}"]
+    subprocess.run([*report, f"curves.env_id={ENV_ID}", "source.import_runs=false", f"out={out}"], check=True)
 
 
 if __name__ == "__main__":

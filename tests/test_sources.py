@@ -177,20 +177,19 @@ def test_mlflow_runs_without_seed_or_metric_get_a_clear_error(store):
 
 
 @pytest.mark.parametrize(
-    ("arguments", "message"),
+    ("overrides", "message"),
     [
-        (["--source", "wandb", "--path", "CSV"], "unknown source 'wandb'"),
-        (["--source", "table", "--path", "CSV", "--metric", "reward"], "no column ['reward']"),
-        (["--source", "table", "--path", "CSV", "--seed-key", "trial"], "no column ['trial']"),
-        (["--source", "table", "--path", "CSV", "--axis", "steps", "--min-fraction", "2"], "empty curves"),
-        (["--source", "table", "--path", "CSV"], "the return bounds (eqs. 5 and 8) are unknown"),
+        (["source.kind=wandb"], "unknown source 'wandb'"),
+        (["source.kind=table", "source.metric=reward"], "no column ['reward']"),
+        (["source.kind=table", "source.seed=trial"], "no column ['trial']"),
+        (["source.kind=table", "curves.axis=steps", "curves.min_fraction=2"], "empty curves"),
+        (["source.kind=table"], "the return bounds (eqs. 5 and 8) are unknown"),
     ],
 )
-def test_the_command_says_what_is_wrong_and_writes_nothing(tmp_path, monkeypatch, capsys, arguments, message):
+def test_the_command_says_what_is_wrong_and_writes_nothing(tmp_path, monkeypatch, overrides, message):
     csv = _table(tmp_path)
-    uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
-    arguments = [str(csv) if a == "CSV" else a for a in arguments]
-    monkeypatch.setattr(sys, "argv", ["src.report", *arguments, "--tracking-uri", uri, "--out", str(tmp_path / "o")])
+    store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    monkeypatch.setattr(sys, "argv", ["src.report", *overrides, f"source.path={csv}", store, f"out={tmp_path / 'o'}"])
     with pytest.raises(SystemExit) as exit_:
         report_command.main()
     assert message in str(exit_.value)
@@ -307,39 +306,38 @@ def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys
             train_dqn(tmp_path / "sb3", lr, seed, 2500)
     uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
 
-    def command(out: str, *arguments: str) -> Path:
-        argv = ["src.report", *arguments, "--tracking-uri", uri, "--out", str(tmp_path / out), "--env-id", ENV]
+    def command(out: str, *overrides: str) -> Path:
+        store = f"mlflow.tracking_uri={uri}"
+        argv = ["src.report", *overrides, store, f"out={tmp_path / out}", "curves.env_id=CartPole-v1"]
         monkeypatch.setattr(sys, "argv", argv)
         report_command.main()
         return tmp_path / out / "report"
 
-    ENV = "CartPole-v1"  # noqa: N806
     folders = {
         f"lr={lr}/seed{seed}": tmp_path / "sb3" / "monitor" / f"lr={lr}" / f"seed{seed}"
         for lr in ("0.0001", "0.001")
         for seed in range(3)
     }
     setup_of = {run: run.split("/")[0].removeprefix("lr=") for run in folders}
-    pattern = r"lr=(?P<lr>[^/]+)/seed(?P<seed>\d+)"
+    pattern = r"source.pattern='lr=(?P<lr>[^/]+)/seed(?P<seed>\d+)'"
+    monitor = ("source.kind=monitor", f"source.path={tmp_path / 'sb3' / 'monitor'}", pattern)
     # SB3 Monitor, per episode (axis episodes: each run cut to the fewest episodes)
     returns = {run: _monitor_returns(folder) for run, folder in folders.items()}
     n = min(map(len, returns.values()))
-    monitor = str(tmp_path / "sb3" / "monitor")
-    folder = command("monitor", "--source", "monitor", "--path", monitor, "--pattern", pattern, "--experiment", "sb3")
+    folder = command("monitor", *monitor, "mlflow.experiment=sb3")
     _check_report(folder, {run: r[:n] for run, r in returns.items()}, setup_of, 500.0)
     # the same on environment steps
     steps = {
         run: pd.read_csv(f / "monitor.csv", skiprows=1)["l"].cumsum().to_numpy(float) for run, f in folders.items()
     }
-    arguments = ("--source", "monitor", "--path", monitor, "--pattern", pattern, "--axis", "steps", "--no-import")
-    folder = command("monitor_steps", *arguments)
+    folder = command("monitor_steps", *monitor, "curves.axis=steps", "source.import_runs=false")
     _check_report(folder, _grid({run: (steps[run], returns[run]) for run in folders}), setup_of, 500.0)
     # importing the Monitor files again adds nothing; the imported runs report alike through the mlflow source
-    command("again", "--source", "monitor", "--path", monitor, "--pattern", pattern, "--experiment", "sb3")
+    command("again", *monitor, "mlflow.experiment=sb3")
     client = MlflowClient(uri)
     imported = client.search_runs([client.get_experiment_by_name("sb3").experiment_id], runs_filter(RunKind.IMPORTED))
     assert len(imported) == 6 and {r.data.tags[Tag.SOURCE] for r in imported} == {"monitor"}
-    folder = command("mlflow", "--source", "mlflow", "--experiment", "sb3", "--setup", "lr")
+    folder = command("mlflow", "source.kind=mlflow", "source.experiment=sb3", "source.setup=[lr]")
     runs = pd.read_csv(folder / "runs.csv").set_index("seed")
     assert sorted(runs["convergence_stability"]) == pytest.approx(
         sorted(metrics.convergence_stability(r[:n], 0, 500) for r in returns.values())
@@ -348,8 +346,8 @@ def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys
     tb_root = tmp_path / "sb3" / "tb"
     tb = {f.parent.relative_to(tb_root).as_posix(): f.parent for f in tb_root.rglob("events.out.tfevents.*")}
     points = {run: _event_points(folder, "rollout/ep_rew_mean") for run, folder in tb.items()}
-    arguments = ("--source", "tensorboard", "--path", str(tb_root), "--axis", "steps", "--experiment", "sb3-tb")
-    folder = command("tb", *arguments, "--pattern", pattern + r"_\d+$")
+    tensorboard = ("source.kind=tensorboard", f"source.path={tb_root}", "curves.axis=steps", "mlflow.experiment=tb")
+    folder = command("tb", *tensorboard, pattern[:-1] + r"_\d+$'")
     _check_report(folder, _grid(points), {run: run.split("/")[0].removeprefix("lr=") for run in tb}, 500.0)
     # a table of the Monitor files' episodes
     rows = [
@@ -358,11 +356,11 @@ def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys
         for e, r in enumerate(curve)
     ]
     pd.DataFrame(rows).to_csv(tmp_path / "table.csv", index=False)
-    folder = command("table", "--source", "table", "--path", str(tmp_path / "table.csv"), "--experiment", "table")
+    folder = command("table", "source.kind=table", f"source.path={tmp_path / 'table.csv'}", "mlflow.experiment=table")
     _check_report(folder, {run: r[:n] for run, r in returns.items()}, setup_of, 500.0)
     # a plain loop that logs to MLflow itself
     run_ids = plain_loop(uri, "plain-loop", range(3))
-    folder = command("plain", "--source", "mlflow", "--experiment", "plain-loop")
+    folder = command("plain", "source.kind=mlflow", "source.experiment=plain-loop")
     history = {r: np.array([m.value for m in client.get_metric_history(r, "episode_return")]) for r in run_ids}
     runs = pd.read_csv(folder / "runs.csv").set_index("run_id")
     for run_id, curve in history.items():

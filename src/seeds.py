@@ -1,0 +1,27 @@
+"""``python -m src.seeds [key=value ...]``: regenerate docs/seeds.md (``src.analysis.documents.seeds``).
+
+The keys are ``conf/seeds.yaml``'s: ``seeds``, ``set_size``, ``extra`` (overrides added to every sweep), ``out``,
+``mlflow.*``.
+"""
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from src.analysis.documents.reproduce import DOCS
+from src.analysis.documents.seeds import generate
+from src.config.location import CONFIG_PATH
+from src.tracking.runs import tracking_uri
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="seeds")
+def main(cfg: DictConfig) -> None:
+    out = DOCS if cfg.out is None else Path(cfg.out)
+    generate(
+        tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment, out, list(cfg.extra), cfg.seeds, cfg.set_size
+    )
+
+
+if __name__ == "__main__":
+    main()
