@@ -20,34 +20,37 @@ import numpy as np
 ENV_ID = "CartPole-v1"
 
 
-def train_dqn(out: Path, lr: float, seed: int, steps: int, episodes: int | None = None) -> None:
-    """One SB3 DQN run of ``steps`` environment steps, or until ``episodes`` episodes (SB3's
-    ``StopTrainingOnMaxEpisodes``): SB3's defaults but the learning rate, a shorter warm-up and exploration
-    schedule and a more frequent target update, on one thread (a small MLP trains faster so)."""
+SHORT_RUNS = dict(learning_starts=200, exploration_fraction=0.3, target_update_interval=250)  # few thousand steps
+
+
+def train_dqn(
+    monitor: Path, seed: int, steps: int, episodes: int | None = None, tensorboard: Path | None = None, **settings
+) -> None:
+    """One SB3 DQN run on CartPole-v1 with SB3's defaults but ``settings``: a Monitor file in the folder
+    ``monitor``, SB3's TensorBoard logger into the folder ``tensorboard`` (its parent and name are SB3's
+    ``tensorboard_log`` and ``tb_log_name``; SB3 appends ``_1``); ``steps`` environment steps, or until
+    ``episodes`` episodes (SB3's ``StopTrainingOnMaxEpisodes``). On one thread: a small MLP trains faster so."""
     import torch
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
     from stable_baselines3.common.monitor import Monitor
 
     torch.set_num_threads(1)
-
-    folder = out / "monitor" / f"lr={lr:g}" / f"seed{seed}"
-    folder.mkdir(parents=True, exist_ok=True)
-    env = Monitor(gym.make(ENV_ID), str(folder))
-    model = DQN(
-        "MlpPolicy",
-        env,
-        learning_rate=lr,
-        learning_starts=200,
-        exploration_fraction=0.3,
-        target_update_interval=250,
-        seed=seed,
-        device="cpu",
-        tensorboard_log=str(out / "tb" / f"lr={lr:g}"),
-    )
+    monitor.mkdir(parents=True, exist_ok=True)
+    env = Monitor(gym.make(ENV_ID), str(monitor))
+    logs = dict(tensorboard_log=str(tensorboard.parent)) if tensorboard else {}
+    model = DQN("MlpPolicy", env, seed=seed, device="cpu", **logs, **settings)
     stop = StopTrainingOnMaxEpisodes(episodes) if episodes else None
-    model.learn(total_timesteps=steps, callback=stop, tb_log_name=f"seed{seed}", log_interval=1)
+    name = tensorboard.name if tensorboard else "DQN"
+    model.learn(total_timesteps=steps, callback=stop, tb_log_name=name, log_interval=1)
     env.close()
+
+
+def train_run(out: Path, lr: float, seed: int, steps: int, episodes: int | None = None) -> None:
+    """One run of the sweep over the learning rate: OUT/monitor/lr=<lr>/seed<seed>, OUT/tb/lr=<lr>/seed<seed>_1."""
+    setting = f"lr={lr:g}"
+    monitor, tensorboard = out / "monitor" / setting / f"seed{seed}", out / "tb" / setting / f"seed{seed}"
+    train_dqn(monitor, seed, steps, episodes, tensorboard, learning_rate=lr, **SHORT_RUNS)
 
 
 def plain_loop(tracking_uri: str, experiment: str, seeds: Sequence[int], episodes: int = 40) -> list[str]:
@@ -85,7 +88,7 @@ def main() -> None:
     args = parser.parse_args()
     for lr in args.lr:
         for seed in args.seeds:
-            train_dqn(args.out, lr, seed, args.steps, args.episodes)
+            train_run(args.out, lr, seed, args.steps, args.episodes)
 
 
 if __name__ == "__main__":

@@ -16,13 +16,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import gymnasium as gym
 import pandas as pd
 
+from examples.sb3_dqn import ENV_ID, train_dqn
 from src.sources.read import SourceSpec, read
 from src.tracking.runs import client_for
 
-ENV_ID = "CartPole-v1"
 SB3_SEED_OFFSET = 100  # another codebase's seed 0 shares no random numbers with ours: distinct seeds, Welch's test
 # rl-baselines3-zoo, hyperparams/dqn.yml, CartPole-v1 (its budget: 5e4 steps)
 ZOO = dict(
@@ -40,23 +39,6 @@ ZOO = dict(
 )
 
 
-def train_sb3(out: Path, seed: int, episodes: int) -> Path:
-    """SB3 DQN with the Zoo's hyperparameters until ``episodes`` episodes; its Monitor folder."""
-    import torch
-    from stable_baselines3 import DQN
-    from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
-    from stable_baselines3.common.monitor import Monitor
-
-    torch.set_num_threads(1)
-    folder = out / "sb3" / f"seed{seed}"
-    folder.mkdir(parents=True, exist_ok=True)
-    env = Monitor(gym.make(ENV_ID), str(folder))
-    model = DQN("MlpPolicy", env, seed=seed, device="cpu", **ZOO)
-    model.learn(total_timesteps=episodes * 500, callback=StopTrainingOnMaxEpisodes(episodes))
-    env.close()
-    return folder
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("out", type=Path)
@@ -69,8 +51,8 @@ def main() -> None:
     train = [sys.executable, "-m", "src.train", "-m", "env=cartpole_v1", f"train.episodes={args.episodes}"]
     train += [f"seed={','.join(map(str, seeds))}", f"mlflow.tracking_uri={uri}", f"hydra.sweep.dir={out / 'multirun'}"]
     subprocess.run(train, check=True)
-    for seed in seeds:
-        train_sb3(out, SB3_SEED_OFFSET + seed, args.episodes)
+    for seed in (SB3_SEED_OFFSET + s for s in seeds):
+        train_dqn(out / "sb3" / f"seed{seed}", seed, 500 * args.episodes, args.episodes, **ZOO)
     ours = read(SourceSpec("mlflow", experiment="ddqn-stability", filter="tags.run_kind = 'job'"), client_for(uri))
     theirs = read(SourceSpec("monitor", path=[str(out / "sb3")]))
     columns = ["run", "seed", "step", "return"]

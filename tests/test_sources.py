@@ -299,11 +299,11 @@ def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys
     """SB3 DQN on CartPole-v1, 2 learning rates x 3 seeds, with Monitor and SB3's TensorBoard logger, and a plain
     loop logging to MLflow; each source imported and reported by the command, its per-run s_conv and per-setup
     s_exp checked against src.metrics on the source files."""
-    from examples.sb3_dqn import plain_loop, train_dqn
+    from examples.sb3_dqn import plain_loop, train_run
 
     for lr in (1e-4, 1e-3):
         for seed in range(3):
-            train_dqn(tmp_path / "sb3", lr, seed, 2500)
+            train_run(tmp_path / "sb3", lr, seed, 2500)
     uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
 
     def command(out: str, *overrides: str) -> Path:
