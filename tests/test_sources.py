@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mlflow.tracking import MlflowClient
 from scipy import stats as scipy_stats
 
@@ -174,6 +176,8 @@ def test_mlflow_runs_without_seed_or_metric_get_a_clear_error(store):
         read(SourceSpec("mlflow", experiment="foreign"), client)
     with pytest.raises(SourceError, match="no experiment named 'absent'"):
         read(SourceSpec("mlflow", experiment="absent"), client)
+    with pytest.raises(SourceError, match="source mlflow: Run with id=nope not found"):
+        read(SourceSpec("mlflow", runs=["nope"]), client)
 
 
 @pytest.mark.parametrize(
@@ -366,3 +370,26 @@ def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys
     for run_id, curve in history.items():
         assert runs.at[run_id, "convergence_stability"] == pytest.approx(metrics.convergence_stability(curve, 0, 500))
     assert "noise" in (folder / "report.md").read_text()
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(2, 4), st.integers(3, 6), st.integers(0, 2**32 - 1))
+def test_factor_ranks_are_a_permutation_and_tests_are_differences_of_the_ranked_means(levels, seeds, seed):
+    rng = np.random.default_rng(seed)
+    rows = [
+        {"setup": str(k), "seed": s, "params": {"agent.lr": str(k)}, "returns": rng.uniform(0, 200, 12)}
+        for k in range(levels)
+        for s in range(seeds)
+    ]
+    panel = Panel.from_jobs(pd.DataFrame(rows), 0.0, 200.0)
+    counts = bootstrap_counts(seeds, seeds, 20, rng)
+    found = {v.key: v for v in factor_comparisons(panel, counts)}
+    for label in ("s_conv", "s_exp", "stable gain"):
+        ranks = np.stack([found[rank_key("agent.lr", str(k), label)].outcome for k in range(levels)], axis=-1)
+        assert all(sorted(row) == [f"rank {r}" for r in range(1, levels + 1)] for row in ranks)
+        observed = {v.key: v for v in factor_comparisons(panel, panel.observed())}
+        means = {k: observed[rank_key("agent.lr", str(k), label)].estimate[0] for k in range(levels)}
+        best = max(means, key=means.get)
+        for k in set(range(levels)) - {best}:
+            test = observed[comparison_key("agent.lr", str(k), str(best), label)]
+            assert test.estimate[0] == pytest.approx(means[k] - means[best]) and test.estimate[0] <= 0

@@ -39,7 +39,6 @@ from src.analysis.verdicts import (
     ordered_levels,
     rank_key,
     report_verdicts,
-    varying_factors,
 )
 from src.sources.curves import setup_key
 from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, ui_link
@@ -188,8 +187,10 @@ def write_outputs(
     if found:
         curves = {r.verdict.key: r.curve for r in found if len(r.curve) and ": rank by " not in r.verdict.key}
         replication_curves(curves, int(healthy["seed"].nunique()), folder / "power.png")
-        for factor in varying_factors(Panel.from_jobs(healthy, r_min, r_max)):
-            factor_levels(factor, level_estimates(found, factor, tidy), folder / f"factor_{slug(factor)}.png")
+        for factor in (k for k in params if k in tidy and tidy[k].astype(str).nunique() > 1):
+            levels = level_estimates(found, factor, tidy)
+            if len(levels):
+                factor_levels(factor, levels, folder / f"factor_{slug(factor)}.png")
     return found
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from src.sources.curves import DEFAULT_PATTERN, Curves, RunCurve, SourceError, curve_table, match_folder
@@ -78,7 +79,10 @@ def mlflow_runs(client: MlflowClient, spec: SourceSpec) -> Curves:
     setups, trials, evaluations); the seed from the param or tag ``spec.seed``."""
     metric = spec.metric or DEFAULT_METRIC["mlflow"]
     if spec.runs:
-        found = [client.get_run(run_id) for run_id in spec.runs]
+        try:
+            found = [client.get_run(run_id) for run_id in spec.runs]
+        except MlflowException as error:
+            raise SourceError(f"source mlflow: {error.message}") from None
         where = f"runs {', '.join(spec.runs)}"
     else:
         experiment = client.get_experiment_by_name(spec.experiment)
