@@ -1,17 +1,19 @@
 """SB3's DQN against this project's Double DQN on CartPole-v1, on the same budget of episodes, by the same
 metrics: the runs and the report of docs/sb3_vs_ddqn.md.
 
-    python -m examples.sb3_vs_ddqn OUT [--episodes 100] [--seeds 5]
+    python -m examples.sb3_vs_ddqn OUT [--episodes 100] [--seeds 3] [--docs]
 
 trains this project's DDQN (the paper's settings, ``env=cartpole_v1``; MLflow store OUT/mlruns) and SB3's DQN
 (the RL Zoo's tuned CartPole-v1 hyperparameters, SB3 ``Monitor`` files in OUT/sb3), each for ``--episodes``
 episodes per seed; writes both as one curve table, OUT/curves.csv (run, seed, algo, step, return), and its report
-(``python -m src.report source.kind=table``) in OUT/report.
+(``python -m src.report source.kind=table``) in OUT/report; with ``--docs``, copies the table and the report to
+docs/sb3_vs_ddqn/.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +24,7 @@ from examples.sb3_dqn import ENV_ID, train_dqn
 from src.sources.read import SourceSpec, read
 from src.tracking.runs import client_for
 
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "sb3_vs_ddqn"
 SB3_SEED_OFFSET = 100  # another codebase's seed 0 shares no random numbers with ours: distinct seeds, Welch's test
 # rl-baselines3-zoo, hyperparams/dqn.yml, CartPole-v1 (its budget: 5e4 steps)
 ZOO = dict(
@@ -43,7 +46,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("out", type=Path)
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--docs", action="store_true", help="copy the table and report to docs/sb3_vs_ddqn/")
     args = parser.parse_args()
     out = args.out.resolve()
     uri = f"sqlite:///{out / 'mlruns' / 'mlflow.db'}"
@@ -65,6 +69,9 @@ def main() -> None:
     table[["run", "seed", "algo", "step", "return"]].to_csv(out / "curves.csv", index=False)
     report = [sys.executable, "-m", "src.report", "source.kind=table", f"source.path={out / 'curves.csv'}"]
     subprocess.run([*report, f"curves.env_id={ENV_ID}", "source.import_runs=false", f"out={out}"], check=True)
+    if args.docs:
+        shutil.copytree(out / "report", DOCS, dirs_exist_ok=True)
+        shutil.copy(out / "curves.csv", DOCS)
 
 
 if __name__ == "__main__":
