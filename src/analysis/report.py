@@ -330,7 +330,10 @@ def verdict(
     """The paper's two claims on this sweep, markdown lines: the tests' tables, and each verdict (decided in
     ``src.analysis.verdicts``) with its replication probability (``found``, by verdict key)."""
     if not all(key in table for key in NAMED_ALWAYS) or table[NAMED_ALWAYS[1]].nunique() < 2:
-        return ["The sweep does not vary minibatch size, so the paper's claims cannot be tested on it."]
+        return [
+            "The sweep does not vary minibatch size, so the paper's claims cannot be tested on it; the comparisons "
+            "of every factor below test what it varies."
+        ]
     batch_of = {row["setup"]: int(row[NAMED_ALWAYS[1]]) for _, row in table.iterrows()}
     capacity_of = {row["setup"]: int(row[NAMED_ALWAYS[0]]) for _, row in table.iterrows()}
     per_job = jobs.assign(
