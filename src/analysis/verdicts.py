@@ -250,13 +250,13 @@ def _level_means(values: np.ndarray, counts: np.ndarray, rows: dict[str, np.ndar
 
 
 def _against(
-    panel: Panel, counts: np.ndarray, values: tuple[np.ndarray, np.ndarray, float], factor: str, pair: tuple, rows: dict
+    counts: np.ndarray, values: tuple[np.ndarray, np.ndarray, float], grouping: tuple, pair: tuple, rows: dict
 ) -> tuple:
     """Level ``pair[0]`` against the most stable level ``pair[1]`` on one metric (``values``: its per-run values on
     the draws and on the observed sweep, and their scale): paired by seed and the other params where the sweep has
     at least 2 such pairs, Welch's t-test on all their runs otherwise. (how, difference, low, high, p)."""
     (drawn, seen, scale), (level, best) = values, pair
-    ia, ib = matched_rows(panel, factor, level, best)
+    ia, ib = _pairs(grouping, level, best)
     if ia and np.count_nonzero(~np.isnan(seen[0, ia] - seen[0, ib])) >= 2:
         x, w = _runs_of(drawn, counts, ia)
         y, _ = _runs_of(drawn, counts, ib)
@@ -287,6 +287,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
     seeds pair, Welch's otherwise, Holm over the factor's levels); eta^2 of the factor with its one-way ANOVA p;
     and, where several factors vary, which explains most variance (the paper's claim 1, generalised)."""
     factors = varying_factors(panel)
+    groupings = {factor: _grouping(panel, factor) for factor in factors}
     B, m = counts.shape
     nan = np.full(B, np.nan)
     found: list[Verdict] = []
@@ -316,7 +317,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                     )
                 )
             tests = [
-                (level, *_against(panel, counts, (values, seen, scale), factor, (level, best), rows))
+                (level, *_against(counts, (values, seen, scale), groupings[factor], (level, best), rows))
                 for level in rows
                 if level != best
             ]
@@ -373,11 +374,20 @@ def report_verdicts(panel: Panel, counts: np.ndarray) -> list[Verdict]:
 def matched_rows(panel: Panel, factor: str, a: str, b: str) -> tuple[list[int], list[int]]:
     """The panel rows of the setups at level ``a`` and at level ``b`` of ``factor`` that differ only in it, matched
     in order (empty where no setup at ``a`` has a partner at ``b``)."""
+    return _pairs(_grouping(panel, factor), a, b)
+
+
+def _grouping(panel: Panel, factor: str) -> tuple[list[str], list[str]]:
+    """Each setup's other params (as one key) and its level of ``factor``."""
     others = [c for c in panel.setups.columns if c not in ("setup", factor)]
-    key = panel.setups[others].astype(str).agg("|".join, axis=1) if others else panel.setups["setup"].map(lambda _: "")
-    level = panel.setups[factor].astype(str)
-    rows_a = {k: i for i, k in enumerate(key) if level.iloc[i] == str(a)}
-    rows_b = {k: i for i, k in enumerate(key) if level.iloc[i] == str(b)}
+    key = ["|".join(row) for row in panel.setups[others].astype(str).to_numpy().tolist()]
+    return key, panel.setups[factor].astype(str).tolist()
+
+
+def _pairs(grouping: tuple[list[str], list[str]], a: str, b: str) -> tuple[list[int], list[int]]:
+    key, level = grouping
+    rows_a = {k: i for i, k in enumerate(key) if level[i] == str(a)}
+    rows_b = {k: i for i, k in enumerate(key) if level[i] == str(b)}
     common = [k for k in rows_a if k in rows_b]
     return [rows_a[k] for k in common], [rows_b[k] for k in common]
 
