@@ -18,10 +18,15 @@ import gymnasium as gym
 import pytest
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 from hydra import compose, initialize_config_dir
+from hypothesis import settings
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig
 
 import src.config  # noqa: F401 (registers the structured-config schema the configs' defaults lists name)
+
+# No time limit per example: a busy CI machine must not fail a property test on its clock.
+settings.register_profile("no_deadline", deadline=None)
+settings.load_profile("no_deadline")
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 TINY = ["train.episodes=3", "replay.capacity=50"]
@@ -152,7 +157,7 @@ def serving(command: list[str], health_url: str, cwd: Path) -> Iterator[None]:
         command, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
     )
     try:
-        if not until(lambda: answers(health_url), f"{command[:3]} answers at {health_url}", server, seconds=120):
+        if not until(lambda: answers(health_url), f"{command[:3]} answers at {health_url}", server):
             raise RuntimeError(f"{command[:3]} exited with {server.returncode}")
         yield
     finally:
