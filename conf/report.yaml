@@ -1,7 +1,8 @@
-# The stability report of a sweep read back from MLflow, or of learning curves from another tool:
+# The stability report of a sweep read back from MLflow, or of runs another tool trained (docs/your_own_runs.md):
 #   python -m src.report [sweep_id=ID] [out=DIR] [mlflow.experiment=NAME] [mlflow.tracking_uri=URI]
-#   python -m src.report curves.csv=curves.csv [curves.r_min=0 curves.r_max=200]
-# It writes OUT/report/ (report.md, setups.csv, figures) and prints report.md.
+#   python -m src.report source.kind=monitor|tensorboard|table source.path=PATH [curves.env_id=ID] ...
+#   python -m src.report source.kind=mlflow source.experiment=NAME [source.metric=KEY] [curves.axis=steps] ...
+# It writes OUT/report/ (report.md, setups.csv, runs.csv, verdicts.csv, figures) and prints report.md.
 defaults:
   - report_schema         # src/config/schema.py
   - mlflow: local         # mlflow.tracking_uri and mlflow.experiment: the store and experiment the sweep is in
@@ -11,7 +12,28 @@ defaults:
 sweep_id: null            # null: the latest sweep of mlflow.experiment
 out: .                    # the report goes to OUT/report/
 
-curves:                   # learning curves from another tool, instead of a sweep
-  csv: null               # a CSV with columns run_id, episode, return and any setup columns (an optional seed)
-  r_min: 0.0              # the least and greatest return of an episode (eqs. 5 and 8)
-  r_max: 200.0
+source:                   # runs another tool trained, instead of a sweep (src/sources/read.py)
+  kind: null              # mlflow | monitor (SB3) | tensorboard | table (CSV or parquet); null: this project's sweep
+  path: []                # monitor, tensorboard, table: a file or folder, or a list of them
+  experiment: null        # mlflow: the experiment to read (null: mlflow.experiment)
+  runs: []                # mlflow: run ids instead (default: the experiment's finished runs)
+  filter: ""              # mlflow: an MLflow search filter, e.g. "params.algo = 'dqn'"
+  metric: null            # the curve; null: episode_return (mlflow, monitor), rollout/ep_rew_mean (tensorboard),
+                          # return (table)
+  seed: seed              # the param, tag, column or pattern group that names the seed
+  setup: []               # the params that define a setup ([]: every param but the seed)
+  pattern: '(?:(?P<setup>.+)/)?[^/]*?(?P<seed>\d+)$'  # monitor, tensorboard: a regex on each run folder's path
+                          # (below source.path); group seed is the seed, each other group a setting (__ for a dot)
+  run_column: run         # table: the columns of the run's name and of its steps
+  step_column: step
+  import_runs: true       # monitor, tensorboard, table: import the runs into mlflow.experiment first (once)
+
+curves:                   # how those runs' curves are aligned and bounded (src/analysis/aligned.py)
+  axis: episodes          # episodes: each run's points in order, cut to the shortest run's; steps: a common grid of
+                          # logged steps (SB3: environment steps), each run's latest value at or before each step
+  points: null            # axis steps: the grid's points (null: the fewest any run has on it)
+  min_fraction: 0.5       # runs shorter than this x the median run (points, or last step) are listed and left out
+  r_min: null             # the least and greatest return of an episode (eqs. 5 and 8); null: from curves.env_id
+  r_max: null
+  env_id: null            # the env whose bounds apply (this project's presets, else its reward range); null: the
+                          # runs' env.id (SB3's Monitor files name it), else their env.r_min and env.r_max

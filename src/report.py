@@ -1,37 +1,83 @@
-"""``python -m src.report [key=value ...]``: the stability report of a sweep, or of learning curves from another
-tool (``src.analysis.report``).
+"""``python -m src.report [key=value ...]``: the stability report of a sweep, or of runs another tool trained
+(``src.analysis.report``, ``src.sources``).
 
     python -m src.report [sweep_id=ID] [out=DIR] [mlflow.experiment=NAME] [mlflow.tracking_uri=URI]
-    python -m src.report curves.csv=curves.csv [curves.r_min=0 curves.r_max=200] [out=DIR]
+    python -m src.report source.kind=monitor source.path=RUNS [source.pattern=REGEX] [curves.env_id=ID] ...
+    python -m src.report source.kind=mlflow source.experiment=NAME [source.metric=KEY] [curves.axis=steps] ...
 
-The keys are ``conf/report.yaml``'s. Without ``sweep_id`` the latest sweep of the experiment is reported.
+The keys are ``conf/report.yaml``'s. Without ``source.kind`` the latest sweep of the experiment (or ``sweep_id``)
+is reported. A file source's runs are first imported into ``mlflow.experiment`` (once: the same files again add
+nothing). Every input is read and checked before anything is written. docs/your_own_runs.md has the commands.
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig
 
-from src.analysis.report import analyze, csv_jobs, find_sweep, report, write_outputs
+from src.analysis.aligned import align, bounds, report_curves
+from src.analysis.report import find_sweep, report
 from src.config.location import CONFIG_PATH
-from src.tracking.runs import Tracker, tracking_uri
+from src.sources.curves import SourceError
+from src.sources.imports import import_runs
+from src.sources.read import SourceSpec, read
+from src.tracking.runs import Tracker, client_for, tracking_uri, ui_link
+
+log = logging.getLogger(__name__)
+
+
+def report_source(cfg: DictConfig) -> Path:
+    """Read, align and bound the source's curves (raising SourceError before anything is written), import them
+    (file sources, unless ``source.import_runs=false``), then write the report; its folder."""
+    uri, source = tracking_uri(cfg.mlflow.tracking_uri), cfg.source
+    spec = SourceSpec(
+        source.kind,
+        path=[source.path] if isinstance(source.path, str) else list(source.path),
+        experiment=source.experiment or cfg.mlflow.experiment,
+        runs=list(source.runs),
+        filter=source.filter,
+        metric=source.metric,
+        seed=source.seed,
+        setup=list(source.setup),
+        pattern=source.pattern,
+        run_column=source.run_column,
+        step_column=source.step_column,
+    )
+    curves = read(spec, client_for(uri) if source.kind == "mlflow" else None)
+    aligned = align(curves, cfg.curves.axis, cfg.curves.points, cfg.curves.min_fraction)
+    found_bounds = bounds(curves, cfg.curves.r_min, cfg.curves.r_max, cfg.curves.env_id)
+    if source.kind != "mlflow" and source.import_runs:
+        tracker = Tracker(uri, cfg.mlflow.experiment)
+        with tracker.ending_open_runs():
+            new, held = import_runs(tracker, curves)
+        log.info(
+            "imported %d runs (%d held already); in MLflow's UI: %s",
+            len(new),
+            held,
+            ui_link(uri, tracker.experiment_id),
+        )
+    folder = Path(cfg.out) / "report"
+    report_curves(curves, aligned, found_bounds, folder)
+    return folder
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="report")
 def main(cfg: DictConfig) -> None:
-    out = Path(cfg.out)
-    if cfg.curves.csv:
-        jobs = csv_jobs(cfg.curves.csv)
-        table = analyze(jobs, cfg.curves.r_min, cfg.curves.r_max)
-        write_outputs(table, jobs, out / "report", cfg.curves.r_min, cfg.curves.r_max)
-    else:
+    if cfg.source.kind is None:
         tracker = Tracker(tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment)
         sweep = find_sweep(tracker, cfg.sweep_id)
         with tracker.ending_open_runs():
-            report(tracker, sweep, str(out))
-    print((out / "report" / "report.md").read_text())
+            report(tracker, sweep, str(cfg.out))
+        folder = Path(cfg.out) / "report"
+    else:
+        try:
+            folder = report_source(cfg)
+        except SourceError as error:
+            raise SystemExit(f"error: {error}") from None
+    print((folder / "report.md").read_text())
 
 
 if __name__ == "__main__":

@@ -14,7 +14,9 @@ from hypothesis.extra.numpy import arrays
 from scipy import stats as scipy_stats
 
 from src.analysis import metrics, stats
-from src.analysis.report import analyze, csv_jobs, setup_metrics, write_outputs
+from src.analysis.aligned import align
+from src.analysis.report import analyze, setup_metrics, write_outputs
+from src.sources.read import SourceSpec, read
 
 CURVE = np.array([0, 10, 5, 20, 15, 30, 10, 40, 50, 45.0])  # diffs 10 -5 15 -5 15 -20 30 10 -5
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,6 +103,7 @@ def curves_csv(tmp_path: Path) -> Path:
             rows += [
                 {
                     "run_id": f"{batch}-{seed}",
+                    "seed": seed,
                     "episode": e + 1,
                     "return": r,
                     "agent.batch_size": batch,
@@ -115,11 +118,11 @@ def curves_csv(tmp_path: Path) -> Path:
 
 def test_setup_metrics_and_csv_report(tmp_path):
     path = curves_csv(tmp_path)
-    jobs = csv_jobs(str(path))
+    jobs = align(read(SourceSpec("table", path=[str(path)], run_column="run_id", step_column="episode"))).jobs
     assert len(jobs) == 8 and sorted(jobs["seed"]) == [0, 0, 1, 1, 2, 2, 3, 3]
     table = analyze(jobs, 0, 200)
     assert len(table) == 2
-    curves = np.stack(jobs[jobs["params"].map(lambda p: p["agent.batch_size"]) == 10]["returns"].to_list())
+    curves = np.stack(jobs[jobs["params"].map(lambda p: p["agent.batch_size"]) == "10"]["returns"].to_list())
     values = setup_metrics(curves, 0, 200)
     assert values["convergence_stability_ci_low"] <= values["convergence_stability_mean"]
     for name in ("dispersion_across_time_mean", "max_drawdown_mean", "dispersion_across_runs", "risk_across_runs"):
@@ -138,7 +141,9 @@ def test_the_report_command_on_a_csv_writes_only_its_report(tmp_path):
     work = tmp_path / "work"
     work.mkdir()
     out = subprocess.run(
-        [sys.executable, "-m", "src.report", f"curves.csv={path}", f"out={tmp_path}"],
+        [sys.executable, "-m", "src.report", "source.kind=table", f"source.path={path}", "source.run_column=run_id"]
+        + ["source.step_column=episode", "source.import_runs=false", "curves.r_min=0", "curves.r_max=200"]
+        + [f"out={tmp_path}"],
         cwd=work,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
         capture_output=True,
@@ -152,13 +157,6 @@ def test_the_report_command_on_a_csv_writes_only_its_report(tmp_path):
     assert (tmp_path / "report" / "learning_curves.png").exists()
     # Hydra writes nothing of its own: no outputs/ in the working folder, no .hydra/ or log beside the report
     assert list(work.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["curves.csv", "report", "work"]
-
-
-def test_csv_with_missing_columns(tmp_path):
-    path = tmp_path / "bad.csv"
-    pd.DataFrame({"run_id": [1], "episode": [1]}).to_csv(path, index=False)
-    with pytest.raises(ValueError, match="missing columns"):
-        csv_jobs(str(path))
 
 
 def test_jackknife_of_the_mean_is_the_standard_error():

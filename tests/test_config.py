@@ -14,6 +14,7 @@ from src.config.check import KEYS, SPEC_KEY, ConfigError, agent_spec, shared_spe
 from src.config.schema import settle_for_env
 from src.engine.spec import AgentSpec, SharedSpec, check_specs
 from src.execution.plan import resolved_job
+from src.sources.curves import DEFAULT_PATTERN
 from tests.conftest import CONF
 
 
@@ -106,12 +107,15 @@ def test_every_command_names_the_store_with_the_same_keys(command):
 
 def test_the_report_keys_are_typed():
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("report", ["sweep_id=abc", "out=elsewhere", "curves.csv=c.csv", "curves.r_min=-500"])
-        assert (cfg.sweep_id, cfg.out, cfg.curves.csv, cfg.curves.r_min, cfg.curves.r_max) == (
-            "abc", "elsewhere", "c.csv", -500.0, 200.0
+        cfg = compose("report", ["sweep_id=abc", "out=elsewhere", "source.path=c.csv", "curves.r_min=-500"])
+        assert (cfg.sweep_id, cfg.out, cfg.source.path, cfg.curves.r_min, cfg.curves.r_max) == (
+            "abc", "elsewhere", "c.csv", -500.0, None
         )  # fmt: skip
+        assert cfg.source.pattern == DEFAULT_PATTERN  # the command's default is the readers'
         with pytest.raises(ConfigCompositionException, match="curves.r_max"):
             compose("report", ["curves.r_max=high"])
+        with pytest.raises(ConfigCompositionException, match="curves.points"):
+            compose("report", ["curves.points=many"])
         beyond = compose("beyond", ["extra=['seed=range(3)','replay.capacity=150,500']", "trials=2"])
     assert list(beyond.extra) == ["seed=range(3)", "replay.capacity=150,500"] and beyond.trials == 2
     assert beyond.mlflow.experiment == "beyond" and beyond.out is None  # out=null: the project's docs/

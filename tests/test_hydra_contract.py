@@ -95,7 +95,7 @@ def test_a_checkout_reads_the_configs_of_its_top_level_conf(tmp_path, entry):
 @pytest.mark.parametrize(
     ("module", "line", "expected"),
     [
-        ("src.report", "ddqn-stability-report curves.", ["curves.csv=", "curves.r_max=", "curves.r_min="]),
+        ("src.report", "ddqn-stability-report curves.r", ["curves.r_max=", "curves.r_min="]),
         ("src.reproduce", "ddqn-stability-reproduce mlflow.", ["mlflow.experiment=", "mlflow.tracking_uri="]),
         ("src.beyond", "ddqn-stability-beyond tr", ["trials="]),
     ],

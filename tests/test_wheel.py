@@ -72,7 +72,7 @@ def test_configs_and_plugins_are_found_once_and_tab_completion_works(installed, 
     assert "complete -o nospace -o default -F hydra_bash_completion ddqn-stability" in command(
         installed, tmp_path, "-sc", "install=bash"
     )
-    line = "ddqn-stability-report curves."
+    line = "ddqn-stability-report curves.r"
     query = {"COMP_LINE": line, "COMP_POINT": str(len(line))}
     completions = command(installed, tmp_path, "-sc", "query=bash", name="ddqn-stability-report", **query)
-    assert sorted(completions.split()) == ["curves.csv=", "curves.r_max=", "curves.r_min="]
+    assert sorted(completions.split()) == ["curves.r_max=", "curves.r_min="]

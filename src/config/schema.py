@@ -130,12 +130,33 @@ class EvaluateConfig:
 
 
 @dataclass
-class CurvesInput:
-    """Learning curves from another tool, for ``python -m src.report`` instead of a sweep."""
+class SourceInput:
+    """Runs another tool trained, for ``python -m src.report`` instead of a sweep (``src.sources.read``)."""
 
-    csv: Optional[str] = None  # noqa: UP045
-    r_min: float = MISSING
-    r_max: float = MISSING
+    kind: Optional[str] = None  # noqa: UP045
+    path: Any = MISSING  # a file or folder, or a list of them
+    experiment: Optional[str] = None  # noqa: UP045
+    runs: list[str] = field(default_factory=list)
+    filter: str = MISSING
+    metric: Optional[str] = None  # noqa: UP045
+    seed: str = MISSING
+    setup: list[str] = field(default_factory=list)
+    pattern: str = MISSING
+    run_column: str = MISSING
+    step_column: str = MISSING
+    import_runs: bool = MISSING
+
+
+@dataclass
+class CurvesInput:
+    """How the curves of runs another tool trained are aligned and bounded (``src.analysis.aligned``)."""
+
+    axis: str = MISSING
+    points: Optional[int] = None  # noqa: UP045
+    min_fraction: float = MISSING
+    r_min: Optional[float] = None  # noqa: UP045
+    r_max: Optional[float] = None  # noqa: UP045
+    env_id: Optional[str] = None  # noqa: UP045
 
 
 @dataclass
@@ -145,6 +166,7 @@ class ReportConfig:
     mlflow: MlflowStore = field(default_factory=MlflowStore)
     sweep_id: Optional[str] = None  # noqa: UP045
     out: str = MISSING
+    source: SourceInput = field(default_factory=SourceInput)
     curves: CurvesInput = field(default_factory=CurvesInput)
 
 
