@@ -3,7 +3,6 @@
 import json
 import os
 import re
-import socket
 import subprocess
 import sys
 import urllib.request
@@ -23,7 +22,7 @@ from src.engine.kernels import build_identity
 from src.engine.loop import engine_source
 from src.tracking import runs as tracking
 from src.train import job_names, train
-from tests.conftest import TINY, answers, until
+from tests.conftest import TINY, free_port, serving
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -264,28 +263,17 @@ def test_tracking_uri_precedence(monkeypatch):
 def test_mlflow_ui_shows_the_run(make_cfg, tracking_uri, tmp_path):
     """The README's `mlflow ui --backend-store-uri sqlite:///...` serves the run."""
     train(make_cfg(*TINY))
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    ui = subprocess.Popen(
-        ["mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1", "--port", str(port)],
-        cwd=tmp_path,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
+    port = free_port()
+    command = ["mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1", "--port", str(port)]
+    with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):  # the UI and its workers stop after
         request = urllib.request.Request(
             f"http://127.0.0.1:{port}/api/2.0/mlflow/runs/search",
             data=json.dumps({"experiment_ids": ["1"]}).encode(),
             headers={"Content-Type": "application/json"},
         )
-        assert until(lambda: answers(f"http://127.0.0.1:{port}/health"), "mlflow ui answers", ui)
-        body = json.load(urllib.request.urlopen(request, timeout=5))
-        (run,) = body["runs"]
-        assert run["info"]["status"] == "FINISHED"
-    finally:
-        ui.terminate()
-        ui.wait(timeout=30)
+        body = json.load(urllib.request.urlopen(request, timeout=120))  # a bound for a hung server only
+    (run,) = body["runs"]
+    assert run["info"]["status"] == "FINISHED"
 
 
 def test_job_names_show_the_axes_what_varies_and_the_seed():
