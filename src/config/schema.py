@@ -148,7 +148,7 @@ class ReportConfig:
 
 @dataclass
 class DocumentConfig:
-    """``python -m src.seeds`` (``conf/seeds.yaml``): a generated document, the store of its sweeps, its folder."""
+    """A generated document: the store of its sweeps, its folder."""
 
     mlflow: MlflowStore = field(default_factory=MlflowStore)
     out: Optional[str] = None  # noqa: UP045
@@ -167,6 +167,15 @@ class BeyondConfig(ReproduceConfig):
 
     trials: int = MISSING
     random_episodes: int = MISSING
+
+
+@dataclass
+class SeedsConfig(ReproduceConfig):
+    """``python -m src.seeds`` (``conf/seeds.yaml``)."""
+
+    seeds: int = MISSING
+    set_size: int = MISSING
+    sweeps: list[str] = MISSING
 
 
 def leaves(schema: type, prefix: str = "") -> dict[str, Any]:
@@ -210,6 +219,6 @@ def register() -> None:
     store.store(name="evaluate_schema", node=EvaluateConfig)
     store.store(name="report_schema", node=ReportConfig)
     store.store(name="reproduce_schema", node=ReproduceConfig)
-    store.store(name="seeds_schema", node=DocumentConfig)
     store.store(name="beyond_schema", node=BeyondConfig)
+    store.store(name="seeds_schema", node=SeedsConfig)
     OmegaConf.register_new_resolver("for_env", for_env, replace=True)
