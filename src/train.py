@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from contextlib import ExitStack
 
 import hydra
@@ -32,7 +32,7 @@ from src.execution.execute import Part
 from src.execution.plan import Job, parts, plan_jobs, populations
 from src.execution.progress import Progress
 from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
-from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name
+from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, setup_of, setup_params
 from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep, current_sweep
 
@@ -66,13 +66,15 @@ def task_overrides(cfg: DictConfig) -> list[str]:
     return list(HydraConfig.get().overrides.task) if HydraConfig.initialized() else []
 
 
-def job_runs(jobs: Sequence[Job], sweep: Sweep | None) -> list[NewRun]:
-    """The jobs' MLflow runs: named after their settings, tagged with their seed, identity and parents."""
+def job_runs(jobs: Sequence[Job], sweep: Sweep | None, setups: Mapping[str, str] | None = None) -> list[NewRun]:
+    """The jobs' MLflow runs: named after their settings, tagged with their seed, identity and parents: a job's
+    trial run, else its setup's run in ``setups`` (setup key -> run id), else the sweep run."""
     overrides = [task_overrides(job.cfg) for job in jobs]
     names = job_names(jobs, overrides)
     runs = []
     for job, name, own in zip(jobs, names, overrides, strict=True):
         seed = str(job.cfg.seed)
+        params = job_params(job.resolved)
         tags = base_tags(
             RunKind.JOB,
             seed=seed,
@@ -82,10 +84,32 @@ def job_runs(jobs: Sequence[Job], sweep: Sweep | None) -> list[NewRun]:
         )
         if sweep is not None:
             tags |= sweep.child_tags()
-        if job.trial_run:
-            tags[Tag.PARENT] = job.trial_run
-        runs.append(NewRun(name=name[:250], tags=tags, params=job_params(job.resolved)))
+        parent = job.trial_run or (setups or {}).get(setup_of(params))
+        if parent:
+            tags[Tag.PARENT] = parent
+        runs.append(NewRun(name=name[:250], tags=tags, params=params))
     return runs
+
+
+def setup_runs(jobs: Sequence[Job], sweep: Sweep) -> dict[str, NewRun]:
+    """{setup key: run} of the jobs' setups (all params but the seed), children of the sweep run, in the order of
+    the grid: named as their jobs without the seed (``cap500-b10``), with the params that define them. An Optuna
+    trial's jobs have none: their trial run stands for their setup."""
+    grid = [job for job in jobs if job.trial_run is None]
+    names = job_names(grid, [task_overrides(job.cfg) for job in grid], with_seed=False)
+    runs: dict[str, NewRun] = {}
+    for job, name in zip(grid, names, strict=True):
+        params = job_params(job.resolved)
+        tags = base_tags(RunKind.SETUP, setup=setup_of(params)) | sweep.child_tags()
+        runs.setdefault(setup_of(params), NewRun(name[:250], tags, setup_params(params)))
+    return runs
+
+
+def seed_order(jobs: Sequence[Job]) -> list[Job]:
+    """The jobs by setup, in the order of the grid, and by seed: the order of their rows in MLflow's runs table."""
+    first: dict[str, int] = {}
+    rank = [first.setdefault(setup_of(job_params(job.resolved)), len(first)) for job in jobs]
+    return [jobs[i] for i in sorted(range(len(jobs)), key=lambda i: (rank[i], jobs[i].resolved["seed"]))]
 
 
 def job_params(resolved: dict) -> dict[str, str]:
@@ -93,8 +117,9 @@ def job_params(resolved: dict) -> dict[str, str]:
     return flatten({key: value for key, value in resolved.items() if key != "mlflow"})
 
 
-def job_names(jobs: Sequence[Job], overrides: Sequence[list[str]]) -> list[str]:
-    """``cap500-b10-s3``: the grid axes, each other overridden setting that differs between the jobs, the seed."""
+def job_names(jobs: Sequence[Job], overrides: Sequence[list[str]], with_seed: bool = True) -> list[str]:
+    """``cap500-b10-s3``: the grid axes, each other overridden setting that differs between the jobs, the seed
+    (unless not ``with_seed``: a setup's name)."""
     settings = []
     for own in overrides:
         pairs = (o.lstrip("+~").partition("=") for o in own)
@@ -105,7 +130,7 @@ def job_names(jobs: Sequence[Job], overrides: Sequence[list[str]]) -> list[str]:
         run_name(
             {key: OmegaConf.select(job.cfg, key) for key in NAMED_ALWAYS}
             | {key: own[key] for key in varying if key in own}
-            | {"seed": job.cfg.seed}
+            | ({"seed": job.cfg.seed} if with_seed else {})
         )
         for job, own in zip(jobs, settings, strict=True)
     ]
@@ -140,8 +165,10 @@ def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Reco
 
 def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, population_size: int = 0) -> None:
     """Plan every job (an invalid config stops here, before any run exists); end at once the jobs the current
-    sweep has finished; open a run for each other job; execute every population's parts on the backend and
-    record each result as it arrives. On an interrupt or an error, the runs still open end KILLED or FAILED."""
+    sweep has finished; open the sweep's setup runs of the other jobs (or reopen them), then a run for each of
+    these jobs, a child of its setup's; execute every population's parts on the backend and record each result
+    as it arrives; then end the setup runs (the sweep's report fills in their metrics). On an interrupt or an
+    error, the runs still open end KILLED or FAILED."""
     jobs = plan_jobs(cfgs)
     trackers = {store: Tracker(*store) for store in dict.fromkeys(job.store for job in jobs)}
     todo = [
@@ -158,11 +185,14 @@ def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, po
     recording = 0.0
     with ExitStack() as stack:
         run_ids: dict[int, str] = {}
+        setups_held: dict[Tracker, list[str]] = {}  # the setup runs each tracker keeps RUNNING while they train
         for store, tracker in trackers.items():
             stack.enter_context(tracker.ending_open_runs())
-            mine = [job for job in todo if job.store == store]
+            mine = seed_order([job for job in todo if job.store == store])
             sweep = current_sweep(tracker.experiment_id)
-            run_ids |= dict(zip((j.index for j in mine), tracker.open(job_runs(mine, sweep)), strict=True))
+            setups = sweep.open_setups(tracker, setup_runs(mine, sweep)) if sweep is not None else {}
+            setups_held[tracker] = [run_id for run_id in setups.values() if run_id in tracker.open_runs]
+            run_ids |= dict(zip((j.index for j in mine), tracker.open(job_runs(mine, sweep, setups)), strict=True))
         opened = time.perf_counter()
 
         def starting(part: Part) -> None:
@@ -201,6 +231,8 @@ def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, po
         planned = parts(populations(todo, population_size), backend.workers)
         with progress:
             backend.run([_part(p, pruning) for p in planned], record, starting)
+        for tracker, held in setups_held.items():
+            tracker.finish({run_id: Record() for run_id in held})
     log.info(
         "%d jobs in %d parts in %.1fs: opening runs %.1fs, then job starts, training and recording %.1fs "
         "(recording and job ends %.1fs)",

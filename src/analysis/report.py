@@ -18,29 +18,20 @@ from mlflow.tracking import MlflowClient
 from src.analysis import metrics, stats
 from src.analysis.figures import learning_curves, learnings_vs_instability, stability_lines
 from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, ui_link
-from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
+from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter, setup_of, setup_params
 from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep
 
 log = logging.getLogger(__name__)
-NOT_SETUP = ("seed", "mlflow.")  # params that do not define a setup
-
 CURVE = "episode_return"
 
 
-def setup_of(params: dict[str, str]) -> str:
-    """A setup's key: a hash of every param that defines it (all but the seed and the tracking keys)."""
-    setup = {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
-    return hashlib.sha1(repr(sorted(setup.items())).encode()).hexdigest()[:12]
-
-
 def _row(run_id: str, params: dict[str, str], returns: np.ndarray, summary: dict[str, float]) -> dict:
-    setup = {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
     return {
         "run_id": run_id,
         "seed": int(params["seed"]),
         "setup": setup_of(params),
-        "params": setup,
+        "params": setup_params(params),
         "returns": metrics.clip_to_bounds(returns, float(params["env.r_min"]), float(params["env.r_max"]))[0],
         "diverged": summary.get("diverged_at_episode", 0) > 0,
     }
@@ -143,18 +134,17 @@ def write_outputs(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: 
 def report(
     tracker: Tracker, sweep: Sweep, out_dir: str | None = None, jobs: pd.DataFrame | None = None
 ) -> pd.DataFrame:
-    """Aggregate a sweep: a setup run per setup (child of the sweep run), setups.csv and the figures.
+    """Aggregate a sweep: its setup runs' metrics, setups.csv and the figures.
 
+    A grid's setup runs exist from when its jobs were planned, and are filled in here; a setup without one (an
+    Optuna study's, or a sweep tracked before setups were planned) gets one here, a child of the sweep run.
     ``jobs`` is the sweep's job table from memory; without it, it is read from the sweep's job runs in MLflow.
     """
     start = time.perf_counter()
     client, experiment_id = tracker.client, tracker.experiment_id
     if jobs is None:
         jobs = job_table(client, experiment_id, sweep.sweep_id)
-    existing = {
-        r.data.tags.get(Tag.SETUP): r.info.run_id
-        for r in search_all(client, experiment_id, runs_filter(RunKind.SETUP, sweep.sweep_id))
-    }
+    existing = {setup: run.run_id for setup, run in sweep.setup_runs(client).items()}
     params0 = jobs["params"].iloc[0]
     r_min, r_max = float(params0["env.r_min"]), float(params0["env.r_max"])
     table = analyze(jobs, r_min, r_max)

@@ -18,6 +18,7 @@ import subprocess
 import tempfile
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -220,18 +221,25 @@ class Tracker:
         self.fresh: set[str] = set()  # open runs created in bulk that logged no metric yet
         self.pool: ThreadPoolExecutor | None = None
 
-    def open(self, runs: Sequence[NewRun]) -> list[str]:
-        """Create ``runs`` RUNNING (one transaction on a database store); their ids, in order."""
+    def open(self, runs: Sequence[NewRun], ids: Sequence[str] | None = None) -> list[str]:
+        """Create ``runs`` RUNNING (one transaction on a database store); their ids, in order. Runs of one parent
+        start a millisecond apart, latest first: MLflow's runs table (newest first) lists them in the order given.
+        ``ids``: the runs' ids, on a database store (``sqlstore.RunExists`` if one exists; elsewhere MLflow
+        picks them)."""
         if not runs:
             return []
         runs = [redacted(run) for run in runs]
+        now, siblings, starts = now_ms(), Counter[str | None](), []
+        for run in runs:
+            starts.append(now - siblings[run.tags.get(Tag.PARENT)])
+            siblings[run.tags.get(Tag.PARENT)] += 1
         with interrupts_held():
             if self.bulk:
-                created = retry(sqlstore.create_runs, self.client, self.experiment_id, runs, now_ms())
+                created = retry(sqlstore.create_runs, self.client, self.experiment_id, runs, starts, ids)
                 self.open_runs |= dict(created)
                 self.fresh |= {run_id for run_id, _ in created}
                 return [run_id for run_id, _ in created]
-            created = list(self._calls().map(self._create, runs))
+            created = list(self._calls().map(self._create, runs, starts))
             self.open_runs |= dict(created)
             return [run_id for run_id, _ in created]
 
@@ -241,8 +249,9 @@ class Tracker:
             self.pool = ThreadPoolExecutor(CLIENT_THREADS, thread_name_prefix="mlflow-client")
         return self.pool
 
-    def _create(self, run: NewRun) -> tuple[str, str]:
-        info = retry(self.client.create_run, self.experiment_id, tags=dict(run.tags), run_name=run.name).info
+    def _create(self, run: NewRun, start: int) -> tuple[str, str]:
+        create = self.client.create_run
+        info = retry(create, self.experiment_id, start_time=start, tags=dict(run.tags), run_name=run.name).info
         params = [Param(k, v) for k, v in run.params.items()]
         for start in range(0, len(params), 100):
             retry(self.client.log_batch, info.run_id, params=params[start : start + 100])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping
 from enum import StrEnum
 
@@ -9,9 +10,9 @@ from enum import StrEnum
 class RunKind(StrEnum):
     """What an MLflow run stands for (tag ``run_kind``)."""
 
-    SWEEP = "sweep"  # one multirun; its jobs, setups and trials are its children
-    JOB = "job"  # one trained agent
-    SETUP = "setup"  # the seeds of one config of a sweep, aggregated
+    SWEEP = "sweep"  # one multirun; its setups (or an Optuna study's trials) are its children
+    JOB = "job"  # one trained agent, a child of its setup (or of its trial)
+    SETUP = "setup"  # the seeds of one config of a sweep, aggregated; its seeds' jobs are its children
     TRIAL = "trial"  # one Optuna trial; its seeds' job runs are its children
     EVALUATION = "evaluation"  # greedy episodes of a job's saved agent (python -m src.evaluate), a child of the job
 
@@ -47,6 +48,19 @@ def run_name(settings: Mapping[str, object]) -> str:
         f"{SHORT_NAMES[key]}{value}" if key in SHORT_NAMES else f"{key.rsplit('.', 1)[-1]}={value}"
         for key, value in settings.items()
     )
+
+
+NOT_SETUP = ("seed", "mlflow.")  # params that do not define a setup
+
+
+def setup_params(params: Mapping[str, str]) -> dict[str, str]:
+    """The params that define a run's setup: all but the seed and the tracking keys."""
+    return {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
+
+
+def setup_of(params: Mapping[str, str]) -> str:
+    """A setup's key (tag ``setup``): a hash of the params that define it (``setup_params``)."""
+    return hashlib.sha1(repr(sorted(setup_params(params).items())).encode()).hexdigest()[:12]
 
 
 # MLflow's UI treats an experiment without a kind as GenAI and opens it on traces.

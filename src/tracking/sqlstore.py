@@ -76,15 +76,24 @@ class NewRun:
     params: Mapping[str, str]
 
 
+class RunExists(Exception):
+    """A run of the ids given to ``create_runs`` exists already (another process created it meanwhile)."""
+
+
 def create_runs(
-    client: MlflowClient, experiment_id: str, runs: Sequence[NewRun], start_time: int
+    client: MlflowClient,
+    experiment_id: str,
+    runs: Sequence[NewRun],
+    start_times: Sequence[int],
+    ids: Sequence[str] | None = None,
 ) -> list[tuple[str, str]]:
     """Create ``runs`` RUNNING in one transaction, as ``MlflowClient.create_run`` then ``log_batch(params)``;
-    their ids and artifact URIs."""
+    their ids (``ids`` if given, else random ones) and artifact URIs. Raises ``RunExists``, creating none, when
+    a run of ``ids`` exists."""
     engine = sql_engine(client)
     assert engine is not None
     location = client.get_experiment(experiment_id).artifact_location
-    ids = [uuid.uuid4().hex for _ in runs]
+    ids = list(ids) if ids is not None else [uuid.uuid4().hex for _ in runs]
     uris = [append_to_uri_path(location, run_id, SqlAlchemyStore.ARTIFACTS_FOLDER_NAME) for run_id in ids]
     rows = [
         {
@@ -97,13 +106,13 @@ def create_runs(
             "entry_point_name": "",
             "user_id": run.tags.get("mlflow.user", "unknown"),
             "status": RunStatus.to_string(RunStatus.RUNNING),
-            "start_time": start_time,
+            "start_time": start,
             "end_time": None,
             "deleted_time": None,
             "source_version": "",
             "lifecycle_stage": "active",
         }
-        for run_id, uri, run in zip(ids, uris, runs, strict=True)
+        for run_id, uri, run, start in zip(ids, uris, runs, start_times, strict=True)
     ]
     tags = [
         {"run_uuid": run_id, "key": key, "value": value}
@@ -115,10 +124,13 @@ def create_runs(
         for run_id, run in zip(ids, runs, strict=True)
         for key, value in run.params.items()
     ]
-    with engine.begin() as connection:
-        connection.execute(sqlalchemy.insert(SqlRun.__table__), rows)
-        _insert(connection, SqlTag, tags)
-        _insert(connection, SqlParam, params)
+    try:
+        with engine.begin() as connection:
+            connection.execute(sqlalchemy.insert(SqlRun.__table__), rows)
+            _insert(connection, SqlTag, tags)
+            _insert(connection, SqlParam, params)
+    except sqlalchemy.exc.IntegrityError as error:
+        raise RunExists(str(error.orig)) from None
     return list(zip(ids, uris, strict=True))
 
 

@@ -1,7 +1,8 @@
-"""A multirun's identity in MLflow: its sweep run, found by the command that launched it, and its finished jobs.
+"""A multirun's identity in MLflow: its sweep run, found by the command that launched it, its setup runs and its
+finished jobs.
 
-Running the same command again resumes the same sweep: its finished jobs are not trained again.
-The sweep reaches every job (joblib's worker processes too) through the environment.
+Running the same command again resumes the same sweep: its finished jobs are not trained again, and its setup
+runs are reused. The sweep reaches every job (joblib's worker processes too) through the environment.
 """
 
 from __future__ import annotations
@@ -9,13 +10,17 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import uuid
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
+from mlflow.entities import RunInfo
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
-from src.tracking.runs import search_all
+from src.tracking.runs import Tracker, search_all
 from src.tracking.schema import RunKind, Tag, runs_filter
+from src.tracking.sqlstore import NewRun, RunExists
 
 ENV = "DDQN_STABILITY_SWEEP"
 SUMMARY = ("convergence_stability", "learnings", "mean_return")
@@ -35,6 +40,30 @@ class Sweep:
         """{config hash: (run id, summary)} of the sweep's FINISHED job runs."""
         runs = search_all(client, self.experiment_id, runs_filter(RunKind.JOB, self.sweep_id, "FINISHED"))
         return {r.data.tags[Tag.CONFIG_HASH]: (r.info.run_id, {k: r.data.metrics[k] for k in SUMMARY}) for r in runs}
+
+    def setup_runs(self, client: MlflowClient) -> dict[str, RunInfo]:
+        """{setup key: run} of the sweep's setup runs."""
+        runs = search_all(client, self.experiment_id, runs_filter(RunKind.SETUP, self.sweep_id))
+        return {r.data.tags[Tag.SETUP]: r.info for r in runs}
+
+    def open_setups(self, tracker: Tracker, wanted: Mapping[str, NewRun]) -> dict[str, str]:
+        """{setup key: run id}: the sweep's setup run of each key of ``wanted`` (key -> the run to create where the
+        sweep has none), RUNNING in ``tracker`` unless another process has it RUNNING: an ended one reopened, a
+        missing one created in ``wanted``'s order. On a database store a new run's id derives from the sweep run
+        and the key, so that processes planning one setup at once (joblib's workers) create one run."""
+        found = self.setup_runs(tracker.client)
+        missing = [key for key in wanted if key not in found]
+        try:
+            ids = [uuid.uuid5(uuid.NAMESPACE_URL, f"{self.run_id}/{key}").hex for key in missing]
+            created = tracker.open([wanted[key] for key in missing], ids)
+        except RunExists:  # another process created some meanwhile: theirs, and the others (deleted ones) anew
+            found = self.setup_runs(tracker.client)
+            missing = [key for key in wanted if key not in found]
+            created = tracker.open([wanted[key] for key in missing])
+        for key in wanted.keys() & found.keys():
+            if found[key].status != "RUNNING":
+                tracker.reopen(found[key].run_id)
+        return {key: found[key].run_id for key in wanted if key in found} | dict(zip(missing, created, strict=True))
 
     def install(self) -> None:
         os.environ[ENV] = json.dumps(asdict(self))
