@@ -60,6 +60,21 @@ def curves_by_job(uri: str) -> dict[tuple, list[float]]:
     }
 
 
+def assert_nested(sweep, setups, jobs, in_seed_order: bool = True) -> None:
+    """Sweep -> setups (in grid order, FINISHED) -> each setup's seeds, in seed order (where they started in one
+    command: a resumed sweep's seeds started later), as MLflow lists them."""
+    sweep_id = sweep.data.tags["sweep_id"]
+    assert all(r.data.tags["sweep_id"] == sweep_id for r in setups + jobs)
+    listed = sorted(setups, key=lambda r: -r.info.start_time)  # MLflow's runs table: newest first
+    assert [r.info.run_name for r in listed] == ["cap50-b10", "cap50-b50", "cap100-b10", "cap100-b50"]
+    assert all(r.data.tags["mlflow.parentRunId"] == sweep.info.run_id and r.info.status == "FINISHED" for r in setups)
+    for setup in setups:
+        seeds = [r for r in jobs if r.data.tags["mlflow.parentRunId"] == setup.info.run_id]
+        listed = sorted(seeds, key=lambda r: -r.info.start_time)
+        assert not in_seed_order or listed == sorted(seeds, key=lambda r: r.data.params["seed"])
+    assert len(jobs) == sum(r.data.tags["mlflow.parentRunId"] in {s.info.run_id for s in setups} for r in jobs)
+
+
 def test_paper_grid_preset_composes():
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose(config_name="train", overrides=["experiment=paper_grid"], return_hydra_config=True)
@@ -80,20 +95,15 @@ def test_population_sweep(tmp_path, tracking_uri):
     jobs, setups = kinds["job"], kinds["setup"]
     assert len(jobs) == 12 and len(setups) == 4
     assert all(r.info.status == "FINISHED" for r in jobs + setups + [sweep])
-    sweep_id = sweep.data.tags["sweep_id"]
-    for run in jobs + setups:
-        assert run.data.tags["sweep_id"] == sweep_id
-        assert run.data.tags["mlflow.parentRunId"] == sweep.info.run_id
+    assert_nested(sweep, setups, jobs)
     assert len({r.data.tags["config_hash"] for r in jobs}) == 12
 
     client = MlflowClient(tracking_uri)
     for setup in setups:
-        members = [
-            r
-            for r in jobs
-            if all(r.data.params[k] == setup.data.params[k] for k in ("replay.capacity", "agent.batch_size"))
-        ]
+        members = [r for r in jobs if r.data.tags["mlflow.parentRunId"] == setup.info.run_id]
         assert len(members) == 3
+        axes = ("replay.capacity", "agent.batch_size")
+        assert all(r.data.params[k] == setup.data.params[k] for k in axes for r in members)
         curves = np.array([curve(client, r) for r in members])
         m = setup.data.metrics
         s_conv = [metrics.convergence_stability(c, 0, 200) for c in curves]
@@ -150,6 +160,7 @@ def test_basic_and_joblib_launchers_give_the_same_jobs(tmp_path):
         multirun(tmp_path, uri, f"hydra/launcher={launcher}", *extra, name=launcher)
         kinds = runs_by_kind(uri)
         assert len(kinds["job"]) == 12 and len(kinds["setup"]) == 4 and len(kinds["sweep"]) == 1
+        assert_nested(kinds["sweep"][0], kinds["setup"], kinds["job"])  # joblib's workers share the setup runs
         assert all(len(c) == 4 for c in curves_by_job(uri).values())  # no metric lost
         results[launcher] = curves_by_job(uri)
     assert results["population"] == results["basic"] == results["joblib"]
@@ -186,8 +197,10 @@ def test_interrupted_sweep_resumes(tmp_path, tracking_uri):
     finished = Counter(r.data.tags["config_hash"] for r in jobs if r.info.status == "FINISHED")
     assert len(finished) == 12 and set(finished.values()) == {1}
     assert all(r.info.status in ("FINISHED", "KILLED") for r in jobs), Counter(r.info.status for r in jobs)
-    (sweep,) = runs_by_kind(tracking_uri)["sweep"]
+    kinds = runs_by_kind(tracking_uri)
+    (sweep,) = kinds["sweep"]
     assert sweep.info.status == "FINISHED"
+    assert_nested(sweep, kinds["setup"], jobs, in_seed_order=False)  # the setup runs reused, not duplicated
 
 
 @pytest.mark.parametrize("draw", range(4))

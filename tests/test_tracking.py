@@ -168,3 +168,17 @@ def test_an_experiment_made_elsewhere_is_tagged_for_the_ui(tracking_uri):
     client, experiment_id = open_experiment(tracking_uri, "made-by-mlflow")
     assert experiment_id == made
     assert client.get_experiment(made).tags["mlflow.experimentKind"] == "custom_model_development"
+
+
+@pytest.mark.parametrize("bulk", [True, False])
+def test_runs_of_one_parent_are_listed_in_the_order_opened(tracking_uri, bulk):
+    """MLflow's runs table lists runs newest first: siblings start a millisecond apart, the first latest."""
+    tracker = Tracker(tracking_uri, "x")
+    tracker.bulk = bulk
+    runs = [NewRun(name, {Tag.KIND: RunKind.JOB, Tag.PARENT: parent}, {}) for parent in "pq" for name in "cab"]
+    opened = tracker.open(runs)
+    for parent in "pq":
+        listed = tracker.client.search_runs([tracker.experiment_id], f"tags.`{Tag.PARENT}` = '{parent}'")
+        assert [r.info.run_name for r in listed] == list("cab")
+    starts = [tracker.client.get_run(i).info.start_time for i in opened]
+    assert starts[0] == starts[3] and starts[0] - starts[2] == 2  # a millisecond apart within each parent
