@@ -34,7 +34,22 @@ def screenshot(page, name: str) -> None:
     page.screenshot(path=OUTPUT / f"{name}.png")
 
 
-def test_mlflow_ui_shows_the_sweep_its_named_jobs_and_their_charts(tmp_path, tracking_uri, browser):
+def expand(page, run_name: str) -> None:
+    """Click the expander of the run's row in MLflow's runs table: its child runs show beneath it."""
+    row = page.locator("[role=row]").filter(has=page.get_by_text(run_name, exact=True))
+    row.locator("button[data-component-id*='runnamecellrenderer']").first.click()
+
+
+def listed(page, names: list[str]) -> list[str]:
+    """The run names of the runs table's rows, top to bottom (the grid positions its rows by ``row-index``)."""
+    rows = page.locator("[role=row][row-index]").evaluate_all(
+        "rows => rows.map(row => [Number(row.getAttribute('row-index')), row.innerText.split('\\n')])"
+    )
+    named = {index: line for index, lines in rows for line in lines if line in names}
+    return [named[index] for index in sorted(named)]
+
+
+def test_mlflow_ui_shows_the_sweep_its_setups_their_seeds_and_charts(tmp_path, tracking_uri, browser):
     out = multirun(tmp_path, tracking_uri, "train.episodes=20")
     link = re.search(r"then (http://127\.0\.0\.1:5000/\S+)", out).group(1)  # the sweep's closing line gives it
     port = free_port()
@@ -50,11 +65,15 @@ def test_mlflow_ui_shows_the_sweep_its_named_jobs_and_their_charts(tmp_path, tra
         page.get_by_text(sweep.info.run_name, exact=True).wait_for(timeout=60_000)
         body = page.inner_text("body")
         assert "/runs" in page.url and "Model registry" in body and "first trace" not in body  # model training
-        row = page.locator("[role=row]", has_text=sweep.info.run_name)
-        row.locator("button[data-component-id*='runnamecellrenderer']").first.click()  # expand its children
+        names = [r.info.run_name for r in client.search_runs([experiment.experiment_id])]
+        expand(page, sweep.info.run_name)  # its setups, in grid order
+        page.get_by_text("cap50-b10", exact=True).wait_for(timeout=30_000)
+        setups = ["cap50-b10", "cap50-b50", "cap100-b10", "cap100-b50"]
+        assert listed(page, names) == [sweep.info.run_name, *setups]
+        expand(page, "cap50-b10")  # a setup's seeds, in seed order
         page.get_by_text("cap50-b10-s0", exact=True).wait_for(timeout=30_000)
-        body = page.inner_text("body")
-        assert all(name in body for name in ("cap100-b50-s2", "cap50-b50-s1", "cap100-b10")), body[-2000:]
+        seeds = ["cap50-b10-s0", "cap50-b10-s1", "cap50-b10-s2"]
+        assert listed(page, names) == [sweep.info.run_name, setups[0], *seeds, *setups[1:]]
         screenshot(page, "mlflow_runs")
 
         page.get_by_text("cap50-b10-s0", exact=True).click()  # the job's run page, then its metric charts
