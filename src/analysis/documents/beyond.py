@@ -1,17 +1,18 @@
 """Regenerate docs/beyond.md: questions past the paper, each answered with 95 % CIs and a test.
 
-    python -m src.beyond [--tracking-uri URI] [--out DIR] [--extra OVERRIDE ...] [--trials 40]
+    python -m src.beyond ["extra=['seed=range(3)']"] [trials=40] [out=DIR] [mlflow.tracking_uri=URI]
 
 Runs paper-grid sweeps (300 and 500 episodes; DQN; Acrobot-v1) and two Optuna studies (the default objective
 and the previous one), each a ``python -m src.train`` command (a sweep already finished in the store is
-resumed, i.e. skipped), then reads everything back from MLflow and writes the document and its figures.
+resumed, i.e. skipped), then reads everything back from MLflow and writes the document and its figures. The keys
+are ``conf/beyond.yaml``'s.
 """
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import time
+from functools import partial
 from pathlib import Path
 
 import gymnasium as gym
@@ -22,16 +23,18 @@ from optuna.trial import TrialState
 from scipy import stats as scipy_stats
 
 from src.analysis import metrics, stats
-from src.analysis.documents.reproduce import provenance, run_train, sweep_tables
+from src.analysis.documents.reproduce import command_line, provenance, run_train, sweep_tables
 from src.analysis.figures import variant_lines
-from src.analysis.report import format_ci, verdict
+from src.analysis.panel import Panel
+from src.analysis.replication import Reliability, reliability
+from src.analysis.report import assess, format_ci, outcome_cell, seeds_text, verdict
+from src.analysis.verdicts import CLAIM_1, CLAIM_2_WELCH, level_comparison
 from src.engine.envs import quiet_versions
-from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all, tracking_uri
+from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
 from src.tracking.sqlstore import metric_curves
 
-EXPERIMENT = "beyond"
-DOCS = PROJECT_ROOT / "docs"
+DQN_METRICS = ("convergence_stability", "stable_gain", "mean_return", "final_return")  # Double DQN vs DQN, per run
 ENVS = {"cartpole": ("CartPole-v0", 0.0, 200.0), "acrobot": ("Acrobot-v1", -500.0, 0.0)}
 SWEEPS = {  # name -> (env preset, overrides of experiment=paper_grid)
     "DDQN 50": ("cartpole", []),
@@ -125,14 +128,12 @@ def by_batch(tables: dict[str, pd.DataFrame]) -> list[str]:
 def claims(
     name: str, table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float
 ) -> tuple[list[str], list[str]]:
-    """The paper's two claims on one sweep: the full test (markdown) and the two verdicts."""
-    text = verdict(table.drop(columns=["capacity", "batch"]), jobs, r_min, r_max)
-    joined = "\n".join(text)
-    found = [
-        part.split("**Verdict:** ")[1].split(" ")[0] for part in joined.split("### ")[1:] if "**Verdict:**" in part
-    ]
-    found = [{"not": "not supported"}.get(word, word) for word in found] + ["n/a"] * (2 - len(found))
-    return [f"#### {name}", "", *[line.replace("### ", "##### ") for line in text]], found[:2]
+    """The paper's two claims on one sweep: the full test (markdown) and the two verdicts with their replication
+    probabilities."""
+    found = {r.verdict.key: r for r in assess(jobs, r_min, r_max)}
+    text = verdict(table.drop(columns=["capacity", "batch"]), jobs, r_min, r_max, found)
+    cells = [outcome_cell(found.get(key)) for key in (CLAIM_1, CLAIM_2_WELCH)]
+    return [f"#### {name}", "", *[line.replace("### ", "##### ") for line in text]], cells
 
 
 Effect = tuple[float, float, float, float]  # mean difference, its 95 % CI, paired t p (Holm)
@@ -165,13 +166,30 @@ def direction(effect: Effect, more: str, less: str) -> str:
     return more if low > 0 else less if high < 0 else "not shown to differ"
 
 
-def dqn_verdict(label: str, effects: dict[str, Effect]) -> str:
+def dqn_reliability(ddqn: pd.DataFrame, dqn: pd.DataFrame, r_min: float, r_max: float) -> dict[str, Reliability]:
+    """Double DQN against DQN as verdicts (paired by capacity, minibatch and seed) with their replication
+    probabilities: metric -> Reliability."""
+    both = pd.concat([ddqn, dqn], ignore_index=True)
+    panel = Panel.from_jobs(both, r_min, r_max)
+    double, single = sorted(panel.setups["agent.double"].unique(), key=lambda v: v.lower() != "true")
+    verdicts = partial(
+        level_comparison, factor="agent.double", a=double, b=single, metrics=DQN_METRICS, label="Double DQN vs DQN"
+    )
+    return {r.verdict.key.rsplit(", ", 1)[1]: r for r in reliability(panel, verdicts)}
+
+
+def dqn_verdict(label: str, effects: dict[str, Effect], found: dict[str, Reliability]) -> str:
     stable, learning = effects["s_conv"], effects["final return"]
+    again = "; ".join(
+        f"{text}: {r.outcome} in {r.replication:.0%} of seed resamples ({seeds_text(r)})"
+        for r, text in ((found["convergence_stability"], "s_conv"), (found["final_return"], "final return"))
+    )
     return (
         f"**Verdict, {label}:** by s_conv, Double DQN is {direction(stable, 'more stable', 'less stable')} than "
         f"DQN ({stable[0]:+.4f} [{stable[1]:+.4f}, {stable[2]:+.4f}], paired t p = {stable[3]:.2g}); it "
         f"{direction(learning, 'learns more', 'learns less')} (final return {learning[0]:+.1f} "
-        f"[{learning[1]:+.1f}, {learning[2]:+.1f}], p = {learning[3]:.2g})."
+        f"[{learning[1]:+.1f}, {learning[2]:+.1f}], p = {learning[3]:.2g}). How sure (paired t-tests, Holm over "
+        f"the four metrics; `true higher` means Double DQN higher): {again}."
     )
 
 
@@ -254,37 +272,32 @@ def objective_ranking(trials: pd.DataFrame, learner: pd.Series) -> tuple[list[st
     return lines, counts
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tracking-uri")
-    parser.add_argument("--out", type=Path, default=DOCS)
-    parser.add_argument("--extra", nargs="*", default=[], help="overrides added to every grid sweep")
-    parser.add_argument("--trials", type=int, default=40)
-    parser.add_argument("--random-episodes", type=int, default=1000, help="episodes of random play per env")
-    args = parser.parse_args()
-    uri = tracking_uri(args.tracking_uri)
+def generate(uri: str, experiment: str, out: Path, extra: list[str], trials: int, random_episodes: int) -> Path:
+    """Run the grids (``extra`` added to each) into ``experiment`` and the two ``trials``-trial studies into
+    ``experiment``-study of the store ``uri``, read them back and write ``out/beyond.md`` with its figures in
+    ``out/beyond/``; the document's path."""
     start = time.perf_counter()
-    base = ["experiment=paper_grid", f"mlflow.experiment={EXPERIMENT}"]
-    walls = {name: run_train(uri, [*base, *overrides, *args.extra]) for name, (_, overrides) in SWEEPS.items()}
+    base = ["experiment=paper_grid", f"mlflow.experiment={experiment}"]
+    walls = {name: run_train(uri, [*base, *overrides, *extra]) for name, (_, overrides) in SWEEPS.items()}
     storage = f"sqlite:///{Path(uri.removeprefix('sqlite:///')).parent / 'beyond-optuna.db'}"
     if not uri.startswith("sqlite:///"):
         storage = "sqlite:///" + str(PROJECT_ROOT / "mlruns" / "beyond-optuna.db")
     studies = {"stable gain": ("beyond-stable-gain", []), "previous": ("beyond-previous", OLD_OBJECTIVE)}
-    study_args = ["hparams_search=stability", "hydra/sweeper/pruner=none", f"hydra.sweeper.n_trials={args.trials}",
-                  f"hydra.sweeper.storage={storage}", f"mlflow.experiment={EXPERIMENT}-study"]  # fmt: skip
+    study_args = ["hparams_search=stability", "hydra/sweeper/pruner=none", f"hydra.sweeper.n_trials={trials}",
+                  f"hydra.sweeper.storage={storage}", f"mlflow.experiment={experiment}-study"]  # fmt: skip
     for name, (study, overrides) in studies.items():
-        if completed_trials(storage, study) < args.trials:  # a study run again would add trials: only once
+        if completed_trials(storage, study) < trials:  # a study run again would add trials: only once
             walls[f"study: {name}"] = run_train(uri, [*study_args, f"hydra.sweeper.study_name={study}", *overrides])
 
-    client, experiment_id = open_experiment(uri, EXPERIMENT)
+    client, experiment_id = open_experiment(uri, experiment)
     tables, jobs, spans = {}, {}, {}
     for name, (env, overrides) in SWEEPS.items():
         _, r_min, r_max = ENVS[env]
-        table, job_rows, span = sweep_tables(client, experiment_id, [*overrides, *args.extra], EXPERIMENT, r_min, r_max)
+        table, job_rows, span = sweep_tables(client, experiment_id, [*overrides, *extra], experiment, r_min, r_max)
         tables[name], jobs[name], spans[name] = table, per_job(job_rows, r_min, r_max), span
-    random = {env: random_play(env_id, args.random_episodes) for env, (env_id, _, _) in ENVS.items()}
+    random = {env: random_play(env_id, random_episodes) for env, (env_id, _, _) in ENVS.items()}
 
-    figures = args.out / "beyond"
+    figures = out / "beyond"
     shutil.rmtree(figures, ignore_errors=True)
     figures.mkdir(parents=True)
     for column, label in (("convergence_stability_mean", "s_conv"), ("experiment_stability", "s_exp")):
@@ -307,13 +320,14 @@ def main() -> None:
         text, verdicts[name] = claims(name, tables[name], jobs[name], r_min, r_max)
         claim_text += [*text, ""]
         claim_rows.append(f"| {name} | {verdicts[name][0]} | {verdicts[name][1]} |")
-    dqn_rows, dqn_effects = {}, {}
+    dqn_rows, dqn_effects, dqn_found = {}, {}, {}
     for episodes in (50, 300):
         dqn_rows[episodes], dqn_effects[episodes] = paired_comparison(
             jobs[f"DDQN {episodes}"], jobs[f"DQN {episodes}"], f"{episodes} episodes"
         )
+        dqn_found[episodes] = dqn_reliability(jobs[f"DDQN {episodes}"], jobs[f"DQN {episodes}"], 0.0, 200.0)
 
-    study_client, study_experiment = open_experiment(uri, f"{EXPERIMENT}-study")
+    study_client, study_experiment = open_experiment(uri, f"{experiment}-study")
     study_lines, wrong, mixed = [], {}, {}
     for name, (study, _) in studies.items():
         trials = trial_table(study_client, study_experiment, study)
@@ -350,8 +364,7 @@ def main() -> None:
     doc = [
         "# Beyond the paper: the learning regime, DQN, a second environment, learning-aware stability",
         "",
-        f"Generated by `python -m src.beyond{' --extra ' + ' '.join(args.extra) if args.extra else ''}`; do not "
-        "edit by hand.",
+        f"Generated by `{command_line('src.beyond', extra)}`; do not edit by hand.",
         "",
         *provenance(),
         "- Wall time of each command (a sweep already in the store is only read back): "
@@ -360,9 +373,9 @@ def main() -> None:
         + ", ".join(f"{name} {s:.0f} s" for name, s in spans.items())
         + f". Generating this document took {total:.0f} s.",
         "- Every grid is `experiment=paper_grid` (19 capacities 50–950 × 4 minibatch sizes × 10 seeds, "
-        f"{len(jobs['DDQN 50'])} runs), MLflow experiment `{EXPERIMENT}`. The 500-episode grid trained in "
+        f"{len(jobs['DDQN 50'])} runs), MLflow experiment `{experiment}`. The 500-episode grid trained in "
         f"{spans['DDQN 500']:.0f} s (its first job's start to its last job's end).",
-        f"- Random play ({args.random_episodes:,} seeded episodes of uniform actions): CartPole-v0 "
+        f"- Random play ({random_episodes:,} seeded episodes of uniform actions): CartPole-v0 "
         f"{random['cartpole'][0]:.1f} ± {random['cartpole'][1]:.1f}, Acrobot-v1 {random['acrobot'][0]:.1f} ± "
         f"{random['acrobot'][1]:.1f}.",
         "",
@@ -404,9 +417,9 @@ def main() -> None:
         *dqn_rows[300],
         setup_exp_comparison(tables["DDQN 300"], tables["DQN 300"], "300 episodes"),
         "",
-        dqn_verdict("50 episodes", dqn_effects[50]),
+        dqn_verdict("50 episodes", dqn_effects[50], dqn_found[50]),
         "",
-        dqn_verdict("300 episodes", dqn_effects[300]),
+        dqn_verdict("300 episodes", dqn_effects[300], dqn_found[300]),
         "",
         *by_batch({name: tables[name] for name in ("DQN 50", "DQN 300")}),
         "",
@@ -449,7 +462,7 @@ def main() -> None:
         ],  # fmt: skip
         *metric_checks("Acrobot DDQN 50", jobs["Acrobot DDQN 50"], *random["acrobot"]),
         "",
-        f"The default Optuna objective is now stable gain (`hparams_search=stability`). Two {args.trials}-trial "
+        f"The default Optuna objective is now stable gain (`hparams_search=stability`). Two {trials}-trial "
         "studies of the default search space, without pruning so that every trial completes: one optimising "
         "stable gain, one optimising the previous default. In each, a trial *learns* when its seeds' final "
         "returns (last 5 episodes) lie above random play (one-sided t-test, p < 0.05), and *stays at random play* "
@@ -468,9 +481,7 @@ def main() -> None:
         "",
         *claim_text,
     ]
-    (args.out / "beyond.md").write_text("\n".join(doc))
-    print(f"wrote {args.out / 'beyond.md'} in {total:.0f} s")
-
-
-if __name__ == "__main__":
-    main()
+    path = out / "beyond.md"
+    path.write_text("\n".join(doc))
+    print(f"wrote {path} in {total:.0f} s")
+    return path

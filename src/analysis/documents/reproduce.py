@@ -1,10 +1,10 @@
 """Regenerate docs/reproduction.md: the paper's grid rerun with its defaults, compared with the paper,
 its claims tested, and its sensitivity to the details the paper leaves open.
 
-    python -m src.reproduce [--tracking-uri URI] [--out DIR] [--extra OVERRIDE ...]
+    python -m src.reproduce ["extra=['seed=range(3)']"] [out=DIR] [mlflow.tracking_uri=URI]
 
-``--extra`` adds overrides to every sweep (e.g. ``seed=range(3)`` for a quick look); ``--out`` is
-where the document goes (default docs/).
+``extra`` adds overrides to every sweep (e.g. ``seed=range(3)`` for a quick look); ``out`` is where the
+document goes (default docs/); the keys are ``conf/reproduce.yaml``'s.
 
 Runs ``python -m src.train experiment=paper_grid`` and one variant per open detail (each a sweep;
 a sweep already finished in the store is resumed, i.e. skipped), then reads every sweep back from
@@ -13,7 +13,6 @@ MLflow and writes the document and its figures to docs/.
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import shutil
@@ -26,12 +25,21 @@ import numpy as np
 import pandas as pd
 
 from src.analysis import metrics
-from src.analysis.report import analyze, draw_figures, format_ci, job_table, verdict
+from src.analysis.report import (
+    analyze,
+    assess,
+    draw_figures,
+    format_ci,
+    job_table,
+    outcome_cell,
+    reliability_section,
+    verdict,
+)
+from src.analysis.verdicts import CLAIM_1, CLAIM_2_WELCH
 from src.engine.kernels import cpu_model
-from src.tracking.runs import PROJECT_ROOT, git_commit, open_experiment, search_all, tracking_uri
+from src.tracking.runs import PROJECT_ROOT, git_commit, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
 
-EXPERIMENT = "reproduction"
 DOCS = PROJECT_ROOT / "docs"
 # The paper's reported values (section 5.2): figure -> {setting: value}.
 PAPER = {
@@ -87,7 +95,7 @@ def provenance() -> list[str]:
 
 
 def sweep_tables(
-    client, experiment_id: str, overrides: list[str], experiment: str = EXPERIMENT, r_min: float = 0, r_max: float = 200
+    client, experiment_id: str, overrides: list[str], experiment: str, r_min: float = 0, r_max: float = 200
 ) -> tuple[pd.DataFrame, pd.DataFrame, float]:
     """The setups and jobs of the paper-grid sweep with ``overrides`` in ``experiment``, and the span from its
     first job's start to its last job's end (s)."""
@@ -154,13 +162,13 @@ def capacity_curves(table: pd.DataFrame) -> list[str]:
 def sensitivity(results: dict[str, tuple[pd.DataFrame, pd.DataFrame]]) -> list[str]:
     base = results["paper defaults"][0]
     lines = ["| variant | s_conv at capacity 500, minibatch 10 / 150 | s_exp at 500, 10 / 150 | Δ s_conv 10−150 | "
-             "mean return 10 / 150 | claim 1 | claim 2 |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+             "mean return 10 / 150 | claim 1 (replication) | claim 2 (replication) |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, (table, jobs) in results.items():
         at = table[table["capacity"] == 500].set_index("batch")
         conv, exp, ret = at["convergence_stability_mean"], at["experiment_stability"], at["mean_return"]
-        text = "\n".join(verdict(table.drop(columns=["capacity", "batch"]), jobs, 0.0, 200.0))
-        claims = [part.split("**Verdict:** ")[1].split(" ")[0] if "**Verdict:** " in part else "n/a"
-                  for part in text.split("### ")[1:]] + ["n/a", "n/a"]  # fmt: skip
+        found = {r.verdict.key: r for r in assess(jobs, 0.0, 200.0)}
+        claims = [outcome_cell(found.get(key)) for key in (CLAIM_1, CLAIM_2_WELCH)]
         lines.append(
             f"| {name} | {conv[10]:.4f} / {conv[150]:.4f} | {exp[10]:.4f} / {exp[150]:.4f} | "
             f"{conv[10] - conv[150]:+.4f} | {ret[10]:.1f} / {ret[150]:.1f} | {claims[0]} | {claims[1]} |"
@@ -192,34 +200,41 @@ def confound(table: pd.DataFrame, jobs: pd.DataFrame) -> list[str]:
     return lines
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tracking-uri")
-    parser.add_argument("--out", type=Path, default=DOCS)
-    parser.add_argument("--extra", nargs="*", default=[], help="overrides added to every sweep")
-    args = parser.parse_args()
-    uri = tracking_uri(args.tracking_uri)
+def command_line(module: str, extra: list[str]) -> str:
+    """The command that generated a document, as a user types it (Hydra's ``extra=[...]`` list quoted for a
+    shell)."""
+    listed = ",".join(f"'{override}'" for override in extra)
+    return f"python -m {module}" + (f' "extra=[{listed}]"' if extra else "")
+
+
+def generate(uri: str, experiment: str, out: Path, extra: list[str]) -> Path:
+    """Run the sweeps (``extra`` added to each) into ``experiment`` of the store ``uri``, read them back and write
+    ``out/reproduction.md`` with its figures in ``out/reproduction/``; the document's path."""
     start = time.perf_counter()
-    variants = {name: [*overrides, *args.extra] for name, (_, overrides) in VARIANTS.items()}
-    base = ["experiment=paper_grid", f"mlflow.experiment={EXPERIMENT}"]
+    variants = {name: [*overrides, *extra] for name, (_, overrides) in VARIANTS.items()}
+    base = ["experiment=paper_grid", f"mlflow.experiment={experiment}"]
     walls = {name: run_train(uri, [*base, *overrides]) for name, overrides in variants.items()}
-    client, experiment_id = open_experiment(uri, EXPERIMENT)
-    found = {name: sweep_tables(client, experiment_id, overrides) for name, overrides in variants.items()}
+    client, experiment_id = open_experiment(uri, experiment)
+    found = {name: sweep_tables(client, experiment_id, overrides, experiment) for name, overrides in variants.items()}
     results = {name: (table, jobs) for name, (table, jobs, _) in found.items()}
     spans = {name: span for name, (_, _, span) in found.items()}
     table, jobs = results["paper defaults"]
-    figures = args.out / "reproduction"
+    figures = out / "reproduction"
     shutil.rmtree(figures, ignore_errors=True)
     figures.mkdir(parents=True)
     draw_figures(table.drop(columns=["capacity", "batch"]), jobs, figures)
     total = time.perf_counter() - start
-    claims = verdict(table.drop(columns=["capacity", "batch"]), jobs, 0.0, 200.0)
+    found = assess(jobs, 0.0, 200.0)
+    claims = [
+        *verdict(table.drop(columns=["capacity", "batch"]), jobs, 0.0, 200.0, {r.verdict.key: r for r in found}),
+        "",
+        *[line.replace("## ", "### ", 1) for line in reliability_section(found)],
+    ]
     png = sorted(p.name for p in figures.glob("*.png"))
     doc = [
         "# Reproduction of Witte's DDQN stability study",
         "",
-        f"Generated by `python -m src.reproduce{' --extra ' + ' '.join(args.extra) if args.extra else ''}`; "
-        "do not edit by hand.",
+        f"Generated by `{command_line('src.reproduce', extra)}`; do not edit by hand.",
         "",
         *provenance(),
         f"- Wall time of each sweep, from its first job's start to its last job's end: "
@@ -227,8 +242,8 @@ def main() -> None:
         f"{total:.0f} s ({', '.join(f'{w:.0f}' for w in walls.values())} s per sweep command; a sweep already "
         "in the store is resumed, i.e. its jobs are skipped and only read back).",
         f"- The grid: `experiment=paper_grid` (19 capacities 50–950 × 4 minibatch sizes × 10 seeds × 50 episodes "
-        f"of CartPole-v0){' with ' + ' '.join(args.extra) if args.extra else ''}: {len(jobs)} runs, MLflow "
-        f"experiment `{EXPERIMENT}`.",
+        f"of CartPole-v0){' with ' + ' '.join(extra) if extra else ''}: {len(jobs)} runs, MLflow "
+        f"experiment `{experiment}`.",
         "",
         "95 % CIs: percentile bootstrap over seeds for s_conv; jackknife over seeds for s_exp.",
         "",
@@ -268,9 +283,7 @@ def main() -> None:
         *confound(table, jobs),
         "",
     ]
-    (args.out / "reproduction.md").write_text("\n".join(doc))
-    print(f"wrote {args.out / 'reproduction.md'} in {total:.0f} s")
-
-
-if __name__ == "__main__":
-    main()
+    path = out / "reproduction.md"
+    path.write_text("\n".join(doc))
+    print(f"wrote {path} in {total:.0f} s")
+    return path
