@@ -101,8 +101,8 @@ def setup_runs(jobs: Sequence[Job], sweep: Sweep) -> dict[str, NewRun]:
     runs: dict[str, NewRun] = {}
     for job, name in zip(grid, names, strict=True):
         params = job_params(job.resolved)
-        tags = base_tags(RunKind.SETUP, setup=setup_of(params)) | sweep.child_tags()
-        runs.setdefault(setup_of(params), NewRun(name[:250], tags, setup_params(params)))
+        key = setup_of(params)
+        runs.setdefault(key, NewRun(name[:250], sweep.setup_tags(key), setup_params(params)))
     return runs
 
 

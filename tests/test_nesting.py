@@ -98,7 +98,7 @@ def test_setups_planned_at_once_elsewhere_are_taken_not_duplicated(sweep, monkey
     """Two processes plan one setup at once (joblib's workers): the later one's run, of the same derived id, is
     refused, and it takes the other's."""
     first, second = Tracker(sweep.uri, "ddqn-stability"), Tracker(sweep.uri, "ddqn-stability")
-    wanted = {key: NewRun(f"setup-{key}", base_tags(RunKind.SETUP, setup=key) | sweep.child_tags(), {}) for key in "ab"}
+    wanted = {key: NewRun(f"setup-{key}", sweep.setup_tags(key), {}) for key in "ab"}
     mine = sweep.open_setups(first, {"a": wanted["a"]})
     searched_before = Sweep.setup_runs
     calls = []
@@ -137,12 +137,7 @@ def old_shape_store(make_cfg, tracker: Tracker, sweep: Sweep, finished_seeds: in
     }
     tracker.finish(records)
     setups = {setup_of(run.params): setup_params(run.params) for run in runs}
-    made = tracker.open(
-        [
-            NewRun(f"setup-{key}", base_tags(RunKind.SETUP, setup=key) | sweep.child_tags(), params)
-            for key, params in setups.items()
-        ]
-    )
+    made = tracker.open([NewRun(f"setup-{key}", sweep.setup_tags(key), params) for key, params in setups.items()])
     tracker.finish({run_id: Record() for run_id in made})
 
 

@@ -22,7 +22,7 @@ from src.analysis.panel import Panel
 from src.analysis.replication import TARGETS, Reliability, reliability
 from src.analysis.replication import table as reliability_table
 from src.analysis.verdicts import CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH, report_verdicts
-from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, ui_link
+from src.tracking.runs import Record, Tracker, retry, search_all, summary_metrics, ui_link
 from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter, setup_of, setup_params
 from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep
@@ -183,7 +183,7 @@ def report(
     metric_columns = [c for c in table.columns if c not in ("setup", "seeds", *params0)]
     rows = {row["setup"]: row for _, row in table.iterrows()}
     new = [setup for setup in rows if setup not in existing]
-    tags = {setup: base_tags(RunKind.SETUP, setup=setup) | sweep.child_tags() for setup in new}
+    tags = {setup: sweep.setup_tags(setup) for setup in new}
     named = [
         *(k for k in NAMED_ALWAYS if k in params0),
         *(k for k in params0 if k not in NAMED_ALWAYS and table[k].nunique() > 1),

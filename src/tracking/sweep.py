@@ -18,7 +18,7 @@ from mlflow.entities import RunInfo
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
-from src.tracking.runs import Tracker, search_all
+from src.tracking.runs import Tracker, base_tags, search_all
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun, RunExists
 
@@ -35,6 +35,10 @@ class Sweep:
 
     def child_tags(self) -> dict[str, str]:
         return {Tag.SWEEP_ID: self.sweep_id, Tag.PARENT: self.run_id}
+
+    def setup_tags(self, setup: str) -> dict[str, str]:
+        """The tags of the sweep's setup run of key ``setup`` (``schema.setup_of``), a child of the sweep run."""
+        return base_tags(RunKind.SETUP, setup=setup) | self.child_tags()
 
     def finished_jobs(self, client: MlflowClient) -> dict[str, tuple[str, dict[str, float]]]:
         """{config hash: (run id, summary)} of the sweep's FINISHED job runs."""
