@@ -249,9 +249,9 @@ class Tracker:
             self.pool = ThreadPoolExecutor(CLIENT_THREADS, thread_name_prefix="mlflow-client")
         return self.pool
 
-    def _create(self, run: NewRun, start: int) -> tuple[str, str]:
+    def _create(self, run: NewRun, start_time: int) -> tuple[str, str]:
         create = self.client.create_run
-        info = retry(create, self.experiment_id, start_time=start, tags=dict(run.tags), run_name=run.name).info
+        info = retry(create, self.experiment_id, start_time=start_time, tags=dict(run.tags), run_name=run.name).info
         params = [Param(k, v) for k, v in run.params.items()]
         for start in range(0, len(params), 100):
             retry(self.client.log_batch, info.run_id, params=params[start : start + 100])
