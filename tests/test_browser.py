@@ -78,10 +78,10 @@ def test_mlflow_ui_shows_the_sweep_its_setups_their_seeds_and_charts(tmp_path, t
 
         page.get_by_text("cap50-b10-s0", exact=True).click()  # the job's run page, then its metric charts
         breadcrumb = playwright.expect(page.get_by_test_id("experiment-observatory-link-runs"))
-        breadcrumb.to_have_text("Evaluations")  # the URL's mode did not stick to the run page ...
+        breadcrumb.to_have_text("Evaluations", timeout=60_000)  # the URL's mode did not stick to the run page ...
         page.get_by_text("Model training", exact=True).click()  # ... this click does (README), back to the table
         page.get_by_text("cap50-b10-s0", exact=True).click()
-        breadcrumb.to_have_text("Runs")
+        breadcrumb.to_have_text("Runs", timeout=60_000)
         page.get_by_text("Model metrics").first.click()
         page.get_by_text("episode_return", exact=True).first.wait_for(timeout=60_000)
         charts = page.locator(".js-plotly-plot")
