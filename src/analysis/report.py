@@ -41,30 +41,21 @@ from src.analysis.verdicts import (
     rank_key,
     report_verdicts,
 )
-from src.sources.curves import setup_key
-from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, ui_link
-from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
+from src.tracking.runs import Record, Tracker, retry, search_all, summary_metrics, ui_link
+from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter, setup_of, setup_params
 from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep
 
 log = logging.getLogger(__name__)
-NOT_SETUP = ("seed", "mlflow.")  # params that do not define a setup
-
 CURVE = "episode_return"
 
 
-def setup_of(params: dict[str, str]) -> str:
-    """A setup's key: a hash of every param that defines it (all but the seed and the tracking keys)."""
-    return setup_key({k: v for k, v in params.items() if not k.startswith(NOT_SETUP)})
-
-
 def _row(run_id: str, params: dict[str, str], returns: np.ndarray, summary: dict[str, float]) -> dict:
-    setup = {k: v for k, v in params.items() if not k.startswith(NOT_SETUP)}
     return {
         "run_id": run_id,
         "seed": int(params["seed"]),
         "setup": setup_of(params),
-        "params": setup,
+        "params": setup_params(params),
         "returns": metrics.clip_to_bounds(returns, float(params["env.r_min"]), float(params["env.r_max"]))[0],
         "diverged": summary.get("diverged_at_episode", 0) > 0,
     }
@@ -249,8 +240,10 @@ def report(
     jobs: pd.DataFrame | None = None,
     plan: Plan | None = None,
 ) -> pd.DataFrame:
-    """Aggregate a sweep: a setup run per setup (child of the sweep run), setups.csv and the figures.
+    """Aggregate a sweep: its setup runs' metrics, setups.csv and the figures.
 
+    A grid's setup runs exist from when its jobs were planned, and are filled in here; a setup without one (an
+    Optuna study's, or a sweep tracked before setups were planned) gets one here, a child of the sweep run.
     ``jobs`` is the sweep's job table from memory; without it, it is read from the sweep's job runs in MLflow.
     ``plan``: the sweep added seeds in batches (``seeds=auto``): the report says when each verdict was decided.
     """
@@ -258,17 +251,14 @@ def report(
     client, experiment_id = tracker.client, tracker.experiment_id
     if jobs is None:
         jobs = job_table(client, experiment_id, sweep.sweep_id)
-    existing = {
-        r.data.tags.get(Tag.SETUP): r.info.run_id
-        for r in search_all(client, experiment_id, runs_filter(RunKind.SETUP, sweep.sweep_id))
-    }
+    existing = {setup: run.run_id for setup, run in sweep.setup_runs(client).items()}
     params0 = jobs["params"].iloc[0]
     r_min, r_max = float(params0["env.r_min"]), float(params0["env.r_max"])
     table = analyze(jobs, r_min, r_max)
     metric_columns = [c for c in table.columns if c not in ("setup", "seeds", *params0)]
     rows = {row["setup"]: row for _, row in table.iterrows()}
     new = [setup for setup in rows if setup not in existing]
-    tags = {setup: base_tags(RunKind.SETUP, setup=setup) | sweep.child_tags() for setup in new}
+    tags = {setup: sweep.setup_tags(setup) for setup in new}
     named = [
         *(k for k in NAMED_ALWAYS if k in params0),
         *(k for k in params0 if k not in NAMED_ALWAYS and table[k].nunique() > 1),

@@ -8,7 +8,6 @@ return, so that the report lists it instead of dropping it.
 
 from __future__ import annotations
 
-import hashlib
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -17,6 +16,8 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 
+from src.tracking.schema import setup_key
+
 CORE = ("run", "setup", "seed", "step", "return", "source_path")
 # A folder's last part ends in the seed; the folders above it, if any, name the setup.
 DEFAULT_PATTERN = r"(?:(?P<setup>.+)/)?[^/]*?(?P<seed>\d+)$"
@@ -24,11 +25,6 @@ DEFAULT_PATTERN = r"(?:(?P<setup>.+)/)?[^/]*?(?P<seed>\d+)$"
 
 class SourceError(ValueError):
     """Input that cannot become a curve table; the message says what is wrong and what to give instead."""
-
-
-def setup_key(settings: Mapping[str, str]) -> str:
-    """A setup's key: a hash of the settings that define it."""
-    return hashlib.sha1(repr(sorted(settings.items())).encode()).hexdigest()[:12]
 
 
 @dataclass(frozen=True)
