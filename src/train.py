@@ -96,14 +96,16 @@ def setup_runs(jobs: Sequence[Job], sweep: Sweep) -> dict[str, NewRun]:
     """{setup key: run} of the jobs' setups (all params but the seed), children of the sweep run, in the order of
     the grid: named as their jobs without the seed (``cap500-b10``), with the params that define them. An Optuna
     trial's jobs have none: their trial run stands for their setup."""
-    grid = [job for job in jobs if job.trial_run is None]
-    names = job_names(grid, [task_overrides(job.cfg) for job in grid], with_seed=False)
-    runs: dict[str, NewRun] = {}
-    for job, name in zip(grid, names, strict=True):
-        params = job_params(job.resolved)
-        key = setup_of(params)
-        runs.setdefault(key, NewRun(name[:250], sweep.setup_tags(key), setup_params(params)))
-    return runs
+    first: dict[str, tuple[Job, dict[str, str]]] = {}  # each setup's first job, and its params
+    for job in jobs:
+        if job.trial_run is None:
+            params = job_params(job.resolved)
+            first.setdefault(setup_of(params), (job, params))
+    names = job_names([job for job, _ in first.values()], [task_overrides(job.cfg) for job, _ in first.values()], False)
+    return {
+        key: NewRun(name[:250], sweep.setup_tags(key), setup_params(params))
+        for (key, (_, params)), name in zip(first.items(), names, strict=True)
+    }
 
 
 def seed_order(jobs: Sequence[Job]) -> list[Job]:
