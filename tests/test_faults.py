@@ -77,11 +77,9 @@ def outcome(uri: str) -> tuple[dict, Counter]:
     return curves, Counter((r.data.tags["run_kind"], r.info.status) for r in runs)
 
 
-@pytest.fixture(scope="module")
-def undisturbed(tmp_path_factory) -> dict:
-    """The grid's curves from a sweep that nothing disturbed (one for all the fault tests: training is
-    deterministic)."""
-    tmp_path = tmp_path_factory.mktemp("undisturbed")
+@pytest.fixture
+def undisturbed(tmp_path) -> dict:
+    """The grid's curves from a sweep that nothing disturbed."""
     uri = f"sqlite:///{tmp_path / 'undisturbed' / 'mlflow.db'}"
     multirun(tmp_path, uri, *SLOW, name="undisturbed")
     curves, _ = outcome(uri)
