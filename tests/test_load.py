@@ -75,6 +75,7 @@ def test_four_workers_run_200_trials_on_one_study(tmp_path, postgres_url, postgr
     postmaster = int(Path(postgres_server.data / "postmaster.pid").read_text().split()[0])
     with mlflow_server(tmp_path, "--workers", "2", backend=tracking) as server:
         command = [sys.executable, "-m", "src.train", "-m", "hparams_search=stability",
+                   "hydra.sweeper.confirm.enabled=false",
                    f"hydra.sweeper.n_trials={TRIALS_EACH}", "hydra.sweeper.trials_per_batch=10",
                    "hydra.sweeper.seeds_per_trial=2", "train.episodes=4", "hydra.launcher.workers=1",
                    "mlflow.log_agent=false", f"hydra.sweeper.storage={storage}"]  # fmt: skip

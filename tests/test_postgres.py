@@ -21,6 +21,7 @@ def test_two_workers_on_postgres_record_no_password(tmp_path, postgres_url):
     MlflowClient(tracking).search_experiments()  # create both schemas before the workers start
     optuna.create_study(study_name="other", storage=storage)
     command = [sys.executable, "-m", "src.train", "-m", "hparams_search=stability", "hydra.sweeper.n_trials=3",
+               "hydra.sweeper.confirm.enabled=false",
                "hydra.sweeper.trials_per_batch=3", "hydra.sweeper.seeds_per_trial=2", "train.episodes=4",
                f"hydra.sweeper.storage={storage}"]  # fmt: skip
     env = {**os.environ, "MLFLOW_TRACKING_URI": tracking}
@@ -58,6 +59,7 @@ def test_two_workers_carry_on_through_a_postgres_restart(tmp_path, postgres_url,
     MlflowClient(tracking).search_experiments()
     optuna.create_study(study_name="other", storage=storage)
     command = [sys.executable, "-m", "src.train", "-m", "hparams_search=stability", "hydra.sweeper.n_trials=4",
+               "hydra.sweeper.confirm.enabled=false",
                "hydra.sweeper.trials_per_batch=2", "hydra.sweeper.seeds_per_trial=2", "train.episodes=150",
                "hydra.sweeper.heartbeat_interval=1", "hydra/sweeper/pruner=none",
                f"hydra.sweeper.storage={storage}"]  # fmt: skip

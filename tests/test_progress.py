@@ -50,6 +50,7 @@ def in_terminal(command: list[str], env: dict[str, str]) -> str:
 def test_a_study_on_a_terminal_shows_bars_for_its_trials_and_jobs(tmp_path):
     command = [
         sys.executable, "-m", "src.train", "-m", "hparams_search=stability", "hydra.sweeper.n_trials=4",
+        "hydra.sweeper.confirm.enabled=false",
         "hydra.sweeper.trials_per_batch=2", "hydra.sweeper.seeds_per_trial=2", "train.episodes=30",
         f"hydra.sweeper.storage=sqlite:///{tmp_path / 'optuna.db'}", f"hydra.sweep.dir={tmp_path / 'study'}",
     ]  # fmt: skip
