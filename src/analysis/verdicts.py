@@ -172,27 +172,22 @@ def claim_2(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -
     paired_all = np.logical_and.reduce([v.outcome == "10 more stable" for v in verdicts])
     nan = np.full(B, np.nan)
     smallest = np.min(np.stack([t[1] for t in tests]), axis=0)
-    return [
+    overall = [
         Verdict(
-            CLAIM_2_WELCH,
-            np.where(welch_all, "supported", "not supported"),
+            key,
+            np.where(holds, "supported", "not supported"),
             smallest,
             nan,
             nan,
-            np.max(welch_holm, axis=-1),
-            "minibatch 10 beats every other minibatch, Welch's t-test, Holm p < 0.05, both metrics",
-        ),
-        Verdict(
-            CLAIM_2_PAIRED,
-            np.where(paired_all, "supported", "not supported"),
-            smallest,
-            nan,
-            nan,
-            np.max(paired_holm, axis=-1),
-            "minibatch 10 beats every other minibatch, paired t-test, Holm p < 0.05, both metrics",
-        ),
-        *verdicts,
+            np.max(adjusted, axis=-1),
+            f"minibatch 10 beats every other minibatch, {test}, Holm p < 0.05, both metrics",
+        )
+        for key, holds, adjusted, test in [
+            (CLAIM_2_WELCH, welch_all, welch_holm, "Welch's t-test"),
+            (CLAIM_2_PAIRED, paired_all, paired_holm, "paired t-test"),
+        ]
     ]
+    return [*overall, *verdicts]
 
 
 def paper_claims(panel: Panel, counts: np.ndarray) -> list[Verdict]:
