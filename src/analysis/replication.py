@@ -119,4 +119,6 @@ def table(found: Sequence[Reliability]) -> pd.DataFrame:
                 "rule": v.rule,
             }
         )
-    return pd.DataFrame(rows)
+    frame = pd.DataFrame(rows)
+    needed = [f"seeds_for_{t:g}" for t in TARGETS]  # whole seeds, empty where not within the curve
+    return frame.astype(dict.fromkeys(needed, "Int64")) if len(frame) else frame
