@@ -1,5 +1,6 @@
 # Regenerate docs/seeds.md: the paper's grid with 100 seeds at 50 and 300 episodes and DQN at 300 (each a
-# python -m src.train sweep; one already finished in the store is skipped), then the document:
+# python -m src.train sweep; one already finished in the store is skipped), the grid with seeds=auto, the default
+# Optuna study, then the document:
 #   python -m src.seeds [seeds=100] [set_size=10] [out=DIR] [mlflow.tracking_uri=URI]
 defaults:
   - seeds_schema          # src/config/schema.py
@@ -14,4 +15,5 @@ extra: []                 # overrides added to every sweep, e.g. "extra=['train.
 seeds: 100                # seeds of each grid (seed=range(seeds))
 set_size: 10              # the disjoint sets of seeds each verdict is checked on, and the seeds it is predicted from
 sweeps: [DDQN 50, DDQN 300, DQN 300]  # the grids it runs: Double DQN at 50 and 300 episodes, DQN at 300
+auto: true               # the grid at 50 episodes with seeds=auto (seeds added until every verdict is decided)
 study: true              # the default Optuna study too, with its top trials confirmed on fresh seeds

@@ -1,7 +1,7 @@
 """``python -m src.seeds [key=value ...]``: regenerate docs/seeds.md (``src.analysis.documents.seeds``).
 
-The keys are ``conf/seeds.yaml``'s: ``seeds``, ``set_size``, ``sweeps``, ``study``, ``extra`` (overrides added to every
-sweep), ``out``, ``mlflow.*``.
+The keys are ``conf/seeds.yaml``'s: ``seeds``, ``set_size``, ``sweeps``, ``auto``, ``study``, ``extra`` (overrides
+added to every sweep), ``out``, ``mlflow.*``.
 """
 
 from pathlib import Path
@@ -19,7 +19,9 @@ from src.tracking.runs import tracking_uri
 def main(cfg: DictConfig) -> None:
     out = DOCS if cfg.out is None else Path(cfg.out)
     uri = tracking_uri(cfg.mlflow.tracking_uri)
-    generate(uri, cfg.mlflow.experiment, out, list(cfg.extra), cfg.seeds, cfg.set_size, list(cfg.sweeps), cfg.study)
+    generate(
+        uri, cfg.mlflow.experiment, out, list(cfg.extra), cfg.seeds, cfg.set_size, list(cfg.sweeps), cfg.study, cfg.auto
+    )
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ from scipy.spatial.distance import squareform
 
 from src.analysis import metrics
 
-U_STATISTIC_SCALE = 2.0  # the standard error of a mean of runs' shares of eqs. 7-9, over the naive one
 PER_RUN = {  # per-run metrics a verdict may test: name -> f(curve, r_min, r_max)
     "convergence_stability": metrics.convergence_stability,
     "stable_gain": metrics.stable_gain,
@@ -106,6 +105,16 @@ class Panel:
             return np.where(pairs > 0, total / pairs, np.nan)
 
 
+def u_statistic_scale(n: np.ndarray | float) -> np.ndarray:
+    """The delete-one-seed jackknife standard error of the mean of n runs' shares of eqs. 7-9 (a U-statistic of
+    degree 2: share_k = R_k / (n - 1), R_k the sum of run k's pairs) over the naive one of n independent values,
+    sd / sqrt(n): 2 (n - 1) / (n - 2). The jackknife variance of a U-statistic is consistent (Arvesen 1969) and
+    errs high (Efron-Stein); NaN below 3 seeds."""
+    n = np.asarray(n, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 2, 2 * (n - 1) / (n - 2), np.nan)
+
+
 def _quadratic(counts: np.ndarray, matrices: np.ndarray) -> np.ndarray:
     """(B, S): c_b^T M_s c_b for counts (B, m) and matrices (S, m, m), as one matrix product (BLAS)."""
     weighted = np.tensordot(counts, matrices, axes=([1], [1]))  # (B, S, m): sum_k c_bk M_skl
@@ -132,31 +141,37 @@ def _t_p(t: np.ndarray, df: np.ndarray, difference: np.ndarray, se: np.ndarray) 
     return np.where(degenerate, np.where(difference == 0, 1.0, 0.0), p)
 
 
+def _scale(n: np.ndarray, u_statistic: bool) -> np.ndarray | float:
+    return u_statistic_scale(n) if u_statistic else 1.0
+
+
 def paired_t(
-    x: np.ndarray, y: np.ndarray, w: np.ndarray, scale: float = 1.0
+    x: np.ndarray, y: np.ndarray, w: np.ndarray, u_statistic: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Paired t-test over the last axis (pairs where both are present), weights w: (mean difference, its
-    standard error, two-sided p). NaN where fewer than 2 pairs. ``scale`` multiplies the standard error (for
-    values that are not independent, ``U_STATISTIC_SCALE``)."""
+    standard error, two-sided p). NaN where fewer than 2 pairs. With ``u_statistic`` the values are seeds' shares
+    of eqs. 7-9 and the standard error is the jackknife's (``u_statistic_scale``)."""
     n, mean, var = moments(x - y, w)
     with np.errstate(invalid="ignore", divide="ignore"):
-        se = scale * np.sqrt(var / n)
+        se = _scale(n, u_statistic) * np.sqrt(var / n)
         t = mean / se
     p = _t_p(t, n - 1, mean, se)
     return mean, se, np.where(n >= 2, p, np.nan)
 
 
 def welch(
-    x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray, scale: float = 1.0
+    x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray, u_statistic: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Welch's t-test over the last axis: (difference of means, its standard error, Welch-Satterthwaite degrees
-    of freedom, two-sided p). NaN where a side has < 2 runs. ``scale`` multiplies the standard error."""
+    of freedom, two-sided p). NaN where a side has < 2 runs. With ``u_statistic`` each side's variance of its
+    mean is the jackknife's (``u_statistic_scale``), as in ``paired_t``."""
     nx, mx, vx = moments(x, wx)
     ny, my, vy = moments(y, wy)
     with np.errstate(invalid="ignore", divide="ignore"):
-        se2 = vx / nx + vy / ny
-        df = se2**2 / ((vx / nx) ** 2 / (nx - 1) + (vy / ny) ** 2 / (ny - 1))
-        se = scale * np.sqrt(se2)
+        ex, ey = _scale(nx, u_statistic) ** 2 * vx / nx, _scale(ny, u_statistic) ** 2 * vy / ny
+        se2 = ex + ey
+        df = se2**2 / (ex**2 / (nx - 1) + ey**2 / (ny - 1))
+        se = np.sqrt(se2)
         t = (mx - my) / se
     p = _t_p(t, np.where(se2 > 0, df, 1.0), mx - my, se2)
     return mx - my, se, df, np.where((nx >= 2) & (ny >= 2), p, np.nan)
@@ -168,10 +183,14 @@ def welch_t(x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray) -> tup
     return difference, p
 
 
-def eta_squared(x: np.ndarray, w: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def eta_squared(
+    x: np.ndarray, w: np.ndarray, groups: np.ndarray, u_statistic: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """One-way ANOVA of x (..., N) with weights w (..., N) by ``groups`` (N,): (eta squared, p).
 
-    eta^2 = SS_between / SS_total; F = (SS_between / (k - 1)) / (SS_within / (N - k)) (scipy.stats.f).
+    eta^2 = SS_between / SS_total; F = (SS_between / (k - 1)) / (SS_within / (N - k)) (scipy.stats.f). With
+    ``u_statistic`` the values are seeds' shares of eqs. 7-9 (one per level and seed) and F is divided by the
+    squared jackknife scale of the level with the fewest seeds (``u_statistic_scale``).
     """
     n, mean, _ = moments(x, w)
     present = ~np.isnan(x)
@@ -187,7 +206,8 @@ def eta_squared(x: np.ndarray, w: np.ndarray, groups: np.ndarray) -> tuple[np.nd
     k = len(levels)
     with np.errstate(invalid="ignore", divide="ignore"):
         eta = np.where(total > 0, between / total, 0.0)
-        f = (between / (k - 1)) / ((total - between) / (n - k))
+        fewest = np.where(n_g > 0, n_g, np.inf).min(-1)
+        f = (between / (k - 1)) / ((total - between) / (n - k)) / _scale(fewest, u_statistic) ** 2
         p = stats.f.sf(f, k - 1, n - k)
     return eta, p
 

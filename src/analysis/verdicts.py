@@ -8,6 +8,8 @@ function on other draws, so every verdict here gets all three.
 
 from __future__ import annotations
 
+import itertools
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -16,12 +18,12 @@ import pandas as pd
 from scipy import stats
 
 from src.analysis.panel import (
-    U_STATISTIC_SCALE,
     Panel,
     eta_squared,
     eta_squared_runs,
     moments,
     paired_t,
+    u_statistic_scale,
     welch,
     welch_t,
 )
@@ -230,13 +232,13 @@ def ordered_levels(values: pd.Series) -> list[str]:
         return sorted(levels)
 
 
-def _run_values(panel: Panel, counts: np.ndarray, metric: str) -> tuple[np.ndarray, float]:
-    """(B, S, m) per-run values of a stability metric on each draw, and the scale of their standard errors:
+def _run_values(panel: Panel, counts: np.ndarray, metric: str) -> tuple[np.ndarray, bool]:
+    """(B, S, m) per-run values of a stability metric on each draw, and whether they are shares of a U-statistic:
     s_exp per run is its share of eqs. 7-9 (``Panel.run_experiment_stability``)."""
     if metric == "experiment_stability":
-        return panel.run_experiment_stability(counts), U_STATISTIC_SCALE
+        return panel.run_experiment_stability(counts), True
     values = panel.values[metric]
-    return np.broadcast_to(values, (len(counts), *values.shape)), 1.0
+    return np.broadcast_to(values, (len(counts), *values.shape)), False
 
 
 def _runs_of(values: np.ndarray, counts: np.ndarray, rows: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -244,69 +246,84 @@ def _runs_of(values: np.ndarray, counts: np.ndarray, rows: Sequence[int]) -> tup
     return values[:, rows].reshape(len(counts), -1), np.tile(counts, len(rows))
 
 
-def _level_means(values: np.ndarray, counts: np.ndarray, rows: dict[str, np.ndarray], scale: float) -> dict:
-    """level -> (mean, CI low, CI high) over its runs on each draw (t interval)."""
+def _seed_means(values: np.ndarray, rows: Sequence[int]) -> np.ndarray:
+    """(B, m): each seed's mean over the setups ``rows`` (NaN where it has no run there): for shares of eqs. 7-9
+    the seed is the unit, as a seed's runs share its pairs with every other seed."""
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a seed with no run at these setups: NaN
+        return np.nanmean(values[:, rows], axis=1)
+
+
+def _units(values: np.ndarray, counts: np.ndarray, rows: Sequence[int], u: bool) -> tuple[np.ndarray, np.ndarray]:
+    """A level's units and their weights: its runs, or for s_exp's shares its seeds (``_seed_means``)."""
+    return (_seed_means(values, rows), counts) if u else _runs_of(values, counts, rows)
+
+
+def _level_means(values: np.ndarray, counts: np.ndarray, rows: dict[str, np.ndarray], u: bool) -> dict:
+    """level -> (mean, CI low, CI high) over its units on each draw (t interval; the jackknife's for shares)."""
     found = {}
     for level, index in rows.items():
-        n, mean, var = moments(*_runs_of(values, counts, index))
+        n, mean, var = moments(*_units(values, counts, index, u))
         with np.errstate(invalid="ignore", divide="ignore"):
-            found[level] = (mean, *_interval(mean, scale * np.sqrt(var / n), n - 1))
+            found[level] = (mean, *_interval(mean, (u_statistic_scale(n) if u else 1.0) * np.sqrt(var / n), n - 1))
     return found
 
 
 def _against(
-    counts: np.ndarray, values: tuple[np.ndarray, np.ndarray, float], grouping: tuple, pair: tuple, rows: dict
+    counts: np.ndarray, values: tuple[np.ndarray, np.ndarray, bool], grouping: tuple, pair: tuple, rows: dict
 ) -> tuple:
     """Level ``pair[0]`` against the most stable level ``pair[1]`` on one metric (``values``: its per-run values on
-    the draws and on the observed sweep, and their scale): paired by seed and the other params where the sweep has
-    at least 2 such pairs, Welch's t-test on all their runs otherwise. (how, difference, low, high, p)."""
-    (drawn, seen, scale), (level, best) = values, pair
+    the draws and on the observed sweep, and whether they are s_exp's shares): paired by seed and the other params
+    where the sweep has at least 2 such pairs, Welch's t-test on all their runs otherwise; for shares the units are
+    seeds (each seed's mean over the pairs, or over the level's setups) with the jackknife's standard error.
+    (how, difference, low, high, p)."""
+    (drawn, seen, u), (level, best) = values, pair
     ia, ib = _pairs(grouping, level, best)
     if ia and np.count_nonzero(~np.isnan(seen[0, ia] - seen[0, ib])) >= 2:
-        x, w = _runs_of(drawn, counts, ia)
-        y, _ = _runs_of(drawn, counts, ib)
-        mean, se, p = paired_t(x, y, w, scale)
-        n = np.where(np.isnan(x - y), 0.0, w).sum(-1)
+        difference = drawn[:, ia] - drawn[:, ib]
+        x, w = _units(difference, counts, np.arange(len(ia)), u)
+        mean, se, p = paired_t(x, np.zeros_like(x), w, u)
+        n = np.where(np.isnan(x), 0.0, w).sum(-1)
         return ("paired", mean, *_t_interval(mean, se, n), p)
-    (x, wx), (y, wy) = _runs_of(drawn, counts, rows[level]), _runs_of(drawn, counts, rows[best])
-    mean, se, df, p = welch(x, y, wx, wy, scale)
+    (x, wx), (y, wy) = _units(drawn, counts, rows[level], u), _units(drawn, counts, rows[best], u)
+    mean, se, df, p = welch(x, y, wx, wy, u)
     return ("Welch", mean, *_interval(mean, se, df), p)
 
 
-def _variance_explained(values: np.ndarray, counts: np.ndarray, levels: np.ndarray, scale: float) -> tuple:
-    """(eta^2, ANOVA p) of the per-run values by the setups' ``levels`` of a factor; for s_exp's shares (which
-    change with the draw) F / scale^2."""
-    if scale == 1.0:  # the same values on every draw
+def _variance_explained(values: np.ndarray, counts: np.ndarray, levels: np.ndarray, u: bool) -> tuple:
+    """(eta^2, p) of the per-run values by the setups' ``levels`` of a factor: one-way ANOVA over the runs; for
+    s_exp's shares eta^2 over the runs and p from the ANOVA of the seeds' means per level, F over the jackknife's
+    scale squared (``eta_squared``)."""
+    if not u:  # the same values on every draw
         return eta_squared_runs(values[0], counts, levels)
-    x, w = _runs_of(values, counts, np.arange(values.shape[1]))
-    groups = np.repeat(levels, counts.shape[1])
-    eta, _ = eta_squared(x, w, groups)
-    k, n = len(np.unique(groups)), np.where(np.isnan(x), 0.0, w).sum(-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f = (eta / (k - 1)) / ((1 - eta) / (n - k))
-    return eta, stats.f.sf(f / scale**2, k - 1, n - k)
+    eta, _ = eta_squared(*_runs_of(values, counts, np.arange(values.shape[1])), np.repeat(levels, counts.shape[1]))
+    names = np.unique(levels)
+    means = np.concatenate([_seed_means(values, np.flatnonzero(levels == name)) for name in names], axis=-1)
+    _, p = eta_squared(means, np.tile(counts, len(names)), np.repeat(names, counts.shape[1]), u_statistic=True)
+    return eta, p
 
 
 def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
     """For every param the sweep varies and each stability metric (s_conv, s_exp, stable gain, all per run):
     its levels ranked, each with its mean and 95 % CI; each level against the most stable one (chosen on the
     observed sweep, so the keys are the same on every draw: paired t-test by seed and the other params where
-    seeds pair, Welch's otherwise, Holm over the factor's levels); eta^2 of the factor with its one-way ANOVA p;
-    and, where several factors vary, which explains most variance (the paper's claim 1, generalised)."""
+    seeds pair, Welch's otherwise, Holm over every pair of the factor's levels); eta^2 of the factor with its
+    one-way ANOVA p; and, where several factors vary, which explains most variance (the paper's claim 1,
+    generalised). s_exp's tests take seeds as units, with the jackknife's standard error (``u_statistic_scale``)."""
     factors = varying_factors(panel)
     groupings = {factor: _grouping(panel, factor) for factor in factors}
     B = len(counts)
     nan = np.full(B, np.nan)
     found: list[Verdict] = []
     for metric, label in STABILITY.items():
-        values, scale = _run_values(panel, counts, metric)
+        values, u = _run_values(panel, counts, metric)
         seen, _ = _run_values(panel, panel.observed(), metric)
         etas = []
         for factor in factors:
             level_of = panel.setups[factor].astype(str).to_numpy()
             rows = {level: np.flatnonzero(level_of == level) for level in ordered_levels(panel.setups[factor])}
-            means = _level_means(values, counts, rows, scale)
-            observed = {level: float(v[0][0]) for level, v in _level_means(seen, panel.observed(), rows, scale).items()}
+            means = _level_means(values, counts, rows, u)
+            observed = {level: float(v[0][0]) for level, v in _level_means(seen, panel.observed(), rows, u).items()}
             best = max(observed, key=lambda level: -np.inf if np.isnan(observed[level]) else observed[level])
             stacked = np.stack([np.nan_to_num(means[level][0], nan=-np.inf) for level in rows], axis=-1)
             ranks = (-stacked).argsort(axis=-1, kind="stable").argsort(axis=-1) + 1
@@ -323,14 +340,15 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                         "rank of the mean over the level's runs (1: most stable)",
                     )
                 )
-            tests = [
-                (level, *_against(counts, (values, seen, scale), groupings[factor], (level, best), rows))
-                for level in rows
-                if level != best
-            ]
+            # every pair of levels, each with the best level second; Holm over all of them: the best is chosen
+            # on the data, so its comparisons are a data-chosen subset of the pairwise family, whose error holds
+            pairs = [(b, a) if a == best else (a, b) for a, b in itertools.combinations(rows, 2)]
+            tests = [(pair, *_against(counts, (values, seen, u), groupings[factor], pair, rows)) for pair in pairs]
             if tests:
                 adjusted = holm(np.stack([t[5] for t in tests], axis=-1))
-                for k, (level, how, mean, low, high, _) in enumerate(tests):
+                for k, ((level, other), how, mean, low, high, _) in enumerate(tests):
+                    if other != best:
+                        continue
                     found.append(
                         Verdict(
                             comparison_key(factor, level, best, label),
@@ -339,10 +357,10 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                             low,
                             high,
                             adjusted[:, k],
-                            f"{how} t-test, Holm over the factor's levels, p < 0.05",
+                            f"{how} t-test, Holm over every pair of the factor's levels, p < 0.05",
                         )
                     )
-            eta, p = _variance_explained(values, counts, level_of, scale)
+            eta, p = _variance_explained(values, counts, level_of, u)
             etas.append(eta)
             found.append(
                 Verdict(
@@ -353,7 +371,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                     nan,
                     p,
                     "one-way ANOVA over the runs, p < 0.05"
-                    + (" (F / 4 for the shares of s_exp)" if scale != 1 else ""),
+                    + (" (for s_exp: of the seeds' means per level, jackknife F)" if u else ""),
                 )
             )
         if len(factors) >= 2:

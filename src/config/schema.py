@@ -200,6 +200,7 @@ class SeedsConfig(ReproduceConfig):
     seeds: int = MISSING
     set_size: int = MISSING
     sweeps: list[str] = MISSING
+    auto: bool = MISSING
     study: bool = MISSING
 
 

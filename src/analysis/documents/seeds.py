@@ -21,6 +21,7 @@ from src.analysis.documents.reproduce import command_line, provenance, run_train
 from src.analysis.panel import Panel
 from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, reliability
 from src.analysis.report import seeds_text
+from src.analysis.sequential import Plan, decide_jobs, sequential_section
 from src.analysis.verdicts import CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH, paper_claims
 from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
@@ -31,6 +32,7 @@ SWEEPS = {  # name -> overrides of experiment=paper_grid with seed=range(seeds)
     "DQN 300": ["agent.double=false", "train.episodes=300"],
 }
 HEADLINES = (CLAIM_1, CLAIM_2_WELCH, CLAIM_2_PAIRED)
+AUTO = ["seeds=auto"]  # the grid at 50 episodes with seeds added until decided (conf/seeds/auto.yaml)
 
 
 def seed_sets(jobs: pd.DataFrame, size: int) -> list[pd.DataFrame]:
@@ -140,6 +142,23 @@ def dqn_section(ddqn: pd.DataFrame, dqn: pd.DataFrame, seeds: int, size: int) ->
     ]
 
 
+def auto_section(jobs: pd.DataFrame, wall: float, span: float, full: dict[str, dict]) -> list[str]:
+    """What ``seeds=auto`` decided on the paper's grid at 50 episodes and at how many seeds (its report's
+    decisions, from its own runs), beside the fixed-sample verdicts on all the seeds of the 50-episode grid."""
+    seeds = int(jobs["seed"].nunique())
+    section = sequential_section(decide_jobs(jobs, Plan()), Plan(), seeds)  # conf/seeds/auto.yaml's plan
+    fixed = "; ".join(f"{key}: {full[key]['outcome']}" for key in HEADLINES if key in full)
+    return [
+        "## Seeds added until decided: `seeds=auto` at 50 episodes",
+        "",
+        f"`python -m src.train experiment=paper_grid seeds=auto` ran {seeds} seeds ({len(jobs)} runs): {wall:.0f} s "
+        f"for the command here, {span:.0f} s from its first job's start to its last job's end. Its decisions, as "
+        "its report gives them:",
+        *section[1:],
+        *([f"The fixed-sample verdicts on all the seeds of the 50-episode grid above: {fixed}.", ""] if fixed else []),
+    ]
+
+
 STUDY = "seeds-stability"  # the default study, confirmed on fresh seeds (hydra.sweeper.confirm)
 
 
@@ -185,11 +204,19 @@ def confirmation_section(uri: str, experiment: str) -> list[str]:
 
 
 def generate(
-    uri: str, experiment: str, out: Path, extra: list[str], seeds: int, size: int, sweeps: list[str], study: bool
+    uri: str,
+    experiment: str,
+    out: Path,
+    extra: list[str],
+    seeds: int,
+    size: int,
+    sweeps: list[str],
+    study: bool,
+    auto: bool,
 ) -> Path:
     """Run the ``sweeps`` (names of SWEEPS; ``extra`` added to each) into ``experiment`` of the store ``uri`` with
-    ``seeds`` seeds, and with ``study`` the default Optuna study and its confirmation; read them back and write
-    ``out/seeds.md``; the document's path."""
+    ``seeds`` seeds, with ``auto`` the grid with ``seeds=auto``, and with ``study`` the default Optuna study and its
+    confirmation; read them back and write ``out/seeds.md``; the document's path."""
     unknown = set(sweeps) - set(SWEEPS)
     if unknown:
         raise ValueError(f"unknown sweeps {sorted(unknown)}: choose among {list(SWEEPS)}")
@@ -197,6 +224,8 @@ def generate(
     tasks = {name: [f"seed=range({seeds})", *SWEEPS[name], *extra] for name in sweeps}
     base = ["experiment=paper_grid", f"mlflow.experiment={experiment}"]
     walls = {name: run_train(uri, [*base, *task]) for name, task in tasks.items()}
+    if auto:
+        walls["seeds=auto"] = run_train(uri, [*base, *AUTO, *extra])
     if study:
         run_study(uri, experiment)
     client, experiment_id = open_experiment(uri, experiment)
@@ -209,6 +238,9 @@ def generate(
         sections += text
     if {"DDQN 300", "DQN 300"} <= set(jobs):
         sections += dqn_section(jobs["DDQN 300"], jobs["DQN 300"], seeds, size)
+    if auto:
+        _, auto_jobs, auto_span = sweep_tables(client, experiment_id, [*AUTO, *extra], experiment)
+        sections += auto_section(auto_jobs, walls["seeds=auto"], auto_span, summaries.get("50", {}))
     if study:
         sections += confirmation_section(uri, experiment)
     first = jobs[sweeps[0]]
@@ -224,8 +256,8 @@ def generate(
         *provenance(),
         f"- Wall time of each sweep, first job's start to last job's end: "
         f"{', '.join(f'{name} {w:.0f} s' for name, w in spans.items())}. Generating this document took "
-        f"{total:.0f} s ({', '.join(f'{w:.0f}' for w in walls.values())} s per sweep command; a sweep already in "
-        "the store is resumed, i.e. only read back).",
+        f"{total:.0f} s ({', '.join(f'{name} {w:.0f} s' for name, w in walls.items())} per sweep command; a "
+        "sweep already in the store is resumed, i.e. only read back).",
         f"- The grids: `experiment=paper_grid 'seed=range({seeds})'` ({len(first) // seeds} setups × "
         f"{seeds} seeds, {len(first)} runs each): {', '.join(sweeps)} episodes, MLflow experiment "
         f"`{experiment}`.",
