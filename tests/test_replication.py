@@ -12,7 +12,7 @@ from scipy import stats as scipy_stats
 from src.analysis import metrics, stats
 from src.analysis.panel import Panel, eta_squared, eta_squared_runs, moments, paired_t, welch_t
 from src.analysis.replication import bootstrap_counts, predictive_counts, reliability, seeds_needed
-from src.analysis.verdicts import claim_1, claim_2, level_comparison, paper_claims
+from src.analysis.verdicts import CLAIM_1, claim_1, claim_2, level_comparison, paper_claims
 
 counts_and_values = st.integers(3, 12).flatmap(
     lambda m: st.tuples(
@@ -244,3 +244,18 @@ def test_the_seeds_document_checks_each_verdict_on_disjoint_sets():
     assert 0 <= summary[key]["agree"] <= 2 and summary[key]["first"] in ("10 more stable", "no difference")
     assert "nan" not in text.split("Predicted from the first")[1]  # the prediction at the sets' own size exists
     assert all(line.startswith("- 50 episodes, claim") for line in survival({"50": summary}, 8, 4))
+
+
+def test_the_seeds_document_gives_what_seeds_auto_decided_and_at_how_many_seeds():
+    from src.analysis.documents.seeds import auto_section
+    from src.analysis.sequential import Plan, decide_jobs
+
+    jobs = _grid(3.0, 20, np.random.default_rng(5))
+    jobs["params"] = [p | {"env.r_min": "0", "env.r_max": "200"} for p in jobs["params"]]
+    text = "\n".join(auto_section(jobs, 12.0, 10.0, {CLAIM_1: {"outcome": "supported"}}))
+    assert text.startswith("## Seeds added until decided: `seeds=auto` at 50 episodes")
+    assert "ran 20 seeds (80 runs): 12 s for the command here, 10 s from its first job's start" in text
+    for d in decide_jobs(jobs, Plan()):
+        row = f"| {d.key} | {d.outcome if d.decided else 'open at 20 seeds'} | {d.seeds or '–'} |"
+        assert row in text
+    assert f"on all the seeds of the 50-episode grid above: {CLAIM_1}: supported." in text
