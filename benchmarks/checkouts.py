@@ -4,12 +4,14 @@ benchmark measures a baseline and this checkout in the same run on the same mach
 from __future__ import annotations
 
 import os
+import resource
 import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,13 +31,43 @@ def checkout(ref: str | None) -> Iterator[Path]:
         subprocess.run(["git", "worktree", "remove", "--force", str(folder)], cwd=ROOT, capture_output=True)
 
 
-def run_train(root: Path, arguments: list[str], store: Path) -> tuple[float, str]:
-    """``python -m src.train ARGUMENTS`` from ``root`` with a fresh MLflow store; its wall time and output."""
+@dataclass(frozen=True)
+class Run:
+    wall: float  # seconds
+    cpu: float  # user and system seconds of the command and the processes it waited for (its workers)
+    peak_mb: float  # the command's own peak resident memory (its workers' not counted)
+    output: str  # stdout and stderr
+
+
+# Runs a module as ``python -m`` does and writes the process's own peak resident memory (kB) to a file at exit.
+PEAK_WRAPPER = (
+    "import atexit, resource, runpy, sys\n"
+    "out, module = sys.argv[1], sys.argv[2]\n"
+    "sys.argv = [module, *sys.argv[3:]]\n"
+    "atexit.register(lambda: open(out, 'w').write(str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)))\n"
+    "runpy.run_module(module, run_name='__main__', alter_sys=True)\n"
+)
+
+
+def measured_run(root: Path, arguments: list[str], store: Path) -> Run:
+    """``python -m src.train ARGUMENTS`` from ``root`` with a fresh MLflow store: its wall and CPU time, peak
+    memory and output."""
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{store / 'mlflow.db'}"}
-    command = [sys.executable, "-m", "src.train", *arguments, f"hydra.sweep.dir={store / 'multirun'}"]
+    peak = store / "peak_kb"
+    command = [sys.executable, "-c", PEAK_WRAPPER, str(peak), "src.train", *arguments]
+    command.append(f"hydra.sweep.dir={store / 'multirun'}")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     out = subprocess.run(command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if out.returncode != 0:
         raise SystemExit(out.stdout[-3000:])
-    return wall, out.stdout
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return Run(wall, cpu, int(peak.read_text()) / 1024, out.stdout)
+
+
+def run_train(root: Path, arguments: list[str], store: Path) -> tuple[float, str]:
+    """``python -m src.train ARGUMENTS`` from ``root`` with a fresh MLflow store; its wall time and output."""
+    run = measured_run(root, arguments, store)
+    return run.wall, run.output

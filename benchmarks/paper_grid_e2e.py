@@ -1,10 +1,16 @@
-"""The paper's full grid end to end, ``python -m src.train experiment=paper_grid`` (760 jobs, a fresh MLflow store),
-on this checkout and, with ``--against REF``, on commit REF in the same run; and Hydra's basic launcher on a slice
-of the grid. Checks that every job's run holds its 50 per-episode returns and that every job has its output dir.
+"""The paper's grid end to end, ``python -m src.train -m experiment=paper_grid 'seed=range(N)'`` (76 N jobs, a fresh
+MLflow store), on this checkout and, with ``--against REF``, on commit REF (a temporary git worktree) in the same
+run, the two alternating; and Hydra's basic launcher on a slice of the grid. Checks that every job's run holds its
+50 per-episode returns and that every job has its output dir.
 
-    python benchmarks/paper_grid_e2e.py [--against 8eb8f8c] [--slice-seeds 2]
+    python benchmarks/paper_grid_e2e.py [--seeds 10,100,1000] [--against REF] [--repeat 2]
+        [--against-max-seeds 100] [--slice-seeds 2]
 
-Prints one line per run (wall time; for this checkout its breakdown from the command's own log lines).
+Prints one line per run: wall time; CPU time of the command and its worker processes; the driver's peak memory
+(its own maximum resident set, workers excluded); and the breakdown from the command's log lines (start-up:
+imports, master config, fresh store and sweep run; compose: the sweeper's and the launcher's job configs; plan:
+checks, hashes and finished jobs; open runs; train and record, of which the driver's recording and job ends;
+the report; exit). Then per N the best wall of each checkout, and how wall time and memory grow with N.
 """
 
 from __future__ import annotations
@@ -13,19 +19,23 @@ import argparse
 import re
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.checkouts import ROOT, checkout, run_train  # noqa: E402
+from benchmarks.checkouts import ROOT, checkout, measured_run  # noqa: E402
 from src.tracking.runs import client_for, search_all  # noqa: E402
 from src.tracking.schema import RunKind, runs_filter  # noqa: E402
 from src.tracking.sqlstore import metric_curves  # noqa: E402
 
+JOBS_PER_SEED = 19 * 4
+
 
 def stamp(line: str) -> float:
-    h, m, s = re.search(r"\[\d{4}-\d\d-\d\d (\d\d):(\d\d):(\d\d,\d+)\]", line).groups()
-    return int(h) * 3600 + int(m) * 60 + float(s.replace(",", "."))
+    """A log line's time in seconds since the epoch (the log writes local time)."""
+    found = re.search(r"\[(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d),(\d+)\]", line)
+    return time.mktime(time.strptime(found[1], "%Y-%m-%d %H:%M:%S")) + int(found[2]) / 1000
 
 
 def check(store: Path, jobs: int, episodes: int) -> str:
@@ -41,45 +51,103 @@ def check(store: Path, jobs: int, episodes: int) -> str:
     return f"runs={len(runs)} curves={complete}x{episodes} job_dirs={dirs}"
 
 
-def breakdown(log: str, wall: float) -> str:
-    lines = log.splitlines()
-    first = next(line for line in lines if "] sweep " in line)
-    launch = next(line for line in lines if "Launching" in line)
-    pattern = r"opening runs ([\d.]+)s, .* ([\d.]+)s \(recording and job ends ([\d.]+)s\)"
-    jobs = next(re.search(pattern, x) for x in lines if "opening runs" in x)
-    report = next(re.search(r"jobs in ([\d.]+)s ->", x) for x in lines if "report of sweep" in x)
-    startup = wall - (stamp(lines[-1]) - stamp(first))
-    return (
-        f"startup={startup:.1f}s compose={stamp(launch) - stamp(first):.1f}s open_runs={jobs.group(1)}s "
-        f"job_starts_train_record={jobs.group(2)}s (recording_and_job_ends={jobs.group(3)}s) report={report.group(1)}s"
+def breakdown(log: str, started: float, ended: float) -> dict[str, float]:
+    """Seconds per phase, from the command's log lines and its start and end (seconds since the epoch)."""
+    lines = [line for line in log.splitlines() if line.startswith("[")]
+    sweep = stamp(next(line for line in lines if "] sweep " in line))
+    launch = stamp(next(line for line in lines if "Launching" in line))
+    done_line = next(line for line in lines if "opening runs" in line)
+    total, opening, training, recording = (
+        float(x)
+        for x in re.search(
+            r"in ([\d.]+)s: opening runs ([\d.]+)s, .* ([\d.]+)s \(recording and job ends ([\d.]+)s\)", done_line
+        ).groups()
+    )
+    report_line = next(line for line in lines if "report of sweep" in line)
+    report = float(re.search(r"jobs in ([\d.]+)s ->", report_line).group(1))
+    done = stamp(done_line)
+    return {
+        "startup": sweep - started,
+        "compose": launch - sweep,
+        "plan": done - total - launch,
+        "open_runs": opening,
+        "train_record": training,
+        "recording": recording,
+        "report": report,
+        "other": stamp(report_line) - report - done,
+        "exit": ended - stamp(report_line),
+    }
+
+
+def measure(ref: str | None, root: Path, seeds: int) -> dict:
+    """One run of the grid with ``seeds`` seeds from ``root``: wall, CPU, driver peak memory, breakdown."""
+    with tempfile.TemporaryDirectory() as folder:
+        started = time.time()
+        run = measured_run(root, ["-m", "experiment=paper_grid", f"seed=range({seeds})"], Path(folder))
+        ended = time.time()
+        checked = check(Path(folder), JOBS_PER_SEED * seeds, 50)
+    return {
+        "name": ref or "this checkout",
+        "seeds": seeds,
+        "wall": run.wall,
+        "cpu": run.cpu,
+        "peak_mb": run.peak_mb,
+        "checked": checked,
+        "phases": breakdown(run.output, started, ended),
+    }
+
+
+def show(result: dict) -> None:
+    phases = " ".join(f"{name}={seconds:.1f}s" for name, seconds in result["phases"].items())
+    print(
+        f"{result['name']:<16} seeds={result['seeds']} jobs={JOBS_PER_SEED * result['seeds']} "
+        f"wall={result['wall']:.1f}s cpu={result['cpu']:.1f}s driver_peak={result['peak_mb']:.0f}MB "
+        f"{result['checked']} {phases}",
+        flush=True,
     )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", default="10", help="comma-separated numbers of seeds, e.g. 10,100,1000")
     parser.add_argument("--against", help="a git ref to measure in the same run, e.g. the main this change left")
-    parser.add_argument("--slice-seeds", type=int, default=2)
+    parser.add_argument("--repeat", type=int, default=1, help="runs of each checkout per N, alternating")
+    parser.add_argument("--against-max-seeds", type=int, default=100, help="measure REF only up to this N")
+    parser.add_argument("--slice-seeds", type=int, default=2, help="basic launcher on a slice (0: skip)")
     args = parser.parse_args()
-    walls = {}
-    for ref in ([args.against] if args.against else []) + [None]:
-        name = ref or "this checkout"
-        with checkout(ref) as root, tempfile.TemporaryDirectory() as folder:
-            wall, log = run_train(root, ["experiment=paper_grid"], Path(folder))
-            walls[name] = wall
-            detail = breakdown(log, wall) if ref is None else ""
-            print(f"{name:<16} jobs=760 wall={wall:.1f}s {check(Path(folder), 760, 50)} {detail}")
-    if args.against:
-        print(f"speed-up against {args.against}: {walls[args.against] / walls['this checkout']:.2f}x")
-    slice_jobs = 2 * 2 * args.slice_seeds
-    with tempfile.TemporaryDirectory() as folder:
-        slice_args = ["-m", "hydra/launcher=basic", "replay.capacity=450,500", "agent.batch_size=10,150",
-                      f"seed=range({args.slice_seeds})", "mlflow.log_curve_png=false"]  # fmt: skip
-        slice_wall, _ = run_train(ROOT, slice_args, Path(folder))
-    estimate = 760 * slice_wall / slice_jobs
-    print(
-        f"basic launcher   jobs={slice_jobs} wall={slice_wall:.1f}s per_job={slice_wall / slice_jobs:.2f}s "
-        f"grid_estimate={estimate:.0f}s ({estimate / walls['this checkout']:.0f}x this checkout)"
-    )
+    seeds = [int(n) for n in args.seeds.split(",")]
+    results: list[dict] = []
+    with checkout(args.against) as baseline:
+        for n in seeds:
+            refs = [args.against] if args.against and n <= args.against_max_seeds else []
+            for _ in range(args.repeat):
+                for ref in [*refs, None]:
+                    results.append(measure(ref, baseline if ref else ROOT, n))
+                    show(results[-1])
+    for n in seeds:
+        best = {r["name"]: r for r in sorted(results, key=lambda r: -r["wall"]) if r["seeds"] == n}
+        line = " ".join(f"{name}: best wall {r['wall']:.1f}s peak {r['peak_mb']:.0f}MB" for name, r in best.items())
+        if args.against in best:
+            line += f"; speed-up {best[args.against]['wall'] / best['this checkout']['wall']:.2f}x"
+        print(f"seeds={n} {line}")
+    mine = {r["seeds"]: r for r in sorted(results, key=lambda r: -r["wall"]) if r["name"] == "this checkout"}
+    for small, large in zip(sorted(mine)[:-1], sorted(mine)[1:], strict=True):
+        a, b = mine[small], mine[large]
+        print(
+            f"growth {small}->{large} seeds ({large / small:.0f}x jobs): wall {b['wall'] / a['wall']:.2f}x "
+            f"({(b['wall'] - a['wall']) / (JOBS_PER_SEED * (large - small)) * 1e3:.2f} ms per extra job), "
+            f"driver peak {b['peak_mb'] / a['peak_mb']:.2f}x "
+            f"({(b['peak_mb'] - a['peak_mb']) / (JOBS_PER_SEED * (large - small)) * 1e3:.0f} kB per extra job)"
+        )
+    if args.slice_seeds:
+        slice_jobs = 2 * 2 * args.slice_seeds
+        with tempfile.TemporaryDirectory() as folder:
+            slice_args = ["-m", "hydra/launcher=basic", "replay.capacity=450,500", "agent.batch_size=10,150",
+                          f"seed=range({args.slice_seeds})", "mlflow.log_curve_png=false"]  # fmt: skip
+            wall = measured_run(ROOT, slice_args, Path(folder)).wall
+        estimate = 760 * wall / slice_jobs
+        print(f"basic launcher   jobs={slice_jobs} wall={wall:.1f}s per_job={wall / slice_jobs:.2f}s "
+              f"estimate for 760 jobs={estimate:.0f}s")  # fmt: skip
 
 
 if __name__ == "__main__":
