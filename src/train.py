@@ -31,7 +31,7 @@ from src.execution.batch import JobHooks, JobOutcome, NoHooks, batched
 from src.execution.execute import Part
 from src.execution.plan import Job, parts, plan_jobs, populations
 from src.execution.progress import Progress
-from src.tracking.runs import Record, Tracker, base_tags, flatten, now_ms
+from src.tracking.runs import Record, Tracker, base_tags, flatten
 from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name
 from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep, current_sweep
@@ -114,18 +114,13 @@ def job_names(jobs: Sequence[Job], overrides: Sequence[list[str]]) -> list[str]:
 def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Record:
     """Per-episode curves (step = episode, 1-based) and the summary (step 0); config, figure and the agent's final
     network (``src.agents``) as artifacts."""
-    now = now_ms()
+    record = Record()  # a pruned trial's agent stops early: its curves end in NaN, which is not logged
     exploration = "temperature" if job.cfg.exploration.kind == "boltzmann" else "epsilon"
-    curves = {name: getattr(result, name) for name in CURVE_METRICS} | {exploration: result.exploration}
-    logged = [
-        Metric(name, float(value), now, episode)
-        for name, values in curves.items()
-        for episode, value in enumerate(values, start=1)
-        if np.isfinite(value)  # a pruned trial's agent stops early
-    ]
-    logged += [Metric(name, float(value), now, 0) for name, value in summary.items()]
-    tags = {Tag.DIVERGED: "true"} if summary.get("diverged_at_episode") else {}
-    artifacts: dict = {"config.yaml": yaml.dump(job.resolved, Dumper=yaml.CSafeDumper, sort_keys=False)}
+    record.curves = {name: getattr(result, name) for name in CURVE_METRICS} | {exploration: result.exploration}
+    record.metrics = [Metric(name, float(value), record.logged_at, 0) for name, value in summary.items()]
+    record.tags = {Tag.DIVERGED: "true"} if summary.get("diverged_at_episode") else {}
+    artifacts = record.artifacts
+    artifacts["config.yaml"] = yaml.dump(job.resolved, Dumper=yaml.CSafeDumper, sort_keys=False)
     if job.cfg.mlflow.log_agent and result.weights:
         from src.agents import AGENT_ARTIFACT, save_agent  # torch is imported only when an agent is saved
 
@@ -135,7 +130,7 @@ def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Reco
 
         title = ", ".join(f"{k} = {v:.4f}" for k, v in summary.items())
         artifacts["learning_curve.png"] = functools.partial(learning_curve, result.episode_return, title=title)
-    return Record(metrics=logged, tags=tags, artifacts=artifacts)
+    return record
 
 
 def train_jobs(cfgs: Sequence[DictConfig], hooks: JobHooks, backend: Backend, population_size: int = 0) -> None:

@@ -6,6 +6,7 @@ import os
 import signal
 import threading
 import time
+import uuid
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from mlflow.tracking import MlflowClient
 
 from src.tracking.runs import Record, Tracker, interrupts_held, open_experiment
 from src.tracking.schema import RunKind, Tag, runs_filter
-from src.tracking.sqlstore import NewRun, metric_curves
+from src.tracking.sqlstore import NewRun, metric_curves, time_ordered_ids
 
 
 def busy(seconds: float) -> None:
@@ -65,19 +66,24 @@ def test_nested_holds_deliver_once_after_the_outer_block(sigterm_log):
 
 
 def curves_record(nan_at: int | None = None) -> Record:
+    """Metrics (a NaN among them, an inf), curves (a NaN, an inf, an all-NaN one: not logged) and an artifact."""
     now = int(time.time() * 1000)
     values = [float(v) for v in range(1, 6)]
     if nan_at is not None:
         values[nan_at] = math.nan
     metrics = [Metric("episode_return", v, now, step) for step, v in enumerate(values, start=1)]
     metrics += [Metric("loss", math.inf, now, 1), Metric("convergence_stability", 0.9, now, 0)]
-    return Record(metrics=metrics, tags={"extra": "yes"})
+    curves = {"mean_max_q": np.array([0.5, math.inf, 2.0, math.nan]), "epsilon": np.array([math.nan])}
+    curves["grad_steps"] = np.arange(3)
+    return Record(metrics=metrics, tags={"extra": "yes"}, curves=curves, artifacts={"config.yaml": "a: 1\n"})
 
 
 def run_view(client, run_id: str) -> dict:
     run = client.get_run(run_id)
     tags = {k: v for k, v in run.data.tags.items()}
-    history = [(m.step, m.value) for m in client.get_metric_history(run_id, "episode_return")]
+    keys = ("episode_return", "loss", "mean_max_q", "epsilon", "grad_steps")
+    history = {k: sorted((m.step, m.timestamp, m.value) for m in client.get_metric_history(run_id, k)) for k in keys}
+    artifacts = {a.path for a in client.list_artifacts(run_id)}
     return {
         "status": run.info.status,
         "name": run.info.run_name,
@@ -88,7 +94,8 @@ def run_view(client, run_id: str) -> dict:
         "tags": tags,
         "params": run.data.params,
         "metrics": run.data.metrics,
-        "history": [(s, "nan" if math.isnan(v) else v) for s, v in history],
+        "history": {k: [(s, t, "nan" if math.isnan(v) else v) for s, t, v in h] for k, h in history.items()},
+        "artifacts_logged": artifacts,
     }
 
 
@@ -103,9 +110,14 @@ def test_bulk_writes_read_back_as_mlflows_own(request, tracking_uri, nan_at, sto
     (a,) = bulk.open([new])
     (b,) = plain.open([new])
     assert run_view(bulk.client, a)["status"] == "RUNNING"
-    bulk.finish({a: curves_record(nan_at)})
-    plain.finish({b: curves_record(nan_at)})
-    assert run_view(bulk.client, a) == run_view(plain.client, b)
+    record = curves_record(nan_at)
+    bulk.finish({a: record})
+    plain.finish({b: record})
+    view = run_view(bulk.client, a)
+    assert view == run_view(plain.client, b)
+    assert view["history"]["mean_max_q"] == [(1, record.logged_at, 0.5), (3, record.logged_at, 2.0)]
+    assert view["history"]["epsilon"] == [] and "epsilon" not in view["metrics"]
+    assert view["metrics"]["grad_steps"] == 2.0 and view["artifacts_logged"] == {"config.yaml"}
     found = bulk.client.search_runs([bulk.experiment_id], runs_filter(RunKind.JOB, status="FINISHED", seed="3"))
     assert {r.info.run_id for r in found} == {a, b}
     for key in ("episode_return", "loss"):  # read back in bulk exactly as MLflow's history (NaN; inf as it stores it)
@@ -168,3 +180,12 @@ def test_an_experiment_made_elsewhere_is_tagged_for_the_ui(tracking_uri):
     client, experiment_id = open_experiment(tracking_uri, "made-by-mlflow")
     assert experiment_id == made
     assert client.get_experiment(made).tags["mlflow.experimentKind"] == "custom_model_development"
+
+
+def test_bulk_run_ids_sort_by_creation():
+    """Version 7 UUIDs, 32 hex digits as MLflow's ids, in the order made; unique."""
+    first, second = time_ordered_ids(3000), time_ordered_ids(5)
+    assert first == sorted(first) and len(set(first + second)) == 3005
+    for run_id in first[:3] + second:
+        parsed = uuid.UUID(hex=run_id)
+        assert len(run_id) == 32 and parsed.version == 7 and parsed.variant == uuid.RFC_4122

@@ -27,10 +27,12 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import mlflow
+import numpy as np
 from mlflow.entities import Metric, Param, RunStatus, RunTag
 from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 from mlflow.tracking import MlflowClient
 from mlflow.tracking.context.registry import resolve_tags
+from mlflow.utils.file_utils import local_file_uri_to_path
 
 from src.tracking import sqlstore
 from src.tracking.schema import EXPERIMENT_TAGS, RunKind, Tag
@@ -191,17 +193,31 @@ def system_tags() -> dict[str, str]:
     return resolve_tags() | ({Tag.GIT_COMMIT: commit} if commit != "unknown" else {})
 
 
+def now_ms() -> int:
+    return int(time.time() * 1000)
+
+
 @dataclass
 class Record:
-    """What a run gets when it ends: metrics, extra tags and artifact files (name -> text, or a writer)."""
+    """What a run gets when it ends: metrics, curves, extra tags and artifact files (name -> text, or a writer).
+
+    A curve is a metric per step: element i at step i + 1, all at ``logged_at``; its non-finite elements are not
+    logged (an agent stopped early has NaN after its last episode)."""
 
     metrics: list[Metric] = field(default_factory=list)
     tags: dict[str, str] = field(default_factory=dict)
     artifacts: dict[str, str | Callable[[Path], None]] = field(default_factory=dict)
+    curves: dict[str, np.ndarray] = field(default_factory=dict)
+    logged_at: int = field(default_factory=now_ms)
 
-
-def now_ms() -> int:
-    return int(time.time() * 1000)
+    def all_metrics(self) -> list[Metric]:
+        """The curves' points as metrics, then ``metrics``."""
+        points = [
+            Metric(name, value, self.logged_at, step)
+            for name, values in self.curves.items()
+            for step, value in sqlstore.curve_points(values)
+        ]
+        return points + self.metrics
 
 
 def summary_metrics(values: Mapping[str, float], step: int = 0) -> list[Metric]:
@@ -271,19 +287,26 @@ class Tracker:
         unknown = [i for i in records if i not in self.open_runs]
         if unknown:
             raise ValueError(f"runs {unknown} are not open in this tracker: only an open run can end")
+        local = {i for i, r in records.items() if r.artifacts and self.open_runs[i].startswith("file:")}
+        for run_id in local:  # a local artifact store: the files straight into the run's folder
+            self._stage(records[run_id].artifacts, Path(local_file_uri_to_path(self.open_runs[run_id])))
         with tempfile.TemporaryDirectory() as staging:
-            folders = {i: self._stage(r.artifacts, Path(staging) / i) for i, r in records.items() if r.artifacts}
+            folders = {
+                i: self._stage(r.artifacts, Path(staging) / i)
+                for i, r in records.items()
+                if r.artifacts and i not in local
+            }
             self._end_staged(records, folders, status)
 
     def _end_staged(self, records: Mapping[str, Record], folders: Mapping[str, Path], status: int) -> None:
         """Runs created in bulk end in one transaction; the others through the client, a pool thread each."""
         fresh = {i: r for i, r in records.items() if i in self.fresh}
-        for run_id in fresh.keys() & folders.keys():  # a local store: files straight into the run's folder
+        for run_id in fresh.keys() & folders.keys():
             get_artifact_repository(self.open_runs[run_id]).log_artifacts(str(folders[run_id]))
         end = now_ms()
         with interrupts_held():
             if fresh:
-                rows = [(i, r.metrics, r.tags) for i, r in fresh.items()]
+                rows = [(i, r.metrics, r.curves, r.logged_at, r.tags) for i, r in fresh.items()]
                 retry(sqlstore.finish_runs, self.client, rows, status, end)
             others = [(i, r, folders.get(i)) for i, r in records.items() if i not in self.fresh]
             list(self._calls().map(lambda item: self._end_one(*item, status, end), others))
@@ -294,21 +317,18 @@ class Tracker:
     def _end_one(self, run_id: str, record: Record, folder: Path | None, status: int, end: int) -> None:
         """Through the client (in a pool thread): the staged artifacts, metrics and tags, then the status."""
         if folder is not None:
-            uri = self.open_runs[run_id]
-            if uri.startswith("file:"):
-                get_artifact_repository(uri).log_artifacts(str(folder))
-            else:
-                retry(self.client.log_artifacts, run_id, str(folder))
+            retry(self.client.log_artifacts, run_id, str(folder))
         tags = [mlflow.entities.RunTag(k, v) for k, v in record.tags.items()]
-        for start in range(0, max(len(record.metrics), 1), METRICS_PER_CALL):
-            chunk = record.metrics[start : start + METRICS_PER_CALL]
+        metrics = record.all_metrics()
+        for start in range(0, max(len(metrics), 1), METRICS_PER_CALL):
+            chunk = metrics[start : start + METRICS_PER_CALL]
             retry(self.client.log_batch, run_id, metrics=chunk, tags=tags if start == 0 else [])
         retry(self.client.set_terminated, run_id, RunStatus.to_string(status), end)
 
     @staticmethod
     def _stage(artifacts: Mapping[str, str | Callable[[Path], None]], folder: Path) -> Path:
         """The artifact files in ``folder``, made in this thread (matplotlib's pyplot is not thread-safe)."""
-        folder.mkdir(parents=True)
+        folder.mkdir(parents=True, exist_ok=True)
         for name, content in artifacts.items():
             if callable(content):
                 content(folder / name)

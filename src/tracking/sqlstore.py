@@ -11,6 +11,8 @@ API exactly as runs written by MLflow's client; it fails loudly if MLflow change
 from __future__ import annotations
 
 import math
+import secrets
+import time
 import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -76,6 +78,14 @@ class NewRun:
     params: Mapping[str, str]
 
 
+def time_ordered_ids(count: int) -> list[str]:
+    """``count`` run ids (32 hex digits, as MLflow's) that sort by creation: UUID version 7 (RFC 9562), the time
+    in ms, then a counter from a random start. New runs' rows then go to the end of the metrics table's run-id
+    indexes rather than all over them (MLflow's random ids make every insert of a large grid touch another page)."""
+    millis, start = time.time_ns() // 1_000_000, secrets.randbits(61)
+    return [uuid.UUID(int=(millis << 80) | (0x7 << 76) | (0b10 << 62) | (start + i)).hex for i in range(count)]
+
+
 def create_runs(
     client: MlflowClient, experiment_id: str, runs: Sequence[NewRun], start_time: int
 ) -> list[tuple[str, str]]:
@@ -84,7 +94,7 @@ def create_runs(
     engine = sql_engine(client)
     assert engine is not None
     location = client.get_experiment(experiment_id).artifact_location
-    ids = [uuid.uuid4().hex for _ in runs]
+    ids = time_ordered_ids(len(runs))
     uris = [append_to_uri_path(location, run_id, SqlAlchemyStore.ARTIFACTS_FOLDER_NAME) for run_id in ids]
     rows = [
         {
@@ -106,15 +116,11 @@ def create_runs(
         for run_id, uri, run in zip(ids, uris, runs, strict=True)
     ]
     tags = [
-        {"run_uuid": run_id, "key": key, "value": value}
+        (key, value, run_id)
         for run_id, run in zip(ids, runs, strict=True)
         for key, value in {**run.tags, "mlflow.runName": run.name}.items()
     ]
-    params = [
-        {"run_uuid": run_id, "key": key, "value": value}
-        for run_id, run in zip(ids, runs, strict=True)
-        for key, value in run.params.items()
-    ]
+    params = [(key, value, run_id) for run_id, run in zip(ids, runs, strict=True) for key, value in run.params.items()]
     with engine.begin() as connection:
         connection.execute(sqlalchemy.insert(SqlRun.__table__), rows)
         _insert(connection, SqlTag, tags)
@@ -122,39 +128,40 @@ def create_runs(
     return list(zip(ids, uris, strict=True))
 
 
+def curve_points(values: np.ndarray) -> list[tuple[int, float]]:
+    """A curve's logged points: (step, value) of its finite elements, element i at step i + 1."""
+    steps = np.flatnonzero(np.isfinite(values))
+    return list(zip((steps + 1).tolist(), np.asarray(values, dtype=float)[steps].tolist(), strict=True))
+
+
 def finish_runs(
     client: MlflowClient,
-    records: Sequence[tuple[str, Sequence[Metric], Mapping[str, str]]],
+    records: Sequence[tuple[str, Sequence[Metric], Mapping[str, np.ndarray], int, Mapping[str, str]]],
     status: int,
     end_time: int,
 ) -> None:
-    """For each (run id, metrics, tags) of runs created by ``create_runs`` that logged no metric yet: log the
-    metrics and tags, and end the run with ``status``, all in one transaction (``log_batch``, ``set_terminated``)."""
+    """For each (run id, metrics, curves, curves' timestamp, tags) of runs created by ``create_runs`` that logged
+    no metric yet: log the curves (``Record``), the metrics and the tags, and end the run with ``status``, all in
+    one transaction (``log_batch``, ``set_terminated``)."""
     engine = sql_engine(client)
     assert engine is not None
     store = store_of(client)
     metric_rows, latest, tags = [], {}, []
-    for run_id, metrics, run_tags in records:
+    for run_id, metrics, curves, logged_at, run_tags in records:
+        for key, values in curves.items():  # finite values, at increasing steps: the last is the latest
+            points = curve_points(values)
+            metric_rows += [(key, value, logged_at, step, False, run_id) for step, value in points]
+            if points:
+                latest[run_id, key] = metric_rows[-1]
         for metric in metrics:
             is_nan, value = store.sanitize_metric_value(float(metric.value))
-            row = {
-                "run_uuid": run_id,
-                "key": metric.key,
-                "value": value,
-                "timestamp": metric.timestamp,
-                "step": metric.step,
-                "is_nan": is_nan,
-            }
+            row = (metric.key, value, metric.timestamp, metric.step, is_nan, run_id)
             metric_rows.append(row)
             best = latest.get((run_id, metric.key))
-            if best is None or (row["step"], row["timestamp"], row["value"]) > (
-                best["step"],
-                best["timestamp"],
-                best["value"],
-            ):
+            if best is None or (row[3], row[2], row[1]) > (best[3], best[2], best[1]):
                 latest[run_id, metric.key] = row
-        tags += [{"run_uuid": run_id, "key": key, "value": value} for key, value in run_tags.items()]
-    run_ids = [run_id for run_id, _, _ in records]
+        tags += [(key, value, run_id) for key, value in run_tags.items()]
+    run_ids = [run_id for run_id, *_ in records]
     with engine.begin() as connection:
         _insert(connection, SqlMetric, metric_rows)
         _insert(connection, SqlLatestMetric, list(latest.values()))
@@ -162,9 +169,24 @@ def finish_runs(
         _end(connection, run_ids, status, end_time)
 
 
-def _insert(connection: sqlalchemy.Connection, model: Any, rows: list[dict]) -> None:
-    if rows:
-        connection.execute(sqlalchemy.insert(model.__table__), rows)
+METRIC_COLUMNS = ("key", "value", "timestamp", "step", "is_nan", "run_uuid")
+COLUMNS = {"metrics": METRIC_COLUMNS, "latest_metrics": METRIC_COLUMNS, "tags": ("key", "value", "run_uuid")}
+COLUMNS |= {"params": COLUMNS["tags"]}
+
+
+def _insert(connection: sqlalchemy.Connection, model: Any, rows: list[tuple]) -> None:
+    """Insert rows (tuples in the order of ``COLUMNS``): straight through the driver on sqlite (SQLAlchemy's
+    executemany prepares each row's parameters in Python: most of the time of a grid's 2 million metric rows),
+    else through SQLAlchemy Core, which batches them into multi-row statements."""
+    if not rows:
+        return
+    table = model.__table__
+    columns = COLUMNS[table.name]
+    if connection.dialect.name == "sqlite":
+        marks = ", ".join("?" * len(columns))
+        connection.exec_driver_sql(f"INSERT INTO {table.name} ({', '.join(columns)}) VALUES ({marks})", rows)
+    else:
+        connection.execute(sqlalchemy.insert(table), [dict(zip(columns, row, strict=True)) for row in rows])
 
 
 def _end(connection: sqlalchemy.Connection, run_ids: list[str], status: int, end_time: int) -> None:
