@@ -2,11 +2,14 @@
 
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from hydra.core.utils import JobReturn
 from hydra.types import RunMode
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from hydra_plugins.ddqn_stability._compose import FastSweepComposer
-from hydra_plugins.ddqn_stability._jobs import to_yaml
+from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
+from hydra_plugins.ddqn_stability._jobs import LazyJobReturn, YamlCache, to_yaml
 from tests.conftest import CONF
 
 
@@ -42,3 +45,60 @@ def test_job_files_are_omegaconfs_yaml():
     task = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
     for node in (hydra_node, task, cfg.hydra.overrides.task):
         assert to_yaml(OmegaConf.to_container(node, resolve=False, enum_to_str=True)) == OmegaConf.to_yaml(node)
+
+
+VALUES = st.one_of(
+    st.booleans(),
+    st.integers(-3, 3),
+    st.floats(allow_nan=False, width=32),
+    st.text(alphabet="ab :#'\"\n-{}[]yes", max_size=12),
+    st.none(),
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(extras=st.lists(st.lists(VALUES, min_size=1, max_size=3), min_size=2, max_size=6))
+def test_cached_job_files_are_omegaconfs_yaml(extras):
+    """Jobs' .hydra texts from the entry cache equal OmegaConf.to_yaml, whatever the entries seen before
+    (True, 1 and 1.0; strings YAML must quote or fold)."""
+    cache = YamlCache(variants=3)
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        master = loader.load_configuration("train", ["train.episodes=4"], RunMode.MULTIRUN)
+        fast = FastSweepComposer(loader)
+        for seed, values in enumerate(extras):
+            extra = "[" + ",".join(repr(v) if isinstance(v, str) else str(v).lower() for v in values) + "]"
+            config = fast.load_sweep_config(master, [f"seed={seed % 2}", f"+extra={extra}", f"+flag={values[0]!r}"])
+            full = OmegaConf.to_container(config, resolve=False, enum_to_str=True)
+            hydra_node = full.pop("hydra")
+            task = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
+            assert cache.entries(full) == OmegaConf.to_yaml(task)
+            assert "hydra:\n" + cache.entries(hydra_node, ("hydra",)) == OmegaConf.to_yaml(
+                OmegaConf.masked_copy(config, "hydra")
+            )
+
+
+def test_a_config_composed_for_the_sweepers_check_is_the_launchers():
+    """BasicSweeper composes each job to check it, then the launcher composes it again: once is enough."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        master = loader.load_configuration("train", ["train.episodes=4"], RunMode.MULTIRUN)
+        composer = install(loader)
+        assert install(loader) is composer
+        checked = loader.load_sweep_config(master, ["seed=3"])  # as validate_batch_is_legal calls it
+        assert composer.take(master, ["seed=3"]) is checked
+        again = composer.take(master, ["seed=3"])  # handed out once: a new config after that
+        assert again is not checked and OmegaConf.to_container(again) == OmegaConf.to_container(checked)
+        assert composer.checked == {}
+
+
+def test_a_jobs_return_makes_its_task_config_when_read():
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["seed=4"], return_hydra_config=True)
+    ret = LazyJobReturn(hydra_cfg=cfg)
+    assert ret._cfg is None
+    task = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    assert OmegaConf.to_container(ret.cfg) == OmegaConf.to_container(task)
+    assert "hydra" not in ret.cfg and ret.cfg is ret.cfg
+    ret.cfg = "set"
+    assert ret.cfg == "set" and JobReturn(cfg="x").cfg == "x"

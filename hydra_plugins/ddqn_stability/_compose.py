@@ -6,7 +6,8 @@ paper's 760 jobs. Value overrides (``key=value``) never change the defaults list
 its config-group template plus its values, with the override bookkeeping set as
 ``load_sweep_config`` sets it. A template is kept pickled: unpickling copies it about six
 times faster than ``copy.deepcopy``. The population launcher installs this on Hydra's config loader,
-so whichever sweeper runs (basic, Optuna) gets the fast path.
+so whichever sweeper runs (basic, Optuna) gets the fast path; and a sweeper that composes each job to check it
+(``BasicSweeper``) composes it for the launcher, which takes that config rather than composing it again.
 """
 
 import pickle
@@ -27,6 +28,19 @@ class FastSweepComposer:
         self.templates: dict[tuple, tuple[DictConfig, bytes]] = {}
         self.parsed: dict[str, Override] = {}  # a grid repeats each value override many times
         self.structural: dict[tuple[int, str], bool] = {}
+        self.checked: dict[tuple[int, tuple[str, ...]], DictConfig] = {}  # composed by a sweeper's check, unused
+
+    def check(self, master_config: DictConfig, sweep_overrides: list[str]) -> DictConfig:
+        """``load_sweep_config`` for a sweeper's check that a job composes (``Sweeper.validate_batch_is_legal``
+        throws the config away): kept for the launcher's ``take``, so that each job is composed once."""
+        config = self.load_sweep_config(master_config, sweep_overrides)
+        self.checked[id(master_config), tuple(sweep_overrides)] = config
+        return config
+
+    def take(self, master_config: DictConfig, sweep_overrides: list[str]) -> DictConfig:
+        """The job's config: the one its check composed (handed out once), else composed now."""
+        found = self.checked.pop((id(master_config), tuple(sweep_overrides)), None)
+        return found if found is not None else self.load_sweep_config(master_config, sweep_overrides)
 
     def _changes_defaults(self, override: Override, master: DictConfig) -> bool:
         key = override.key_or_group
@@ -63,7 +77,11 @@ class FastSweepComposer:
         return config
 
 
-def install(config_loader) -> None:
-    """Make ``config_loader.load_sweep_config`` the fast one (once)."""
-    if not isinstance(getattr(config_loader.load_sweep_config, "__self__", None), FastSweepComposer):
-        config_loader.load_sweep_config = FastSweepComposer(config_loader).load_sweep_config
+def install(config_loader) -> FastSweepComposer:
+    """Make ``config_loader.load_sweep_config`` the fast one (once), keeping what a sweeper's check composes for
+    the launcher (``take``); the composer."""
+    composer = getattr(config_loader.load_sweep_config, "__self__", None)
+    if not isinstance(composer, FastSweepComposer):
+        composer = FastSweepComposer(config_loader)
+        config_loader.load_sweep_config = composer.check
+    return composer

@@ -5,8 +5,9 @@
 set and ``hydra.job.env_set`` applied, as in ``run_job``. A job's config is its own object (the
 launcher composes each), so ``HydraConfig`` and ``JobReturn.hydra_cfg`` are that config itself
 (``run_job`` deep-copies its hydra node for them; ``hydra_cfg.hydra`` is the same either way), and
-the YAML files are written with libyaml's emitter and OmegaConf's representation of strings (the
-same text as ``OmegaConf.to_yaml``, tested).
+``JobReturn.cfg`` (``run_job``'s copy without the hydra node) is made when first read. The YAML files
+are written with libyaml's emitter and OmegaConf's representation of strings, each entry's text kept
+for the next job with an equal entry (the same text as ``OmegaConf.to_yaml``, tested).
 """
 
 import os
@@ -38,6 +39,33 @@ def to_yaml(container: Any) -> str:
     return yaml.dump(container, default_flow_style=False, allow_unicode=True, sort_keys=False, Dumper=_DUMPER)
 
 
+class YamlCache:
+    """``to_yaml`` of many jobs' configs that share most of their entries. In block style a mapping's text is its
+    entries' texts one after another, so an entry equal to one seen before at the same place (the same ``repr``:
+    ``True``, ``1`` and ``1.0`` differ) reuses that text; at most ``variants`` texts are kept per place."""
+
+    def __init__(self, variants: int = 64) -> None:
+        self.variants = variants
+        self.texts: dict[tuple, dict[str, str]] = {}
+
+    def entries(self, mapping: dict, under: tuple[str, ...] = ()) -> str:
+        """The text of a non-empty ``mapping``'s entries, nested in the keys ``under`` (their lines left out)."""
+        return "".join(self._entry(under, key, value) for key, value in mapping.items())
+
+    def _entry(self, under: tuple[str, ...], key: Any, value: Any) -> str:
+        seen = self.texts.setdefault((under, key), {})
+        identity = repr(value)
+        if identity not in seen:
+            nested: Any = {key: value}
+            for outer in reversed(under):
+                nested = {outer: nested}
+            text = to_yaml(nested).split("\n", len(under))[-1]  # without the lines of the keys it is nested in
+            if len(seen) >= self.variants:
+                return text
+            seen[identity] = text
+        return seen[identity]
+
+
 def _container(config: DictConfig | ListConfig) -> Any:
     return OmegaConf.to_container(config, resolve=False, enum_to_str=True)
 
@@ -49,6 +77,21 @@ def _set_hydra_config(config: DictConfig) -> None:
     HydraConfig.instance().cfg = config
 
 
+class LazyJobReturn(JobReturn):
+    """A ``JobReturn`` whose ``cfg`` (the job's config without its hydra node, a copy as ``run_job``'s) is made
+    when first read: a sweep of thousands of jobs whose returns nobody reads keeps no second copy of each."""
+
+    @property  # type: ignore[override]
+    def cfg(self) -> Any:
+        if self._cfg is None and self.hydra_cfg is not None:
+            self._cfg = OmegaConf.masked_copy(self.hydra_cfg, [k for k in self.hydra_cfg if k != "hydra"])
+        return self._cfg
+
+    @cfg.setter
+    def cfg(self, value: Any) -> None:
+        self._cfg = value
+
+
 class HydraJobs:
     """The hooks of ``src.execution.batch.JobHooks`` for a launcher's composed job configs."""
 
@@ -58,6 +101,7 @@ class HydraJobs:
         self.configs = list(configs)
         self.started: dict[int, tuple[JobReturn, DictConfig]] = {}
         self.ended: dict[int, JobReturn] = {}
+        self.yaml = YamlCache()
 
     def start(self, index: int) -> None:
         config = self.configs[index]
@@ -65,8 +109,7 @@ class HydraJobs:
         with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
             config.hydra.runtime.output_dir = os.path.abspath(output_dir)
         _set_hydra_config(config)
-        task_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
-        ret = JobReturn(overrides=list(config.hydra.overrides.task), cfg=task_cfg, hydra_cfg=config)
+        ret = LazyJobReturn(overrides=list(config.hydra.overrides.task), hydra_cfg=config)
         ret.working_dir = os.getcwd()
         Path(output_dir).mkdir(parents=True, exist_ok=True)
         if config.hydra.output_subdir is not None:
@@ -75,12 +118,12 @@ class HydraJobs:
             full = _container(config)  # one traversal for the three files
             hydra_node = full.pop("hydra")
             files = {
-                "config.yaml": full,
-                "hydra.yaml": {"hydra": hydra_node},
-                "overrides.yaml": hydra_node["overrides"]["task"],
+                "config.yaml": self.yaml.entries(full) if full else to_yaml(full),
+                "hydra.yaml": "hydra:\n" + self.yaml.entries(hydra_node, ("hydra",)),
+                "overrides.yaml": to_yaml(hydra_node["overrides"]["task"]),
             }
-            for name, container in files.items():
-                (folder / name).write_text(to_yaml(container), encoding="utf-8")
+            for name, text in files.items():
+                (folder / name).write_text(text, encoding="utf-8")
         with env_override(config.hydra.job.env_set):
             self.callbacks.on_job_start(config=config, task_function=self.task_function)
         self.started[index] = (ret, config)
