@@ -7,16 +7,20 @@ run, the two alternating; and Hydra's basic launcher on a slice of the grid. Che
         [--against-max-seeds 100] [--slice-seeds 2]
 
 Prints one line per run: wall time; CPU time of the command and its worker processes; the driver's peak memory
-(its own maximum resident set, workers excluded); and the breakdown from the command's log lines (start-up:
-imports, master config, fresh store and sweep run; compose: the sweeper's and the launcher's job configs; plan:
-checks, hashes and finished jobs; open runs; train and record, of which the driver's recording and job ends;
-the report; exit). Then per N the best wall of each checkout, and how wall time and memory grow with N.
+(its own maximum resident set, workers excluded); a digest of its results (every job and setup run's metric
+histories, the report's setups.csv and report.md: the same digest, the same numbers); and the breakdown from the
+command's log lines (start-up: imports, master config, fresh store and sweep run; compose: the sweeper's and the
+launcher's job configs; plan: checks, hashes and finished jobs; open runs; train and record, of which the driver's
+recording and job ends; the report; exit). Then per N the best wall of each checkout, whether their results are
+identical, and how wall time and memory grow with N.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import re
+import sqlite3
 import sys
 import tempfile
 import time
@@ -49,6 +53,24 @@ def check(store: Path, jobs: int, episodes: int) -> str:
     if not (len(runs) == complete == dirs == jobs):
         raise SystemExit(f"incomplete sweep: {len(runs)} finished runs, {complete} full curves, {dirs} job dirs")
     return f"runs={len(runs)} curves={complete}x{episodes} job_dirs={dirs}"
+
+
+def results_digest(store: Path) -> str:
+    """A digest of the sweep's results: every job and setup run's metric histories (by run name, key and step,
+    values to the bit), and the report's setups.csv and report.md."""
+    connection = sqlite3.connect(store / "mlflow.db")
+    rows = connection.execute(
+        "SELECT r.name, m.key, m.step, m.value, m.is_nan FROM metrics m JOIN runs r ON r.run_uuid = m.run_uuid "
+        "WHERE r.name NOT LIKE 'sweep-%' ORDER BY r.name, m.key, m.step"
+    )
+    digest = hashlib.sha1()
+    for name, key, step, value, is_nan in rows:
+        digest.update(f"{name} {key} {step} {float(value).hex()} {is_nan}\n".encode())
+    connection.close()
+    report = next(store.glob("multirun/report"))
+    for name in ("setups.csv", "report.md"):
+        digest.update((report / name).read_bytes())
+    return digest.hexdigest()[:12]
 
 
 def breakdown(log: str, started: float, ended: float) -> dict[str, float]:
@@ -86,6 +108,7 @@ def measure(ref: str | None, root: Path, seeds: int) -> dict:
         run = measured_run(root, ["-m", "experiment=paper_grid", f"seed=range({seeds})"], Path(folder))
         ended = time.time()
         checked = check(Path(folder), JOBS_PER_SEED * seeds, 50)
+        digest = results_digest(Path(folder))
     return {
         "name": ref or "this checkout",
         "seeds": seeds,
@@ -93,6 +116,7 @@ def measure(ref: str | None, root: Path, seeds: int) -> dict:
         "cpu": run.cpu,
         "peak_mb": run.peak_mb,
         "checked": checked,
+        "results": digest,
         "phases": breakdown(run.output, started, ended),
     }
 
@@ -102,7 +126,7 @@ def show(result: dict) -> None:
     print(
         f"{result['name']:<16} seeds={result['seeds']} jobs={JOBS_PER_SEED * result['seeds']} "
         f"wall={result['wall']:.1f}s cpu={result['cpu']:.1f}s driver_peak={result['peak_mb']:.0f}MB "
-        f"{result['checked']} {phases}",
+        f"{result['checked']} results={result['results']} {phases}",
         flush=True,
     )
 
@@ -129,6 +153,8 @@ def main() -> None:
         line = " ".join(f"{name}: best wall {r['wall']:.1f}s peak {r['peak_mb']:.0f}MB" for name, r in best.items())
         if args.against in best:
             line += f"; speed-up {best[args.against]['wall'] / best['this checkout']['wall']:.2f}x"
+            same = len({r["results"] for r in results if r["seeds"] == n}) == 1
+            line += f"; results {'identical' if same else 'DIFFERENT'} (curves, metrics, setups.csv, report.md)"
         print(f"seeds={n} {line}")
     mine = {r["seeds"]: r for r in sorted(results, key=lambda r: -r["wall"]) if r["name"] == "this checkout"}
     for small, large in zip(sorted(mine)[:-1], sorted(mine)[1:], strict=True):
