@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy import stats as scipy_stats
 
-from src.analysis import metrics, stats
+from src.analysis import metrics, report, stats
 from src.analysis.report import analyze, csv_jobs, setup_metrics, write_outputs
 
 CURVE = np.array([0, 10, 5, 20, 15, 30, 10, 40, 50, 45.0])  # diffs 10 -5 15 -5 15 -20 30 10 -5
@@ -182,3 +182,16 @@ def test_paired_tests_by_hand():
     (result,) = stats.compare([("x", a, b)])
     assert result.p_paired == pytest.approx(t_p) and result.p_paired_holm == pytest.approx(t_p)
     assert result.n_pairs == 4 and np.isnan(stats.compare([("y", [1.0, 2.0], [3.0, 4.0])])[0].p_paired)
+
+
+def test_setups_analyzed_in_worker_processes_are_those_analyzed_here(monkeypatch):
+    """With enough setups the report's per-setup statistics run in forked workers: the same table, to the bit."""
+    rng = np.random.default_rng(3)
+    grid = [(s, k) for s in range(20) for k in range(3)]
+    rows = [{"run_id": f"{s}-{k}", "seed": k, "setup": f"s{s}", "params": {"x": str(s)}} for s, k in grid]
+    jobs = pd.DataFrame([{**row, "returns": rng.uniform(0, 200, 8)} for row in rows])
+    parallel = analyze(jobs, 0, 200)
+    monkeypatch.setattr(report, "parallel_map", lambda function, items: [function(item) for item in items])
+    pd.testing.assert_frame_equal(parallel, analyze(jobs, 0, 200), check_exact=True)
+    assert list(parallel["setup"]) == [f"s{s}" for s in range(20)]
+    assert report.parallel_map(abs, list(range(-40, 0))) == list(range(40, 0, -1))

@@ -6,10 +6,15 @@ points they need.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
+import multiprocessing
+import os
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pandas as pd
@@ -23,6 +28,7 @@ from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep
 
 log = logging.getLogger(__name__)
+T, R = TypeVar("T"), TypeVar("R")
 NOT_SETUP = ("seed", "mlflow.")  # params that do not define a setup
 
 CURVE = "episode_return"
@@ -109,15 +115,27 @@ def analyze(jobs: pd.DataFrame, r_min: float, r_max: float) -> pd.DataFrame:
     """setups x metrics from a job table (columns setup, seed, params, returns, optionally diverged). A diverged
     seed (non-finite loss or Q-values) is counted in ``n_diverged`` and left out of every metric: its flat
     returns would otherwise score as stable."""
-    rows = []
-    for setup, group in jobs.groupby("setup", sort=False):
-        diverged = group["diverged"] if "diverged" in group else pd.Series(False, index=group.index)
-        healthy = group[~diverged].sort_values("seed")
-        seeds = ",".join(map(str, sorted(healthy["seed"])))
-        values = setup_metrics(np.stack(healthy["returns"].to_list()), r_min, r_max) if len(healthy) else {}
-        counts = {"n_seeds": float(len(healthy)), "n_diverged": float(diverged.sum())}
-        rows.append({"setup": setup, **group["params"].iloc[0], **values, **counts, "seeds": seeds})
-    return pd.DataFrame(rows)
+    groups = [group for _, group in jobs.groupby("setup", sort=False)]
+    return pd.DataFrame(parallel_map(functools.partial(_setup_row, r_min=r_min, r_max=r_max), groups))
+
+
+def _setup_row(group: pd.DataFrame, r_min: float, r_max: float) -> dict:
+    diverged = group["diverged"] if "diverged" in group else pd.Series(False, index=group.index)
+    healthy = group[~diverged].sort_values("seed")
+    seeds = ",".join(map(str, sorted(healthy["seed"])))
+    values = setup_metrics(np.stack(healthy["returns"].to_list()), r_min, r_max) if len(healthy) else {}
+    counts = {"n_seeds": float(len(healthy)), "n_diverged": float(diverged.sum())}
+    return {"setup": group["setup"].iloc[0], **group["params"].iloc[0], **values, **counts, "seeds": seeds}
+
+
+def parallel_map(function: Callable[[T], R], items: list[T], per_worker: int = 8) -> list[R]:
+    """``[function(item) for item in items]``, in forked worker processes, one per CPU, where there are at least
+    ``per_worker`` items per worker (a sweep's report, after its training, has the CPUs to itself)."""
+    workers = min(len(os.sched_getaffinity(0)), len(items) // per_worker)
+    if workers < 2:
+        return [function(item) for item in items]
+    with multiprocessing.get_context("fork").Pool(workers) as pool:
+        return pool.map(function, items, chunksize=max(1, len(items) // (4 * workers)))
 
 
 def write_outputs(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, r_min: float, r_max: float) -> None:
