@@ -211,3 +211,14 @@ def test_setups_analyzed_in_worker_processes_are_those_analyzed_here(monkeypatch
     pd.testing.assert_frame_equal(parallel, analyze(jobs, 0, 200), check_exact=True)
     assert list(parallel["setup"]) == [f"s{s}" for s in range(20)]
     assert report.parallel_map(abs, list(range(-40, 0))) == list(range(40, 0, -1))
+
+
+def test_the_reports_workers_exit_on_their_own(monkeypatch):
+    """A sweep turns SIGTERM into KeyboardInterrupt (src.sweep) and forked workers inherit that: a pool that
+    terminated its workers printed a traceback per worker after every large report. They are joined instead."""
+    import multiprocessing.context
+
+    terminated = []
+    monkeypatch.setattr(multiprocessing.context.ForkProcess, "terminate", lambda process: terminated.append(process))
+    assert report.parallel_map(abs, list(range(-40, 0))) == list(range(40, 0, -1))
+    assert terminated == []

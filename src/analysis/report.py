@@ -149,7 +149,10 @@ def parallel_map(function: Callable[[T], R], items: list[T], per_worker: int = 8
     if workers < 2:
         return [function(item) for item in items]
     with multiprocessing.get_context("fork").Pool(workers) as pool:
-        return pool.map(function, items, chunksize=max(1, len(items) // (4 * workers)))
+        found = pool.map(function, items, chunksize=max(1, len(items) // (4 * workers)))
+        pool.close()  # the workers exit on their own: the pool's exit would terminate them, and a worker forked
+        pool.join()  # from a sweep has its SIGTERM handler (src.sweep), which prints a KeyboardInterrupt each
+    return found
 
 
 def assess(jobs: pd.DataFrame, r_min: float, r_max: float, seed: int = 0) -> list[Reliability]:
