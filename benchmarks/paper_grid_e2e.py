@@ -7,8 +7,8 @@ run, the two alternating; and Hydra's basic launcher on a slice of the grid. Che
         [--against-max-seeds 100] [--slice-seeds 2]
 
 Prints one line per run: wall time; CPU time of the command and its worker processes; the driver's peak memory
-(its own maximum resident set, workers excluded); a digest of its results (every job and setup run's metric
-histories, the report's setups.csv and report.md: the same digest, the same numbers); and the breakdown from the
+(its own maximum resident set, workers excluded); two digests of its results, curves/analysis (every job run's
+metric histories; the setup runs' metrics and the report's setup.csv and report.md); and the breakdown from the
 command's log lines (start-up: imports, master config, fresh store and sweep run; compose: the sweeper's and the
 launcher's job configs; plan: checks, hashes and finished jobs; open runs; train and record, of which the driver's
 recording and job ends; the report; exit). Then per N the best wall of each checkout, whether their results are
@@ -56,21 +56,23 @@ def check(store: Path, jobs: int, episodes: int) -> str:
 
 
 def results_digest(store: Path) -> str:
-    """A digest of the sweep's results: every job and setup run's metric histories (by run name, key and step,
-    values to the bit), and the report's setups.csv and report.md."""
+    """Two digests, ``curves/report``: every job run's metric histories (by run name, key and step, values to the
+    bit: what training gave), and everything the analysis made of them (the setup runs' metrics, the report's
+    setups.csv and report.md), so that a checkout whose report has changed can still show the same curves."""
     connection = sqlite3.connect(store / "mlflow.db")
     rows = connection.execute(
-        "SELECT r.name, m.key, m.step, m.value, m.is_nan FROM metrics m JOIN runs r ON r.run_uuid = m.run_uuid "
+        "SELECT t.value = 'job', r.name, m.key, m.step, m.value, m.is_nan FROM metrics m "
+        "JOIN runs r ON r.run_uuid = m.run_uuid JOIN tags t ON t.run_uuid = r.run_uuid AND t.key = 'run_kind' "
         "WHERE r.name NOT LIKE 'sweep-%' ORDER BY r.name, m.key, m.step"
     )
-    digest = hashlib.sha1()
-    for name, key, step, value, is_nan in rows:
-        digest.update(f"{name} {key} {step} {float(value).hex()} {is_nan}\n".encode())
+    curves, analysis = hashlib.sha1(), hashlib.sha1()
+    for job, name, key, step, value, is_nan in rows:
+        (curves if job else analysis).update(f"{name} {key} {step} {float(value).hex()} {is_nan}\n".encode())
     connection.close()
     report = next(store.glob("multirun/report"))
     for name in ("setups.csv", "report.md"):
-        digest.update((report / name).read_bytes())
-    return digest.hexdigest()[:12]
+        analysis.update((report / name).read_bytes())
+    return f"{curves.hexdigest()[:12]}/{analysis.hexdigest()[:12]}"
 
 
 def breakdown(log: str, started: float, ended: float) -> dict[str, float]:
@@ -153,8 +155,10 @@ def main() -> None:
         line = " ".join(f"{name}: best wall {r['wall']:.1f}s peak {r['peak_mb']:.0f}MB" for name, r in best.items())
         if args.against in best:
             line += f"; speed-up {best[args.against]['wall'] / best['this checkout']['wall']:.2f}x"
-            same = len({r["results"] for r in results if r["seeds"] == n}) == 1
-            line += f"; results {'identical' if same else 'DIFFERENT'} (curves, metrics, setups.csv, report.md)"
+            found = [r["results"].split("/") for r in results if r["seeds"] == n]
+            curves, report = (len({d[k] for d in found}) == 1 for k in (0, 1))
+            line += f"; curves {'identical' if curves else 'DIFFERENT'}"
+            line += f", analysis {'identical' if report else 'different'}"
         print(f"seeds={n} {line}")
     mine = {r["seeds"]: r for r in sorted(results, key=lambda r: -r["wall"]) if r["name"] == "this checkout"}
     for small, large in zip(sorted(mine)[:-1], sorted(mine)[1:], strict=True):
