@@ -232,7 +232,7 @@ def test_the_predicted_replication_is_calibrated_by_simulation():
 
 
 def test_the_seeds_document_checks_each_verdict_on_disjoint_sets():
-    from src.analysis.documents.seeds import grid_section, seed_sets, survival
+    from src.analysis.documents.seeds import dqn_section, grid_section, seed_sets, status, survival
 
     jobs = _grid(3.0, 8, np.random.default_rng(4))
     assert [sorted(s["seed"].unique()) for s in seed_sets(jobs, 4)] == [[0, 1, 2, 3], [4, 5, 6, 7]]
@@ -243,7 +243,22 @@ def test_the_seeds_document_checks_each_verdict_on_disjoint_sets():
     assert summary[key]["outcome"] == "10 more stable" and summary[key]["sets"] == 2
     assert 0 <= summary[key]["agree"] <= 2 and summary[key]["first"] in ("10 more stable", "no difference")
     assert "nan" not in text.split("Predicted from the first")[1]  # the prediction at the sets' own size exists
-    assert all(line.startswith("- 50 episodes, claim") for line in survival({"50": summary}, 8, 4))
+    double = jobs.assign(params=[p | {"agent.double": "true"} for p in jobs["params"]])
+    single = _grid(0.0, 8, np.random.default_rng(5))
+    single["params"] = [p | {"agent.double": "false"} for p in single["params"]]
+    single["setup"] += "|dqn"  # a setup is all its params
+    lines, dqn = dqn_section(double, single, 8, 4)
+    assert set(dqn) == {"convergence_stability", "stable_gain", "mean_return", "final_return"}
+    assert all(0 <= s["agree"] <= s["sets"] == 2 for s in dqn.values())
+    assert any(line.startswith("| final_return | ") for line in lines)
+    found = survival({"50": summary, "300": summary}, dqn, 8, 4)
+    assert sum(line.startswith("- claim") and "(the paper: supported)" in line for line in found) == 3
+    assert sum(line.startswith("- 300 episodes, Double DQN vs DQN, ") for line in found) == 4
+    # a conclusion survives when the seeds agree with it, and 8 of 10 disjoint sets do; else it is named
+    assert status("supported", "supported", 8, 10, 100, 10) == "survives"
+    held = "holds on 100 seeds, but 10 seeds do not show it reliably"
+    assert status("supported", "supported", 7, 10, 100, 10) == held
+    assert status("supported", "not supported", 9, 10, 100, 10) == "a draw: 100 seeds say not supported"
 
 
 def test_the_seeds_document_gives_what_seeds_auto_decided_and_at_how_many_seeds():

@@ -28,7 +28,7 @@ from src.analysis.figures import variant_lines
 from src.analysis.panel import Panel
 from src.analysis.replication import Reliability, reliability
 from src.analysis.report import assess, format_ci, outcome_cell, seeds_text, verdict
-from src.analysis.verdicts import CLAIM_1, CLAIM_2_WELCH, level_comparison
+from src.analysis.verdicts import CLAIM_1, CLAIM_2_WELCH, VerdictFunction, level_comparison
 from src.engine.envs import quiet_versions
 from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
@@ -169,13 +169,16 @@ def direction(effect: Effect, more: str, less: str) -> str:
 def dqn_reliability(ddqn: pd.DataFrame, dqn: pd.DataFrame, r_min: float, r_max: float) -> dict[str, Reliability]:
     """Double DQN against DQN as verdicts (paired by capacity, minibatch and seed) with their replication
     probabilities: metric -> Reliability."""
-    both = pd.concat([ddqn, dqn], ignore_index=True)
-    panel = Panel.from_jobs(both, r_min, r_max)
+    panel = Panel.from_jobs(pd.concat([ddqn, dqn], ignore_index=True), r_min, r_max)
+    return {r.verdict.key.rsplit(", ", 1)[1]: r for r in reliability(panel, dqn_verdicts(panel))}
+
+
+def dqn_verdicts(panel: Panel) -> VerdictFunction:
+    """The verdict function of Double DQN against DQN on a panel of both (``agent.double`` true and false)."""
     double, single = sorted(panel.setups["agent.double"].unique(), key=lambda v: v.lower() != "true")
-    verdicts = partial(
+    return partial(
         level_comparison, factor="agent.double", a=double, b=single, metrics=DQN_METRICS, label="Double DQN vs DQN"
     )
-    return {r.verdict.key.rsplit(", ", 1)[1]: r for r in reliability(panel, verdicts)}
 
 
 def dqn_verdict(label: str, effects: dict[str, Effect], found: dict[str, Reliability]) -> str:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from src.analysis.documents.beyond import completed_trials, dqn_reliability
+from src.analysis.documents.beyond import completed_trials, dqn_reliability, dqn_verdicts
 from src.analysis.documents.reproduce import command_line, provenance, run_train, sweep_tables
 from src.analysis.panel import Panel
 from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, reliability
@@ -97,49 +97,80 @@ def grid_section(name: str, jobs: pd.DataFrame, size: int) -> tuple[list[str], d
     return [*lines, ""], summary
 
 
-def survival(summaries: dict[str, dict[str, dict]], seeds: int, size: int) -> list[str]:
-    """Which of the paper's conclusions survive all the seeds, and which were draws of ``size``."""
-    lines = []
-    for name, summary in summaries.items():
-        for key in HEADLINES:
-            s = summary.get(key)
-            if s is None:
-                continue
-            held = s["outcome"] == "supported"
-            steady = s["agree"] >= 0.8 * s["sets"]
-            status = (
-                "survives"
-                if held and steady
-                else f"holds on {seeds} seeds, but {size} seeds do not show it reliably"
-                if held
-                else f"does not hold on {seeds} seeds"
-            )
-            lines.append(
-                f"- {name} episodes, {key}: **{status}** ({s['outcome']} on {seeds} seeds; {s['agree']} of "
-                f"{s['sets']} disjoint sets of {size} agree; the first {size} seeds said {s['first']})."
-            )
-    return lines
+def status(said: str, outcome: str, agree: int, sets: int, seeds: int, size: int) -> str:
+    """Whether a conclusion (``said``) survives ``seeds`` seeds, on which the verdict is ``outcome`` and ``agree``
+    of ``sets`` disjoint sets of ``size`` seeds agree with it."""
+    if said != outcome:
+        return f"a draw: {seeds} seeds say {outcome}"
+    if agree >= 0.8 * sets:
+        return "survives"
+    return f"holds on {seeds} seeds, but {size} seeds do not show it reliably"
 
 
-def dqn_section(ddqn: pd.DataFrame, dqn: pd.DataFrame, seeds: int, size: int) -> list[str]:
-    """Double DQN against DQN at 300 episodes on all seeds, and as predicted from the first ``size``."""
+def survival(summaries: dict[str, dict], dqn: dict[str, dict], seeds: int, size: int) -> list[str]:
+    """Which of the paper's conclusions (its claims, supported in the paper) survive all the seeds, and which of
+    docs/beyond.md's (the verdicts of its 10-seed grids at 300 episodes, which are these grids' first 10 seeds)."""
+
+    def line(what: str, said: str, s: dict) -> str:
+        found = status(said, s["outcome"], s["agree"], s["sets"], seeds, size)
+        return (
+            f"- {what}: **{found}** ({s['outcome']} on {seeds} seeds; {s['agree']} of {s['sets']} disjoint sets of "
+            f"{size} agree with that; the first {size} seeds said {s['first']})."
+        )
+
+    paper = [line(f"{key} (the paper: supported)", "supported", summaries["50"][key])
+             for key in HEADLINES if key in summaries.get("50", {})]  # fmt: skip
+    beyond = [line(f"300 episodes, {key} ({size} seeds: {summaries['300'][key]['first']})",
+                   summaries["300"][key]["first"], summaries["300"][key])
+              for key in HEADLINES if key in summaries.get("300", {})]  # fmt: skip
+    beyond += [line(f"300 episodes, Double DQN vs DQN, {metric} ({size} seeds: {s['first']})", s["first"], s)
+               for metric, s in dqn.items()]  # fmt: skip
+    return [
+        f"The paper's conclusions, at its 50 episodes, on {seeds} seeds:",
+        "",
+        *paper,
+        "",
+        f"docs/beyond.md's conclusions at 300 episodes, from grids of {size} seeds (seeds 0-{size - 1}: the same "
+        f"runs as the first {size} seeds here), on {seeds} seeds:",
+        "",
+        *beyond,
+    ]
+
+
+def dqn_outcomes(ddqn: pd.DataFrame, dqn: pd.DataFrame) -> dict[str, str]:
+    """metric -> the outcome of Double DQN against DQN on these runs (no resampling)."""
+    panel = Panel.from_jobs(pd.concat([ddqn, dqn], ignore_index=True), 0.0, 200.0)
+    return {v.key.rsplit(", ", 1)[1]: str(v.outcome[0]) for v in dqn_verdicts(panel)(panel, panel.observed())}
+
+
+def dqn_section(ddqn: pd.DataFrame, dqn: pd.DataFrame, seeds: int, size: int) -> tuple[list[str], dict[str, dict]]:
+    """Double DQN against DQN at 300 episodes on all seeds, on disjoint sets of ``size`` seeds, and as predicted
+    from the first ``size``; and each metric's summary for ``survival``."""
     found = dqn_reliability(ddqn, dqn, 0.0, 200.0)
     first = dqn_reliability(seed_sets(ddqn, size)[0], seed_sets(dqn, size)[0], 0.0, 200.0)
-    return [
-        f"## DQN against Double DQN at 300 episodes, {seeds} seeds, paired by capacity, minibatch and seed",
+    sets = [dqn_outcomes(a, b) for a, b in zip(seed_sets(ddqn, size), seed_sets(dqn, size), strict=True)]
+    summary = {
+        metric: {"outcome": r.outcome, "first": first[metric].outcome, "sets": len(sets),
+                 "agree": sum(s[metric] == r.outcome for s in sets)}
+        for metric, r in found.items()
+    }  # fmt: skip
+    lines = [
+        f"## Double DQN against DQN at 300 episodes, {seeds} seeds, paired by capacity, minibatch and seed",
         "",
-        f"| metric | on {seeds} seeds: outcome | effect [95 % CI], p | replication | first {size} seeds: outcome | "
-        "predicted seeds for 0.8, 0.95 |",
-        "|---|---|---|---|---|---|",
+        f"| metric | on {seeds} seeds: outcome | effect [95 % CI], p | replication | disjoint sets of {size} "
+        f"agreeing | first {size} seeds: outcome | predicted seeds for 0.8, 0.95 |",
+        "|---|---|---|---|---|---|---|",
         *[
-            f"| {metric} | {r.outcome} | {estimate_cell(r)} | {r.replication:.0%} | {first[metric].outcome} | "
-            f"{seeds_text(first[metric])} |"
+            f"| {metric} | {r.outcome} | {estimate_cell(r)} | {r.replication:.0%} | {summary[metric]['agree']} of "
+            f"{len(sets)} | {first[metric].outcome} | {seeds_text(first[metric])} |"
             for metric, r in found.items()
         ],
         "",
-        f"`true higher`: Double DQN higher. Paired t-tests over the {len(dqn)} pairs, Holm over the four metrics.",
+        f"`true higher`: Double DQN (`agent.double=true`) higher than DQN; the effect is Double DQN's minus DQN's. "
+        f"Paired t-tests over the {len(dqn)} pairs, Holm over the four metrics.",
         "",
     ]
+    return lines, summary
 
 
 def auto_section(jobs: pd.DataFrame, wall: float, span: float, full: dict[str, dict]) -> list[str]:
@@ -236,8 +267,10 @@ def generate(
     for name in [n for n in sweeps if n.startswith("DDQN")]:
         text, summaries[name.split()[1]] = grid_section(name.split()[1], jobs[name], size)
         sections += text
+    dqn: dict[str, dict] = {}
     if {"DDQN 300", "DQN 300"} <= set(jobs):
-        sections += dqn_section(jobs["DDQN 300"], jobs["DQN 300"], seeds, size)
+        text, dqn = dqn_section(jobs["DDQN 300"], jobs["DQN 300"], seeds, size)
+        sections += text
     if auto:
         _, auto_jobs, auto_span = sweep_tables(client, experiment_id, [*AUTO, *extra], experiment)
         sections += auto_section(auto_jobs, walls["seeds=auto"], auto_span, summaries.get("50", {}))
@@ -283,7 +316,7 @@ def generate(
         *sections,
         "## What survives",
         "",
-        *survival(summaries, seeds, size),
+        *survival(summaries, dqn, seeds, size),
         "",
     ]
     out.mkdir(parents=True, exist_ok=True)
