@@ -72,6 +72,10 @@ def test_bad_input(call, message):
 
 def test_statistics_by_hand():
     np.testing.assert_allclose(stats.holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])
+    # two p-values of a family of 6 (the tests against the best of 4 levels): multipliers 6 and 5
+    np.testing.assert_allclose(stats.holm([0.02, 0.005], family=6), [0.1, 0.03])
+    with pytest.raises(ValueError, match="a family of 1 hypotheses cannot hold 2"):
+        stats.holm([0.1, 0.2], family=1)
     assert stats.probability_of_improvement([1, 2, 3], [0, 2, 5]) == pytest.approx(4.5 / 9)
     assert stats.hedges_g([1, 2, 3], [2, 3, 4]) == pytest.approx(-1 * (1 - 3 / 15))
     eta, p = stats.variance_explained([1, 2, 3, 4, 5, 6], [0, 0, 0, 1, 1, 1])

@@ -235,7 +235,7 @@ def test_a_factor_is_compared_paired_by_seed_where_seeds_pair_and_by_welch_other
     assert s_exp.estimate[0] == pytest.approx(metrics.experiment_stability(curves, 0.0, 200.0))
 
 
-def test_factor_verdicts_keep_their_keys_on_every_draw_and_holm_over_every_pair_of_levels():
+def test_factor_verdicts_keep_their_keys_on_every_draw_and_holm_as_over_every_pair_of_levels():
     jobs = pd.concat(
         [
             _one_factor_jobs(range(6)),
@@ -254,9 +254,11 @@ def test_factor_verdicts_keep_their_keys_on_every_draw_and_holm_over_every_pair_
     assert [v.key for v in drawn] == [v.key for v in observed]
     assert all(v.outcome.shape == (40,) for v in drawn)
     tests = [v for v in observed if v.key.endswith("(the most stable), s_conv")]
-    pairs = [("0.2", "0.1"), ("0.3", "0.1"), ("0.2", "0.3")]  # the best (0.1) is chosen on the data: every pair
-    raw = [scipy_stats.ttest_rel(_s_conv(jobs, a), _s_conv(jobs, b)).pvalue for a, b in pairs]
-    assert [t.p[0] for t in tests] == pytest.approx(list(stats.holm(raw))[:2])
+    raw = [scipy_stats.ttest_rel(_s_conv(jobs, lr), _s_conv(jobs, "0.1")).pvalue for lr in ("0.2", "0.3")]
+    # the best (0.1) is chosen on the data: Holm's multipliers are those of all 3 pairs of levels, 3 then 2
+    low, high = sorted(raw)
+    expected = {low: min(1.0, 3 * low), high: min(1.0, max(3 * low, 2 * high))}
+    assert [t.p[0] for t in tests] == pytest.approx([expected[p] for p in raw])
 
 
 def _monitor_returns(folder: Path) -> np.ndarray:

@@ -75,12 +75,17 @@ def hedges_g(a: ArrayLike, b: ArrayLike) -> float:
     return float((x.mean() - y.mean()) / pooled * (1 - 3 / (4 * (n + m) - 9)))
 
 
-def holm(p_values: ArrayLike) -> np.ndarray:
-    """Holm's step-down adjustment along the last axis: p_(i) * (k - i + 1), made monotone, capped at 1."""
+def holm(p_values: ArrayLike, family: int | None = None) -> np.ndarray:
+    """Holm's step-down adjustment along the last axis: p_(i) * (m - i + 1), made monotone, capped at 1, where m
+    is the k p-values' number, or ``family`` when they are a (possibly data-chosen) subset of a family of that
+    many hypotheses: at the first true null rejected, all earlier rejections are false nulls, so m - i + 1 is at
+    least the family's number of true nulls and the family-wise error stays at most alpha (Bonferroni over them)."""
     p = np.asarray(p_values, dtype=np.float64)
     k = p.shape[-1]
+    if family is not None and family < k:
+        raise ValueError(f"a family of {family} hypotheses cannot hold {k} p-values")
     order = np.argsort(p, axis=-1)
-    ranked = np.take_along_axis(p, order, axis=-1) * (k - np.arange(k))
+    ranked = np.take_along_axis(p, order, axis=-1) * ((family or k) - np.arange(k))
     adjusted = np.minimum(np.maximum.accumulate(ranked, axis=-1), 1.0)
     out = np.empty_like(p)
     np.put_along_axis(out, order, adjusted, axis=-1)

@@ -8,7 +8,6 @@ function on other draws, so every verdict here gets all three.
 
 from __future__ import annotations
 
-import itertools
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -307,7 +306,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
     """For every param the sweep varies and each stability metric (s_conv, s_exp, stable gain, all per run):
     its levels ranked, each with its mean and 95 % CI; each level against the most stable one (chosen on the
     observed sweep, so the keys are the same on every draw: paired t-test by seed and the other params where
-    seeds pair, Welch's otherwise, Holm over every pair of the factor's levels); eta^2 of the factor with its
+    seeds pair, Welch's otherwise, Holm as over every pair of the factor's levels); eta^2 of the factor with its
     one-way ANOVA p; and, where several factors vary, which explains most variance (the paper's claim 1,
     generalised). s_exp's tests take seeds as units, with the jackknife's standard error (``u_statistic_scale``)."""
     factors = varying_factors(panel)
@@ -340,15 +339,17 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                         "rank of the mean over the level's runs (1: most stable)",
                     )
                 )
-            # every pair of levels, each with the best level second; Holm over all of them: the best is chosen
-            # on the data, so its comparisons are a data-chosen subset of the pairwise family, whose error holds
-            pairs = [(b, a) if a == best else (a, b) for a, b in itertools.combinations(rows, 2)]
-            tests = [(pair, *_against(counts, (values, seen, u), groupings[factor], pair, rows)) for pair in pairs]
+            # the best is chosen on the data, so its comparisons are a data-chosen subset of the k (k - 1) / 2
+            # pairwise ones: Holm with that family's size keeps the family-wise error (``stats.holm``)
+            tests = [
+                (level, *_against(counts, (values, seen, u), groupings[factor], (level, best), rows))
+                for level in rows
+                if level != best
+            ]
             if tests:
-                adjusted = holm(np.stack([t[5] for t in tests], axis=-1))
-                for k, ((level, other), how, mean, low, high, _) in enumerate(tests):
-                    if other != best:
-                        continue
+                pairs = len(rows) * (len(rows) - 1) // 2
+                adjusted = holm(np.stack([t[5] for t in tests], axis=-1), family=pairs)
+                for k, (level, how, mean, low, high, _) in enumerate(tests):
                     found.append(
                         Verdict(
                             comparison_key(factor, level, best, label),
@@ -357,7 +358,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                             low,
                             high,
                             adjusted[:, k],
-                            f"{how} t-test, Holm over every pair of the factor's levels, p < 0.05",
+                            f"{how} t-test, Holm as over every pair of the factor's levels, p < 0.05",
                         )
                     )
             eta, p = _variance_explained(values, counts, level_of, u)
