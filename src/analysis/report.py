@@ -518,11 +518,13 @@ def factor_section(found: list[Reliability], table: pd.DataFrame) -> list[str]:
         "## Comparisons of every factor",
         "",
         "For each param that the runs vary and each stability metric (per run; s_exp per run is its share of "
-        "eqs. 7-9, its mean with the other seeds of its setup): the factor's eta² (one-way ANOVA over the runs; "
-        "for s_exp's shares, which are not independent, F / 4), then its levels ranked by their mean over their "
-        "runs (95 % t CI), each tested against the most stable level: a paired t-test by seed and the other "
-        "params where the sweep has such pairs, Welch's t-test otherwise, Holm-corrected over the factor's "
-        "levels. Replication and seeds as in the section below. Figures: `factor_<param>.png`.",
+        "eqs. 7-9, its mean with the other seeds of its setup): the factor's eta² (one-way ANOVA over the runs), "
+        "then its levels ranked by their mean over their runs (95 % t CI), each tested against the most stable "
+        "level: a paired t-test by seed and the other params where the sweep has such pairs, Welch's t-test "
+        "otherwise, Holm-corrected with the multipliers of all the factor's pairs of levels (the most stable "
+        "level is chosen on the data). s_exp's shares are not independent: its tests take the seed as the unit "
+        "with the jackknife's standard error, and its ANOVA the seeds' means per level. Replication and seeds as "
+        "in the section below. Figures: `factor_<param>.png`.",
         "",
         "| factor | metric | eta² | ANOVA p | outcome (replication) | seeds for 0.8 |",
         "|---|---|---|---|---|---|",
