@@ -293,7 +293,8 @@ class OptunaStudySweeper:
         """``study.tell``; a sampler that ends the study (the grid sampler, once its grid is done) calls
         ``study.stop``, which raises outside ``optimize``: the trial is stored all the same, and no more are asked."""
         seeds = list(range(self.settings.seeds_per_trial))
-        trial.set_user_attr(_confirm.TOLD, {"worker": self.worker, "seeds": seeds, "arguments": self.arguments})
+        told = {"worker": self.worker, "seeds": seeds, "arguments": self.arguments}
+        retry(trial.set_user_attr, _confirm.TOLD, told)  # waits out a database restart, as the tell does
         try:
             retry(study.tell, trial, *args, **kwargs)
         except RuntimeError as error:
