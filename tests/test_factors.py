@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from src.analysis import metrics
 from src.analysis.panel import Panel, moments, u_statistic_scale
-from src.analysis.verdicts import ALPHA, comparison_key, factor_comparisons
+from src.analysis.verdicts import ALPHA, MAX_LEVELS, comparison_key, factor_comparisons
 
 
 def _jackknife_se(curves: np.ndarray) -> float:
@@ -119,3 +119,19 @@ def test_under_a_null_each_factors_tests_keep_their_error_rate(levels, sweeps):
     bound = ALPHA + 2.33 * np.sqrt(ALPHA * (1 - ALPHA) / sweeps)
     assert len(rates) == 6, rates  # s_conv, s_exp and stable gain, each "any" and "eta^2"
     assert all(rate <= bound for rate in rates.values()), (bound, rates)
+
+
+def test_a_continuous_param_is_not_compared_level_by_level():
+    """An Optuna study gives each trial its own lr: 25 levels of one setup each are not ranked; the 2-level
+    factor beside it is."""
+    rng = np.random.default_rng(0)
+    rows = [
+        {"setup": f"{k}", "seed": seed, "params": {"agent.lr": str(0.001 * (k + 1)), "agent.batch_size": str(k % 2)},
+         "returns": rng.uniform(0, 200, 10)}
+        for k in range(MAX_LEVELS + 5)
+        for seed in range(3)
+    ]  # fmt: skip
+    panel = Panel.from_jobs(pd.DataFrame(rows), 0.0, 200.0)
+    keys = [v.key for v in factor_comparisons(panel, panel.observed())]
+    assert not [k for k in keys if "agent.lr" in k]
+    assert any(k.startswith("factor agent.batch_size=") for k in keys)

@@ -37,6 +37,7 @@ from src.analysis.verdicts import (
     CLAIM_2_PAIRED,
     CLAIM_2_WELCH,
     FACTOR_PREFIX,
+    MAX_LEVELS,
     STABILITY,
     comparison_key,
     eta_key,
@@ -524,7 +525,8 @@ def factor_section(found: list[Reliability], table: pd.DataFrame) -> list[str]:
         "otherwise, Holm-corrected with the multipliers of all the factor's pairs of levels (the most stable "
         "level is chosen on the data). s_exp's shares are not independent: its tests take the seed as the unit "
         "with the jackknife's standard error, and its ANOVA the seeds' means per level. Replication and seeds as "
-        "in the section below. Figures: `factor_<param>.png`.",
+        f"in the section below. Figures: `factor_<param>.png`. A param with more than {MAX_LEVELS} levels (a "
+        "continuous one, such as an Optuna study's) is not compared level by level.",
         "",
         "| factor | metric | eta² | ANOVA p | outcome (replication) | seeds for 0.8 |",
         "|---|---|---|---|---|---|",

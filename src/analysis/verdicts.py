@@ -217,9 +217,15 @@ def most_key(label: str) -> str:
     return f"{FACTOR_PREFIX}explaining most variance of {label}"
 
 
-def varying_factors(panel: Panel) -> list[str]:
-    """The params in which the panel's setups differ."""
-    return [c for c in panel.setups.columns if c != "setup" and panel.setups[c].astype(str).nunique() >= 2]
+MAX_LEVELS = 20  # a factor with more levels is a continuous param (each of a study's trials has its own value)
+
+
+def compared_factors(panel: Panel) -> list[str]:
+    """The params in which the panel's setups differ, in at most ``MAX_LEVELS`` levels: a level per trial of an
+    Optuna study holds one setup, and ranking hundreds of them by noise would cost minutes and say nothing."""
+    return [
+        c for c in panel.setups.columns if c != "setup" and 2 <= panel.setups[c].astype(str).nunique() <= MAX_LEVELS
+    ]
 
 
 def ordered_levels(values: pd.Series) -> list[str]:
@@ -303,13 +309,14 @@ def _variance_explained(values: np.ndarray, counts: np.ndarray, levels: np.ndarr
 
 
 def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
-    """For every param the sweep varies and each stability metric (s_conv, s_exp, stable gain, all per run):
-    its levels ranked, each with its mean and 95 % CI; each level against the most stable one (chosen on the
-    observed sweep, so the keys are the same on every draw: paired t-test by seed and the other params where
-    seeds pair, Welch's otherwise, Holm as over every pair of the factor's levels); eta^2 of the factor with its
-    one-way ANOVA p; and, where several factors vary, which explains most variance (the paper's claim 1,
-    generalised). s_exp's tests take seeds as units, with the jackknife's standard error (``u_statistic_scale``)."""
-    factors = varying_factors(panel)
+    """For every param the sweep varies (in at most ``MAX_LEVELS`` levels) and each stability metric (s_conv,
+    s_exp, stable gain, all per run): its levels ranked, each with its mean and 95 % CI; each level against the
+    most stable one (chosen on the observed sweep, so the keys are the same on every draw: paired t-test by seed
+    and the other params where seeds pair, Welch's otherwise, Holm as over every pair of the factor's levels);
+    eta^2 of the factor with its one-way ANOVA p; and, where several factors vary, which explains most variance
+    (the paper's claim 1, generalised). s_exp's tests take seeds as units, with the jackknife's standard error
+    (``u_statistic_scale``)."""
+    factors = compared_factors(panel)
     groupings = {factor: _grouping(panel, factor) for factor in factors}
     B = len(counts)
     nan = np.full(B, np.nan)
