@@ -94,9 +94,8 @@ class Panel:
     def run_experiment_stability(self, counts: np.ndarray) -> np.ndarray:
         """(B, S, m): each run's share of eqs. 7-9 on each draw, its mean with the drawn runs of its setup's other
         seeds (weights c_l). On the observed sweep with every run present, a setup's mean over its runs is its
-        experiment stability. The shares of one setup are not independent (each pair counts twice): the mean of
-        m of them, a U-statistic of degree 2, has about 4 times the variance an independent sample's would
-        (Hoeffding's projection), which the tests on them allow for (``U_STATISTIC_SCALE``)."""
+        experiment stability. The shares of one setup are not independent (each pair counts twice): their mean
+        is a U-statistic of degree 2, whose standard error the tests take from ``u_statistic_scale``."""
         present = ~np.isnan(self.pairwise)
         p = np.where(present, self.pairwise, 0.0)
         total = np.einsum("skl,bl->bsk", p, counts, optimize=True)
@@ -141,7 +140,8 @@ def _t_p(t: np.ndarray, df: np.ndarray, difference: np.ndarray, se: np.ndarray) 
     return np.where(degenerate, np.where(difference == 0, 1.0, 0.0), p)
 
 
-def _scale(n: np.ndarray, u_statistic: bool) -> np.ndarray | float:
+def standard_error_scale(n: np.ndarray, u_statistic: bool) -> np.ndarray | float:
+    """``u_statistic_scale(n)`` for seeds' shares of eqs. 7-9, else 1 (independent values)."""
     return u_statistic_scale(n) if u_statistic else 1.0
 
 
@@ -153,7 +153,7 @@ def paired_t(
     of eqs. 7-9 and the standard error is the jackknife's (``u_statistic_scale``)."""
     n, mean, var = moments(x - y, w)
     with np.errstate(invalid="ignore", divide="ignore"):
-        se = _scale(n, u_statistic) * np.sqrt(var / n)
+        se = standard_error_scale(n, u_statistic) * np.sqrt(var / n)
         t = mean / se
     p = _t_p(t, n - 1, mean, se)
     return mean, se, np.where(n >= 2, p, np.nan)
@@ -168,7 +168,10 @@ def welch(
     nx, mx, vx = moments(x, wx)
     ny, my, vy = moments(y, wy)
     with np.errstate(invalid="ignore", divide="ignore"):
-        ex, ey = _scale(nx, u_statistic) ** 2 * vx / nx, _scale(ny, u_statistic) ** 2 * vy / ny
+        ex, ey = (
+            standard_error_scale(nx, u_statistic) ** 2 * vx / nx,
+            standard_error_scale(ny, u_statistic) ** 2 * vy / ny,
+        )
         se2 = ex + ey
         df = se2**2 / (ex**2 / (nx - 1) + ey**2 / (ny - 1))
         se = np.sqrt(se2)
@@ -207,7 +210,7 @@ def eta_squared(
     with np.errstate(invalid="ignore", divide="ignore"):
         eta = np.where(total > 0, between / total, 0.0)
         fewest = np.where(n_g > 0, n_g, np.inf).min(-1)
-        f = (between / (k - 1)) / ((total - between) / (n - k)) / _scale(fewest, u_statistic) ** 2
+        f = (between / (k - 1)) / ((total - between) / (n - k)) / standard_error_scale(fewest, u_statistic) ** 2
         p = stats.f.sf(f, k - 1, n - k)
     return eta, p
 

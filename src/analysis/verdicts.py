@@ -22,7 +22,7 @@ from src.analysis.panel import (
     eta_squared_runs,
     moments,
     paired_t,
-    u_statistic_scale,
+    standard_error_scale,
     welch,
     welch_t,
 )
@@ -270,7 +270,7 @@ def _level_means(values: np.ndarray, counts: np.ndarray, rows: dict[str, np.ndar
     for level, index in rows.items():
         n, mean, var = moments(*_units(values, counts, index, u))
         with np.errstate(invalid="ignore", divide="ignore"):
-            found[level] = (mean, *_interval(mean, (u_statistic_scale(n) if u else 1.0) * np.sqrt(var / n), n - 1))
+            found[level] = (mean, *_interval(mean, standard_error_scale(n, u) * np.sqrt(var / n), n - 1))
     return found
 
 
