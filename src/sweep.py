@@ -19,6 +19,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from src.execution.batch import JobOutcome
+from src.execution.collector import objects_set_aside
 from src.tracking.runs import Record, Tracker, base_tags, search_all, server_lost, tracking_uri
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
@@ -90,7 +91,9 @@ class SweepCallback(Callback):
         if jobs is None and not self._finished_jobs():  # e.g. a study rerun that only confirms, from finished runs
             log.info("sweep %s finished no job: no report", self.sweep.sweep_id)
         else:
-            with self.tracker.ending_open_runs():  # a report that fails fails the sweep run
+            # a report that fails fails the sweep run; the jobs' configs, alive till the end, are left out of the
+            # garbage collector's passes (src.execution.collector)
+            with self.tracker.ending_open_runs(), objects_set_aside():
                 plan = plan_of(config.hydra.sweeper)  # seeds=auto: when each verdict was decided
                 report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs, plan=plan)
         self._close(Record())

@@ -29,6 +29,7 @@ from src.engine.loop import engine_identity
 from src.engine.spec import AgentResult
 from src.execution.backends import Backend, LocalBackend
 from src.execution.batch import JobHooks, JobOutcome, NoHooks, batched
+from src.execution.collector import skip_last_pass
 from src.execution.execute import Part
 from src.execution.plan import Job, parts, plan_jobs, populations
 from src.execution.progress import Progress
@@ -280,13 +281,21 @@ def train(cfg: DictConfig) -> JobOutcome:
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train")
 @batched(train_jobs)
-def main(cfg: DictConfig) -> JobOutcome:
+def run(cfg: DictConfig) -> JobOutcome:
     try:
         outcome = train(cfg)
     except ConfigError as error:  # the message says all: no traceback
         raise SystemExit(str(error)) from None
     print(" ".join(f"{k}={v:.4f}" for k, v in outcome.summary.items()))
     return outcome
+
+
+def main() -> None:
+    """The command (``python -m src.train``, ``ddqn-stability``): Hydra's app, then the process ends."""
+    try:
+        run()
+    finally:
+        skip_last_pass()
 
 
 if __name__ == "__main__":

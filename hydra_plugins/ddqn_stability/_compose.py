@@ -8,6 +8,8 @@ its config-group template plus its values, with the override bookkeeping set as
 times faster than ``copy.deepcopy``. The population launcher installs this on Hydra's config loader,
 so whichever sweeper runs (basic, Optuna) gets the fast path; and a sweeper that composes each job to check it
 (``BasicSweeper``) composes it for the launcher, which takes that config rather than composing it again.
+The configs composed live until the launcher's batch ends: every ``SET_ASIDE_EVERY`` of them, the objects alive
+are left out of the garbage collector's passes (``src.execution.collector``), and the launcher gives them back.
 """
 
 import pickle
@@ -17,6 +19,9 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override
 from omegaconf import DictConfig, open_dict
 
+from src.execution.collector import set_aside
+
+SET_ASIDE_EVERY = 500  # composed configs
 
 class FastSweepComposer:
     """A drop-in ``load_sweep_config`` for one config loader; same result as Hydra's (tested)."""
@@ -35,6 +40,8 @@ class FastSweepComposer:
         throws the config away): kept for the launcher's ``take``, so that each job is composed once."""
         config = self.load_sweep_config(master_config, sweep_overrides)
         self.checked[id(master_config), tuple(sweep_overrides)] = config
+        if len(self.checked) % SET_ASIDE_EVERY == 0:
+            set_aside()
         return config
 
     def take(self, master_config: DictConfig, sweep_overrides: list[str]) -> DictConfig:

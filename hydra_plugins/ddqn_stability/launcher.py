@@ -21,6 +21,7 @@ from omegaconf import DictConfig, open_dict
 from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
 from hydra_plugins.ddqn_stability._jobs import HydraJobs
 from src.execution.backends import Backend, LocalBackend
+from src.execution.collector import objects_set_aside
 from src.execution.batch import batch_of
 
 log = logging.getLogger(__name__)
@@ -72,11 +73,18 @@ class PopulationLauncher(Launcher):
         self.composer = install(hydra_context.config_loader)  # fast job composition, for the sweeper's checks too
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+        """The jobs' returns; their configs, alive until the batch ends, are left out of the garbage collector's
+        passes meanwhile (``src.execution.collector``)."""
+        start = time.perf_counter()
+        configs = self._compose(job_overrides, initial_job_idx)
+        with objects_set_aside():
+            return self._launch(configs, time.perf_counter() - start)
+
+    def _compose(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> list[DictConfig]:
         setup_globals()
         assert self.config is not None and self.hydra_context is not None and self.task_function is not None
         assert self.composer is not None
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
-        start = time.perf_counter()
         configs = []
         for idx, overrides in enumerate(job_overrides, start=initial_job_idx):
             config = self.composer.take(self.config, list(overrides))
@@ -84,6 +92,10 @@ class PopulationLauncher(Launcher):
                 config.hydra.job.id = idx
                 config.hydra.job.num = idx
             configs.append(config)
+        return configs
+
+    def _launch(self, configs: list[DictConfig], composed: float) -> Sequence[JobReturn]:
+        assert self.hydra_context is not None and self.task_function is not None
         batch_task = batch_of(self.task_function)
         log.info(
             "Launching %d jobs %s (composed in %.1fs)",
@@ -92,7 +104,7 @@ class PopulationLauncher(Launcher):
             f"({self.backend.workers} workers)"
             if batch_task
             else "one at a time (the task function offers no batched path)",
-            time.perf_counter() - start,
+            composed,
         )
         if batch_task is None:
             return [

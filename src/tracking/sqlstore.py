@@ -10,6 +10,7 @@ API exactly as runs written by MLflow's client; it fails loudly if MLflow change
 
 from __future__ import annotations
 
+import atexit
 import math
 import secrets
 import time
@@ -57,7 +58,9 @@ def remove_runs(client: MlflowClient, run_ids: Sequence[str]) -> None:
 
 
 def use_wal(client: MlflowClient) -> None:
-    """sqlite in WAL mode: readers do not block the writer, and a commit need not wait for a full fsync."""
+    """sqlite in WAL mode: readers do not block the writer, and a commit need not wait for a full fsync. Its
+    connections are closed at exit, which writes the log back into the database file, whatever the garbage
+    collector does with the store's objects (``src.execution.collector.skip_last_pass``)."""
     engine = sql_engine(client)
     if (
         engine is None
@@ -67,6 +70,7 @@ def use_wal(client: MlflowClient) -> None:
         return
     sqlalchemy.event.listen(engine, "connect", _sqlite_pragmas)
     engine.dispose()
+    atexit.register(engine.dispose)
 
 
 @dataclass(frozen=True)
