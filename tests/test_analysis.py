@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy import stats as scipy_stats
 
-from src.analysis import metrics, report, stats
+from src.analysis import metrics, parallel, report, stats
 from src.analysis.aligned import align
 from src.analysis.report import analyze, setup_metrics, write_outputs
 from src.sources.read import SourceSpec, read
@@ -224,5 +224,5 @@ def test_the_reports_workers_exit_on_their_own(monkeypatch):
 
     terminated = []
     monkeypatch.setattr(multiprocessing.context.ForkProcess, "terminate", lambda process: terminated.append(process))
-    assert report.parallel_map(abs, list(range(-40, 0))) == list(range(40, 0, -1))
+    assert parallel.parallel_map(abs, list(range(-40, 0))) == list(range(40, 0, -1))
     assert terminated == []

@@ -1,5 +1,8 @@
 """The launcher's fast composition gives what Hydra's load_sweep_config gives."""
 
+import gc
+
+import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.utils import JobReturn
@@ -8,8 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
+from hydra_plugins.ddqn_stability import _compose
 from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
 from hydra_plugins.ddqn_stability._jobs import LazyJobReturn, YamlCache, to_yaml
+from src.execution.collector import objects_set_aside
 from tests.conftest import CONF
 
 
@@ -102,3 +107,22 @@ def test_a_jobs_return_makes_its_task_config_when_read():
     assert "hydra" not in ret.cfg and ret.cfg is ret.cfg
     ret.cfg = "set"
     assert ret.cfg == "set" and JobReturn(cfg="x").cfg == "x"
+
+
+def test_composed_configs_are_set_aside_from_the_collector_until_the_batch_ends(monkeypatch):
+    """Every SET_ASIDE_EVERY configs a sweeper's check composes, the objects alive leave the garbage collector's
+    passes (``gc.freeze``); ``objects_set_aside`` gives everything back when its block ends, raised or not."""
+    monkeypatch.setattr(_compose, "SET_ASIDE_EVERY", 2)
+    gc.unfreeze()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        master = loader.load_configuration("train", [], RunMode.MULTIRUN)
+        composer = FastSweepComposer(loader)
+        composer.check(master, ["seed=0"])
+        assert gc.get_freeze_count() == 0
+        config = composer.check(master, ["seed=1"])
+        assert gc.get_freeze_count() > 0
+        with pytest.raises(RuntimeError), objects_set_aside():
+            assert gc.get_freeze_count() > 0
+            raise RuntimeError
+    assert gc.get_freeze_count() == 0 and config.seed == 1

@@ -172,6 +172,21 @@ def test_a_clear_effect_replicates_and_a_null_one_needs_no_fewer_seeds():
     assert clear.needed[0.8] is not None and clear.needed[0.8] <= 20
 
 
+def test_replication_in_worker_processes_equals_it_here(monkeypatch):
+    """The draws' chunks are evaluated in forked workers: every outcome, curve point and seeds-needed is the same as
+    in one process, in the same order."""
+    from src.analysis import replication
+
+    panel = Panel.from_jobs(_grid(1.0, 6, np.random.default_rng(2)), 0.0, 200.0)
+    here = reliability(panel, paper_claims, resamples=600, curve_resamples=300, seeds_grid=(5, 20))
+    monkeypatch.setattr(replication, "parallel_map", lambda function, items, per_worker: list(map(function, items)))
+    serial = reliability(panel, paper_claims, resamples=600, curve_resamples=300, seeds_grid=(5, 20))
+    assert [r.verdict.key for r in here] == [r.verdict.key for r in serial]
+    for a, b in zip(here, serial, strict=True):
+        assert (a.replication, a.needed) == (b.replication, b.needed)
+        pd.testing.assert_series_equal(a.curve, b.curve)
+
+
 def test_seeds_needed_hand_cases():
     curve = pd.Series([0.5, 0.7, 0.85, 0.79, 0.9, 0.96], index=[5, 10, 20, 30, 50, 100])
     assert seeds_needed(curve, 0.8) == 50  # it dips below 0.8 at 30, so from 50 on

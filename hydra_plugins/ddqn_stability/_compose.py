@@ -23,6 +23,7 @@ from src.execution.collector import set_aside
 
 SET_ASIDE_EVERY = 500  # composed configs
 
+
 class FastSweepComposer:
     """A drop-in ``load_sweep_config`` for one config loader; same result as Hydra's (tested)."""
 

@@ -21,8 +21,8 @@ from omegaconf import DictConfig, open_dict
 from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
 from hydra_plugins.ddqn_stability._jobs import HydraJobs
 from src.execution.backends import Backend, LocalBackend
-from src.execution.collector import objects_set_aside
 from src.execution.batch import batch_of
+from src.execution.collector import objects_set_aside
 
 log = logging.getLogger(__name__)
 

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -23,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from src.analysis.panel import Panel
+from src.analysis.parallel import parallel_map
 from src.analysis.verdicts import Verdict, VerdictFunction
 
 SEEDS_GRID = (5, 10, 15, 20, 30, 40, 50, 75, 100, 150, 200)
@@ -41,13 +43,22 @@ def predictive_counts(m: int, n: int, resamples: int, rng: np.random.Generator) 
     return np.stack([rng.multinomial(n, w) for w in weights]).astype(np.float64)
 
 
-def outcomes(panel: Panel, verdict: VerdictFunction, counts: np.ndarray) -> dict[str, np.ndarray]:
-    """key -> (B,) outcomes of the verdicts on the draws ``counts``, evaluated in chunks."""
-    found: dict[str, list[np.ndarray]] = {}
-    for start in range(0, len(counts), CHUNK):
-        for v in verdict(panel, counts[start : start + CHUNK]):
-            found.setdefault(v.key, []).append(v.outcome)
-    return {key: np.concatenate(parts) for key, parts in found.items()}
+def outcomes(panel: Panel, verdict: VerdictFunction, draws: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
+    """For each array of draws (B_i, m): key -> (B_i,) outcomes of the verdicts, evaluated in chunks of CHUNK draws,
+    the chunks spread over the CPUs (``parallel_map``)."""
+    chunks = [
+        (i, counts[start : start + CHUNK]) for i, counts in enumerate(draws) for start in range(0, len(counts), CHUNK)
+    ]
+    evaluated = parallel_map(functools.partial(_chunk_outcomes, panel, verdict), [c for _, c in chunks], per_worker=1)
+    found: list[dict[str, list[np.ndarray]]] = [{} for _ in draws]
+    for (i, _), chunk in zip(chunks, evaluated, strict=True):
+        for key, outcome in chunk.items():
+            found[i].setdefault(key, []).append(outcome)
+    return [{key: np.concatenate(parts) for key, parts in by_key.items()} for by_key in found]
+
+
+def _chunk_outcomes(panel: Panel, verdict: VerdictFunction, counts: np.ndarray) -> dict[str, np.ndarray]:
+    return {v.key: v.outcome for v in verdict(panel, counts)}
 
 
 @dataclass(frozen=True)
@@ -86,8 +97,11 @@ def reliability(
     rng = np.random.default_rng(seed)
     observed = verdict(panel, panel.observed())
     m = panel.n_seeds
-    again = outcomes(panel, verdict, bootstrap_counts(m, m, resamples, rng)) if m >= 2 else {}
-    by_n = {n: outcomes(panel, verdict, predictive_counts(m, n, curve_resamples, rng)) for n in seeds_grid}
+    draws = [bootstrap_counts(m, m, resamples, rng)] if m >= 2 else []
+    draws += [predictive_counts(m, n, curve_resamples, rng) for n in seeds_grid]
+    evaluated = outcomes(panel, verdict, draws)
+    again = evaluated.pop(0) if m >= 2 else {}
+    by_n = dict(zip(seeds_grid, evaluated, strict=True))
     found = []
     for v in observed:
         outcome = v.outcome[0]

@@ -8,13 +8,10 @@ from __future__ import annotations
 
 import functools
 import logging
-import multiprocessing
-import os
 import re
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TypeVar
 
 import numpy as np
 import pandas as pd
@@ -29,6 +26,7 @@ from src.analysis.figures import (
     stability_lines,
 )
 from src.analysis.panel import PER_RUN, Panel
+from src.analysis.parallel import parallel_map
 from src.analysis.replication import TARGETS, Reliability, reliability
 from src.analysis.replication import table as reliability_table
 from src.analysis.sequential import Decision, Plan, decide_jobs, sequential_columns, sequential_section
@@ -52,7 +50,6 @@ from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep
 
 log = logging.getLogger(__name__)
-T, R = TypeVar("T"), TypeVar("R")
 CURVE = "episode_return"
 
 
@@ -141,19 +138,6 @@ def _setup_row(group: pd.DataFrame, r_min: float, r_max: float) -> dict:
     values = setup_metrics(np.stack(healthy["returns"].to_list()), r_min, r_max) if len(healthy) else {}
     counts = {"n_seeds": float(len(healthy)), "n_diverged": float(diverged.sum())}
     return {"setup": group["setup"].iloc[0], **group["params"].iloc[0], **values, **counts, "seeds": seeds}
-
-
-def parallel_map(function: Callable[[T], R], items: list[T], per_worker: int = 8) -> list[R]:
-    """``[function(item) for item in items]``, in forked worker processes, one per CPU, where there are at least
-    ``per_worker`` items per worker (a sweep's report, after its training, has the CPUs to itself)."""
-    workers = min(len(os.sched_getaffinity(0)), len(items) // per_worker)
-    if workers < 2:
-        return [function(item) for item in items]
-    with multiprocessing.get_context("fork").Pool(workers) as pool:
-        found = pool.map(function, items, chunksize=max(1, len(items) // (4 * workers)))
-        pool.close()  # the workers exit on their own: the pool's exit would terminate them, and a worker forked
-        pool.join()  # from a sweep has its SIGTERM handler (src.sweep), which prints a KeyboardInterrupt each
-    return found
 
 
 def assess(jobs: pd.DataFrame, r_min: float, r_max: float, seed: int = 0) -> list[Reliability]:
