@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
 from src.config.check import KEYS, SPEC_KEY, ConfigError, agent_spec, shared_spec, validate
+from src.config.containers import plain
 from src.config.schema import settle_for_env
 from src.engine.spec import AgentSpec, SharedSpec, check_specs
 from src.execution.plan import resolved_job
@@ -119,3 +120,47 @@ def test_the_report_keys_are_typed():
         beyond = compose("beyond", ["extra=['seed=range(3)','replay.capacity=150,500']", "trials=2"])
     assert list(beyond.extra) == ["seed=range(3)", "replay.capacity=150,500"] and beyond.trials == 2
     assert beyond.mlflow.experiment == "beyond" and beyond.out is None  # out=null: the project's docs/
+
+
+PRESETS = [
+    [],
+    ["experiment=paper_grid"],
+    ["hparams_search=stability"],
+    ["env=acrobot"],
+    ["env=lunarlander", "exploration=epsilon_greedy", "engine=torch"],
+    ["env=mountaincar", "env.id=Acrobot-v1", "+extra={a: [1, '${seed}', null], b: ???}"],
+]
+
+
+@pytest.mark.parametrize("overrides", PRESETS)
+def test_plain_containers_are_omegaconfs(overrides):
+    """``plain`` reads OmegaConf's nodes directly: the same dicts and lists as ``OmegaConf.to_container``, resolved
+    (where every value resolves) and not, on each preset's whole config with its hydra node."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=overrides, return_hydra_config=True)
+    assert plain(cfg) == OmegaConf.to_container(cfg, resolve=False, enum_to_str=True)
+    for key in cfg:
+        if key not in ("hydra", "extra"):  # the hydra node's runtime values resolve only in a running app
+            assert plain(cfg[key] if OmegaConf.is_config(cfg[key]) else cfg._get_node(key), resolve=True) == (
+                OmegaConf.to_container(cfg[key], resolve=True) if OmegaConf.is_config(cfg[key]) else cfg[key]
+            )
+
+
+LEAVES = st.one_of(
+    st.none(), st.booleans(), st.integers(), st.floats(allow_nan=False), st.text(max_size=5), st.just("???")
+)
+TREES = st.recursive(
+    LEAVES,
+    lambda inner: (
+        st.lists(inner, max_size=3) | st.dictionaries(st.text("abc", min_size=1, max_size=2), inner, max_size=3)
+    ),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(tree=st.dictionaries(st.text("xyz", min_size=1, max_size=2), TREES, max_size=4))
+def test_plain_containers_of_generated_configs_are_omegaconfs(tree):
+    cfg = OmegaConf.create({**tree, "link": "${oc.select:x,7}", "nested": {"to": "${link}"}})
+    assert plain(cfg) == OmegaConf.to_container(cfg, resolve=False, enum_to_str=True)
+    assert plain(cfg, resolve=True) == OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)

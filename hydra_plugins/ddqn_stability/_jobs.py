@@ -19,8 +19,10 @@ import yaml
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.utils import JobReturn, JobRuntime, JobStatus, env_override
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict, read_write
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 from omegaconf._utils import get_omega_conf_dumper
+
+from src.config.containers import plain
 
 
 def _fast_dumper() -> type:
@@ -64,10 +66,6 @@ class YamlCache:
                 return text
             seen[identity] = text
         return seen[identity]
-
-
-def _container(config: DictConfig | ListConfig) -> Any:
-    return OmegaConf.to_container(config, resolve=False, enum_to_str=True)
 
 
 def _set_hydra_config(config: DictConfig) -> None:
@@ -115,7 +113,7 @@ class HydraJobs:
         if config.hydra.output_subdir is not None:
             folder = Path(config.hydra.runtime.output_dir) / str(config.hydra.output_subdir)
             folder.mkdir(parents=True, exist_ok=True)
-            full = _container(config)  # one traversal for the three files
+            full = plain(config)  # one traversal for the three files
             hydra_node = full.pop("hydra")
             files = {
                 "config.yaml": self.yaml.entries(full) if full else to_yaml(full),

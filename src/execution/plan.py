@@ -9,9 +9,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf, open_dict, read_write
+from omegaconf import DictConfig, open_dict, read_write
 
 from src.config import ConfigError, validate
+from src.config.containers import plain
 from src.config.schema import settle_for_env
 from src.engine.envs import env_backend_identity, resolve_env_backend, return_bounds
 from src.engine.loop import check_network, engine_identity, resolve_engine
@@ -24,11 +25,7 @@ log = logging.getLogger(__name__)
 
 def resolved_job(cfg: DictConfig) -> dict[str, Any]:
     """The resolved config, without the hydra node a launcher's sweep config carries."""
-    return {
-        key: OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
-        for key, value in cfg.items()
-        if key != "hydra"
-    }
+    return plain(cfg, resolve=True, without=("hydra",))
 
 
 def config_hash(resolved: dict[str, Any]) -> str:
