@@ -25,6 +25,7 @@ from src.analysis import metrics
 from src.analysis.study import PruningPlan, TrialMonitor
 from src.config import ConfigError
 from src.config.location import CONFIG_PATH
+from src.config.yaml_text import YamlCache
 from src.engine.loop import engine_identity
 from src.engine.spec import AgentResult
 from src.execution.backends import Backend, LocalBackend
@@ -40,6 +41,7 @@ from src.tracking.sweep import Sweep, current_sweep
 
 log = logging.getLogger(__name__)
 CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")
+CONFIG_YAML = YamlCache(functools.partial(yaml.dump, Dumper=yaml.CSafeDumper, sort_keys=False))  # a run's config.yaml
 
 
 def summarize(cfg: DictConfig, result: AgentResult) -> dict[str, float]:
@@ -149,7 +151,7 @@ def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Reco
     record.metrics = [Metric(name, float(value), record.logged_at, 0) for name, value in summary.items()]
     record.tags = {Tag.DIVERGED: "true"} if summary.get("diverged_at_episode") else {}
     artifacts = record.artifacts
-    artifacts["config.yaml"] = yaml.dump(job.resolved, Dumper=yaml.CSafeDumper, sort_keys=False)
+    artifacts["config.yaml"] = CONFIG_YAML.text(job.resolved)
     if job.cfg.mlflow.log_agent and result.weights:
         from src.agents import AGENT_ARTIFACT, save_agent  # torch is imported only when an agent is saved
 

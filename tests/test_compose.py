@@ -13,7 +13,8 @@ from omegaconf import OmegaConf
 
 from hydra_plugins.ddqn_stability import _compose
 from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
-from hydra_plugins.ddqn_stability._jobs import LazyJobReturn, YamlCache, to_yaml
+from hydra_plugins.ddqn_stability._jobs import LazyJobReturn, to_yaml
+from src.config.yaml_text import YamlCache
 from src.execution.collector import objects_set_aside
 from tests.conftest import CONF
 
@@ -66,7 +67,7 @@ VALUES = st.one_of(
 def test_cached_job_files_are_omegaconfs_yaml(extras):
     """Jobs' .hydra texts from the entry cache equal OmegaConf.to_yaml, whatever the entries seen before
     (True, 1 and 1.0; strings YAML must quote or fold)."""
-    cache = YamlCache(variants=3)
+    cache = YamlCache(to_yaml, variants=3)
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         loader = GlobalHydra.instance().config_loader()
         master = loader.load_configuration("train", ["train.episodes=4"], RunMode.MULTIRUN)
@@ -126,3 +127,20 @@ def test_composed_configs_are_set_aside_from_the_collector_until_the_batch_ends(
             assert gc.get_freeze_count() > 0
             raise RuntimeError
     assert gc.get_freeze_count() == 0 and config.seed == 1
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    configs=st.lists(
+        st.dictionaries(st.sampled_from("abc"), VALUES | st.dictionaries(st.sampled_from("xy"), VALUES), max_size=3),
+        min_size=2,
+        max_size=6,
+    )
+)
+def test_a_runs_config_yaml_from_the_cache_is_yamls(configs):
+    """A job run's config.yaml artifact comes from the entry cache, with PyYAML's safe dumper: the same text."""
+    from src.train import CONFIG_YAML
+
+    cache = YamlCache(CONFIG_YAML.dump, variants=2)
+    for config in configs:
+        assert cache.text(config) == CONFIG_YAML.dump(config)

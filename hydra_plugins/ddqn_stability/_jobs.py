@@ -23,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 from omegaconf._utils import get_omega_conf_dumper
 
 from src.config.containers import plain
+from src.config.yaml_text import YamlCache
 
 
 def _fast_dumper() -> type:
@@ -39,33 +40,6 @@ _DUMPER = _fast_dumper()
 def to_yaml(container: Any) -> str:
     """``OmegaConf.to_yaml`` of a config given as ``OmegaConf.to_container(config, resolve=False)``, faster."""
     return yaml.dump(container, default_flow_style=False, allow_unicode=True, sort_keys=False, Dumper=_DUMPER)
-
-
-class YamlCache:
-    """``to_yaml`` of many jobs' configs that share most of their entries. In block style a mapping's text is its
-    entries' texts one after another, so an entry equal to one seen before at the same place (the same ``repr``:
-    ``True``, ``1`` and ``1.0`` differ) reuses that text; at most ``variants`` texts are kept per place."""
-
-    def __init__(self, variants: int = 64) -> None:
-        self.variants = variants
-        self.texts: dict[tuple, dict[str, str]] = {}
-
-    def entries(self, mapping: dict, under: tuple[str, ...] = ()) -> str:
-        """The text of a non-empty ``mapping``'s entries, nested in the keys ``under`` (their lines left out)."""
-        return "".join(self._entry(under, key, value) for key, value in mapping.items())
-
-    def _entry(self, under: tuple[str, ...], key: Any, value: Any) -> str:
-        seen = self.texts.setdefault((under, key), {})
-        identity = repr(value)
-        if identity not in seen:
-            nested: Any = {key: value}
-            for outer in reversed(under):
-                nested = {outer: nested}
-            text = to_yaml(nested).split("\n", len(under))[-1]  # without the lines of the keys it is nested in
-            if len(seen) >= self.variants:
-                return text
-            seen[identity] = text
-        return seen[identity]
 
 
 def _set_hydra_config(config: DictConfig) -> None:
@@ -99,7 +73,7 @@ class HydraJobs:
         self.configs = list(configs)
         self.started: dict[int, tuple[JobReturn, DictConfig]] = {}
         self.ended: dict[int, JobReturn] = {}
-        self.yaml = YamlCache()
+        self.yaml = YamlCache(to_yaml)
 
     def start(self, index: int) -> None:
         config = self.configs[index]
@@ -116,7 +90,7 @@ class HydraJobs:
             full = plain(config)  # one traversal for the three files
             hydra_node = full.pop("hydra")
             files = {
-                "config.yaml": self.yaml.entries(full) if full else to_yaml(full),
+                "config.yaml": self.yaml.text(full),
                 "hydra.yaml": "hydra:\n" + self.yaml.entries(hydra_node, ("hydra",)),
                 "overrides.yaml": to_yaml(hydra_node["overrides"]["task"]),
             }

@@ -437,12 +437,12 @@ class Tracker:
             uri = self.open_runs[run_id]
             with _artifact_writes(uri):
                 self._stage(records[run_id].artifacts, Path(local_file_uri_to_path(uri)))
+        remote = [i for i, r in records.items() if r.artifacts and i not in local]
+        if not remote:
+            self._end_staged(records, {}, status)
+            return
         with tempfile.TemporaryDirectory() as staging:
-            folders = {
-                i: self._stage(r.artifacts, Path(staging) / i)
-                for i, r in records.items()
-                if r.artifacts and i not in local
-            }
+            folders = {i: self._stage(records[i].artifacts, Path(staging) / i) for i in remote}
             self._end_staged(records, folders, status)
 
     def _end_staged(self, records: Mapping[str, Record], folders: Mapping[str, Path], status: int) -> None:
