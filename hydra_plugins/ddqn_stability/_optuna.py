@@ -104,6 +104,8 @@ class OptunaStudySweeper:
         self.completed = self.pruned = self.failed = 0  # this worker's trials
         self.exhausted = False  # the sampler ended the study (a finished grid)
         self.storage: str = settings.storage or f"sqlite:///{Path.cwd() / 'mlruns' / 'optuna.db'}"
+        if not settings.storage:  # sqlite makes the file, not its folder (absent where MLflow tracks elsewhere)
+            (Path.cwd() / "mlruns").mkdir(exist_ok=True)
         self.config: DictConfig | None = None
         self.launcher = None
         self.stale = _StaleTrials()
