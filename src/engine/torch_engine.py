@@ -145,92 +145,103 @@ class TorchPopulation(PopulationState):
         each chunk for ``chunk_targets``), then fit "one epoch": an Adam step per chunk of ``width`` samples,
         Keras' MSE (or Huber) over all outputs."""
         batch = self.batch_size[agents]
+        order = np.argsort(-batch, kind="stable")  # the most chunks first: chunk k's agents are a prefix
+        agents, batch = agents[order], batch[order]
         chunks = -(-batch // width)
+        counts = [int((chunks > k).sum()) for k in range(int(chunks[0]))]  # agents with a chunk k
         slots = sample_slots(
             self.seeds[agents], step, self.capacity[agents], batch, self.shared.sample_with_replacement
         )
         # one row per (agent, chunk), chunk by chunk: chunk k of every agent that has one is one contiguous block
-        pair_agent = np.concatenate([np.flatnonzero(chunks > k) for k in range(int(chunks.max()))])
-        pair_chunk = np.repeat(np.arange(int(chunks.max())), [(chunks > k).sum() for k in range(int(chunks.max()))])
+        pair_agent = np.concatenate([np.arange(count) for count in counts])
+        pair_chunk = np.repeat(np.arange(len(counts)), counts)
         position = pair_chunk[:, None] * width + np.arange(width)[None, :]
         real = position < batch[pair_agent, None]
         picked = slots[pair_agent[:, None], np.where(real, position, 0)]
         owner = agents[pair_agent]
-        samples = self._tensor(self.memory[owner[:, None], picked])  # [pairs, width, transition]
+        memory = self.memory.reshape(-1, self.transition)
+        samples = self._tensor(memory.take(owner[:, None] * self.memory.shape[1] + picked, axis=0))
         o = self.obs_size
         obs, next_obs = samples[..., :o], samples[..., o : 2 * o]
         taken = samples[..., 2 * o].long()[..., None]
         reward, terminal, q_next = samples[..., 2 * o + 1], samples[..., 2 * o + 2], samples[..., 2 * o + 3 :]
-        y = self._targets(owner, next_obs, reward, terminal, q_next)  # with the weights before this step
-        counts = np.minimum(batch[pair_agent] - pair_chunk * width, width)
-        weight = self._tensor(np.where(real, 1.0 / (counts * self.n_actions)[:, None], 0.0).astype(np.float32))
+        index = self._tensor(agents)
+        # this step's networks and moments, fitted in place, chunk k on the first counts[k] rows
+        params, adam_m, adam_v = (state.index_select(0, index) for state in (self.params, self.adam_m, self.adam_v))
+        y = self._targets(owner, params[self._tensor(pair_agent)], next_obs, reward, terminal, q_next)
+        weight = np.minimum(batch[pair_agent] - pair_chunk * width, width) * self.n_actions
+        weight = self._tensor(np.where(real, 1.0 / weight[:, None], 0.0).astype(np.float32))
         huber = self._tensor(self.huber[owner])[:, None]
         start = 0
-        for k in range(int(chunks.max())):
-            rows = np.arange(start, start + int((chunks > k).sum()))
-            start += len(rows)
-            again = rows[self.chunk_targets[owner[rows]]] if k else rows[:0]  # predicted again before this chunk
+        for k, count in enumerate(counts):
+            rows = slice(start, start + count)
+            start += count
+            again = np.flatnonzero(self.chunk_targets[agents[:count]]) if k else []  # predicted again first
             if len(again):
-                y[again] = self._targets(owner[again], next_obs[again], reward[again], terminal[again], q_next[again])
-            self._adam_step(owner[rows], obs[rows], taken[rows], y[rows], weight[rows], huber[rows])
+                block = again + rows.start
+                y[block] = self._targets(
+                    agents[again], params[again], next_obs[block], reward[block], terminal[block], q_next[block]
+                )
+            self._adam_step(
+                agents[:count],
+                (params[:count], adam_m[:count], adam_v[:count]),
+                (obs[rows], taken[rows], y[rows], weight[rows], huber[rows]),
+            )
+        for state, fitted in zip((self.params, self.adam_m, self.adam_v), (params, adam_m, adam_v), strict=True):
+            state.index_copy_(0, index, fitted)
 
     def _targets(
         self,
         owner: NDArray[np.int64],
+        online: torch.Tensor,
         next_obs: torch.Tensor,
         reward: torch.Tensor,
         terminal: torch.Tensor,
         q_next: torch.Tensor,
     ) -> torch.Tensor:
-        """Eq. 3 for samples [pairs, width] of the ``owner`` agents, with their current weights: the online network
-        picks a', the target network evaluates it (``q_next``: the cached Q_target(s', .)); DQN's target lets the
-        target network pick a' as well."""
-        index = self._tensor(owner)
+        """Eq. 3 for samples [pairs, width] of the ``owner`` agents, with their ``online`` networks [pairs, P]: the
+        online network picks a', the target network evaluates it (``q_next``: the cached Q_target(s', .)); DQN's
+        target lets the target network pick a' as well."""
         gamma = self._tensor(self.gamma[owner])[:, None]
         with torch.no_grad():
             pick = q_next
             double = self.double_q[owner]
             if double.any():
-                online = self.q_values(self.params[index], next_obs)
-                pick = torch.where(self._tensor(double)[:, None, None], online, q_next)
+                pick = torch.where(self._tensor(double)[:, None, None], self.q_values(online, next_obs), q_next)
             return reward + gamma * (1.0 - terminal) * q_next.gather(2, pick.argmax(dim=2, keepdim=True))[..., 0]
 
     def _adam_step(
         self,
         agents: NDArray[np.int64],
-        obs: torch.Tensor,
-        taken: torch.Tensor,
-        y: torch.Tensor,
-        weight: torch.Tensor,
-        huber: torch.Tensor,
+        state: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        chunk: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
     ) -> None:
         """One Adam step of Keras (eps added to sqrt(v), the bias correction in the rate) for each of ``agents``,
-        with its own step count, on its chunk."""
-        index = self._tensor(agents)
-        params = self.params[index]
+        with its own step count, on its chunk (obs, taken, y, weight, huber): ``state``, their networks and Adam
+        moments [agents, P], is updated in place."""
+        params, m, v = state
+        obs, taken, y, weight, huber = chunk
         any_huber = bool(self.huber[agents].any())
         if self._is_mlp:
             loss, grad = self._mlp_loss_and_grad(params, obs, taken, y, weight, huber if any_huber else None)
         else:
-            params.requires_grad_()
-            q = self.q_values(params, obs).gather(2, taken)[..., 0]
+            leaf = params.detach().requires_grad_()
+            q = self.q_values(leaf, obs).gather(2, taken)[..., 0]
             error = q - y
             per_sample = error * error
             if any_huber:
                 per_sample = torch.where(huber, functional.huber_loss(q, y, reduction="none"), per_sample)
             loss = (weight * per_sample).sum(dim=1)
-            (grad,) = torch.autograd.grad(loss.sum(), params)
-            params, loss = params.detach(), loss.detach()
+            (grad,) = torch.autograd.grad(loss.sum(), leaf)
+            loss = loss.detach()
         self.adam_t[agents] += 1
         t = self.adam_t[agents].astype(np.float64)
         beta1, beta2 = self.shared.adam_betas
         rate = self._tensor((self.lr[agents] * np.sqrt(1.0 - beta2**t) / (1.0 - beta1**t)).astype(np.float32))
         b1, one_minus_b1, b2, one_minus_b2 = self._adam
-        m = self.adam_m[index].mul_(b1).add_(grad, alpha=one_minus_b1)
-        v = self.adam_v[index].mul_(b2).add_(grad * grad, alpha=one_minus_b2)
-        step = rate[:, None].mul(m).div_(v.sqrt().add_(self._adam_eps))
-        self.params[index] = params.sub_(step)
-        self.adam_m[index], self.adam_v[index] = m, v
+        m.mul_(b1).add_(grad, alpha=one_minus_b1)
+        v.mul_(b2).add_(grad * grad, alpha=one_minus_b2)
+        params.sub_(rate[:, None].mul(m).div_(v.sqrt().add_(self._adam_eps)))
         self.ep_loss[agents] += loss.cpu().numpy()
         self.ep_grad_steps[agents] += 1
 
