@@ -67,6 +67,10 @@ class TorchPopulation(PopulationState):
         network = build_network(shared.network, obs_size, n_actions)
         initial = keras_init(network, self.seeds)
         self.layout = [(name, value.shape[1:]) for name, value in initial.items()]
+        ends = np.cumsum([math.prod(shape) for _, shape in self.layout])
+        self._views = [
+            (name, end - math.prod(shape), end, shape) for (name, shape), end in zip(self.layout, ends, strict=True)
+        ]
         flat = np.concatenate([value.reshape(len(self.seeds), -1) for value in initial.values()], axis=1)
         self.params = torch.tensor(flat, device=self.device)  # online networks [n, P]
         self.target = self.params.clone()
@@ -80,12 +84,7 @@ class TorchPopulation(PopulationState):
 
     def unflatten(self, flat: torch.Tensor) -> dict[str, torch.Tensor]:
         """The module's parameters as views of the rows ``flat`` [agents, P]: name -> [agents, *shape]."""
-        params, offset = {}, 0
-        for name, shape in self.layout:
-            size = math.prod(shape)
-            params[name] = flat[:, offset : offset + size].view(-1, *shape)
-            offset += size
-        return params
+        return {name: flat[:, start:end].view(-1, *shape) for name, start, end, shape in self._views}
 
     def q_values(self, flat: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Q(x, .) [agents, samples, actions] of the networks ``flat`` [agents, P] on x [agents, samples, obs]."""
@@ -106,10 +105,16 @@ class TorchPopulation(PopulationState):
     def _tensor(self, array: NDArray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(array)).to(self.device)
 
+    def _rows(self, state: torch.Tensor, agents: NDArray[np.int64]) -> torch.Tensor:
+        """The rows of ``agents`` (ascending) of a state tensor: a view when they are a range, else a copy."""
+        if len(agents) and agents[-1] - agents[0] == len(agents) - 1:
+            return state[agents[0] : agents[-1] + 1]
+        return state.index_select(0, self._tensor(agents))
+
     def act(self, step: int) -> None:
         agents = self.running_now
         with torch.no_grad():
-            q = self.q_values(self.params[self._tensor(agents)], self._tensor(self.obs[agents])[:, None, :])
+            q = self.q_values(self._rows(self.params, agents), self._tensor(self.obs[agents])[:, None, :])
         q = q[:, 0].cpu().numpy()
         e = np.minimum(self.episode[agents], self.shared.episodes - 1)
         keys = stream_keys(self.seeds[agents], Stream.EXPLORE, step)
@@ -121,16 +126,16 @@ class TorchPopulation(PopulationState):
         running = self.running_now
         agents = running[~self.reset_step[running]]  # a reset step returns the next first observation
         o, slot = self.obs_size, self.write[agents]
-        self.memory[agents, slot, :o] = self.obs[agents]
-        self.memory[agents, slot, o : 2 * o] = self.next_obs[agents]
-        self.memory[agents, slot, 2 * o] = self.actions[agents]
-        self.memory[agents, slot, 2 * o + 1] = self.reward[agents]
+        transition = np.empty((len(agents), self.transition), dtype=np.float32)
+        transition[:, :o], transition[:, o : 2 * o] = self.obs[agents], self.next_obs[agents]
+        transition[:, 2 * o], transition[:, 2 * o + 1] = self.actions[agents], self.reward[agents]
         terminal = self.terminated[agents] | (self.truncated[agents] & self.truncation_as_terminal[agents])
-        self.memory[agents, slot, 2 * o + 2] = terminal
+        transition[:, 2 * o + 2] = terminal
         if len(agents):  # Q_target(s', .) of the new transition: the target network is fixed until the next sync
             with torch.no_grad():
-                cached = self.q_values(self.target[self._tensor(agents)], self._tensor(self.next_obs[agents])[:, None])
-            self.memory[agents, slot, 2 * o + 3 :] = cached[:, 0].cpu().numpy()
+                cached = self.q_values(self._rows(self.target, agents), self._tensor(transition[:, None, o : 2 * o]))
+            transition[:, 2 * o + 3 :] = cached[:, 0].cpu().numpy()
+        self.memory[agents, slot] = transition
         self.write[agents] = (slot + 1) % self.capacity[agents]
         self.stored[agents] += 1
         learners = agents[self.learning[agents]]
@@ -168,7 +173,7 @@ class TorchPopulation(PopulationState):
         index = self._tensor(agents)
         # this step's networks and moments, fitted in place, chunk k on the first counts[k] rows
         params, adam_m, adam_v = (state.index_select(0, index) for state in (self.params, self.adam_m, self.adam_v))
-        y = self._targets(owner, params[self._tensor(pair_agent)], next_obs, reward, terminal, q_next)
+        y = self._targets(owner, params.index_select(0, self._tensor(pair_agent)), next_obs, reward, terminal, q_next)
         weight = np.minimum(batch[pair_agent] - pair_chunk * width, width) * self.n_actions
         weight = self._tensor(np.where(real, 1.0 / weight[:, None], 0.0).astype(np.float32))
         huber = self._tensor(self.huber[owner])[:, None]
@@ -206,7 +211,9 @@ class TorchPopulation(PopulationState):
         with torch.no_grad():
             pick = q_next
             double = self.double_q[owner]
-            if double.any():
+            if double.all():
+                pick = self.q_values(online, next_obs)
+            elif double.any():
                 pick = torch.where(self._tensor(double)[:, None, None], self.q_values(online, next_obs), q_next)
             return reward + gamma * (1.0 - terminal) * q_next.gather(2, pick.argmax(dim=2, keepdim=True))[..., 0]
 
@@ -281,8 +288,10 @@ class TorchPopulation(PopulationState):
         grads: list[torch.Tensor] = []
         for k in range(len(weights) - 1, -1, -1):
             grads = [torch.bmm(delta.transpose(1, 2), activations[k]).flatten(1), delta.sum(dim=1), *grads]
-            if k:
-                delta = torch.bmm(delta, weights[k]).mul_(activations[k] > 0)
+            if k:  # times ReLU's slope, 1.0 or 0.0 (as a float mask: faster than a bool one, the same numbers)
+                delta = torch.bmm(delta, weights[k]).mul_(
+                    torch.gt(activations[k], 0, out=torch.empty_like(activations[k]))
+                )
         return loss, torch.cat(grads, dim=1)
 
     def sync_targets(self, agents: NDArray[np.int64]) -> None:
