@@ -56,6 +56,18 @@ def choose_actions(
     return np.where(unit_floats(keys, 0) < explore, random, best), best
 
 
+def first_max(q: torch.Tensor) -> torch.Tensor:
+    """``torch.argmax(q, dim=-1)`` (the first maximum; a NaN above any number), action by action: argmax's
+    reduction over a short last dimension is several times slower on CPU."""
+    best, top = torch.zeros(q.shape[:-1], dtype=torch.long, device=q.device), q[..., 0]
+    for a in range(1, q.shape[-1]):
+        take = (q[..., a] <= top).logical_not_().logical_and_(top == top)  # greater, or a NaN over a number
+        best.masked_fill_(take, a)
+        if a < q.shape[-1] - 1:
+            top = torch.where(take, q[..., a], top)
+    return best
+
+
 class TorchPopulation(PopulationState):
     """The shared arrays, and each agent's online and target networks and Adam moments as flat tensor rows."""
 
@@ -215,7 +227,7 @@ class TorchPopulation(PopulationState):
                 pick = self.q_values(online, next_obs)
             elif double.any():
                 pick = torch.where(self._tensor(double)[:, None, None], self.q_values(online, next_obs), q_next)
-            return reward + gamma * (1.0 - terminal) * q_next.gather(2, pick.argmax(dim=2, keepdim=True))[..., 0]
+            return reward + gamma * (1.0 - terminal) * q_next.gather(2, first_max(pick)[..., None])[..., 0]
 
     def _adam_step(
         self,
