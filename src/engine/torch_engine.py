@@ -189,6 +189,10 @@ class TorchPopulation(PopulationState):
         weight = np.minimum(batch[pair_agent] - pair_chunk * width, width) * self.n_actions
         weight = self._tensor(np.where(real, 1.0 / weight[:, None], 0.0).astype(np.float32))
         huber = self._tensor(self.huber[owner])[:, None]
+        # Keras' rate with the bias correction, per chunk k and agent (its step count at chunk k: t + k + 1)
+        t = (self.adam_t[None, agents] + np.arange(1, len(counts) + 1)[:, None]).astype(np.float64)
+        beta1, beta2 = self.shared.adam_betas
+        rates = self._tensor((self.lr[agents] * np.sqrt(1.0 - beta2**t) / (1.0 - beta1**t)).astype(np.float32))
         start = 0
         for k, count in enumerate(counts):
             rows = slice(start, start + count)
@@ -201,9 +205,11 @@ class TorchPopulation(PopulationState):
                 )
             self._adam_step(
                 agents[:count],
-                (params[:count], adam_m[:count], adam_v[:count]),
+                (params[:count], adam_m[:count], adam_v[:count], rates[k, :count]),
                 (obs[rows], taken[rows], y[rows], weight[rows], huber[rows]),
             )
+        self.adam_t[agents] += chunks
+        self.ep_grad_steps[agents] += chunks
         for state, fitted in zip((self.params, self.adam_m, self.adam_v), (params, adam_m, adam_v), strict=True):
             state.index_copy_(0, index, fitted)
 
@@ -232,13 +238,13 @@ class TorchPopulation(PopulationState):
     def _adam_step(
         self,
         agents: NDArray[np.int64],
-        state: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        state: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
         chunk: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
     ) -> None:
-        """One Adam step of Keras (eps added to sqrt(v), the bias correction in the rate) for each of ``agents``,
-        with its own step count, on its chunk (obs, taken, y, weight, huber): ``state``, their networks and Adam
-        moments [agents, P], is updated in place."""
-        params, m, v = state
+        """One Adam step of Keras (eps added to sqrt(v), the bias correction in the rate) for each of ``agents`` on
+        its chunk (obs, taken, y, weight, huber): ``state``, their networks and Adam moments [agents, P], updated in
+        place, and their rates [agents]. Adds the chunk's loss to the episode's."""
+        params, m, v, rate = state
         obs, taken, y, weight, huber = chunk
         any_huber = bool(self.huber[agents].any())
         if self._is_mlp:
@@ -253,16 +259,11 @@ class TorchPopulation(PopulationState):
             loss = (weight * per_sample).sum(dim=1)
             (grad,) = torch.autograd.grad(loss.sum(), leaf)
             loss = loss.detach()
-        self.adam_t[agents] += 1
-        t = self.adam_t[agents].astype(np.float64)
-        beta1, beta2 = self.shared.adam_betas
-        rate = self._tensor((self.lr[agents] * np.sqrt(1.0 - beta2**t) / (1.0 - beta1**t)).astype(np.float32))
         b1, one_minus_b1, b2, one_minus_b2 = self._adam
         m.mul_(b1).add_(grad, alpha=one_minus_b1)
         v.mul_(b2).add_(grad * grad, alpha=one_minus_b2)
         params.sub_(rate[:, None].mul(m).div_(v.sqrt().add_(self._adam_eps)))
         self.ep_loss[agents] += loss.cpu().numpy()
-        self.ep_grad_steps[agents] += 1
 
     def _mlp_loss_and_grad(
         self,
