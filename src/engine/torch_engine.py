@@ -102,16 +102,29 @@ class TorchPopulation(PopulationState):
         """Q(x, .) [agents, samples, actions] of the networks ``flat`` [agents, P] on x [agents, samples, obs]."""
         if flat.shape[0] == 1:  # one agent would take other CPU kernels (matrix-vector for 1-unit layers): pad to 2
             return self.q_values(torch.cat([flat, flat]), torch.cat([x, x]))[:1]
-        params = self.unflatten(flat)
         if not self._is_mlp:
-            return self._q(params, x)
-        # the MLP as batched matrix products: the same numbers as vmap's, without its per-call overhead
-        # (README: about 2x faster over the paper's grid)
-        linears = list(params.values())
-        for k in range(0, len(linears), 2):
-            x = torch.baddbmm(linears[k + 1].unsqueeze(1), x, linears[k].transpose(1, 2))
-            if k < len(linears) - 2:
+            return self._q(self.unflatten(flat), x)
+        return self._mlp(self._layers(flat), x)
+
+    def _layers(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The MLP's layers as views of the rows ``flat`` [agents, P]: (weight [agents, out, in], bias [agents, 1,
+        out]) per layer."""
+        params = list(self.unflatten(flat).values())
+        return [(w, b.unsqueeze(1)) for w, b in zip(params[0::2], params[1::2], strict=True)]
+
+    @staticmethod
+    def _mlp(
+        layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor, hidden: list[torch.Tensor] | None = None
+    ) -> torch.Tensor:
+        """The MLP on x [agents, samples, obs] as batched matrix products: the same numbers as vmap's, without its
+        per-call overhead (README: about 2x faster over the paper's grid). Appends each hidden layer's output to
+        ``hidden``."""
+        for k, (w, b) in enumerate(layers):
+            x = torch.baddbmm(b, x, w.transpose(1, 2))
+            if k < len(layers) - 1:
                 x = x.relu_()
+                if hidden is not None:
+                    hidden.append(x)
         return x
 
     def _tensor(self, array: NDArray) -> torch.Tensor:
@@ -185,6 +198,7 @@ class TorchPopulation(PopulationState):
         index = self._tensor(agents)
         # this step's networks and moments, fitted in place, chunk k on the first counts[k] rows
         params, adam_m, adam_v = (state.index_select(0, index) for state in (self.params, self.adam_m, self.adam_v))
+        layers = self._layers(params) if self._is_mlp else []
         y = self._targets(owner, params.index_select(0, self._tensor(pair_agent)), next_obs, reward, terminal, q_next)
         weight = np.minimum(batch[pair_agent] - pair_chunk * width, width) * self.n_actions
         weight = self._tensor(np.where(real, 1.0 / weight[:, None], 0.0).astype(np.float32))
@@ -206,6 +220,7 @@ class TorchPopulation(PopulationState):
             self._adam_step(
                 agents[:count],
                 (params[:count], adam_m[:count], adam_v[:count], rates[k, :count]),
+                [(w[:count], b[:count]) for w, b in layers],
                 (obs[rows], taken[rows], y[rows], weight[rows], huber[rows]),
             )
         self.adam_t[agents] += chunks
@@ -239,16 +254,18 @@ class TorchPopulation(PopulationState):
         self,
         agents: NDArray[np.int64],
         state: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+        layers: list[tuple[torch.Tensor, torch.Tensor]],
         chunk: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
     ) -> None:
         """One Adam step of Keras (eps added to sqrt(v), the bias correction in the rate) for each of ``agents`` on
         its chunk (obs, taken, y, weight, huber): ``state``, their networks and Adam moments [agents, P], updated in
-        place, and their rates [agents]. Adds the chunk's loss to the episode's."""
+        place, and their rates [agents]; ``layers``, an MLP's layers as views of the networks. Adds the chunk's loss
+        to the episode's."""
         params, m, v, rate = state
         obs, taken, y, weight, huber = chunk
         any_huber = bool(self.huber[agents].any())
         if self._is_mlp:
-            loss, grad = self._mlp_loss_and_grad(params, obs, taken, y, weight, huber if any_huber else None)
+            loss, grad = self._mlp_loss_and_grad(layers, obs, taken, y, weight, huber if any_huber else None)
         else:
             leaf = params.detach().requires_grad_()
             q = self.q_values(leaf, obs).gather(2, taken)[..., 0]
@@ -267,7 +284,7 @@ class TorchPopulation(PopulationState):
 
     def _mlp_loss_and_grad(
         self,
-        flat: torch.Tensor,
+        layers: list[tuple[torch.Tensor, torch.Tensor]],
         obs: torch.Tensor,
         taken: torch.Tensor,
         y: torch.Tensor,
@@ -278,18 +295,13 @@ class TorchPopulation(PopulationState):
         batched matrix products by hand: the graph is too small for autograd's per-call overhead to pay off.
         The loss is sum_s weight_s l(Q(s, a_s) - y_s), l = MSE's e^2 or Huber's; only the taken action has an
         error, as in Keras' loss over all outputs with the other targets set to their predictions."""
-        if flat.shape[0] == 1:  # one agent would take other CPU kernels for 1-unit layers: pad to two, as q_values
-            loss, grad = self._mlp_loss_and_grad(*(torch.cat([t, t]) for t in (flat, obs, taken, y, weight)),
+        if len(obs) == 1:  # one agent would take other CPU kernels for 1-unit layers: pad to two, as q_values
+            loss, grad = self._mlp_loss_and_grad([(torch.cat([w, w]), torch.cat([b, b])) for w, b in layers],
+                                                 *(torch.cat([t, t]) for t in (obs, taken, y, weight)),
                                                  None if huber is None else torch.cat([huber, huber]))  # fmt: skip
             return loss[:1], grad[:1]
-        params = list(self.unflatten(flat).values())  # per layer: weight [out, in], then bias
-        weights, biases = params[0::2], params[1::2]
-        activations, x = [obs], obs
-        for k, (w, b) in enumerate(zip(weights, biases, strict=True)):
-            x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
-            if k < len(weights) - 1:
-                x = x.relu_()
-                activations.append(x)
+        activations = [obs]
+        x = self._mlp(layers, obs, activations)
         q = x.gather(2, taken)[..., 0]
         error = q - y
         per_sample, slope = error * error, 2 * error
@@ -299,10 +311,10 @@ class TorchPopulation(PopulationState):
         loss = (weight * per_sample).sum(dim=1)
         delta = torch.zeros_like(x).scatter_(2, taken, (weight * slope).unsqueeze(2))  # dL/dQ
         grads: list[torch.Tensor] = []
-        for k in range(len(weights) - 1, -1, -1):
+        for k in range(len(layers) - 1, -1, -1):
             grads = [torch.bmm(delta.transpose(1, 2), activations[k]).flatten(1), delta.sum(dim=1), *grads]
             if k:  # times ReLU's slope, 1.0 or 0.0 (as a float mask: faster than a bool one, the same numbers)
-                delta = torch.bmm(delta, weights[k]).mul_(
+                delta = torch.bmm(delta, layers[k][0]).mul_(
                     torch.gt(activations[k], 0, out=torch.empty_like(activations[k]))
                 )
         return loss, torch.cat(grads, dim=1)
