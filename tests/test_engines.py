@@ -26,7 +26,7 @@ from src.engine.native import (
 )
 from src.engine.rng import Stream
 from src.engine.spec import CURVES, AgentSpec, NetworkSpec, SharedSpec, check_specs
-from src.engine.torch_engine import TorchPopulation
+from src.engine.torch_engine import TorchPopulation, first_max
 
 OBS, ACTIONS = 4, 2  # CartPole
 COLUMNS = 2 * OBS + 3  # s, s', a, r, terminal: what both engines store
@@ -453,6 +453,70 @@ def test_torch_is_deterministic(torch_mixed):
     for a, b in zip(torch_mixed, train_population(SHORT_TORCH, TORCH_MIXED), strict=True):
         assert_identical(a, b)
     assert len({r.episode_return.tobytes() for r in torch_mixed}) == len(TORCH_MIXED)  # the members do differ
+
+
+PER_AGENT = ("write", "stored", "learning", "episode", "adam_t", "obs", "next_obs", "reward", "terminated", "truncated")
+PER_AGENT += ("reset_step", "actions", "max_q", "ep_return", "ep_length", "ep_max_q", "ep_loss", "ep_grad_steps")
+
+
+def alone(pop: TorchPopulation, agents: list[AgentSpec], i: int) -> TorchPopulation:
+    """A population of agent i alone, in its state in ``pop``."""
+    one = TorchPopulation(pop.shared, [agents[i]], OBS, ACTIONS)
+    for name in ("params", "target", "adam_m", "adam_v"):
+        getattr(one, name)[:] = getattr(pop, name)[i]
+    one.memory[0] = pop.memory[i, : agents[i].capacity]
+    for name in PER_AGENT:
+        getattr(one, name)[0] = getattr(pop, name)[i]
+    return one
+
+
+def assert_same_member(pop: TorchPopulation, one: TorchPopulation, i: int) -> None:
+    for name in ("params", "target", "adam_m", "adam_v"):
+        assert torch.equal(getattr(pop, name)[i], getattr(one, name)[0]), name
+    np.testing.assert_array_equal(pop.memory[i, : len(one.memory[0])], one.memory[0])
+    for name in PER_AGENT:
+        np.testing.assert_array_equal(getattr(pop, name)[i], getattr(one, name)[0], err_msg=name)
+
+
+STEP_MIX = [  # minibatch sizes interleaved, so that the engine's order by minibatch size is not theirs
+    AgentSpec(seed=0, capacity=200, batch_size=10),
+    AgentSpec(seed=1, capacity=150, batch_size=150, loss="huber"),
+    AgentSpec(seed=2, capacity=300, batch_size=50, double=False),
+    AgentSpec(seed=3, capacity=100, batch_size=100, fit_targets="chunk", truncation_as_terminal=True),
+    AgentSpec(seed=4, capacity=64, batch_size=33, fit_batch_size=7, fit_targets="chunk", loss="huber"),
+    AgentSpec(seed=5, capacity=100, batch_size=150, fit_batch_size=None, double=False),
+    AgentSpec(seed=6, capacity=120, batch_size=20),  # not learning yet
+    AgentSpec(seed=7, capacity=120, batch_size=64),  # a reset step: nothing stored, nothing learnt
+    AgentSpec(seed=BIG_SEED, capacity=250, batch_size=150),
+]
+
+
+@pytest.mark.parametrize("running", ["all", "some"])
+def test_one_torch_step_of_a_population_equals_each_agent_alone(running):
+    """Bitwise, state and all: the population's gathers, its order by minibatch size and its fitting of chunk k on
+    a prefix of the agents against each agent stepped alone."""
+    _, pop = twins(STEP_MIX, seed=5)
+    pop.learning[6], pop.reset_step[7] = False, True
+    if running == "some":
+        pop.keep_running(np.isin(pop.running_now, [0, 2, 3, 5, 8]))
+    members = [alone(pop, STEP_MIX, i) for i in pop.running_now]
+    for step in (30, 31):
+        pop.act(step)
+        pop.remember_and_learn(step)
+        for i, one in zip(pop.running_now, members, strict=True):
+            one.act(step)
+            one.remember_and_learn(step)
+            assert_same_member(pop, one, i)
+    assert pop.ep_grad_steps[[0, 2, 3, 5, 8]].min() > 0 and pop.ep_grad_steps[[6, 7]].max() == 0
+
+
+def test_first_max_is_torch_argmax():
+    """The first maximum, a NaN above any number, as torch.argmax picks it."""
+    g = torch.Generator().manual_seed(0)
+    for actions in (2, 3, 5):
+        q = torch.randint(0, 4, (500, 9, actions), generator=g).float()
+        q[q == 3] = float("nan")  # ties, NaNs, and rows of NaNs
+        assert torch.equal(first_max(q), q.argmax(dim=-1))
 
 
 class GenericMLP(networks.MLP):
