@@ -2,7 +2,7 @@
 and, in the same run, the same trainer with one agent at a time on a sample of the grid points.
 
     python benchmarks/population_grid.py [--episodes 50] [--seeds 10] [--workers 2] [--baseline-agents 32]
-        [--engines native,torch] [--against REF]
+        [--engines native,torch] [--device cpu] [--against REF]
 
 Prints one result line per engine and mode, the ratios, and with both engines how much faster native is. With
 ``--against REF`` it first runs this benchmark on the code of commit REF (a temporary git worktree), its lines
@@ -63,7 +63,12 @@ def peak_rss_mb() -> float:
 def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -> tuple[float, float, float, float]:
     """Print one engine's result lines: N = 1 on a sample of the grid, then the grid as populations; returns both
     agent-steps/s and the grid's wall and CPU time."""
-    shared = SharedSpec(episodes=args.episodes, engine=engine)
+    device = "cpu"
+    if engine == "torch":
+        from src.engine.torch_engine import resolve_device  # torch is imported only for the torch engine
+
+        device = resolve_device(args.device)
+    shared = SharedSpec(episodes=args.episodes, engine=engine, device=device)
     # baseline: N = 1, one agent after the other, on evenly spaced grid points
     sample = [agents[i] for i in np.linspace(0, len(agents) - 1, args.baseline_agents).astype(int)]
     train_population(shared, sample[:1])  # imports and builds outside the timing
@@ -97,7 +102,7 @@ def run_engine(engine: str, args: argparse.Namespace, agents: list[AgentSpec]) -
         f"peak_rss_mb={base_rss:.0f} grid_estimate={len(agents) * base_time / len(sample):.0f}s"
     )
     print(
-        f"{engine} population agents={len(agents)} processes={args.workers} wall={pop_time:.1f}s "
+        f"{engine} population agents={len(agents)} processes={args.workers} device={device} wall={pop_time:.1f}s "
         f"agent_steps={steps:.0f} agent_steps_per_s={pop_rate:.0f} training_steps_per_s={training / pop_time:.0f} "
         f"peak_rss_mb={pop_rss:.0f} cpu={pop_cpu:.1f}s"
     )
@@ -133,6 +138,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--baseline-agents", type=int, default=32)
     parser.add_argument("--engines", default="native", help="comma-separated: native, torch (both: compared)")
+    parser.add_argument("--device", default="cpu", help="the torch engine's device: cpu, cuda, cuda:N or auto")
     parser.add_argument("--against", help="a git ref to measure first in the same run, e.g. the main this change left")
     args = parser.parse_args()
     arguments = [f"--{name.replace('_', '-')}={value}" for name, value in vars(args).items() if name != "against"]
