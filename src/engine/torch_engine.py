@@ -79,10 +79,10 @@ class TorchPopulation(PopulationState):
         network = build_network(shared.network, obs_size, n_actions)
         initial = keras_init(network, self.seeds)
         self.layout = [(name, value.shape[1:]) for name, value in initial.items()]
-        ends = np.cumsum([math.prod(shape) for _, shape in self.layout])
-        self._views = [
-            (name, end - math.prod(shape), end, shape) for (name, shape), end in zip(self.layout, ends, strict=True)
-        ]
+        self._views, end = [], 0  # each parameter's columns in a row: (name, start, end, shape)
+        for name, shape in self.layout:
+            start, end = end, end + math.prod(shape)
+            self._views.append((name, start, end, shape))
         flat = np.concatenate([value.reshape(len(self.seeds), -1) for value in initial.values()], axis=1)
         self.params = torch.tensor(flat, device=self.device)  # online networks [n, P]
         self.target = self.params.clone()
@@ -151,16 +151,15 @@ class TorchPopulation(PopulationState):
         running = self.running_now
         agents = running[~self.reset_step[running]]  # a reset step returns the next first observation
         o, slot = self.obs_size, self.write[agents]
-        transition = np.empty((len(agents), self.transition), dtype=np.float32)
-        transition[:, :o], transition[:, o : 2 * o] = self.obs[agents], self.next_obs[agents]
-        transition[:, 2 * o], transition[:, 2 * o + 1] = self.actions[agents], self.reward[agents]
-        terminal = self.terminated[agents] | (self.truncated[agents] & self.truncation_as_terminal[agents])
-        transition[:, 2 * o + 2] = terminal
+        new = np.empty((len(agents), self.transition), dtype=np.float32)  # the transitions, written at once
+        new[:, :o], new[:, o : 2 * o] = self.obs[agents], self.next_obs[agents]
+        new[:, 2 * o], new[:, 2 * o + 1] = self.actions[agents], self.reward[agents]
+        new[:, 2 * o + 2] = self.terminated[agents] | (self.truncated[agents] & self.truncation_as_terminal[agents])
         if len(agents):  # Q_target(s', .) of the new transition: the target network is fixed until the next sync
             with torch.no_grad():
-                cached = self.q_values(self._rows(self.target, agents), self._tensor(transition[:, None, o : 2 * o]))
-            transition[:, 2 * o + 3 :] = cached[:, 0].cpu().numpy()
-        self.memory[agents, slot] = transition
+                cached = self.q_values(self._rows(self.target, agents), self._tensor(new[:, None, o : 2 * o]))
+            new[:, 2 * o + 3 :] = cached[:, 0].cpu().numpy()
+        self.memory[agents, slot] = new
         self.write[agents] = (slot + 1) % self.capacity[agents]
         self.stored[agents] += 1
         learners = agents[self.learning[agents]]
@@ -173,7 +172,8 @@ class TorchPopulation(PopulationState):
     def _fit(self, agents: NDArray[np.int64], width: int, step: int) -> None:
         """Sample each agent's minibatch, compute its targets (eq. 3, with the weights before this step; again before
         each chunk for ``chunk_targets``), then fit "one epoch": an Adam step per chunk of ``width`` samples,
-        Keras' MSE (or Huber) over all outputs."""
+        Keras' MSE (or Huber) over all outputs. The agents' networks and moments are gathered once, most chunks
+        first, so that each chunk's step updates a prefix of them in place."""
         batch = self.batch_size[agents]
         order = np.argsort(-batch, kind="stable")  # the most chunks first: chunk k's agents are a prefix
         agents, batch = agents[order], batch[order]
