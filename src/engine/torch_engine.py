@@ -179,9 +179,11 @@ class TorchPopulation(PopulationState):
         agents, batch = agents[order], batch[order]
         chunks = -(-batch // width)
         counts = [int((chunks > k).sum()) for k in range(int(chunks[0]))]  # agents with a chunk k
-        slots = sample_slots(
-            self.seeds[agents], step, self.capacity[agents], batch, self.shared.sample_with_replacement
-        )
+        slots = np.zeros((len(agents), int(batch[0])), dtype=np.int64)
+        for size in np.unique(batch):  # one minibatch size at a time: no draws past an agent's minibatch
+            group = batch == size
+            seeds, capacity = self.seeds[agents[group]], self.capacity[agents[group]]
+            slots[group, :size] = sample_slots(seeds, step, capacity, size, self.shared.sample_with_replacement)
         # one row per (agent, chunk), chunk by chunk: chunk k of every agent that has one is one contiguous block
         pair_agent = np.concatenate([np.arange(count) for count in counts])
         pair_chunk = np.repeat(np.arange(len(counts)), counts)
