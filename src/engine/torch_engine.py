@@ -131,7 +131,8 @@ class TorchPopulation(PopulationState):
         return torch.from_numpy(np.ascontiguousarray(array)).to(self.device)
 
     def _rows(self, state: torch.Tensor, agents: NDArray[np.int64]) -> torch.Tensor:
-        """The rows of ``agents`` (ascending) of a state tensor: a view when they are a range, else a copy."""
+        """The rows of ``agents`` (ascending, as ``running`` keeps them) of a state tensor: a view when they are a
+        range, else a copy."""
         if len(agents) and agents[-1] - agents[0] == len(agents) - 1:
             return state[agents[0] : agents[-1] + 1]
         return state.index_select(0, self._tensor(agents))
