@@ -83,6 +83,11 @@ class SweepCallback(Callback):
                 self.outcomes[outcome.run_id] = outcome
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        with objects_set_aside():  # the jobs' configs, alive till the end, stay out of the collector's passes
+            self._report(config)
+        self._close(Record())
+
+    def _report(self, config: DictConfig) -> None:
         from src.analysis.report import outcome_table, report
         from src.analysis.sequential import plan_of
 
@@ -90,13 +95,10 @@ class SweepCallback(Callback):
         jobs = outcome_table(list(self.outcomes.values())) if self.outcomes else None
         if jobs is None and not self._finished_jobs():  # e.g. a study rerun that only confirms, from finished runs
             log.info("sweep %s finished no job: no report", self.sweep.sweep_id)
-        else:
-            # a report that fails fails the sweep run; the jobs' configs, alive till the end, are left out of the
-            # garbage collector's passes (src.execution.collector)
-            with self.tracker.ending_open_runs(), objects_set_aside():
-                plan = plan_of(config.hydra.sweeper)  # seeds=auto: when each verdict was decided
-                report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs, plan=plan)
-        self._close(Record())
+            return
+        with self.tracker.ending_open_runs():  # a report that fails fails the sweep run
+            plan = plan_of(config.hydra.sweeper)  # seeds=auto: when each verdict was decided
+            report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs, plan=plan)
 
     def _close(self, record: Record | None) -> None:
         """End the sweep run: FINISHED with ``record``, or (None, at exit after an interrupt or an error)

@@ -44,8 +44,10 @@ def to_yaml(container: Any) -> str:
 
 def _set_hydra_config(config: DictConfig) -> None:
     """``HydraConfig.instance().set_config(config)`` without its deep copy of the hydra node: the job's config
-    is its own object, so ``HydraConfig.get()`` can be its hydra node, read-only, as set_config leaves it."""
-    OmegaConf.set_readonly(config.hydra, True)
+    is its own object, so ``HydraConfig.get()`` can be its hydra node, read-only, as set_config leaves it (setting
+    a flag clears the flag caches of the whole node, so it is set only where it is not yet)."""
+    if not OmegaConf.is_readonly(config.hydra):
+        OmegaConf.set_readonly(config.hydra, True)
     HydraConfig.instance().cfg = config
 
 
