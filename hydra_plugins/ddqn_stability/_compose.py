@@ -35,13 +35,15 @@ class FastSweepComposer:
         self.parsed: dict[str, Override] = {}  # a grid repeats each value override many times
         self.structural: dict[tuple[int, str], bool] = {}
         self.checked: dict[tuple[int, tuple[str, ...]], DictConfig] = {}  # composed by a sweeper's check, unused
+        self.checks = 0  # configs composed for a sweeper's check
 
     def check(self, master_config: DictConfig, sweep_overrides: list[str]) -> DictConfig:
         """``load_sweep_config`` for a sweeper's check that a job composes (``Sweeper.validate_batch_is_legal``
         throws the config away): kept for the launcher's ``take``, so that each job is composed once."""
         config = self.load_sweep_config(master_config, sweep_overrides)
         self.checked[id(master_config), tuple(sweep_overrides)] = config
-        if len(self.checked) % SET_ASIDE_EVERY == 0:
+        self.checks += 1
+        if self.checks % SET_ASIDE_EVERY == 0:
             set_aside()
         return config
 

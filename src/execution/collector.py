@@ -39,5 +39,5 @@ def objects_set_aside() -> Iterator[None]:
 def skip_last_pass() -> None:
     """At the end of a command: the interpreter's last full pass would traverse (and free one by one) what the
     command kept; the OS frees a process's memory at once. Resources are not left to it: the runs' store is
-    closed at exit (``src.tracking.runs``)."""
+    closed at exit (``src.tracking.sqlstore.use_wal``)."""
     gc.freeze()
