@@ -524,12 +524,23 @@ class GenericMLP(networks.MLP):
 
 
 def test_a_generic_module_gives_the_mlp_numbers():
-    """The torch engine's MLP shortcut (batched matrix products) and its path for any module agree."""
+    """The torch engine's MLP shortcut (batched matrix products, its backward by hand) and its path for any module
+    (vmap, autograd) agree: the forward bitwise, training up to float32 rounding, as the backward's summation order
+    is the CPU's BLAS choice (bitwise on one CI CPU, 1.4e-7 relative on an AVX2-only EPYC)."""
     agents = TORCH_MIXED[:2] + TORCH_MIXED[3:4]
     shared = replace(SHORT_TORCH, episodes=4)
     generic = replace(shared, network=NetworkSpec(target=f"{__name__}.GenericMLP", kwargs=shared.network.kwargs))
+    mlp, module = (TorchPopulation(s, agents, OBS, ACTIONS) for s in (shared, generic))
+    x = torch.from_numpy(np.random.default_rng(0).normal(size=(len(agents), 33, OBS)).astype(np.float32))
+    assert torch.equal(mlp.q_values(mlp.params, x), module.q_values(module.params, x))
     for a, b in zip(train_population(shared, agents), train_population(generic, agents), strict=True):
-        assert_identical(a, b)
+        for name in ("episode_return", "episode_length", "exploration", "grad_steps"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        for name in ("loss", "mean_max_q"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-6, err_msg=name)
+        assert a.env_steps == b.env_steps
+        for name in a.weights:
+            np.testing.assert_allclose(a.weights[name], b.weights[name], rtol=1e-5, atol=1e-6, err_msg=name)
 
 
 @pytest.mark.parametrize(
