@@ -190,6 +190,24 @@ def test_diverged_seeds_are_counted_and_left_out_of_every_metric(tmp_path):
     assert "1 runs diverged" in (tmp_path / "report.md").read_text()
 
 
+def test_the_job_table_has_one_order_whatever_order_the_runs_arrived_in():
+    """Workers finish in any order: the report's setups and seeds come out in one order, params as numbers."""
+    from types import SimpleNamespace
+
+    grid = [(batch, capacity, seed) for batch in ("150", "10", "50") for capacity in ("1000", "50") for seed in (1, 0)]
+    params = {"env.r_min": "0", "env.r_max": "200", "agent.kind": "ddqn"}
+    outcomes = [
+        SimpleNamespace(run_id=f"{b}-{c}-{k}", episode_return=np.full(4, float(k)), summary={},
+                        params={**params, "agent.batch_size": b, "replay.capacity": c, "seed": str(k)})
+        for b, c, k in grid
+    ]  # fmt: skip
+    tables = [report.outcome_table(order) for order in (outcomes, outcomes[::-1], outcomes[3:] + outcomes[:3])]
+    for other in tables[1:]:
+        assert list(other["run_id"]) == list(tables[0]["run_id"])
+    expected = [f"{b}-{c}-{k}" for b in ("10", "50", "150") for c in ("50", "1000") for k in (0, 1)]
+    assert list(tables[0]["run_id"]) == expected
+
+
 def test_paired_tests_by_hand():
     a = pd.Series([1.0, 2.0, 3.0, 4.0], index=[0, 1, 2, 3])  # keyed by seed
     b = pd.Series([9.0, 4.2, 3.9, 2.1, 1.5], index=[4, 3, 2, 1, 0])  # seed 4 has no pair; order does not matter

@@ -64,9 +64,26 @@ def _row(run_id: str, params: dict[str, str], returns: np.ndarray, summary: dict
     }
 
 
+def _number_or_text(value: str) -> tuple[int, float | str]:
+    try:
+        return 0, float(value)
+    except ValueError:
+        return 1, value
+
+
+def _job_frame(rows: list[dict]) -> pd.DataFrame:
+    """The job table in one order, whatever order its runs arrived in (workers finish in any order): by setup, its
+    params compared as numbers where they are numbers, then by seed."""
+
+    def order(row: dict) -> tuple:
+        return tuple((k, _number_or_text(v)) for k, v in sorted(row["params"].items())), row["setup"], row["seed"]
+
+    return pd.DataFrame(sorted(rows, key=order))
+
+
 def outcome_table(outcomes: list) -> pd.DataFrame:
     """One row per job outcome (``src.train.JobOutcome``) of a sweep, as ``job_table`` reads them from MLflow."""
-    return pd.DataFrame([_row(o.run_id, o.params, o.episode_return, o.summary) for o in outcomes])
+    return _job_frame([_row(o.run_id, o.params, o.episode_return, o.summary) for o in outcomes])
 
 
 def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.DataFrame:
@@ -75,7 +92,7 @@ def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.Dat
     if not runs:
         raise ValueError(f"sweep {sweep_id} has no finished job runs in experiment {experiment_id}")
     curves = metric_curves(client, [r.info.run_id for r in runs], CURVE)
-    return pd.DataFrame([_row(r.info.run_id, r.data.params, curves[r.info.run_id], r.data.metrics) for r in runs])
+    return _job_frame([_row(r.info.run_id, r.data.params, curves[r.info.run_id], r.data.metrics) for r in runs])
 
 
 def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:

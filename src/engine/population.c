@@ -143,14 +143,61 @@ typedef struct {
     int64_t n_units; /* sum of sizes: the rows of an activation buffer */
 } Net;
 
-/* LANES floats as one vector value (GCC and clang vector extensions), loaded from any float address. */
-typedef float lanes __attribute__((vector_size(4 * LANES), aligned(4)));
-typedef int32_t lane_mask __attribute__((vector_size(4 * LANES), aligned(4)));
+/* LANES floats as one value, held as PARTS hardware vectors (GCC and clang vector extensions): one register with
+ * AVX-512, two with AVX, four with SSE or NEON. A single vector wider than the hardware's would be kept in memory
+ * by GCC, each operation loading and storing it (measured 2-4x slower on an AVX2 CPU). Every operation below is lane
+ * by lane, so the numbers do not depend on PARTS. Loaded from any float address. */
+#if defined(__AVX512F__)
+#define PART_LANES 16
+#elif defined(__AVX__)
+#define PART_LANES 8
+#else
+#define PART_LANES 4
+#endif
+#define PARTS (LANES / PART_LANES)
+typedef float part __attribute__((vector_size(4 * PART_LANES), aligned(4)));
+typedef int32_t part_mask __attribute__((vector_size(4 * PART_LANES), aligned(4)));
+typedef struct {
+    part p[PARTS];
+} lanes;
 
-static inline lanes load(const float *p) { return *(const lanes *)p; }
-static inline void store(float *p, lanes v) { *(lanes *)p = v; }
-static inline lanes broadcast(float x) { return (lanes){0} + x; }
-static inline lanes where_positive(lanes x, lanes v) { return (lanes)((lane_mask)v & (x > 0.0f)); }
+static inline lanes load(const float *p) {
+    lanes v;
+    for (int k = 0; k < PARTS; k++) v.p[k] = *(const part *)(p + k * PART_LANES);
+    return v;
+}
+static inline void store(float *p, lanes v) {
+    for (int k = 0; k < PARTS; k++) *(part *)(p + k * PART_LANES) = v.p[k];
+}
+static inline lanes broadcast(float x) {
+    lanes v;
+    for (int k = 0; k < PARTS; k++) v.p[k] = (part){0} + x;
+    return v;
+}
+static inline lanes zero(void) { return broadcast(0.0f); }
+static inline lanes add(lanes a, lanes b) {
+    for (int k = 0; k < PARTS; k++) a.p[k] += b.p[k];
+    return a;
+}
+/* sum + c x, and sum + x y: one fused multiply-add per lane where the build contracts (as `sum += c * x`). */
+static inline lanes add_scaled(lanes sum, float c, lanes x) {
+    for (int k = 0; k < PARTS; k++) sum.p[k] += c * x.p[k];
+    return sum;
+}
+static inline lanes add_product(lanes sum, lanes x, lanes y) {
+    for (int k = 0; k < PARTS; k++) sum.p[k] += x.p[k] * y.p[k];
+    return sum;
+}
+/* v where x > 0, else 0 (NaN: 0). */
+static inline lanes where_positive(lanes x, lanes v) {
+    for (int k = 0; k < PARTS; k++) v.p[k] = (part)((part_mask)v.p[k] & (x.p[k] > 0.0f));
+    return v;
+}
+/* ReLU that keeps -0 and NaN: v where v is not below 0, else 0. */
+static inline lanes relu_of(lanes v) {
+    for (int k = 0; k < PARTS; k++) v.p[k] = (part)((part_mask)v.p[k] & ~(v.p[k] < 0.0f));
+    return v;
+}
 
 /* The sum of a vector's lanes: halves added until four lanes are left. */
 _Static_assert(LANES == 16, "lane_sum adds 16 lanes");
@@ -168,6 +215,7 @@ static inline float lane_sum(lanes v) {
     return (sum4[0] + sum4[2]) + (sum4[1] + sum4[3]);
 }
 
+#if PARTS == 1
 /* The sums of 16 vectors' lanes, lane m of the result being lane_sum(v[m]) bit for bit: lane_sum's tree of
  * additions, run on all 16 at once. Each step adds, for two vectors side by side, the parts that lane_sum adds
  * (lanes l and l + 8, then l and l + 4, ...): indices 16-31 are the second vector's lanes. */
@@ -181,24 +229,20 @@ static inline float lane_sum(lanes v) {
 #define ODD_LANES 1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31
 #define PAIR_SUM(a, b, first, second) (__builtin_shufflevector(a, b, first) + __builtin_shufflevector(a, b, second))
 static inline __attribute__((always_inline)) lanes lane_sums(const lanes v[LANES]) {
-    lanes half[8], quarter[4], eighth[2];
-    for (int p = 0; p < 8; p++) half[p] = PAIR_SUM(v[2 * p], v[2 * p + 1], FIRST_OF_HALVES, SECOND_OF_HALVES);
+    part half[8], quarter[4], eighth[2];
+    for (int p = 0; p < 8; p++) half[p] = PAIR_SUM(v[2 * p].p[0], v[2 * p + 1].p[0], FIRST_OF_HALVES, SECOND_OF_HALVES);
     for (int q = 0; q < 4; q++)
         quarter[q] = PAIR_SUM(half[2 * q], half[2 * q + 1], FIRST_OF_QUARTERS, SECOND_OF_QUARTERS);
     for (int r = 0; r < 2; r++)
         eighth[r] = PAIR_SUM(quarter[2 * r], quarter[2 * r + 1], FIRST_OF_EIGHTHS, SECOND_OF_EIGHTHS);
-    return PAIR_SUM(eighth[0], eighth[1], EVEN_LANES, ODD_LANES);
+    return (lanes){{PAIR_SUM(eighth[0], eighth[1], EVEN_LANES, ODD_LANES)}};
 }
-
-/* Tiles of several sums pay where a vector register holds a whole LANES-float value (AVX-512's 32 of them hold a
- * tile's 16 sums); elsewhere a value spans 2 (AVX) or 4 (SSE) registers and tiles would spill, so sums are taken one
- * at a time. The order of the additions, and so every number, is the same either way. */
-#ifdef __AVX512F__
-#define TILES 1
-#else
-#define TILES 0
 #endif
-#define MOST_SUMS (TILES ? LANES : 1) /* sums in a tile */
+
+/* Tiles of several sums hide each addition's latency behind the others', as far as the registers hold them: AVX-512's
+ * 32 hold a tile's 16 sums, AVX's 16 (two per sum) 4 of them, SSE's 16 (four per sum) 2. The order of the additions,
+ * and so every number, is the same whatever the tile. */
+#define MOST_SUMS (PARTS == 1 ? LANES : PARTS == 2 ? 4 : 2) /* sums in a tile */
 
 /* For t < tile and the blocks b < n_blocks of LANES samples (rows width apart, blocks LANES apart): out_t = bias_t
  * (zero without bias) + sum_k coef[k * k_stride + t * t_stride] in_k, summed in k's order; then ReLU (gate == out)
@@ -210,13 +254,13 @@ static inline __attribute__((always_inline)) void dense_tile(const float *coef, 
                                                              int n_blocks) {
     lanes sum[MOST_SUMS];
     for (int t = 0; t < tile; t++)
-        for (int b = 0; b < n_blocks; b++) sum[t * n_blocks + b] = bias ? broadcast(bias[t]) : (lanes){0};
+        for (int b = 0; b < n_blocks; b++) sum[t * n_blocks + b] = bias ? broadcast(bias[t]) : zero();
     for (int64_t k = 0; k < n_in; k++) {
         lanes x[MOST_SUMS];
         for (int b = 0; b < n_blocks; b++) x[b] = load(in + k * width + b * LANES);
         for (int t = 0; t < tile; t++) {
             float c = coef[k * k_stride + t * t_stride];
-            for (int b = 0; b < n_blocks; b++) sum[t * n_blocks + b] += c * x[b];
+            for (int b = 0; b < n_blocks; b++) sum[t * n_blocks + b] = add_scaled(sum[t * n_blocks + b], c, x[b]);
         }
     }
     for (int t = 0; t < tile; t++)
@@ -227,13 +271,14 @@ static inline __attribute__((always_inline)) void dense_tile(const float *coef, 
         }
 }
 
-/* dense_tile for n_out rows (rows t_stride apart in coef, 1 in bias) over `blocks` blocks: 8 rows by 2 blocks at a
- * time, and a layer's few outputs (such as the Q-values) 2 or 1 rows by up to 8 blocks, so that there are always
- * several independent sums to add to. */
+/* dense_tile for n_out rows (rows t_stride apart in coef, 1 in bias) over `blocks` blocks, so that there are always
+ * several independent sums to add to: with AVX-512, 8 rows by 2 blocks at a time, and a layer's few outputs (such as
+ * the Q-values) 2 or 1 rows by up to 8 blocks; with fewer registers, tiles of at most MOST_SUMS. */
 static void dense(const float *coef, int64_t k_stride, int64_t t_stride, const float *bias, const float *in,
                   int64_t n_in, const float *gate, float *out, int64_t width, int64_t n_out, int64_t blocks) {
     for (int64_t t = 0; t < n_out;) {
-        int tile = !TILES ? 1 : n_out - t >= 8 ? 8 : n_out - t >= 2 ? 2 : 1, most = !TILES ? 1 : tile == 8 ? 2 : 8;
+        int tile = MOST_SUMS == LANES && n_out - t >= 8 ? 8 : n_out - t >= 2 ? 2 : 1;
+        int most = MOST_SUMS == LANES ? (tile == 8 ? 2 : 8) : MOST_SUMS / tile; /* blocks */
         for (int64_t b = 0; b < blocks;) {
             int64_t at = t * width + b * LANES;
             int n_blocks = blocks - b >= most ? most : blocks - b >= 2 ? 2 : 1;
@@ -244,8 +289,15 @@ static void dense(const float *coef, int64_t k_stride, int64_t t_stride, const f
         dense_tile(c, k_stride, t_stride, bias_t, x, n_in, g, out + at, width, rows, n); \
         break;
             switch (tile * 16 + n_blocks) {
-                DENSE_TILE(8, 2) DENSE_TILE(8, 1) DENSE_TILE(2, 8) DENSE_TILE(2, 2) DENSE_TILE(2, 1)
-                DENSE_TILE(1, 8) DENSE_TILE(1, 2) DENSE_TILE(1, 1)
+#if MOST_SUMS == 16
+                DENSE_TILE(8, 2) DENSE_TILE(8, 1) DENSE_TILE(2, 8) DENSE_TILE(1, 8)
+#elif MOST_SUMS == 4
+                DENSE_TILE(1, 4)
+#endif
+#if MOST_SUMS >= 4
+                DENSE_TILE(2, 2)
+#endif
+                DENSE_TILE(2, 1) DENSE_TILE(1, 2) DENSE_TILE(1, 1)
             }
 #undef DENSE_TILE
             b += n_blocks;
@@ -269,50 +321,67 @@ static void forward(const Net *net, const float *params, float *act, int64_t wid
 }
 
 /* g[ti * stride + tj] = lane_sum(sum over the blocks of x_ti * d_tj) for ti < rows, tj < cols (x and d: rows width
- * apart, from the chunk's first sample; d = NULL: ones, for the bias). rows * cols is 16, or both are 1. */
+ * apart, from the chunk's first sample; d = NULL: ones, for the bias). rows * cols is at most MOST_SUMS. */
 static inline __attribute__((always_inline)) void gradient_tile(const float *x, const float *d, int64_t blocks,
                                                                 int64_t width, float *g, int64_t stride, int rows,
                                                                 int cols) {
     lanes dot[MOST_SUMS];
-    for (int m = 0; m < rows * cols; m++) dot[m] = (lanes){0};
+    for (int m = 0; m < rows * cols; m++) dot[m] = zero();
     for (int64_t k = 0; k < blocks; k++)
         for (int ti = 0; ti < rows; ti++) {
             lanes xk = load(x + ti * width + k * LANES);
-            for (int tj = 0; tj < cols; tj++) dot[ti * cols + tj] += d ? xk * load(d + tj * width + k * LANES) : xk;
+            for (int tj = 0; tj < cols; tj++) {
+                int m = ti * cols + tj;
+                dot[m] = d ? add_product(dot[m], xk, load(d + tj * width + k * LANES)) : add(dot[m], xk);
+            }
         }
-    if (!TILES || rows * cols == 1) {
-        g[0] = lane_sum(dot[0]);
+#if PARTS == 1
+    if (rows * cols == LANES) {
+        lanes sums = lane_sums(dot);
+        for (int ti = 0; ti < rows; ti++)
+            memcpy(g + ti * stride, (const float *)&sums + ti * cols, sizeof(float) * cols);
         return;
     }
-    lanes sums = lane_sums(dot);
-    for (int ti = 0; ti < rows; ti++) memcpy(g + ti * stride, (const float *)&sums + ti * cols, sizeof(float) * cols);
+#endif
+    for (int ti = 0; ti < rows; ti++)
+        for (int tj = 0; tj < cols; tj++) g[ti * stride + tj] = lane_sum(dot[ti * cols + tj]);
 }
 
 /* gw[i * fan_out + j] = the dot product of rows x_i and d_j over the chunk's blocks (d = NULL: gw[j], the sum of
- * x_j), in tiles of 16 products where the sizes allow it, else one by one. */
+ * x_j), in tiles of MOST_SUMS products where the sizes allow it, else one by one. */
 static void gradient(const float *x, int64_t fan_in, const float *d, int64_t fan_out, int64_t blocks, int64_t width,
                      float *gw) {
-    int cols = fan_out % 8 == 0 ? 8 : fan_out % 4 == 0 ? 4 : fan_out % 2 == 0 ? 2 : 1, rows = LANES / cols;
-    if (!TILES || fan_in % rows) rows = cols = 1;
+    int cols = fan_out % 8 == 0 ? 8 : fan_out % 4 == 0 ? 4 : fan_out % 2 == 0 ? 2 : 1;
+    cols = cols < MOST_SUMS ? cols : MOST_SUMS;
+    int rows = MOST_SUMS / cols;
+    if (fan_in % rows) rows = cols = 1;
     for (int64_t i = 0; i < fan_in; i += rows)
         for (int64_t j = 0; j < fan_out; j += cols) {
             const float *xi = x + i * width, *dj = d ? d + j * width : NULL;
             float *g = gw + i * fan_out + j;
-            if (rows == 1)
-                gradient_tile(xi, dj, blocks, width, g, fan_out, 1, 1);
-            else if (cols == 8)
-                gradient_tile(xi, dj, blocks, width, g, fan_out, 2, 8);
-            else if (cols == 4)
-                gradient_tile(xi, dj, blocks, width, g, fan_out, 4, 4);
-            else if (cols == 2)
-                gradient_tile(xi, dj, blocks, width, g, fan_out, 8, 2);
-            else
-                gradient_tile(xi, dj, blocks, width, g, fan_out, 16, 1);
+#define GRADIENT_TILE(rows, cols)                                   \
+    case rows * 32 + cols:                                          \
+        gradient_tile(xi, dj, blocks, width, g, fan_out, rows, cols); \
+        break;
+            switch (rows * 32 + cols) { /* the tiles of MOST_SUMS products, and one by one */
+#if MOST_SUMS == 16
+                GRADIENT_TILE(2, 8) GRADIENT_TILE(4, 4) GRADIENT_TILE(8, 2) GRADIENT_TILE(16, 1)
+#elif MOST_SUMS == 4
+                GRADIENT_TILE(1, 4) GRADIENT_TILE(2, 2) GRADIENT_TILE(4, 1)
+#else
+                GRADIENT_TILE(1, 2) GRADIENT_TILE(2, 1)
+#endif
+                GRADIENT_TILE(1, 1)
+            }
+#undef GRADIENT_TILE
         }
 }
 
 /* The LANES x LANES floats of t, transposed: t[l][r] = t[r][l] before. Four stages: at stage B, rows r and r + B
- * (r & B == 0) swap the B x B blocks off their diagonal, so that after B = 8, 4, 2, 1 every block is transposed. */
+ * (r & B == 0) swap the B x B blocks off their diagonal, so that after B = 8, 4, 2, 1 every block is transposed. A
+ * stage of blocks as wide as a part or wider swaps whole parts; a narrower one shuffles each part's lanes (indices
+ * from PART_LANES on are row r + B's). */
+#if PART_LANES == 16
 #define STAGE_8_FIRST 0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23
 #define STAGE_8_SECOND 8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31
 #define STAGE_4_FIRST 0, 1, 2, 3, 16, 17, 18, 19, 8, 9, 10, 11, 24, 25, 26, 27
@@ -321,29 +390,59 @@ static void gradient(const float *x, int64_t fan_in, const float *d, int64_t fan
 #define STAGE_2_SECOND 2, 3, 18, 19, 6, 7, 22, 23, 10, 11, 26, 27, 14, 15, 30, 31
 #define STAGE_1_FIRST 0, 16, 2, 18, 4, 20, 6, 22, 8, 24, 10, 26, 12, 28, 14, 30
 #define STAGE_1_SECOND 1, 17, 3, 19, 5, 21, 7, 23, 9, 25, 11, 27, 13, 29, 15, 31
-#define TRANSPOSE_STAGE(B)                                                   \
-    for (int r = 0; r < LANES; r++)                                          \
-        if (!(r & B)) {                                                      \
-            lanes a = t[r], b = t[r + B];                                    \
-            t[r] = __builtin_shufflevector(a, b, STAGE_##B##_FIRST);         \
-            t[r + B] = __builtin_shufflevector(a, b, STAGE_##B##_SECOND);    \
-        }
+#elif PART_LANES == 8
+#define STAGE_4_FIRST 0, 1, 2, 3, 8, 9, 10, 11
+#define STAGE_4_SECOND 4, 5, 6, 7, 12, 13, 14, 15
+#define STAGE_2_FIRST 0, 1, 8, 9, 4, 5, 12, 13
+#define STAGE_2_SECOND 2, 3, 10, 11, 6, 7, 14, 15
+#define STAGE_1_FIRST 0, 8, 2, 10, 4, 12, 6, 14
+#define STAGE_1_SECOND 1, 9, 3, 11, 5, 13, 7, 15
+#else
+#define STAGE_2_FIRST 0, 1, 4, 5
+#define STAGE_2_SECOND 2, 3, 6, 7
+#define STAGE_1_FIRST 0, 4, 2, 6
+#define STAGE_1_SECOND 1, 5, 3, 7
+#endif
+#define PART_STAGE(B)                                                              \
+    for (int r = 0; r < LANES; r++)                                                \
+        if (!(r & B))                                                              \
+            for (int k = 0; k < PARTS; k++) {                                      \
+                part a = t[r].p[k], b = t[r + B].p[k];                             \
+                t[r].p[k] = __builtin_shufflevector(a, b, STAGE_##B##_FIRST);      \
+                t[r + B].p[k] = __builtin_shufflevector(a, b, STAGE_##B##_SECOND); \
+            }
+#define WHOLE_PARTS_STAGE(B)                                         \
+    for (int r = 0; r < LANES; r++)                                  \
+        if (!(r & B))                                                \
+            for (int k = 0; k < PARTS; k++)                          \
+                if (!(k & (B / PART_LANES))) {                       \
+                    part swap = t[r].p[k + B / PART_LANES];          \
+                    t[r].p[k + B / PART_LANES] = t[r + B].p[k];      \
+                    t[r + B].p[k] = swap;                            \
+                }
 static inline __attribute__((always_inline)) void transpose(lanes t[LANES]) {
-    TRANSPOSE_STAGE(8) TRANSPOSE_STAGE(4) TRANSPOSE_STAGE(2) TRANSPOSE_STAGE(1)
+#if PART_LANES == 16
+    PART_STAGE(8) PART_STAGE(4) PART_STAGE(2) PART_STAGE(1)
+#elif PART_LANES == 8
+    WHOLE_PARTS_STAGE(8) PART_STAGE(4) PART_STAGE(2) PART_STAGE(1)
+#else
+    WHOLE_PARTS_STAGE(8) WHOLE_PARTS_STAGE(4) PART_STAGE(2) PART_STAGE(1)
+#endif
 }
 
 /* gw[r * stride:][:LANES] = the sum of x_r[s] d[s] over the samples s in order, for r < rows (x: rows width apart;
  * d: sample-major), and with gb, gb[:LANES] = the sum of d[s]: several independent sums, so that each addition's
- * latency is hidden behind the others'. */
+ * latency is hidden behind the others', SAMPLE_ROWS at most (and the bias's) to stay in registers. */
+#define SAMPLE_ROWS (MOST_SUMS < 8 ? MOST_SUMS : 8)
 static inline __attribute__((always_inline)) void sample_sums(const float *x, int64_t width, const lanes *d,
                                                               int64_t samples, float *gw, int64_t stride, int rows,
                                                               float *gb) {
-    lanes acc[8], bias = {0};
-    for (int r = 0; r < rows; r++) acc[r] = (lanes){0};
+    lanes acc[SAMPLE_ROWS], bias = zero();
+    for (int r = 0; r < rows; r++) acc[r] = zero();
     for (int64_t s = 0; s < samples; s++) {
         lanes ds = d[s];
-        for (int r = 0; r < rows; r++) acc[r] += x[r * width + s] * ds;
-        if (gb) bias += ds;
+        for (int r = 0; r < rows; r++) acc[r] = add_scaled(acc[r], x[r * width + s], ds);
+        if (gb) bias = add(bias, ds);
     }
     for (int r = 0; r < rows; r++) store(gw + r * stride, acc[r]);
     if (gb) store(gb, bias);
@@ -362,15 +461,21 @@ static void gradient_by_samples(const float *x, int64_t fan_in, const float *d, 
             for (int r = 0; r < LANES; r++) t[r] = load(d + (j + r) * width + k * LANES);
             transpose(t);
         }
-        for (int64_t i = 0; i < fan_in; i += 8) { /* 8 rows at a time, then the rest; the bias with the first */
+        for (int64_t i = 0; i < fan_in; i += SAMPLE_ROWS) { /* SAMPLE_ROWS at a time, then the rest; the bias with
+                                                               the first */
             const float *xi = x + i * width;
             float *g = gw + i * fan_out + j, *b = i == 0 ? gb + j : NULL;
 #define SAMPLE_SUMS(rows)                                                \
     case rows:                                                           \
         sample_sums(xi, width, scratch, samples, g, fan_out, rows, b); \
         break;
-            switch (fan_in - i < 8 ? fan_in - i : 8) {
-                SAMPLE_SUMS(8) SAMPLE_SUMS(7) SAMPLE_SUMS(6) SAMPLE_SUMS(5) SAMPLE_SUMS(4) SAMPLE_SUMS(3)
+            switch (fan_in - i < SAMPLE_ROWS ? fan_in - i : SAMPLE_ROWS) {
+#if SAMPLE_ROWS == 8
+                SAMPLE_SUMS(8) SAMPLE_SUMS(7) SAMPLE_SUMS(6) SAMPLE_SUMS(5)
+#endif
+#if SAMPLE_ROWS >= 4
+                SAMPLE_SUMS(4) SAMPLE_SUMS(3)
+#endif
                 SAMPLE_SUMS(2) SAMPLE_SUMS(1)
             }
 #undef SAMPLE_SUMS
@@ -560,8 +665,8 @@ static void q_of(const Net *net, const float *params, const float *x, float *buf
         float *restrict y = relu ? in + fan_in : q;
         for (; j + LANES <= fan_out; j += LANES) {
             lanes sum = load(b + j);
-            for (int64_t i = 0; i < fan_in; i++) sum += in[i] * load(w + i * fan_out + j);
-            store(y + j, relu ? (lanes)((lane_mask)sum & ~(sum < 0.0f)) : sum);
+            for (int64_t i = 0; i < fan_in; i++) sum = add_scaled(sum, in[i], load(w + i * fan_out + j));
+            store(y + j, relu ? relu_of(sum) : sum);
         }
         for (; j + 2 <= fan_out; j += 2) { /* then two at a time, in a register too (the Q-values) */
             pair sum, row;
@@ -698,7 +803,7 @@ static void gather_columns(const float *memory, int64_t T, int64_t n_columns, co
     for (int64_t s = 0; s < batch; s += LANES)
         for (int64_t c = 0; c < n_columns; c += LANES) {
             lanes t[LANES];
-            for (int r = 0; r < LANES; r++) t[r] = s + r < batch ? load(memory + slots[s + r] * T + c) : (lanes){0};
+            for (int r = 0; r < LANES; r++) t[r] = s + r < batch ? load(memory + slots[s + r] * T + c) : zero();
             transpose(t);
             for (int64_t k = 0; k < LANES && c + k < n_columns; k++) store(columns + (c + k) * width + s, t[k]);
         }
