@@ -1,6 +1,9 @@
 """Building the C kernels: cached by source and compiler, a clear error without a compiler."""
 
 import ctypes
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -55,3 +58,15 @@ def test_the_struct_mirror_is_checked_field_by_field(monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(kernels, "Population", Short)
     with pytest.raises(RuntimeError, match="has 53 fields, its mirror 52"):
         kernels.check_layout(lib)
+
+
+@pytest.mark.slow
+def test_the_portable_build_passes_the_kernel_tests():
+    """A 16-float value is one AVX-512 vector, two AVX ones or, in the portable build, four SSE ones: the portable
+    build's kernels pass the gradient, member-alone and Keras-reference tests too, whatever CPU runs them."""
+    selected = "gradient_matches_autograd or member_equals_the_agent_trained_alone or keras_reference"
+    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-k", selected,
+               "tests/test_population.py", "tests/test_engines.py"]  # fmt: skip
+    env = {**os.environ, "DDQN_STABILITY_BUILD": "portable"}
+    run = subprocess.run(command, cwd=Path(__file__).parents[1], env=env, capture_output=True, text=True)
+    assert run.returncode == 0 and " passed" in run.stdout and "failed" not in run.stdout, run.stdout[-3000:]
