@@ -56,6 +56,23 @@ def test_paired_t_hand_computed_and_degenerate():
     assert np.isnan(p[0])
 
 
+def test_eta_squared_where_only_rounding_is_left():
+    """Groups each constant: SS_within is rounding, F infinite, p = 0 (scipy's f_oneway: hypothesis found p = 1 from
+    a sign flipped by rounding). Every value the same: nothing to explain, eta^2 = 0 and no test."""
+    groups = np.array([0, 0, 1, 1, 2, 2])
+    constant_groups = np.array([[0.25, 0.25, 0.1875, 0.1875, 0.1875, 0.1875]])
+    all_same = np.full((1, 6), 0.2)
+    assert eta_squared(constant_groups, np.ones((1, 6)), groups) == (1.0, 0.0)
+    eta, p = eta_squared(all_same, np.ones((1, 6)), groups)
+    assert eta[0] == 0.0 and np.isnan(p[0])
+    per_setup = constant_groups.reshape(3, 2), all_same.reshape(3, 2)
+    eta, p = eta_squared_runs(per_setup[0], np.ones((1, 2)), np.arange(3))
+    assert eta[0] == 1.0 and p[0] == 0.0
+    eta, p = eta_squared_runs(per_setup[1], np.ones((1, 2)), np.arange(3))
+    assert eta[0] == 0.0 and np.isnan(p[0])
+    assert stats.variance_explained(all_same[0], groups)[0] == 0.0
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     st.lists(st.floats(0, 1, allow_nan=False), min_size=6, max_size=6),

@@ -199,18 +199,18 @@ def eta_squared(
     present = ~np.isnan(x)
     w = np.where(present, w, 0.0)
     x0 = np.where(present, x, 0.0)
-    total = (w * (x0 - mean[..., None]) ** 2).sum(-1)
+    total = _spread((w * (x0 - mean[..., None]) ** 2).sum(-1), (w * x0**2).sum(-1))
     levels, index = np.unique(groups, return_inverse=True)
     one_hot = np.eye(len(levels))[index]  # (N, k)
     n_g = w @ one_hot  # (..., k)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_g = ((w * x0) @ one_hot) / n_g
-    between = np.where(n_g > 0, n_g * (mean_g - mean[..., None]) ** 2, 0.0).sum(-1)
+    between = np.where((n_g > 0) & (total[..., None] > 0), n_g * (mean_g - mean[..., None]) ** 2, 0.0).sum(-1)
     k = len(levels)
     with np.errstate(invalid="ignore", divide="ignore"):
         eta = np.where(total > 0, between / total, 0.0)
         fewest = np.where(n_g > 0, n_g, np.inf).min(-1)
-        f = (between / (k - 1)) / ((total - between) / (n - k)) / standard_error_scale(fewest, u_statistic) ** 2
+        f = (between / (k - 1)) / (_within(total, between) / (n - k)) / standard_error_scale(fewest, u_statistic) ** 2
         p = stats.f.sf(f, k - 1, n - k)
     return eta, p
 
@@ -227,10 +227,23 @@ def eta_squared_runs(values: np.ndarray, counts: np.ndarray, groups: np.ndarray)
     k = len(levels)
     with np.errstate(invalid="ignore", divide="ignore"):
         correction = total_sum**2 / n
-        total = s2.sum(-1) - correction
+        total = _spread(s2.sum(-1) - correction, s2.sum(-1))
         n_g, sum_g = n_s @ one_hot, s1 @ one_hot
-        between = np.where(n_g > 0, sum_g**2 / n_g, 0.0).sum(-1) - correction
+        between = np.where(total > 0, np.where(n_g > 0, sum_g**2 / n_g, 0.0).sum(-1) - correction, 0.0)
         eta = np.where(total > 0, between / total, 0.0)
-        f = (between / (k - 1)) / ((total - between) / (n - k))
+        f = (between / (k - 1)) / (_within(total, between) / (n - k))
         p = stats.f.sf(f, k - 1, n - k)
     return eta, p
+
+
+def _spread(total: np.ndarray, squares: np.ndarray) -> np.ndarray:
+    """SS_total, zero where it is only rounding next to the sum of squares (every value the same: nothing to
+    explain, eta^2 = 0 and no test)."""
+    return np.where(total <= 1e-12 * squares, 0.0, total)
+
+
+def _within(total: np.ndarray, between: np.ndarray) -> np.ndarray:
+    """SS_within = SS_total - SS_between, zero where it is only rounding (every group constant: F is infinite and p
+    is 0, as scipy.stats.f_oneway gives, not a sign flipped by rounding)."""
+    within = total - between
+    return np.where(within <= 1e-12 * np.abs(total), 0.0, within)

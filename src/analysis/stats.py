@@ -161,6 +161,7 @@ def variance_explained(values: ArrayLike, groups: ArrayLike) -> tuple[float, flo
     levels = [y[g == level] for level in np.unique(g)]
     between = sum(len(v) * (v.mean() - y.mean()) ** 2 for v in levels)
     total = ((y - y.mean()) ** 2).sum()
-    testable = len(levels) > 1 and any(len(v) > 1 for v in levels)
+    total = 0.0 if total <= 1e-12 * (y**2).sum() else total  # only rounding: every value the same
+    testable = len(levels) > 1 and any(len(v) > 1 for v in levels) and total > 0
     p = float(stats.f_oneway(*levels).pvalue) if testable else float("nan")
     return (float(between / total) if total > 0 else 0.0), p
