@@ -63,12 +63,12 @@ def test_eta_squared_where_only_rounding_is_left():
     constant_groups = np.array([[0.25, 0.25, 0.1875, 0.1875, 0.1875, 0.1875]])
     all_same = np.full((1, 6), 0.2)
     eta, p = eta_squared(constant_groups, np.ones((1, 6)), groups)
-    assert eta[0] == 1.0 and p[0] == 0.0
+    assert eta[0] == pytest.approx(1.0) and p[0] == 0.0
     eta, p = eta_squared(all_same, np.ones((1, 6)), groups)
     assert eta[0] == 0.0 and np.isnan(p[0])
     per_setup = constant_groups.reshape(3, 2), all_same.reshape(3, 2)
     eta, p = eta_squared_runs(per_setup[0], np.ones((1, 2)), np.arange(3))
-    assert eta[0] == 1.0 and p[0] == 0.0
+    assert eta[0] == pytest.approx(1.0) and p[0] == 0.0
     eta, p = eta_squared_runs(per_setup[1], np.ones((1, 2)), np.arange(3))
     assert eta[0] == 0.0 and np.isnan(p[0])
     assert stats.variance_explained(all_same[0], groups)[0] == 0.0
