@@ -145,8 +145,8 @@ typedef struct {
 
 /* LANES floats as one value, held as PARTS hardware vectors (GCC and clang vector extensions): one register with
  * AVX-512, two with AVX, four with SSE or NEON. A single vector wider than the hardware's would be kept in memory
- * by GCC, each operation loading and storing it (measured 2-4x slower on an AVX2 CPU). Every operation below is lane
- * by lane, so the numbers do not depend on PARTS. Loaded from any float address. */
+ * by GCC, each operation loading and storing it (training measured 7-9x slower on an AVX2 CPU). Every operation
+ * below is lane by lane, so the numbers do not depend on PARTS. Loaded from any float address. */
 #if defined(__AVX512F__)
 #define PART_LANES 16
 #elif defined(__AVX__)
