@@ -1,6 +1,8 @@
 """The config layer: the schema types every key, the config check and the engines apply the same rules, and the
 plan's fast ``${for_env:...}`` equals OmegaConf's resolver."""
 
+import itertools
+import pickle
 from dataclasses import replace
 
 import pytest
@@ -8,10 +10,10 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict, read_write
 
 from src.config.check import KEYS, SPEC_KEY, ConfigError, agent_spec, shared_spec, validate
-from src.config.containers import plain
+from src.config.containers import copied, plain
 from src.config.schema import settle_for_env
 from src.engine.spec import AgentSpec, SharedSpec, check_specs
 from src.execution.plan import resolved_job
@@ -164,3 +166,66 @@ def test_plain_containers_of_generated_configs_are_omegaconfs(tree):
     cfg = OmegaConf.create({**tree, "link": "${oc.select:x,7}", "nested": {"to": "${link}"}})
     assert plain(cfg) == OmegaConf.to_container(cfg, resolve=False, enum_to_str=True)
     assert plain(cfg, resolve=True) == OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+
+
+NODE_ATTRIBUTES = {"_content", "_val", "_metadata", "_parent", "_flags_cache", "enum_type", "fields"}
+
+
+def nodes(node, parent=None):
+    """Every node of a config with its parent, depth first."""
+    yield node, parent
+    content = node.__dict__.get("_content")
+    children = content.values() if isinstance(content, dict) else content if isinstance(content, list) else ()
+    for child in children:
+        yield from nodes(child, node)
+
+
+def assert_copies(original, copy):
+    """``copy`` is ``original`` as a pickle round trip gives it: the same YAML, node types, metadata and flags;
+    each node new, under its copied parent, with its own metadata; nothing but leaf values shared."""
+    expected = pickle.loads(pickle.dumps(original))
+    assert OmegaConf.to_yaml(copy) == OmegaConf.to_yaml(expected) and plain(copy) == plain(expected)
+    pairs = list(zip(nodes(original), nodes(copy), nodes(expected), strict=True))
+    for (node, _), (new, parent), (loaded, _) in pairs:
+        assert set(node.__dict__) <= NODE_ATTRIBUTES, "OmegaConf's nodes changed: check containers.copied"
+        assert type(new) is type(loaded) and new is not node and new._metadata is not node._metadata
+        assert new._get_parent() is parent and new._metadata.flags is not node._metadata.flags
+        assert new._metadata.resolver_cache is not node._metadata.resolver_cache
+        assert new._metadata.__dict__ == node._metadata.__dict__
+        assert new._metadata.flags == loaded._metadata.flags and new._metadata.key == loaded._metadata.key
+
+
+@pytest.mark.parametrize("overrides", PRESETS)
+def test_a_copied_config_is_a_pickle_round_trip(overrides):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=overrides, return_hydra_config=True)
+    OmegaConf.set_readonly(cfg.hydra, True)
+    copy = copied(cfg)
+    assert_copies(cfg, copy)
+    with open_dict(copy.hydra.job), read_write(copy.hydra.job):
+        copy.hydra.job.num, copy.hydra.job.extra = 7, "x"
+    copy.seed = 12
+    job = plain(cfg.hydra.job)
+    assert job["num"] != 7 and "extra" not in job and cfg.seed != 12
+    OmegaConf.set_readonly(copy.hydra, False)
+    assert OmegaConf.is_readonly(cfg.hydra.job) and not OmegaConf.is_readonly(copy.hydra.job)
+
+
+def test_a_copied_config_keeps_the_resolvers_cache():
+    """A cached resolver (Hydra's ``now``) gives a copy what it gave the original, as for a pickled one."""
+    calls = itertools.count()
+    OmegaConf.register_new_resolver("calls_cached", lambda: next(calls), use_cache=True, replace=True)
+    cfg = OmegaConf.create({"first": "${calls_cached:}", "nested": {"value": "${calls_cached:}"}})
+    assert cfg.first == 0 and cfg.nested.value == 0
+    copy = copied(cfg)
+    assert copy.first == 0 and copy.nested.value == 0 and pickle.loads(pickle.dumps(cfg)).first == 0
+    copy._get_root()._metadata.resolver_cache.clear()
+    assert copy.first == 1 and cfg.first == 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(tree=st.dictionaries(st.text("xyz", min_size=1, max_size=2), TREES, max_size=4))
+def test_copies_of_generated_configs_are_pickle_round_trips(tree):
+    cfg = OmegaConf.create({**tree, "link": "${oc.select:x,7}", "nested": {"to": "${link}"}})
+    assert_copies(cfg, copied(cfg))
+    assert plain(copied(cfg), resolve=True) == plain(cfg, resolve=True)

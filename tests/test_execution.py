@@ -43,6 +43,30 @@ def test_every_start_method_gives_the_same_results(in_process, start_method):
         np.testing.assert_array_equal(results[k], returns)
 
 
+def test_a_part_starts_in_the_driver_once_its_worker_runs_and_before_its_results(monkeypatch):
+    """The driver's work for a part's start (its jobs' output dirs and hooks) overlaps the part's training."""
+    split = balanced_split(MIXED, 3)
+    parts = [Part(SHORT, [MIXED[i] for i in p], p) for p in split]
+    part_of = {key: n for n, p in enumerate(split) for key in p}
+    events: list[tuple[str, int]] = []
+    start_process = multiprocessing.context.ForkProcess.start
+
+    def start(process) -> None:
+        part = process._args[0]  # which start() lets go of
+        start_process(process)
+        events.append(("worker", part_of[part.keys[0]]))
+
+    monkeypatch.setattr(multiprocessing.context.ForkProcess, "start", start)
+    LocalBackend(2).run(
+        parts,
+        lambda arrived: events.extend(("result", part_of[k]) for k, _ in arrived),
+        lambda part: events.append(("start", part_of[part.keys[0]])),
+    )
+    assert events[:4] == [("worker", 0), ("start", 0), ("worker", 1), ("start", 1)]
+    for n in range(len(parts)):
+        assert events.index(("worker", n)) + 1 == events.index(("start", n)) < events.index(("result", n))
+
+
 def test_a_failing_worker_stops_the_run_with_its_traceback():
     good = Part(SharedSpec(episodes=200), [AgentSpec()], [0])
     bad = Part(SHORT, [AgentSpec(capacity=0)], [1])

@@ -4,21 +4,21 @@ Hydra's ``load_sweep_config`` composes every job from scratch (about 70 ms here)
 sweeper composes each job twice (once to check it, once to launch it): two minutes for the
 paper's 760 jobs. Value overrides (``key=value``) never change the defaults list, so a job is
 its config-group template plus its values, with the override bookkeeping set as
-``load_sweep_config`` sets it. A template is kept pickled: unpickling copies it about six
-times faster than ``copy.deepcopy``. The population launcher installs this on Hydra's config loader,
-so whichever sweeper runs (basic, Optuna) gets the fast path; and a sweeper that composes each job to check it
-(``BasicSweeper``) composes it for the launcher, which takes that config rather than composing it again.
+``load_sweep_config`` sets it. A job's copy of its template is ``src.config.containers.copied``: for the paper
+grid's job config 0.75 ms here, against 1.33 ms for a pickle round trip and 6.0 ms for ``copy.deepcopy``. The
+population launcher installs this on Hydra's config loader, so whichever sweeper runs (basic, Optuna) gets the
+fast path; and a sweeper that composes each job to check it (``BasicSweeper``) composes it for the launcher, which
+takes that config rather than composing it again.
 The configs composed live until the launcher's batch ends: every ``SET_ASIDE_EVERY`` of them, the objects alive
 are left out of the garbage collector's passes (``src.execution.collector``), and the launcher gives them back.
 """
-
-import pickle
 
 from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override
 from omegaconf import DictConfig, open_dict
 
+from src.config.containers import copied
 from src.execution.collector import set_aside
 
 SET_ASIDE_EVERY = 500  # composed configs
@@ -31,7 +31,7 @@ class FastSweepComposer:
         self.config_loader = config_loader
         self.compose = config_loader.load_sweep_config  # Hydra's own
         self.parser = OverridesParser.create(config_loader=config_loader)
-        self.templates: dict[tuple, tuple[DictConfig, bytes]] = {}
+        self.templates: dict[tuple, tuple[DictConfig, DictConfig]] = {}
         self.parsed: dict[str, Override] = {}  # a grid repeats each value override many times
         self.structural: dict[tuple[int, str], bool] = {}
         self.checked: dict[tuple[int, tuple[str, ...]], DictConfig] = {}  # composed by a sweeper's check, unused
@@ -73,9 +73,8 @@ class FastSweepComposer:
         structural = tuple(o.input_line for o, changes in parsed_lines if changes)
         key = (id(master_config), structural)
         if key not in self.templates:  # the master is kept with its template, so its id stays unique
-            template = self.compose(master_config, list(structural))
-            self.templates[key] = (master_config, pickle.dumps(template, protocol=pickle.HIGHEST_PROTOCOL))
-        config = pickle.loads(self.templates[key][1])
+            self.templates[key] = (master_config, self.compose(master_config, list(structural)))
+        config = copied(self.templates[key][1])
         ConfigLoaderImpl._apply_overrides_to_config([o for o in parsed if o.input_line not in structural], config)
         task = [o for o in parsed if not o.is_hydra_override()]
         dirname = config.hydra.job.config.override_dirname

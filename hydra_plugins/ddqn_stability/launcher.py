@@ -2,8 +2,9 @@
 
 When the task function offers a batched path (``src.execution.batch``), the launcher hands it
 every job at once with a backend and keeps Hydra's per-job contract through hooks: each job
-gets its output dir with the ``.hydra`` configs and ``on_job_start`` before its agent trains,
-and its ``JobReturn`` and ``on_job_end`` once its run is recorded, all in this process. Any
+gets its output dir with the ``.hydra`` configs and ``on_job_start`` as its population part
+starts (in a worker process, whose training depends on nothing these hooks do), and its ``JobReturn`` and
+``on_job_end`` once its run is recorded, all in this process. Any
 other task function runs one job at a time, through Hydra's own ``run_job``.
 """
 

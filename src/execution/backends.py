@@ -17,16 +17,17 @@ START_METHODS = ("fork", "spawn", "forkserver")
 PR_SET_PDEATHSIG = 1  # prctl(2)
 MOST_PER_DELIVERY = 64
 Receive = Callable[[list[tuple[int, AgentResult]]], None]  # results (key, result) that have arrived
-Starting = Callable[[Part], None]  # called in this process just before the part starts training
+Starting = Callable[[Part], None]  # called in this process as the part starts, before any of its results arrives
 
 
 class Backend(Protocol):
     workers: int
 
     def run(self, parts: Sequence[Part], receive: Receive, starting: Starting) -> None:
-        """Execute every part, calling ``starting(part)`` just before it starts; ``receive`` the agents' results
-        in this process as they finish: those that arrived while the previous ones were received come together,
-        so a slow receiver gets larger batches."""
+        """Execute every part, calling ``starting(part)`` once it is handed to a worker (the driver's work for its
+        jobs' starts then overlaps its training) and before any of its results; ``receive`` the agents' results in
+        this process as they finish: those that arrived while the previous ones were received come together, so a
+        slow receiver gets larger batches."""
 
 
 class LocalBackend:
@@ -54,10 +55,10 @@ class LocalBackend:
 
         def launch() -> None:
             part = waiting.pop(0)
-            starting(part)
             process = context.Process(target=_work, args=(part, queue), daemon=True)
             process.start()
             processes.append(process)
+            starting(part)  # results are read only once it has returned
 
         try:
             while waiting and len(processes) < self.workers:

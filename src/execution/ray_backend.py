@@ -83,8 +83,8 @@ class RayBackend:
         streams = []
         try:
             for part in parts:  # submitted costliest first; each starts when the cluster has a free CPU
-                starting(part)
                 streams.append(_execute.remote(part))
+                starting(part)
             while streams:
                 (ready, *_), _ = ray.wait(streams, num_returns=1)
                 try:
