@@ -36,22 +36,25 @@ class Run:
     wall: float  # seconds
     cpu: float  # user and system seconds of the command and the processes it waited for (its workers)
     peak_mb: float  # the command's own peak resident memory (its workers' not counted)
+    driver_cpu: float  # user and system seconds of the command's own process (its workers' not counted)
     output: str  # stdout and stderr
 
 
-# Runs a module as ``python -m`` does and writes the process's own peak resident memory (kB) to a file at exit.
+# Runs a module as ``python -m`` does and writes the process's own peak resident memory (kB) and CPU seconds to a
+# file at exit.
 PEAK_WRAPPER = (
     "import atexit, resource, runpy, sys\n"
     "out, module = sys.argv[1], sys.argv[2]\n"
     "sys.argv = [module, *sys.argv[3:]]\n"
-    "atexit.register(lambda: open(out, 'w').write(str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)))\n"
+    "own = lambda: resource.getrusage(resource.RUSAGE_SELF)\n"
+    "atexit.register(lambda: open(out, 'w').write(f'{own().ru_maxrss} {own().ru_utime + own().ru_stime}'))\n"
     "runpy.run_module(module, run_name='__main__', alter_sys=True)\n"
 )
 
 
 def measured_run(root: Path, arguments: list[str], store: Path) -> Run:
-    """``python -m src.train ARGUMENTS`` from ``root`` with a fresh MLflow store: its wall and CPU time, peak
-    memory and output."""
+    """``python -m src.train ARGUMENTS`` from ``root`` with a fresh MLflow store: its wall and CPU time, its own
+    peak memory and CPU time, and its output."""
     env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{store / 'mlflow.db'}"}
     peak = store / "peak_kb"
     command = [sys.executable, "-c", PEAK_WRAPPER, str(peak), "src.train", *arguments]
@@ -64,7 +67,8 @@ def measured_run(root: Path, arguments: list[str], store: Path) -> Run:
     if out.returncode != 0:
         raise SystemExit(out.stdout[-3000:])
     cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
-    return Run(wall, cpu, int(peak.read_text()) / 1024, out.stdout)
+    peak_kb, driver_cpu = peak.read_text().split()
+    return Run(wall, cpu, int(peak_kb) / 1024, float(driver_cpu), out.stdout)
 
 
 def run_train(root: Path, arguments: list[str], store: Path) -> tuple[float, str]:

@@ -6,13 +6,13 @@ run, the two alternating; and Hydra's basic launcher on a slice of the grid. Che
     python benchmarks/paper_grid_e2e.py [--seeds 10,100,1000] [--against REF] [--repeat 2]
         [--against-max-seeds 100] [--slice-seeds 2]
 
-Prints one line per run: wall time; CPU time of the command and its worker processes; the driver's peak memory
-(its own maximum resident set, workers excluded); two digests of its results, curves/analysis (every job run's
-metric histories; the setup runs' metrics and the report's setup.csv and report.md); and the breakdown from the
-command's log lines (start-up: imports, master config, fresh store and sweep run; compose: the sweeper's and the
-launcher's job configs; plan: checks, hashes and finished jobs; open runs; train and record, of which the driver's
-recording and job ends; the report; exit). Then per N the best wall of each checkout, whether their results are
-identical, and how wall time and memory grow with N.
+Prints one line per run: wall time; CPU time of the command and its worker processes, and of the driver alone; the
+driver's peak memory (its own maximum resident set, workers excluded); two digests of its results, curves/analysis
+(every job run's metric histories; the setup runs' metrics and the report's setup.csv and report.md); and the
+breakdown from the command's log lines (start-up: imports, master config, fresh store and sweep run; compose: the
+sweeper's and the launcher's job configs; plan: checks, hashes and finished jobs; open runs; train and record, of
+which the driver's recording and job ends; the report; exit). Then per N the best wall of each checkout, whether
+their results are identical, and how wall time and memory grow with N.
 """
 
 from __future__ import annotations
@@ -117,6 +117,7 @@ def measure(ref: str | None, root: Path, seeds: int) -> dict:
         "wall": run.wall,
         "cpu": run.cpu,
         "peak_mb": run.peak_mb,
+        "driver_cpu": run.driver_cpu,
         "checked": checked,
         "results": digest,
         "phases": breakdown(run.output, started, ended),
@@ -127,7 +128,8 @@ def show(result: dict) -> None:
     phases = " ".join(f"{name}={seconds:.1f}s" for name, seconds in result["phases"].items())
     print(
         f"{result['name']:<16} seeds={result['seeds']} jobs={JOBS_PER_SEED * result['seeds']} "
-        f"wall={result['wall']:.1f}s cpu={result['cpu']:.1f}s driver_peak={result['peak_mb']:.0f}MB "
+        f"wall={result['wall']:.1f}s cpu={result['cpu']:.1f}s driver_cpu={result['driver_cpu']:.1f}s "
+        f"driver_peak={result['peak_mb']:.0f}MB "
         f"{result['checked']} results={result['results']} {phases}",
         flush=True,
     )
