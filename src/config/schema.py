@@ -7,6 +7,7 @@ or, for keys no engine reads, here (``checked``). ``src.config.check`` applies b
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, Optional
@@ -223,6 +224,13 @@ def for_env(env_id: str, value: Any, *, _parent_: Any) -> Any:
 FOR_ENV = re.compile(r"\$\{for_env:([^,{}]+),([^,{}]+)\}")
 
 
+@functools.lru_cache(maxsize=256)
+def _yaml_value(text: str) -> Any:
+    """A ``for_env`` value's text parsed, once per text (a grid settles the same few in every job; the config
+    copies what it is given, so the value handed out is never changed)."""
+    return yaml.safe_load(text)
+
+
 def settle_for_env(env: DictConfig) -> None:
     """Replace each ``${for_env:ID,VALUE}`` of an env node by what the resolver gives, without OmegaConf's
     grammar parser (about 1 ms an interpolation: seconds for a 760-job grid). Tested equal to the resolver."""
@@ -231,7 +239,7 @@ def settle_for_env(env: DictConfig) -> None:
     for key, value in raw.items():
         match = FOR_ENV.fullmatch(value) if isinstance(value, str) else None
         if match:
-            settled[key] = yaml.safe_load(match[2]) if raw.get("id") == match[1] else None
+            settled[key] = _yaml_value(match[2]) if raw.get("id") == match[1] else None
     with read_write(env), open_dict(env):
         for key, value in settled.items():
             env[key] = value

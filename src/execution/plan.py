@@ -78,7 +78,7 @@ def use_engine(cfg: DictConfig, chosen: dict[tuple, tuple[str, str]]) -> None:
         on = f" on {resolved}" if engine == "torch" else " (the C kernels)"
         log.info("engine: %s%s%s", engine, on, f" (auto: {why})" if why else "")
         chosen[name, device] = engine, resolved
-    with read_write(cfg), open_dict(cfg):
+    with read_write(cfg.engine), open_dict(cfg.engine):  # flags set on a small node: cheap to clear again
         cfg.engine.name, cfg.engine.device = chosen[name, device]
 
 
@@ -96,7 +96,7 @@ def use_env_backend(cfg: DictConfig, chosen: dict[tuple, str]) -> None:
             return
         log.info("env backend for %s: %s%s", env_id, resolved, f" (auto: {why})" if why else "")
         chosen[backend, env_id] = resolved
-    with read_write(cfg), open_dict(cfg):
+    with read_write(cfg.env), open_dict(cfg.env):
         cfg.env.backend = chosen[backend, env_id]
 
 
@@ -110,7 +110,7 @@ def use_env_bounds(cfg: DictConfig) -> None:
     except ValueError:  # an unusable env: the config check says why
         return
     if bounds is not None:
-        with read_write(cfg), open_dict(cfg):
+        with read_write(cfg.env), open_dict(cfg.env):
             cfg.env.r_min, cfg.env.r_max = bounds
 
 
