@@ -74,7 +74,9 @@ def test_cached_job_files_are_omegaconfs_yaml(extras):
         fast = FastSweepComposer(loader)
         for seed, values in enumerate(extras):
             extra = "[" + ",".join(repr(v) if isinstance(v, str) else str(v).lower() for v in values) + "]"
-            config = fast.load_sweep_config(master, [f"seed={seed % 2}", f"+extra={extra}", f"+flag={values[0]!r}"])
+            nested = f"{{a: {{b: {extra}, c: {{d: {values[-1]!r}}}}}, e: {values[0]!r}}}"
+            overrides = [f"seed={seed % 2}", f"+extra={extra}", f"+flag={values[0]!r}", f"+nested={nested}"]
+            config = fast.load_sweep_config(master, overrides)
             full = OmegaConf.to_container(config, resolve=False, enum_to_str=True)
             hydra_node = full.pop("hydra")
             task = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
@@ -82,6 +84,16 @@ def test_cached_job_files_are_omegaconfs_yaml(extras):
             assert "hydra:\n" + cache.entries(hydra_node, ("hydra",)) == OmegaConf.to_yaml(
                 OmegaConf.masked_copy(config, "hydra")
             )
+
+
+@pytest.mark.parametrize("key", ["k" * 200, "yes", 1, "a: b", "null", "x\ny", 1.5, True])
+def test_cached_nested_mappings_are_omegaconfs_yaml(key):
+    """A nested mapping's entries are cached one by one under its key's line, whatever YAML makes of the key (a
+    long key or a multi-line one is written as a complex key: that mapping is one entry)."""
+    cache = YamlCache(to_yaml, variants=2)
+    for value in range(4):
+        mapping = {"top": {key: {"x": value, "y": {"z": [value]}}, "w": 1}, key: {"v": value}}
+        assert cache.text(mapping) == to_yaml(mapping)
 
 
 def test_a_config_composed_for_the_sweepers_check_is_the_launchers():

@@ -79,18 +79,21 @@ class HydraJobs:
 
     def start(self, index: int) -> None:
         config = self.configs[index]
-        output_dir = os.path.join(str(config.hydra.sweep.dir), str(config.hydra.sweep.subdir))
-        with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
-            config.hydra.runtime.output_dir = os.path.abspath(output_dir)
+        hydra = config.hydra
+        output_dir = os.path.join(str(hydra.sweep.dir), str(hydra.sweep.subdir))
+        runtime = hydra.runtime
+        with read_write(runtime), open_dict(runtime):
+            runtime.output_dir = os.path.abspath(output_dir)
         _set_hydra_config(config)
-        ret = LazyJobReturn(overrides=list(config.hydra.overrides.task), hydra_cfg=config)
+        full = plain(config)  # one traversal for the overrides (unresolved, as run_job's) and the three files
+        hydra_node = full.pop("hydra")
+        ret = LazyJobReturn(overrides=list(hydra_node["overrides"]["task"]), hydra_cfg=config)
         ret.working_dir = os.getcwd()
         Path(output_dir).mkdir(parents=True, exist_ok=True)
-        if config.hydra.output_subdir is not None:
-            folder = Path(config.hydra.runtime.output_dir) / str(config.hydra.output_subdir)
+        subdir = hydra.output_subdir
+        if subdir is not None:
+            folder = Path(runtime.output_dir) / str(subdir)
             folder.mkdir(parents=True, exist_ok=True)
-            full = plain(config)  # one traversal for the three files
-            hydra_node = full.pop("hydra")
             files = {
                 "config.yaml": self.yaml.text(full),
                 "hydra.yaml": "hydra:\n" + self.yaml.entries(hydra_node, ("hydra",)),
@@ -98,7 +101,7 @@ class HydraJobs:
             }
             for name, text in files.items():
                 (folder / name).write_text(text, encoding="utf-8")
-        with env_override(config.hydra.job.env_set):
+        with env_override(hydra.job.env_set):
             self.callbacks.on_job_start(config=config, task_function=self.task_function)
         self.started[index] = (ret, config)
 
