@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import operator
 import re
 import time
 from collections.abc import Sequence
@@ -174,10 +175,10 @@ def write_outputs(
 ) -> tuple[list[Reliability], list[Decision]]:
     """setups.csv (tidy: the params that vary, and the metrics), runs.csv (each run's own metrics, and the runs
     ``skipped`` with the reason), verdicts.csv (every verdict with its replication probability and the seeds it
-    needs), report.md (CIs and the verdicts, after the ``notes``), figures (power.png: each verdict's predicted
-    replication by seeds; factor_<param>.png: each varied param's levels); the diverged runs are left out of all
-    of them but their count (``n_diverged``). With a ``plan`` (``seeds=auto``), the seeds at which each verdict
-    was decided, or that it is open, in both. Returns the verdicts and the sequential decisions."""
+    needs), report.md (CIs and the verdicts, after the ``notes``), figures, drawn in parallel (power.png: each
+    verdict's predicted replication by seeds; factor_<param>.png: each varied param's levels); the diverged runs are
+    left out of all of them but their count (``n_diverged``). With a ``plan`` (``seeds=auto``), the seeds at which
+    each verdict was decided, or that it is open, in both. Returns the verdicts and the sequential decisions."""
     folder.mkdir(parents=True, exist_ok=True)
     params = list(jobs["params"].iloc[0])
     constant = [c for c in params if c not in NAMED_ALWAYS and table[c].nunique() == 1 and len(table) > 1]
@@ -202,14 +203,16 @@ def write_outputs(
     if notes:
         text = text.replace("\n\n", "\n\n" + "\n\n".join(notes) + "\n\n", 1)
     (folder / "report.md").write_text(text)
-    draw_figures(table, healthy, folder)
+    figures = [functools.partial(draw_figures, table, healthy, folder)]
     if found:
         curves = {r.verdict.key: r.curve for r in found if len(r.curve) and ": rank by " not in r.verdict.key}
-        replication_curves(curves, int(healthy["seed"].nunique()), folder / "power.png")
+        seeds = int(healthy["seed"].nunique())
+        figures.append(functools.partial(replication_curves, curves, seeds, folder / "power.png"))
         for factor in (k for k in params if k in tidy and tidy[k].astype(str).nunique() > 1):
             levels = level_estimates(found, factor, tidy)
             if len(levels):
-                factor_levels(factor, levels, folder / f"factor_{slug(factor)}.png")
+                figures.append(functools.partial(factor_levels, factor, levels, folder / f"factor_{slug(factor)}.png"))
+    parallel_map(operator.call, figures, per_worker=1)  # a second or so of matplotlib's each, on every CPU
     return found, decisions
 
 
