@@ -85,15 +85,15 @@ class HydraJobs:
         with read_write(runtime), open_dict(runtime):
             runtime.output_dir = os.path.abspath(output_dir)
         _set_hydra_config(config)
-        full = plain(config)  # one traversal for the overrides (unresolved, as run_job's) and the three files
-        hydra_node = full.pop("hydra")
-        ret = LazyJobReturn(overrides=list(hydra_node["overrides"]["task"]), hydra_cfg=config)
+        ret = LazyJobReturn(overrides=plain(hydra.overrides.task), hydra_cfg=config)  # unresolved, as run_job's
         ret.working_dir = os.getcwd()
         Path(output_dir).mkdir(parents=True, exist_ok=True)
         subdir = hydra.output_subdir
         if subdir is not None:
             folder = Path(runtime.output_dir) / str(subdir)
             folder.mkdir(parents=True, exist_ok=True)
+            full = plain(config)  # one traversal for the three files
+            hydra_node = full.pop("hydra")
             files = {
                 "config.yaml": self.yaml.text(full),
                 "hydra.yaml": "hydra:\n" + self.yaml.entries(hydra_node, ("hydra",)),
