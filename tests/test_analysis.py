@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy import stats as scipy_stats
@@ -61,7 +61,7 @@ def test_chan_properties(curve):
         (lambda: metrics.dispersion_across_runs([CURVE, CURVE], 0, 200, low_pass=0.7), "low_pass"),
         (lambda: metrics.max_drawdown([1.0, np.nan], 0, 200), "NaN"),
         (lambda: metrics.iqm([]), "finite"),
-        (lambda: stats.bootstrap_ci([1.0]), "at least 2"),
+        (lambda: stats.t_interval([1.0]), "at least 2"),
         (lambda: stats.experiment_stability_ci([CURVE, CURVE], 0, 200), "at least 3 seeds"),
     ],
 )
@@ -71,19 +71,33 @@ def test_bad_input(call, message):
 
 
 def test_statistics_by_hand():
-    np.testing.assert_allclose(stats.holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])
-    # two p-values of a family of 6 (the tests against the best of 4 levels): multipliers 6 and 5
-    np.testing.assert_allclose(stats.holm([0.02, 0.005], family=6), [0.1, 0.03])
-    with pytest.raises(ValueError, match="a family of 1 hypotheses cannot hold 2"):
-        stats.holm([0.1, 0.2], family=1)
-    assert stats.probability_of_improvement([1, 2, 3], [0, 2, 5]) == pytest.approx(4.5 / 9)
-    assert stats.hedges_g([1, 2, 3], [2, 3, 4]) == pytest.approx(-1 * (1 - 3 / 15))
     eta, p = stats.variance_explained([1, 2, 3, 4, 5, 6], [0, 0, 0, 1, 1, 1])
     assert eta == pytest.approx(13.5 / 17.5) and p < 0.05
-    low, high = stats.bootstrap_ci([0.9, 0.95, 0.92, 0.97, 0.93])
-    assert 0.9 <= low < np.mean([0.9, 0.95, 0.92, 0.97, 0.93]) < high <= 0.97
-    (result,) = stats.compare([("x", [1.0, 2, 3, 4], [2.0, 3, 4, 5.5])])
-    assert result.p_value == pytest.approx(0.2986, abs=1e-4) and result.p_holm == result.p_value
+    values = [0.9, 0.95, 0.92, 0.97, 0.93]  # mean 0.934, sd 0.027019, t(0.975, 4) = 2.776445
+    half = 2.7764451051977987 * 0.027018512172212586 / np.sqrt(5)
+    assert stats.t_interval(values) == pytest.approx((0.934 - half, 0.934 + half))
+    assert stats.t_interval([2.0, 2.0, 2.0]) == (2.0, 2.0)
+
+
+def test_benjamini_yekutieli_by_hand_and_as_scipy():
+    # M = 3, c(3) = 11/6, M c(M) = 5.5: p * 5.5 / rank for ranks 1, 3, 2 is 0.0055, 0.0733, 0.055 (already monotone)
+    adjusted, level = stats.benjamini_yekutieli([0.001, 0.04, 0.02], 0.05)
+    np.testing.assert_allclose(adjusted, [0.0055, 0.04 * 5.5 / 3, 0.055])
+    assert level == pytest.approx(1 * 0.05 / 5.5)  # one rejected: its intervals at 1 - 0.05 / (3 c(3))
+    # a NaN p (a test the draw could not make) is not one of the family
+    adjusted, _ = stats.benjamini_yekutieli([0.001, np.nan, 0.02], 0.05)
+    np.testing.assert_allclose(adjusted[[0, 2]], scipy_stats.false_discovery_control([0.001, 0.02], method="by"))
+    assert np.isnan(adjusted[1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0, 1), min_size=1, max_size=40), st.floats(0.001, 0.2))
+def test_benjamini_yekutieli_rejects_exactly_where_its_level_admits(p, q):
+    """The adjusted p equals scipy's, and a test rejects (adjusted p < q) exactly where its p is at most the level
+    of the intervals: so an interval at that level excludes 0 exactly on the rejected rows."""
+    adjusted, level = stats.benjamini_yekutieli(p, q)
+    np.testing.assert_allclose(adjusted, scipy_stats.false_discovery_control(p, method="by"), rtol=1e-12, atol=0)
+    assert ((np.asarray(p) < level) == (adjusted < q)).all()
 
 
 def test_jackknife_avoids_duplicate_pairs():
@@ -157,7 +171,7 @@ def test_the_report_command_on_a_csv_writes_only_its_report(tmp_path):
     assert out.returncode == 0, out.stderr
     text = (tmp_path / "report" / "report.md").read_text()
     assert out.stdout.strip() == text.strip()  # it prints the report; its logs go to stderr
-    assert "Claim 2: minibatch 10 is the most stable" in text and "Holm p" in text
+    assert "Claim 2: minibatch 10 is the most stable" in text and "paired t-test over the seeds" in text
     assert (tmp_path / "report" / "learning_curves.png").exists()
     # Hydra writes nothing of its own: no outputs/ in the working folder, no .hydra/ or log beside the report
     assert list(work.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["curves.csv", "report", "work"]
@@ -206,20 +220,6 @@ def test_the_job_table_has_one_order_whatever_order_the_runs_arrived_in():
         assert list(other["run_id"]) == list(tables[0]["run_id"])
     expected = [f"{b}-{c}-{k}" for b in ("10", "50", "150") for c in ("50", "1000") for k in (0, 1)]
     assert list(tables[0]["run_id"]) == expected
-
-
-def test_paired_tests_by_hand():
-    a = pd.Series([1.0, 2.0, 3.0, 4.0], index=[0, 1, 2, 3])  # keyed by seed
-    b = pd.Series([9.0, 4.2, 3.9, 2.1, 1.5], index=[4, 3, 2, 1, 0])  # seed 4 has no pair; order does not matter
-    t_p, w_p, n = stats.paired_tests(a, b)
-    d = np.array([-0.5, -0.1, -0.9, -0.2])  # a - b, seed by seed
-    t = d.mean() / (d.std(ddof=1) / np.sqrt(4))
-    assert n == 4 and t_p == pytest.approx(2 * scipy_stats.t.sf(abs(t), df=3))
-    assert w_p == pytest.approx(2 / 16)  # exact: all 4 differences negative, P = 2 * (1/2)^4
-    assert stats.paired_tests(a, a) == (1.0, 1.0, 4)
-    (result,) = stats.compare([("x", a, b)])
-    assert result.p_paired == pytest.approx(t_p) and result.p_paired_holm == pytest.approx(t_p)
-    assert result.n_pairs == 4 and np.isnan(stats.compare([("y", [1.0, 2.0], [3.0, 4.0])])[0].p_paired)
 
 
 def test_setups_analyzed_in_worker_processes_are_those_analyzed_here(monkeypatch):

@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from scipy import stats as scipy_stats
 
 from src.analysis import metrics, stats
-from src.analysis.panel import Panel, eta_squared, eta_squared_runs, moments, paired_t, welch_t
-from src.analysis.replication import bootstrap_counts, predictive_counts, reliability, seeds_needed
+from src.analysis.panel import Panel, eta_squared, eta_squared_runs, moments, paired_t, welch
+from src.analysis.replication import predictive_counts, reliability, seeds_needed
 from src.analysis.verdicts import CLAIM_1, claim_1, claim_2, level_comparison, paper_claims
 
 counts_and_values = st.integers(3, 12).flatmap(
@@ -38,7 +38,7 @@ def test_weighted_tests_equal_scipy_on_the_expanded_sample(data):
     assert difference[0] == pytest.approx((ex - ey).mean(), abs=1e-12)
     if np.ptp(ex - ey) > 1e-6:
         assert p[0] == pytest.approx(scipy_stats.ttest_rel(ex, ey).pvalue, rel=1e-6, abs=1e-12)
-    _, p = welch_t(x[None], y[None], counts[None], counts[None])
+    *_, p = welch(x[None], y[None], counts[None], counts[None])
     if min(np.ptp(ex), np.ptp(ey)) > 1e-6:
         assert p[0] == pytest.approx(scipy_stats.ttest_ind(ex, ey, equal_var=False).pvalue, rel=1e-6, abs=1e-12)
 
@@ -53,6 +53,9 @@ def test_paired_t_hand_computed_and_degenerate():
     _, _, p = paired_t(np.array([[2.0, 2.0]]), np.array([[1.0, 1.0]]), np.ones((1, 2)))  # constant shift: p = 0
     assert p[0] == 0.0
     _, _, p = paired_t(np.array([[2.0, np.nan]]), np.array([[1.0, 1.0]]), np.ones((1, 2)))  # one pair: no test
+    assert np.isnan(p[0])
+    # one seed drawn three times is one unit, not three: no test, not "decided" at p = 0
+    _, _, p = paired_t(np.array([[2.0, 5.0]]), np.array([[1.0, 1.0]]), np.array([[3.0, 0.0]]))
     assert np.isnan(p[0])
 
 
@@ -113,13 +116,6 @@ def test_eta_squared_of_runs_from_setup_sums_equals_the_anova_of_every_drawn_run
         assert p[0] == pytest.approx(p_ref, rel=1e-5, abs=1e-9)
 
 
-def test_holm_along_the_last_axis_equals_it_row_by_row():
-    rng = np.random.default_rng(1)
-    p = rng.uniform(size=(5, 4))
-    assert np.allclose(stats.holm(p), np.stack([stats.holm(row) for row in p]))
-    assert np.allclose(stats.holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])  # hand: 3 x 0.01, 2 x 0.03, max
-
-
 def _jobs(curves: dict[tuple, np.ndarray], names=("replay.capacity", "agent.batch_size")) -> pd.DataFrame:
     """A job table from {(setup params..., seed): curve}."""
     rows = []
@@ -165,11 +161,13 @@ def test_the_observed_claim_2_tests_equal_the_reports_tests():
     }
     x = s_conv["10"].map(lambda c: metrics.convergence_stability(c, 0.0, 200.0))
     y = s_conv["50"].map(lambda c: metrics.convergence_stability(c, 0.0, 200.0))
-    (comparison,) = stats.compare([("s_conv", x, y)])
+    reference = scipy_stats.ttest_rel(x, y)
     verdict = found["claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"]
     assert verdict.estimate[0] == pytest.approx(x.mean() - y.mean())
-    # alone in a family of two, its Holm p is min(1, 2 p) or the other's if that is larger
-    assert verdict.p[0] >= comparison.p_paired and verdict.p[0] <= min(1.0, 2 * comparison.p_paired) + 1e-12
+    # a paired t-test over the seeds, its CI at 97.5 % (the two claims share alpha = 0.05)
+    assert verdict.p[0] == pytest.approx(reference.pvalue)
+    interval = reference.confidence_interval(0.975)
+    assert (verdict.low[0], verdict.high[0]) == pytest.approx((interval.low, interval.high))
 
 
 def test_claims_need_the_papers_axes():
@@ -215,9 +213,8 @@ def test_seeds_needed_hand_cases():
 
 def test_draws_have_the_asked_size():
     rng = np.random.default_rng(0)
-    for draw in (bootstrap_counts, predictive_counts):
-        counts = draw(10, 37, 50, rng)
-        assert counts.shape == (50, 10) and (counts.sum(1) == 37).all()
+    counts = predictive_counts(10, 37, 50, rng)
+    assert counts.shape == (50, 10) and (counts.sum(1) == 37).all()
 
 
 def test_level_comparison_pairs_setups_that_differ_only_in_the_factor():
@@ -281,12 +278,12 @@ def test_the_seeds_document_checks_each_verdict_on_disjoint_sets():
     single["params"] = [p | {"agent.double": "false"} for p in single["params"]]
     single["setup"] += "|dqn"  # a setup is all its params
     lines, dqn = dqn_section(double, single, 8, 4)
-    assert set(dqn) == {"convergence_stability", "stable_gain", "mean_return", "final_return"}
+    assert set(dqn) == {"convergence_stability", "stable_gain", "mean_return", "final_return", "experiment_stability"}
     assert all(0 <= s["agree"] <= s["sets"] == 2 for s in dqn.values())
     assert any(line.startswith("| final_return | ") for line in lines)
     found = survival({"50": summary, "300": summary}, dqn, 8, 4)
-    assert sum(line.startswith("- claim") and "(the paper: supported)" in line for line in found) == 3
-    assert sum(line.startswith("- 300 episodes, Double DQN vs DQN, ") for line in found) == 4
+    assert sum(line.startswith("- claim") and "(the paper: supported)" in line for line in found) == 2
+    assert sum(line.startswith("- 300 episodes, Double DQN vs DQN, ") for line in found) == 5
     # a conclusion survives when the seeds agree with it, and 8 of 10 disjoint sets do; else it is named
     assert status("supported", "supported", 8, 10, 100, 10) == "survives"
     held = "holds on 100 seeds, but 10 seeds do not show it reliably"

@@ -170,23 +170,16 @@ def test_adastop_keeps_its_error_rate_under_the_null():
 
 def test_the_report_columns_and_section():
     from src.analysis.sequential import sequential_columns, sequential_section
-    from src.analysis.verdicts import CLAIM_2_PAIRED, CLAIM_2_WELCH
-
-    table = pd.DataFrame({"verdict": [CLAIM_1, CLAIM_2_WELCH, CLAIM_2_PAIRED], "outcome": ["supported"] * 3})
+    table = pd.DataFrame({"verdict": [CLAIM_1, CLAIM_2], "outcome": ["supported"] * 2})
     decisions = [
         Decision(CLAIM_1, "supported", 20, 0.1, "its parts"),
         Decision(CLAIM_2, OPEN, None, -0.01, "its parts"),
         Decision("claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)", "10 more stable", 30, 0.02, "A"),
     ]
     out = sequential_columns(table, decisions)
-    assert list(out["verdict"])[3] == decisions[2].key  # a decision without a fixed-sample row gets its own
-    assert list(out["sequential"]) == ["supported", OPEN, OPEN, "10 more stable"]
-    assert list(out["decided_at_seeds"].astype(object).where(out["decided_at_seeds"].notna(), None)) == [
-        20,
-        None,
-        None,
-        30,
-    ]
+    assert list(out["verdict"])[2] == decisions[2].key  # a decision without a fixed-sample row gets its own
+    assert list(out["sequential"]) == ["supported", OPEN, "10 more stable"]
+    assert list(out["decided_at_seeds"].astype(object).where(out["decided_at_seeds"].notna(), None)) == [20, None, 30]
     text = "\n".join(sequential_section(decisions, Plan(batch=10, cap=40), 40))
     assert f"| {CLAIM_1} | supported | 20 | 0.1000 | its parts |" in text
     assert f"| {CLAIM_2} | open at the cap (40 seeds) | – |" in text

@@ -9,17 +9,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from mlflow.tracking import MlflowClient
-from scipy import stats as scipy_stats
 
 from src import report as report_command
-from src.analysis import metrics, stats
+from src.analysis import metrics
 from src.analysis.aligned import align, bounds
-from src.analysis.panel import Panel
-from src.analysis.replication import bootstrap_counts
-from src.analysis.verdicts import comparison_key, eta_key, factor_comparisons, rank_key
 from src.sources.curves import Curves, RunCurve, SourceError, curve_table, match_folder
 from src.sources.imports import import_runs
 from src.sources.read import SourceSpec, read
@@ -200,67 +194,6 @@ def test_the_command_says_what_is_wrong_and_writes_nothing(tmp_path, monkeypatch
     assert not (tmp_path / "o").exists() and not (tmp_path / "mlruns").exists()
 
 
-def _one_factor_jobs(seeds_b: range) -> pd.DataFrame:
-    """lr 0.1 (seeds 0-5) steadier than lr 0.2 (seeds ``seeds_b``): curves with noise 10 and 40."""
-    rows = []
-    for lr, noise, seeds in (("0.1", 10, range(6)), ("0.2", 40, seeds_b)):
-        for seed in seeds:
-            rng = np.random.default_rng(seed)
-            curve = np.clip(np.linspace(20, 180, 25) + rng.normal(0, noise, 25), 0, 200)
-            rows.append({"setup": lr, "seed": seed, "params": {"agent.lr": lr}, "returns": curve})
-    return pd.DataFrame(rows)
-
-
-def _s_conv(jobs: pd.DataFrame, lr: str) -> pd.Series:
-    at = jobs[jobs["setup"] == lr].set_index("seed")["returns"]
-    return at.map(lambda c: metrics.convergence_stability(c, 0.0, 200.0))
-
-
-@pytest.mark.parametrize(("seeds_b", "how"), [(range(6), "paired"), (range(6, 12), "Welch")])
-def test_a_factor_is_compared_paired_by_seed_where_seeds_pair_and_by_welch_otherwise(seeds_b, how):
-    jobs = _one_factor_jobs(seeds_b)
-    panel = Panel.from_jobs(jobs, 0.0, 200.0)
-    found = {v.key: v for v in factor_comparisons(panel, panel.observed())}
-    x, y = _s_conv(jobs, "0.2"), _s_conv(jobs, "0.1")
-    test = found[comparison_key("agent.lr", "0.2", "0.1", "s_conv")]
-    reference = scipy_stats.ttest_rel(x, y) if how == "paired" else scipy_stats.ttest_ind(x, y, equal_var=False)
-    assert test.rule.startswith(how) and test.p[0] == pytest.approx(reference.pvalue)  # one comparison: Holm = p
-    assert test.estimate[0] == pytest.approx(x.mean() - y.mean()) and test.outcome[0] == "less stable"
-    assert found[rank_key("agent.lr", "0.1", "s_conv")].outcome[0] == "rank 1"
-    eta = found[eta_key("agent.lr", "s_conv")]
-    reference_eta, reference_p = stats.variance_explained(np.r_[y, x], ["0.1"] * len(y) + ["0.2"] * len(x))
-    assert eta.estimate[0] == pytest.approx(reference_eta) and eta.p[0] == pytest.approx(reference_p)
-    s_exp = found[rank_key("agent.lr", "0.1", "s_exp")]  # its shares' mean is eqs. 7-9 of the level's runs
-    curves = np.stack(jobs[jobs["setup"] == "0.1"]["returns"].to_list())
-    assert s_exp.estimate[0] == pytest.approx(metrics.experiment_stability(curves, 0.0, 200.0))
-
-
-def test_factor_verdicts_keep_their_keys_on_every_draw_and_holm_as_over_every_pair_of_levels():
-    jobs = pd.concat(
-        [
-            _one_factor_jobs(range(6)),
-            _one_factor_jobs(range(6))
-            .query("setup == '0.2'")
-            .assign(
-                setup="0.3",
-                params=[{"agent.lr": "0.3"}] * 6,
-                returns=lambda f: f["returns"].map(lambda c: c[::-1].copy()),
-            ),
-        ]
-    )
-    panel = Panel.from_jobs(jobs, 0.0, 200.0)
-    observed = factor_comparisons(panel, panel.observed())
-    drawn = factor_comparisons(panel, bootstrap_counts(6, 6, 40, np.random.default_rng(0)))
-    assert [v.key for v in drawn] == [v.key for v in observed]
-    assert all(v.outcome.shape == (40,) for v in drawn)
-    tests = [v for v in observed if v.key.endswith("(the most stable), s_conv")]
-    raw = [scipy_stats.ttest_rel(_s_conv(jobs, lr), _s_conv(jobs, "0.1")).pvalue for lr in ("0.2", "0.3")]
-    # the best (0.1) is chosen on the data: Holm's multipliers are those of all 3 pairs of levels, 3 then 2
-    low, high = sorted(raw)
-    expected = {low: min(1.0, 3 * low), high: min(1.0, max(3 * low, 2 * high))}
-    assert [t.p[0] for t in tests] == pytest.approx([expected[p] for p in raw])
-
-
 def _monitor_returns(folder: Path) -> np.ndarray:
     return pd.read_csv(folder / "monitor.csv", skiprows=1)["r"].to_numpy(dtype=float)
 
@@ -373,26 +306,3 @@ def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys
     for run_id, curve in history.items():
         assert runs.at[run_id, "convergence_stability"] == pytest.approx(metrics.convergence_stability(curve, 0, 500))
     assert "noise" in (folder / "report.md").read_text()
-
-
-@settings(max_examples=15, deadline=None)
-@given(st.integers(2, 4), st.integers(3, 6), st.integers(0, 2**32 - 1))
-def test_factor_ranks_are_a_permutation_and_tests_are_differences_of_the_ranked_means(levels, seeds, seed):
-    rng = np.random.default_rng(seed)
-    rows = [
-        {"setup": str(k), "seed": s, "params": {"agent.lr": str(k)}, "returns": rng.uniform(0, 200, 12)}
-        for k in range(levels)
-        for s in range(seeds)
-    ]
-    panel = Panel.from_jobs(pd.DataFrame(rows), 0.0, 200.0)
-    counts = bootstrap_counts(seeds, seeds, 20, rng)
-    found = {v.key: v for v in factor_comparisons(panel, counts)}
-    for label in ("s_conv", "s_exp", "stable gain"):
-        ranks = np.stack([found[rank_key("agent.lr", str(k), label)].outcome for k in range(levels)], axis=-1)
-        assert all(sorted(row) == [f"rank {r}" for r in range(1, levels + 1)] for row in ranks)
-        observed = {v.key: v for v in factor_comparisons(panel, panel.observed())}
-        means = {k: observed[rank_key("agent.lr", str(k), label)].estimate[0] for k in range(levels)}
-        best = max(means, key=means.get)
-        for k in set(range(levels)) - {best}:
-            test = observed[comparison_key("agent.lr", str(k), str(best), label)]
-            assert test.estimate[0] == pytest.approx(means[k] - means[best]) and test.estimate[0] <= 0

@@ -9,6 +9,8 @@ a thousand resamples in one call.
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,6 +93,20 @@ class Panel:
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(pairs > 0, total / pairs, np.nan)
 
+    def experiment_stability_leave_one_out(self, counts: np.ndarray) -> np.ndarray:
+        """(B, m, S): eqs. 7-9 on each draw with one copy of seed k left out (NaN where the draw lacks k). With
+        c' = c - e_k and a zero diagonal, c'^T M c' = c^T M c - 2 (M c)_k, so every k costs what the draw does."""
+        present = ~np.isnan(self.pairwise)
+        sums = []
+        for matrix in (np.where(present, self.pairwise, 0.0), present.astype(np.float64)):
+            weighted = np.einsum("skl,bl->bks", matrix, counts, optimize=True)  # (B, m, S): (M c)_k per setup
+            total = np.einsum("bks,bk->bs", weighted, counts)
+            sums.append(total[:, None, :] - 2 * weighted)
+        total, pairs = sums
+        with np.errstate(invalid="ignore", divide="ignore"):
+            found = np.where(pairs > 0, total / pairs, np.nan)
+        return np.where(counts[:, :, None] > 0, found, np.nan)
+
     def run_experiment_stability(self, counts: np.ndarray) -> np.ndarray:
         """(B, S, m): each run's share of eqs. 7-9 on each draw, its mean with the drawn runs of its setup's other
         seeds (weights c_l). On the observed sweep with every run present, a setup's mean over its runs is its
@@ -132,6 +148,12 @@ def moments(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return n, mean, var
 
 
+def distinct(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The number of distinct units along the last axis: present values of positive weight. A draw that takes one
+    seed three times has one unit, not three."""
+    return ((w > 0) & ~np.isnan(x)).sum(-1)
+
+
 def _t_p(t: np.ndarray, df: np.ndarray, difference: np.ndarray, se: np.ndarray) -> np.ndarray:
     """Two-sided p of t; where the standard error is 0: p = 1 for no difference, 0 for a difference."""
     with np.errstate(invalid="ignore"):
@@ -149,21 +171,22 @@ def paired_t(
     x: np.ndarray, y: np.ndarray, w: np.ndarray, u_statistic: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Paired t-test over the last axis (pairs where both are present), weights w: (mean difference, its
-    standard error, two-sided p). NaN where fewer than 2 pairs. With ``u_statistic`` the values are seeds' shares
+    standard error, two-sided p). NaN where fewer than 2 distinct pairs (a draw of one seed, however often taken,
+    decides nothing). With ``u_statistic`` the values are seeds' shares
     of eqs. 7-9 and the standard error is the jackknife's (``u_statistic_scale``)."""
     n, mean, var = moments(x - y, w)
     with np.errstate(invalid="ignore", divide="ignore"):
         se = standard_error_scale(n, u_statistic) * np.sqrt(var / n)
         t = mean / se
     p = _t_p(t, n - 1, mean, se)
-    return mean, se, np.where(n >= 2, p, np.nan)
+    return mean, se, np.where(distinct(x - y, w) >= 2, p, np.nan)
 
 
 def welch(
     x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray, u_statistic: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Welch's t-test over the last axis: (difference of means, its standard error, Welch-Satterthwaite degrees
-    of freedom, two-sided p). NaN where a side has < 2 runs. With ``u_statistic`` each side's variance of its
+    of freedom, two-sided p). NaN where a side has < 2 distinct units. With ``u_statistic`` each side's variance of its
     mean is the jackknife's (``u_statistic_scale``), as in ``paired_t``."""
     nx, mx, vx = moments(x, wx)
     ny, my, vy = moments(y, wy)
@@ -177,13 +200,7 @@ def welch(
         se = np.sqrt(se2)
         t = (mx - my) / se
     p = _t_p(t, np.where(se2 > 0, df, 1.0), mx - my, se2)
-    return mx - my, se, df, np.where((nx >= 2) & (ny >= 2), p, np.nan)
-
-
-def welch_t(x: np.ndarray, y: np.ndarray, wx: np.ndarray, wy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Welch's t-test over the last axis: (difference of means, two-sided p). NaN where a side has < 2 runs."""
-    difference, _, _, p = welch(x, y, wx, wy)
-    return difference, p
+    return mx - my, se, df, np.where((distinct(x, wx) >= 2) & (distinct(y, wy) >= 2), p, np.nan)
 
 
 def eta_squared(
@@ -234,6 +251,93 @@ def eta_squared_runs(values: np.ndarray, counts: np.ndarray, groups: np.ndarray)
         f = (between / (k - 1)) / (_within(total, between) / (n - k))
         p = stats.f.sf(f, k - 1, n - k)
     return eta, p
+
+
+def seed_means(values: np.ndarray, rows: Sequence[int]) -> np.ndarray:
+    """(B, m): each seed's mean of ``values`` (B, S, m) over the setups ``rows`` (NaN where it has no run there). The
+    seed is the unit of every test: a seed's runs share its initial weights, exploration, sampling and start states
+    across setups (common random numbers), so they are not independent of each other."""
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a seed with no run at these setups: NaN
+        return np.nanmean(values[:, rows], axis=1)
+
+
+def jackknife_se(leave_one_out: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The delete-one-seed jackknife over a draw of n = sum(counts) seeds: (standard error, distinct seeds).
+
+    ``leave_one_out`` (B, m, ...) is the statistic with one copy of seed k left out; the c_k copies of k all give
+    that value, so var = (n - 1) / n * sum_k c_k (theta_k - mean)^2 with mean = sum_k c_k theta_k / n (Efron and
+    Stein 1981: it errs high). NaN values (a seed the statistic cannot leave out) are left out."""
+    w = np.where(np.isnan(leave_one_out), 0.0, counts.reshape(*counts.shape, *(1,) * (leave_one_out.ndim - 2)))
+    theta = np.where(w > 0, leave_one_out, 0.0)
+    n = w.sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = (w * theta).sum(1) / n
+        var = (n - 1) / n * (w * (theta - mean[:, None]) ** 2).sum(1)
+    return np.sqrt(var), (w > 0).sum(1)
+
+
+def omega_squared(n_s: np.ndarray, s1: np.ndarray, s2: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """omega^2 of a one-way layout from each setup's weighted count, sum and sum of squares (..., S), the setups
+    grouped by ``groups`` (S,): (SS_between - (k - 1) MS_within) / (SS_total + MS_within) (Hays 1963). Unlike
+    eta^2 it does not grow with the number of levels k by chance alone, so factors of 19 and of 4 levels compare."""
+    levels, index = np.unique(groups, return_inverse=True)
+    one_hot = np.eye(len(levels))[index]
+    n, total_sum = n_s.sum(-1), s1.sum(-1)
+    k = len(levels)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        correction = total_sum**2 / n
+        total = _spread(s2.sum(-1) - correction, s2.sum(-1))
+        n_g, sum_g = n_s @ one_hot, s1 @ one_hot
+        between = np.where(total > 0, np.where(n_g > 0, sum_g**2 / n_g, 0.0).sum(-1) - correction, 0.0)
+        within = _within(total, between) / (n - k)
+        return np.where(total > 0, (between - (k - 1) * within) / (total + within), 0.0)
+
+
+def run_sums(values: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each setup's weighted count, sum and sum of squares of its per-run values (S, m) on draws (B, m): (B, S)."""
+    present = ~np.isnan(values)
+    x = np.where(present, values, 0.0)
+    return counts @ present.T.astype(np.float64), counts @ x.T, counts @ (x**2).T
+
+
+def leave_one_out_sums(values: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``run_sums`` with one copy of seed k left out: (B, m, S) each (where the draw lacks k, as if it had it)."""
+    present = ~np.isnan(values)
+    x = np.where(present, values, 0.0)
+    return tuple(
+        total[:, None, :] - part.T[None]
+        for total, part in zip(run_sums(values, counts), (present.astype(np.float64), x, x**2), strict=True)
+    )
+
+
+def repeated_measures_anova(y: np.ndarray, w: np.ndarray, u_statistic: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Does a factor matter, with the seed as the unit: the one-way repeated-measures ANOVA of y (B, m, k), seed j's
+    mean at level l, seeds weighted w (B, m): (F, p). The error term is the seed x level interaction (a split-plot
+    design: every seed runs every level), F on (k - 1) eps and (k - 1)(n - 1) eps degrees of freedom with the
+    Greenhouse-Geisser eps (1959), which keeps the error rate where the seeds' levels are unequally correlated.
+    Seeds missing at a level are left out. With ``u_statistic`` the values are seeds' shares of eqs. 7-9 and F is
+    divided by the squared jackknife scale (``u_statistic_scale``)."""
+    complete = ~np.isnan(y).any(-1)
+    w = np.where(complete, w, 0.0)
+    y = np.where(complete[..., None], y, 0.0)
+    k = y.shape[-1]
+    n = w.sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        level = (w[..., None] * y).sum(1) / n[:, None]  # (B, k)
+        centred = y - level[:, None, :]
+        residual = centred - centred.mean(-1, keepdims=True)  # y_jl - y_j. - y_.l + y_..
+        between = n * ((level - level.mean(-1, keepdims=True)) ** 2).sum(-1)
+        error = (w[..., None] * residual**2).sum((1, 2))
+        covariance = np.einsum("bj,bjk,bjl->bkl", w, residual, residual) / (n - 1)[:, None, None]
+        trace = np.trace(covariance, axis1=1, axis2=2)
+        eps = np.clip(trace**2 / ((k - 1) * (covariance**2).sum((1, 2))), 1 / (k - 1), 1.0)
+        eps = np.where(np.isnan(eps), 1.0, eps)  # no interaction at all: F is 0 / 0 or infinite
+        f = (between / (k - 1)) / (_within(between + error, between) / ((k - 1) * (n - 1)))
+        f = f / standard_error_scale(n, u_statistic) ** 2
+        p = stats.f.sf(f, (k - 1) * eps, (k - 1) * (n - 1) * eps)
+    p = np.where(np.isnan(f) & (between == 0), 1.0, p)  # every level the same, on every seed
+    return f, np.where((distinct(y[..., 0], w) >= 2) & (k >= 2), p, np.nan)
 
 
 def _spread(total: np.ndarray, squares: np.ndarray) -> np.ndarray:

@@ -1,8 +1,9 @@
 """How likely a verdict is to come out again, and how many seeds it needs.
 
-- **Replication probability** (at the sweep's own seeds): the share of bootstrap resamples of the seeds
-  (m draws with replacement from the m seeds, one draw for every setup, since a seed pairs its runs) in which
-  a verdict has the same outcome as on the sweep.
+- **Replication probability**: the predicted probability that an independent sweep of the same size (m new
+  seeds) gives the same verdict, drawn in two stages as below at n = m. Resampling the m observed seeds alone
+  (the plain bootstrap) would leave out the new sweep's own noise and give about the observed power, a function
+  of p alone: at p = 0.005 about 0.80, where a new sweep agrees about 0.73 of the time (Goodman 1992).
 - **Predicted replication at n seeds** (the power curve): resampling n out of m seeds alone would treat the
   10 observed seeds as the whole population, so that at n = 100 every verdict looks certain. We draw each
   replicate in two stages instead, a Bayesian bootstrap (Rubin 1981): first a population, weights
@@ -30,11 +31,6 @@ from src.analysis.verdicts import Verdict, VerdictFunction
 SEEDS_GRID = (5, 10, 15, 20, 30, 40, 50, 75, 100, 150, 200)
 TARGETS = (0.8, 0.95)
 CHUNK = 250  # draws evaluated at once (memory: draws x setups x seeds)
-
-
-def bootstrap_counts(m: int, n: int, resamples: int, rng: np.random.Generator) -> np.ndarray:
-    """(resamples, m) counts of n seeds drawn with replacement from m."""
-    return rng.multinomial(n, np.full(m, 1 / m), size=resamples).astype(np.float64)
 
 
 def predictive_counts(m: int, n: int, resamples: int, rng: np.random.Generator) -> np.ndarray:
@@ -66,7 +62,7 @@ class Reliability:
     """A verdict's outcome on the sweep, how often it replicates, and the seeds it needs."""
 
     verdict: Verdict  # on the sweep itself (B = 1)
-    replication: float  # bootstrap share of resamples with the same outcome, at the sweep's seeds
+    replication: float  # P(same outcome) for an independent sweep of as many seeds (NaN: descriptive)
     curve: pd.Series  # predicted P(same outcome) by number of seeds
     needed: dict[float, int | None]  # target probability -> seeds
 
@@ -93,11 +89,12 @@ def reliability(
     seed: int = 0,
 ) -> list[Reliability]:
     """Every verdict of ``verdict`` on the panel, with its replication probability, its predicted
-    replication curve over ``seeds_grid`` and the seeds it needs for each of TARGETS."""
+    replication curve over ``seeds_grid`` and the seeds it needs for each of TARGETS. A descriptive verdict (a
+    rank) gets none of them."""
     rng = np.random.default_rng(seed)
     observed = verdict(panel, panel.observed())
     m = panel.n_seeds
-    draws = [bootstrap_counts(m, m, resamples, rng)] if m >= 2 else []
+    draws = [predictive_counts(m, m, resamples, rng)] if m >= 2 else []
     draws += [predictive_counts(m, n, curve_resamples, rng) for n in seeds_grid]
     evaluated = outcomes(panel, verdict, draws)
     again = evaluated.pop(0) if m >= 2 else {}
@@ -105,6 +102,9 @@ def reliability(
     found = []
     for v in observed:
         outcome = v.outcome[0]
+        if v.descriptive:
+            found.append(Reliability(v, float("nan"), pd.Series(dtype=float, name=v.key), dict.fromkeys(TARGETS)))
+            continue
         share = float(np.mean(again[v.key] == outcome)) if v.key in again else float("nan")
         curve = pd.Series(
             [float(np.mean(by_n[n][v.key] == outcome)) if v.key in by_n[n] else np.nan for n in seeds_grid],

@@ -32,11 +32,12 @@ from src.analysis.replication import TARGETS, Reliability, reliability
 from src.analysis.replication import table as reliability_table
 from src.analysis.sequential import Decision, Plan, decide_jobs, sequential_columns, sequential_section
 from src.analysis.verdicts import (
+    ALPHA,
     CLAIM_1,
-    CLAIM_2_PAIRED,
-    CLAIM_2_WELCH,
+    CLAIM_2,
     FACTOR_PREFIX,
     MAX_LEVELS,
+    PRIMARY_ALPHA,
     STABILITY,
     comparison_key,
     eta_key,
@@ -99,7 +100,7 @@ def job_table(client: MlflowClient, experiment_id: str, sweep_id: str) -> pd.Dat
 def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:
     """One setup's metrics over its seeds: the paper's (mean, std, 95 % CI) and Chan et al.'s (means over seeds).
 
-    CIs: percentile bootstrap over seeds for per-seed metrics; a jackknife over seeds for the
+    CIs: Student's t over seeds for per-seed metrics; a jackknife over seeds for the
     statistics of all runs together (experiment stability, dispersion and risk across runs), which
     needs 3 seeds.
     """
@@ -124,7 +125,7 @@ def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, f
         out[f"{name}_mean"] = float(values.mean())
         out[f"{name}_std"] = float(values.std())
         if len(values) >= 2 and np.all(np.isfinite(values)):
-            out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.bootstrap_ci(values)
+            out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.t_interval(values)
     out["convergence_stability_iqm"] = metrics.iqm(per_seed["convergence_stability"])
     across_runs = {  # statistics of all runs together: jackknife CIs over seeds
         "experiment_stability": lambda c: metrics.experiment_stability(c, r_min, r_max),
@@ -249,7 +250,8 @@ def sweep_metrics(found: list[Reliability], decisions: Sequence[Decision] = ()) 
     values = {}
     for r in found:
         key = slug(r.verdict.key)
-        values[f"replication/{key}"] = r.replication
+        if not r.verdict.descriptive:
+            values[f"replication/{key}"] = r.replication
         for target, n in r.needed.items():
             if n is not None:
                 values[f"seeds_needed_{target:g}/{key}"] = float(n)
@@ -356,103 +358,95 @@ def format_ci(row: pd.Series, name: str, mean_column: str) -> str:
 def verdict(
     table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float, found: dict[str, Reliability]
 ) -> list[str]:
-    """The paper's two claims on this sweep, markdown lines: the tests' tables, and each verdict (decided in
-    ``src.analysis.verdicts``) with its replication probability (``found``, by verdict key)."""
+    """The paper's two claims on this sweep, markdown lines: each part's estimate, CI and p, and each claim's
+    verdict (decided in ``src.analysis.verdicts``, the seed as the unit) with its replication probability
+    (``found``, by verdict key); beside claim 1, the paper's own rule (eta^2 over the runs)."""
     if not all(key in table for key in NAMED_ALWAYS) or table[NAMED_ALWAYS[1]].nunique() < 2:
         return [
             "The sweep does not vary minibatch size, so the paper's claims cannot be tested on it; the comparisons "
             "of every factor below test what it varies."
         ]
-    batch_of = {row["setup"]: int(row[NAMED_ALWAYS[1]]) for _, row in table.iterrows()}
-    capacity_of = {row["setup"]: int(row[NAMED_ALWAYS[0]]) for _, row in table.iterrows()}
-    per_job = jobs.assign(
-        batch=jobs["setup"].map(batch_of),
-        capacity=jobs["setup"].map(capacity_of),
-        s_conv=[metrics.convergence_stability(c, r_min, r_max) for c in jobs["returns"]],
-    )
-    lines = ["### Claim 1: minibatch size matters more than replay buffer size", ""]
-    lines.append("| metric | unit | η² minibatch (ANOVA p) | η² capacity (ANOVA p) |")
-    lines.append("|---|---|---|---|")
-    factors = {}
-    for metric, frame, column in [
-        ("convergence stability", per_job, "s_conv"),
-        (
-            "experiment stability",
-            table.assign(batch=table[NAMED_ALWAYS[1]], capacity=table[NAMED_ALWAYS[0]]),
-            "experiment_stability",
-        ),
-    ]:
-        if column not in frame or frame["capacity"].nunique() < 2:
-            continue
-        eta_b, p_b = stats.variance_explained(frame[column], frame["batch"])
-        eta_c, p_c = stats.variance_explained(frame[column], frame["capacity"])
-        factors[metric] = (eta_b, p_b, eta_c, p_c)
-        unit = "job" if frame is per_job else "setup"
-        lines.append(f"| {metric} | {unit} | {eta_b:.3f} ({p_b:.2g}) | {eta_c:.3f} ({p_c:.2g}) |")
-    lines += [
+    level = f"{1 - PRIMARY_ALPHA:.1%}"
+    lines = [
+        f"The paper's two claims are the primary verdicts. They share α = {ALPHA:g} (Bonferroni: {PRIMARY_ALPHA:g} "
+        "each), and each holds only where every one of its parts does (an intersection-union test, Berger 1982, "
+        f"each part at {PRIMARY_ALPHA:g} with its {level} CI). Every test and CI takes the seed as its unit: a "
+        "seed's runs share its initial weights, exploration, sampling and start states across setups, so they "
+        "are not independent.",
         "",
-        verdict_line(
-            found.get(CLAIM_1),
-            "minibatch size must explain more variance than capacity, with ANOVA p < 0.05, for both metrics",
-        ),
+        "### Claim 1: minibatch size matters more than replay buffer size",
         "",
     ]
-
-    lines += ["### Claim 2: minibatch 10 is the most stable", ""]
-    at_500 = per_job[per_job["capacity"] == 500]
-    unit_frame = at_500 if at_500["batch"].nunique() >= 2 else per_job
-    where = "at capacity 500" if unit_frame is at_500 else "pooled over capacities"
-    others = sorted(b for b in unit_frame["batch"].unique() if b != 10)
-    if 10 not in set(unit_frame["batch"]) or not others:
-        return [*lines, "The sweep has no minibatch 10 to compare with others."]
-    keyed = unit_frame.set_index(["capacity", "seed"])  # a job's pair: the same seed at the same capacity
-    pairs = [
-        (
-            f"s_conv, minibatch 10 vs {b} ({where}, per seed)",
-            keyed.loc[keyed["batch"] == 10, "s_conv"],
-            keyed.loc[keyed["batch"] == b, "s_conv"],
-        )
-        for b in others
-    ]
-    if "experiment_stability" in table and table[NAMED_ALWAYS[0]].nunique() >= 2:
-        setups = table.assign(batch=table[NAMED_ALWAYS[1]].astype(int), capacity=table[NAMED_ALWAYS[0]])
-        setups = setups.set_index("capacity")  # a setup's pair: the same capacity (and seeds)
-        pairs += [
-            (
-                f"s_exp, minibatch 10 vs {b} (per capacity)",
-                setups.loc[setups["batch"] == 10, "experiment_stability"],
-                setups.loc[setups["batch"] == b, "experiment_stability"],
-            )
-            for b in others
+    eta = _paper_eta(table, jobs, r_min, r_max)
+    parts = [(name, found.get(f"claim 1, {name}: minibatch explains more variance than capacity")) for name in eta]
+    if any(r for _, r in parts):
+        lines += [
+            f"| metric | η² minibatch | η² capacity | ω² minibatch − ω² capacity [{level} CI] | p | "
+            "outcome (replication) |",
+            "|---|---|---|---|---|---|",
         ]
-    results = stats.compare(pairs)
+        for name, r in parts:
+            if r is not None:
+                v = r.verdict
+                lines.append(
+                    f"| {name} | {eta[name][0]:.3f} | {eta[name][1]:.3f} | "
+                    f"{_interval_cell(v.estimate[0], v.low[0], v.high[0])} | {v.p[0]:.2g} | {outcome_cell(r)} |"
+                )
+        lines += [
+            "",
+            "ω² (Hays) is η² less what the number of levels explains by chance (4 minibatch sizes, but 19 "
+            "capacities); its CI is the delete-one-seed jackknife's. The paper's own rule, η² minibatch > η² "
+            "capacity, holds for "
+            + (", ".join(name for name, (b, c) in eta.items() if b > c) or "neither metric")
+            + ".",
+        ]
     lines += [
-        "| comparison | mean 10 | mean other | Welch p | Holm p | paired t p (Holm) | Wilcoxon p | pairs "
-        "| Hedges' g | P(10 > other) | verdict (replication) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "",
+        verdict_line(found.get(CLAIM_1), f"the ω² difference's {level} CI above 0, for both metrics"),
+        "",
+        "### Claim 2: minibatch 10 is the most stable",
+        "",
     ]
-    for c in results:
-        r = found.get(f"claim 2: {c.name}")
+    comparisons = [r for key, r in found.items() if key.startswith("claim 2: s_")]
+    if not comparisons:
+        return [*lines, "The sweep has no minibatch 10 to compare with others."]
+    lines += [
+        f"| comparison | 10 − other [{level} CI] | p | outcome (replication) | seeds for 0.8 |",
+        "|---|---|---|---|---|",
+    ]
+    for r in comparisons:
+        v = r.verdict
         lines.append(
-            f"| {c.name} | {c.mean_a:.4f} | {c.mean_b:.4f} | {c.p_value:.2g} | {c.p_holm:.2g} | "
-            f"{c.p_paired:.2g} ({c.p_paired_holm:.2g}) | {c.p_wilcoxon:.2g} | {c.n_pairs} | "
-            f"{c.hedges_g:.2f} | {c.probability_of_improvement:.2f} | "
-            + (f"{r.outcome} ({r.replication:.0%}) |" if r else "– |")
+            f"| {v.key.removeprefix('claim 2: ')} | {_interval_cell(v.estimate[0], v.low[0], v.high[0])} | "
+            f"{v.p[0]:.2g} | {outcome_cell(r)} | {r.needed[TARGETS[0]] or '–'} |"
         )
     lines += [
         "",
-        verdict_line(
-            found.get(CLAIM_2_WELCH),
-            "minibatch 10 must beat every other minibatch size with Holm-adjusted Welch p < 0.05, for both metrics",
-        ),
+        "Each comparison is a paired t-test over the seeds of each seed's mean difference over the capacities both "
+        "minibatch sizes have; s_exp as each run's share of eqs. 7-9 (its mean with the setup's other seeds), "
+        "with the jackknife's standard error.",
         "",
-        "Paired by seed (a seed shares its initial weights, exploration, sampling and start states across "
-        "setups: common random numbers) and, for s_exp, by capacity, the same rule with Holm-adjusted paired "
-        "t-tests:",
-        "",
-        verdict_line(found.get(CLAIM_2_PAIRED), "paired"),
+        verdict_line(found.get(CLAIM_2), f"minibatch 10 more stable than every other size, p < {PRIMARY_ALPHA:g} each"),
     ]
     return lines
+
+
+def _paper_eta(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: float) -> dict[str, tuple[float, float]]:
+    """The paper's rule's numbers: eta^2 of minibatch and of capacity (one-way, over the runs for s_conv and over
+    the setups for s_exp), by part of claim 1."""
+    params = pd.DataFrame(list(jobs["params"]))
+    s_conv = [metrics.convergence_stability(c, r_min, r_max) for c in jobs["returns"]]
+    found = {}
+    if params[NAMED_ALWAYS[0]].nunique() >= 2:
+        found["s_conv per run"] = tuple(
+            stats.variance_explained(s_conv, params[key].astype(float))[0] for key in (NAMED_ALWAYS[1], NAMED_ALWAYS[0])
+        )
+        if "experiment_stability" in table:
+            found["s_exp per setup"] = tuple(
+                stats.variance_explained(table["experiment_stability"], table[key].astype(float))[0]
+                for key in (NAMED_ALWAYS[1], NAMED_ALWAYS[0])
+            )
+    return found
 
 
 def seeds_text(r: Reliability) -> str:
@@ -465,8 +459,11 @@ def seeds_text(r: Reliability) -> str:
 
 
 def outcome_cell(r: Reliability | None) -> str:
-    """ "supported (83 %)": the outcome and its replication probability; n/a where the verdict cannot be made."""
-    return f"{r.outcome} ({r.replication:.0%})" if r else "n/a"
+    """ "supported (83 %)": the outcome and its replication probability (none for a descriptive rank); n/a where
+    the verdict cannot be made."""
+    if r is None:
+        return "n/a"
+    return r.outcome if np.isnan(r.replication) else f"{r.outcome} ({r.replication:.0%})"
 
 
 def verdict_line(r: Reliability | None, rule: str) -> str:
@@ -474,8 +471,8 @@ def verdict_line(r: Reliability | None, rule: str) -> str:
     if r is None:
         return "**Verdict:** cannot be tested on this sweep (it lacks the setups the claim compares)."
     return (
-        f"**Verdict:** {r.outcome} on this sweep ({rule}). The same verdict in {r.replication:.0%} of bootstrap "
-        f"resamples of the seeds; predicted to replicate with probability {seeds_text(r)}."
+        f"**Verdict:** {r.outcome} on this sweep ({rule}). An independent sweep of as many seeds is predicted to "
+        f"give the same verdict with probability {r.replication:.0%}; to replicate with probability {seeds_text(r)}."
     )
 
 
@@ -522,17 +519,21 @@ def factor_section(found: list[Reliability], table: pd.DataFrame) -> list[str]:
     lines = [
         "## Comparisons of every factor",
         "",
-        "For each param that the runs vary and each stability metric (per run; s_exp per run is its share of "
-        "eqs. 7-9, its mean with the other seeds of its setup): the factor's eta² (one-way ANOVA over the runs), "
-        "then its levels ranked by their mean over their runs (95 % t CI), each tested against the most stable "
-        "level: a paired t-test by seed and the other params where the sweep has such pairs, Welch's t-test "
-        "otherwise, Holm-corrected with the multipliers of all the factor's pairs of levels (the most stable "
-        "level is chosen on the data). s_exp's shares are not independent: its tests take the seed as the unit "
-        "with the jackknife's standard error, and its ANOVA the seeds' means per level. Replication and seeds as "
-        f"in the section below. Figures: `factor_<param>.png`. A param with more than {MAX_LEVELS} levels (a "
-        "continuous one, such as an Optuna study's) is not compared level by level.",
+        "Exploratory: these verdicts are not the paper's claims, and they are many, so they are held to a false "
+        f"discovery rate of {ALPHA:g} together (Benjamini-Yekutieli, valid however the tests depend on each other, "
+        "as they share the seeds), over every pair of every factor's levels on every metric and every factor's "
+        "ANOVA. For each param that the runs vary and each stability metric (per run; s_exp per run is its share "
+        "of eqs. 7-9, its mean with the other seeds of its setup): the factor's eta² over the runs, tested by the "
+        "repeated-measures ANOVA of the seeds' means per level (Greenhouse-Geisser); then its levels ranked by "
+        "their mean (descriptive: the rank and its marginal 95 % t CI over the seeds' means are not verdicts), "
+        "each compared with the most stable level: a paired t-test over the seeds of each seed's mean difference "
+        "over the setups that differ only in this param. Its CI is at the false-coverage level that matches the "
+        "decisions (Benjamini and Yekutieli 2005), so it excludes 0 exactly where the row is decided. s_exp's "
+        "tests take the jackknife's standard error. Replication and seeds as in the section below. Figures: "
+        f"`factor_<param>.png`. A param with more than {MAX_LEVELS} levels (a continuous one, such as an Optuna "
+        "study's) is not compared level by level.",
         "",
-        "| factor | metric | eta² | ANOVA p | outcome (replication) | seeds for 0.8 |",
+        "| factor | metric | eta² | ANOVA p (BY) | outcome (replication) | seeds for 0.8 |",
         "|---|---|---|---|---|---|",
     ]
     for factor in factors:
@@ -555,7 +556,7 @@ def factor_section(found: list[Reliability], table: pd.DataFrame) -> list[str]:
         levels = level_estimates(found, factor, table)
         lines += ["", f"### {factor}", "", f"![levels of {factor}](factor_{slug(factor)}.png)", ""]
         lines += [
-            "| metric | level | mean [95 % CI] | rank (replication) | − most stable [95 % CI] | Holm p | test | "
+            "| metric | level | mean [95 % CI] | rank | − most stable [CI] | BY p | test | "
             "outcome (replication) | seeds for 0.8 |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
@@ -587,12 +588,14 @@ def reliability_section(found: list[Reliability]) -> list[str]:
     lines = [
         "## How sure: every verdict, how often it replicates, and the seeds it needs",
         "",
-        "Replication: the share of bootstrap resamples of the seeds (one draw serves every setup, since a seed "
-        "pairs its runs) with the same verdict. Seeds needed: the number of seeds from which on a sweep like this "
-        "one is predicted to give the same verdict with probability 0.8 and 0.95 (Bayesian bootstrap of the seeds, "
-        "then n seeds from it; see `src.analysis.replication`). The curves are in `power.png`.",
+        "Replication: the predicted probability that an independent sweep with as many seeds gives the same "
+        "verdict. Each replicate is drawn in two stages (a Bayesian bootstrap of the seeds, then as many seeds "
+        "from it; one draw serves every setup, since a seed pairs its runs), so it carries both this sweep's "
+        "uncertainty about the effect and the new sweep's own noise. Seeds needed: the number of seeds from which "
+        "on a sweep like this one is predicted to give the same verdict with probability 0.8 and 0.95 (the same "
+        "draws at n seeds; see `src.analysis.replication`). The curves are in `power.png`.",
         "",
-        "| verdict | outcome | estimate [95 % CI] | p | replication | seeds for 0.8 | seeds for 0.95 |",
+        "| verdict | outcome | estimate [CI] | p | replication | seeds for 0.8 | seeds for 0.95 |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in found:
@@ -619,8 +622,8 @@ def markdown_report(
     lines = [
         "# Stability report",
         "",
-        f"{len(jobs)} runs in {len(table)} setups. 95 % CIs: bootstrap over seeds; "
-        "jackknife over seeds for the across-runs statistics (s_exp, RR).",
+        f"{len(jobs)} runs in {len(table)} setups. 95 % CIs over seeds: Student's t for the means of per-run "
+        "metrics, the jackknife over seeds for the across-runs statistics (s_exp, RR).",
         "",
     ]
     header = [

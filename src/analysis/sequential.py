@@ -38,11 +38,10 @@ from adastop import MultipleAgentsComparator
 from scipy import optimize, stats
 
 from src.analysis.panel import Panel, _t_p, eta_squared, moments
-from src.analysis.verdicts import BATCH, CAPACITY, CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH
+from src.analysis.verdicts import BATCH, CAPACITY, CLAIM_1, CLAIM_2
 
 SPENDINGS = ("obrien_fleming", "pocock", "bonferroni")
 OPEN = "open"
-CLAIM_2 = "claim 2: minibatch 10 is the most stable"
 CLAIM_1_PARTS = {
     "s_conv per run": "claim 1, s_conv per run: minibatch explains more variance than capacity",
     "s_exp per setup": "claim 1, s_exp per setup: minibatch explains more variance than capacity",
@@ -355,15 +354,13 @@ def plan_of(sweeper: Mapping[str, Any]) -> Plan | None:
 
 
 def sequential_columns(table: pd.DataFrame, decisions: Sequence[Decision]) -> pd.DataFrame:
-    """verdicts.csv with the sequential decisions beside the verdicts of the same key (claim 2's decision beside
-    both its Welch and paired verdicts): ``sequential`` (the outcome, or open), ``decided_at_seeds``, ``method``."""
+    """verdicts.csv with the sequential decisions beside the verdicts of the same key: ``sequential`` (the outcome,
+    or open), ``decided_at_seeds``, ``method``."""
     if not decisions:
         return table
     by_key = {d.key: d for d in decisions}
-    by_key |= {key: by_key[CLAIM_2] for key in (CLAIM_2_WELCH, CLAIM_2_PAIRED) if CLAIM_2 in by_key}
     rows = set(table["verdict"]) if "verdict" in table else set()
-    covered = rows | ({CLAIM_2} if {CLAIM_2_WELCH, CLAIM_2_PAIRED} & rows else set())
-    extra = pd.DataFrame({"verdict": [d.key for d in decisions if d.key not in covered]})
+    extra = pd.DataFrame({"verdict": [d.key for d in decisions if d.key not in rows]})
     table = pd.concat([table, extra], ignore_index=True)
     found = [by_key.get(key) for key in table["verdict"]]
     return table.assign(

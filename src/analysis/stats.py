@@ -2,30 +2,26 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
-import pandas as pd
 from numpy.typing import ArrayLike
 from scipy import stats
 
 from src.analysis.metrics import experiment_stability
 
 
-def bootstrap_ci(
-    values: ArrayLike, statistic: Callable = np.mean, confidence: float = 0.95, seed: int = 0
-) -> tuple[float, float]:
-    """Percentile-bootstrap CI of ``statistic`` over seeds (scipy.stats.bootstrap, 2,000 resamples)."""
+def t_interval(values: ArrayLike, confidence: float = 0.95) -> tuple[float, float]:
+    """Student's t interval of the mean over seeds (scipy.stats.ttest_1samp). It covers at its level from 2
+    normal seeds on, where the percentile bootstrap covers 74 % at 3 seeds and 91 % at 10 (its resamples are
+    narrower than the seeds' spread by sqrt((m - 1) / m) and cannot reach beyond the observed values)."""
     array = np.asarray(values, dtype=np.float64)
     if array.size < 2:
-        raise ValueError(f"a bootstrap CI needs at least 2 values, got {array.size}")
+        raise ValueError(f"a t interval needs at least 2 values, got {array.size}")
     if np.ptp(array) == 0:
         return float(array[0]), float(array[0])
-    result = stats.bootstrap(
-        (array,), statistic, confidence_level=confidence, n_resamples=2000, method="percentile", rng=seed
-    )
-    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+    interval = stats.ttest_1samp(array, 0.0).confidence_interval(confidence)
+    return float(interval.low), float(interval.high)
 
 
 def jackknife_ci(
@@ -57,102 +53,30 @@ def experiment_stability_ci(curves: ArrayLike, r_min: float, r_max: float, confi
     return jackknife_ci(curves, lambda c: experiment_stability(c, r_min, r_max), confidence)
 
 
-def probability_of_improvement(a: ArrayLike, b: ArrayLike) -> float:
-    """P(X > Y) + P(X = Y) / 2 for X from a, Y from b (Agarwal et al. 2021): Mann-Whitney U / (n m)."""
-    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    return float(stats.mannwhitneyu(x, y).statistic / (len(x) * len(y)))
+def benjamini_yekutieli(p_values: ArrayLike, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """The Benjamini-Yekutieli step-up along the last axis (2001, Theorem 1.3; scipy.stats.false_discovery_control
+    with method="by"), NaN p-values left out of the family: (adjusted p, the level of the matching intervals).
 
-
-def hedges_g(a: ArrayLike, b: ArrayLike) -> float:
-    """Standardised mean difference with the small-sample correction J = 1 - 3 / (4 (n + m) - 9)."""
-    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    n, m = len(x), len(y)
-    if n < 2 or m < 2:
-        return float("nan")
-    pooled = np.sqrt(((n - 1) * x.var(ddof=1) + (m - 1) * y.var(ddof=1)) / (n + m - 2))
-    if pooled == 0:
-        return 0.0 if x.mean() == y.mean() else float(np.sign(x.mean() - y.mean()) * np.inf)
-    return float((x.mean() - y.mean()) / pooled * (1 - 3 / (4 * (n + m) - 9)))
-
-
-def holm(p_values: ArrayLike, family: int | None = None) -> np.ndarray:
-    """Holm's step-down adjustment along the last axis: p_(i) * (m - i + 1), made monotone, capped at 1, where m
-    is the k p-values' number, or ``family`` when they are a (possibly data-chosen) subset of a family of that
-    many hypotheses: at the first true null rejected, all earlier rejections are false nulls, so m - i + 1 is at
-    least the family's number of true nulls and the family-wise error stays at most alpha (Bonferroni over them)."""
+    It keeps the false discovery rate at q under any dependence between the tests, as a sweep's tests share its
+    seeds. The level is the false-coverage-statement rate's (Benjamini and Yekutieli 2005): with R of the family's
+    M tests rejected, an interval at 1 - max(R, 1) q / (M c(M)), c(M) = 1 + 1/2 + ... + 1/M, excludes 0 exactly
+    where its test rejects (step-up: each rejected p is at most R q / (M c(M)), each other one above it)."""
     p = np.asarray(p_values, dtype=np.float64)
-    k = p.shape[-1]
-    if family is not None and family < k:
-        raise ValueError(f"a family of {family} hypotheses cannot hold {k} p-values")
-    order = np.argsort(p, axis=-1)
-    ranked = np.take_along_axis(p, order, axis=-1) * ((family or k) - np.arange(k))
-    adjusted = np.minimum(np.maximum.accumulate(ranked, axis=-1), 1.0)
-    out = np.empty_like(p)
-    np.put_along_axis(out, order, adjusted, axis=-1)
-    return out
-
-
-@dataclass(frozen=True)
-class Comparison:
-    name: str
-    mean_a: float
-    mean_b: float
-    p_value: float  # Welch's t-test, two-sided
-    p_holm: float
-    hedges_g: float
-    probability_of_improvement: float
-    p_paired: float = float("nan")  # paired t-test over the keys both samples have (e.g. the seed), two-sided
-    p_paired_holm: float = float("nan")
-    p_wilcoxon: float = float("nan")  # Wilcoxon signed-rank test over the same pairs
-    n_pairs: int = 0
-
-
-def paired_tests(a: pd.Series, b: pd.Series) -> tuple[float, float, int]:
-    """(paired t-test p, Wilcoxon signed-rank p, pairs) over the index keys both samples have. A seed shares its
-    initial weights, exploration, sampling and start states across setups (common random numbers), so two
-    setups' runs of one seed are a pair. Identical pairs (every difference 0): p = 1."""
-    x, y = a.align(b, join="inner")
-    if len(x) < 2:
-        return float("nan"), float("nan"), len(x)
-    differences = (x - y).to_numpy(dtype=np.float64)
-    if not differences.any():
-        return 1.0, 1.0, len(x)
-    t = float(stats.ttest_rel(x, y).pvalue)
-    return (1.0 if np.isnan(t) else t), float(stats.wilcoxon(x, y).pvalue), len(x)
-
-
-def compare(pairs: Sequence[tuple[str, ArrayLike, ArrayLike]]) -> list[Comparison]:
-    """Welch's t-test for each (name, a, b), Holm-corrected over the family, with effect size and P(a > b). Where
-    a and b are pandas Series keyed by what pairs them (the seed), also the paired t-test (Holm-corrected) and
-    Wilcoxon's signed-rank test."""
-    p = [
-        float(stats.ttest_ind(a, b, equal_var=False).pvalue) if min(len(a), len(b)) >= 2 else np.nan
-        for _, a, b in pairs
-    ]
-    p = [1.0 if np.isnan(v) else v for v in p]  # identical constant samples: no evidence of a difference
-    nan = (float("nan"), float("nan"), 0)
-    paired = [paired_tests(a, b) if isinstance(a, pd.Series) and isinstance(b, pd.Series) else nan for _, a, b in pairs]
-    paired_p = np.array([t for t, _, _ in paired])
-    paired_holm = np.full(len(pairs), np.nan)
-    testable = ~np.isnan(paired_p)
-    if testable.any():
-        paired_holm[testable] = holm(paired_p[testable])
-    return [
-        Comparison(
-            name,
-            float(np.mean(a)),
-            float(np.mean(b)),
-            p_i,
-            float(q),
-            hedges_g(a, b),
-            probability_of_improvement(a, b),
-            t,
-            float(t_holm),
-            w,
-            n,
-        )
-        for (name, a, b), p_i, q, (t, w, n), t_holm in zip(pairs, p, holm(p), paired, paired_holm, strict=True)
-    ]
+    tested = ~np.isnan(p)
+    family = tested.sum(-1, keepdims=True)
+    c = np.cumsum(1.0 / np.arange(1, p.shape[-1] + 1))
+    scale = family * np.take(c, np.maximum(family, 1) - 1)  # M c(M)
+    order = np.argsort(np.where(tested, p, np.inf), axis=-1)
+    ranked = np.take_along_axis(np.where(tested, p, np.inf), order, axis=-1)
+    rank = np.arange(1, p.shape[-1] + 1)
+    with np.errstate(invalid="ignore"):  # a draw with no test at all: inf * 0
+        stepped = np.minimum.accumulate((ranked * scale / rank)[..., ::-1], axis=-1)[..., ::-1]
+    adjusted = np.empty_like(p)
+    np.put_along_axis(adjusted, order, np.minimum(stepped, 1.0), axis=-1)
+    rejected = (np.where(tested, adjusted, np.inf) < q).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        level = np.maximum(rejected, 1) * q / scale[..., 0]
+    return np.where(tested, adjusted, np.nan), level
 
 
 def variance_explained(values: ArrayLike, groups: ArrayLike) -> tuple[float, float]:

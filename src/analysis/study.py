@@ -81,9 +81,9 @@ def objective_ci(
     """The scalar objective of these seeds with a CI over the seeds: (value, low, high); NaN if all diverged.
 
     When every weighted metric is a mean over seeds (stable gain, s_conv, ...), the objective is the mean of
-    each seed's own score (the weighted mean of its metrics; 0 for a seed that diverged), and the CI is a
-    percentile bootstrap of that mean over the seeds (``stats.bootstrap_ci``): seeds are independent draws,
-    and the scores, bounded and often piled at 0, need no normal approximation. A statistic of all seeds
+    each seed's own score (the weighted mean of its metrics; 0 for a seed that diverged), and the CI is Student's
+    t interval of that mean over the seeds (``stats.t_interval``): seeds are independent draws, and at 3-10 seeds
+    the percentile bootstrap covers well below its level (74 % at 3). A statistic of all seeds
     together (experiment stability) has no per-seed score and would pair a resampled seed with its own
     copy: then a jackknife over the seeds (``stats.jackknife_ci``), as ``setup_metrics`` does for it.
     """
@@ -95,7 +95,7 @@ def objective_ci(
     pairs = zip(curves, diverged, strict=True)
     scores = [0.0 if d else seeds_objective([c], [d], r_min, r_max, weights) for c, d in pairs]
     if all(math.isfinite(s) for s in scores):
-        return value, *stats.bootstrap_ci(scores, confidence=confidence)
+        return value, *stats.t_interval(scores, confidence=confidence)
 
     def statistic(seeds: np.ndarray) -> float:  # the seeds' indices (as floats: jackknife_ci casts)
         kept = seeds.astype(int)

@@ -8,7 +8,6 @@ function on other draws, so every verdict here gets all three.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -18,21 +17,27 @@ from scipy import stats
 
 from src.analysis.panel import (
     Panel,
+    _t_p,
     eta_squared,
     eta_squared_runs,
+    jackknife_se,
+    leave_one_out_sums,
     moments,
+    omega_squared,
     paired_t,
+    repeated_measures_anova,
+    run_sums,
+    seed_means,
     standard_error_scale,
     welch,
-    welch_t,
 )
-from src.analysis.stats import holm
+from src.analysis.stats import benjamini_yekutieli
 
 ALPHA = 0.05
+PRIMARY_ALPHA = ALPHA / 2  # the paper's two claims share ALPHA (Bonferroni), each part tested at it
 CAPACITY, BATCH = "replay.capacity", "agent.batch_size"
 CLAIM_1 = "claim 1: minibatch size matters more than replay buffer size"
-CLAIM_2_WELCH = "claim 2: minibatch 10 is the most stable (Welch)"
-CLAIM_2_PAIRED = "claim 2: minibatch 10 is the most stable (paired)"
+CLAIM_2 = "claim 2: minibatch 10 is the most stable"
 
 
 @dataclass(frozen=True)
@@ -41,65 +46,99 @@ class Verdict:
 
     key: str  # the question, the same on every draw
     outcome: np.ndarray  # (B,) labels, e.g. "supported" / "not supported", "10 more stable" / "no difference"
-    estimate: np.ndarray  # (B,) the effect the outcome rests on (a mean difference, or an eta^2 difference)
-    low: np.ndarray  # (B,) its 95 % CI (NaN where none)
+    estimate: np.ndarray  # (B,) the effect the outcome rests on (a mean difference, or an omega^2 difference)
+    low: np.ndarray  # (B,) its CI at the level of its test, so that it excludes 0 where the test rejects (NaN: none)
     high: np.ndarray
-    p: np.ndarray  # (B,) the p-value the outcome uses (Holm-adjusted where the question is one of a family)
+    p: np.ndarray  # (B,) the p-value the outcome uses (adjusted for its family)
     rule: str  # the decision rule, in words
+    descriptive: bool = False  # an estimate (a level's rank), not a decision: it has no replication probability
 
 
 VerdictFunction = Callable[[Panel, np.ndarray], list[Verdict]]
 
 
-def _direction(estimate: np.ndarray, p: np.ndarray, more: str, less: str, none: str) -> np.ndarray:
-    """``more`` where p < ALPHA and the estimate is positive, ``less`` where negative, else ``none``."""
-    decided = p < ALPHA
+def _direction(estimate: np.ndarray, decided: np.ndarray, more: str, less: str, none: str) -> np.ndarray:
+    """``more`` where decided and the estimate is positive, ``less`` where negative, else ``none``."""
     return np.where(decided & (estimate > 0), more, np.where(decided & (estimate < 0), less, none))
 
 
-def _interval(mean: np.ndarray, se: np.ndarray, df: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-    """The 95 % t interval of a mean with standard error ``se`` on ``df`` degrees of freedom (at least 1)."""
+def _interval(
+    mean: np.ndarray, se: np.ndarray, df: np.ndarray | float, alpha: np.ndarray | float = ALPHA
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two-sided 1 - alpha t interval of a mean with standard error ``se`` on ``df`` degrees of freedom (at
+    least 1): it excludes 0 exactly where the t-test's p is below alpha."""
     with np.errstate(invalid="ignore"):
-        half = stats.t.ppf(1 - ALPHA / 2, np.maximum(np.asarray(df), 1)) * se
+        half = stats.t.ppf(1 - np.asarray(alpha) / 2, np.maximum(np.asarray(df), 1)) * se
+    half = np.where(se == 0, 0.0, half)
     return mean - half, mean + half
 
 
-def _t_interval(mean: np.ndarray, se: np.ndarray, n: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-    return _interval(mean, se, np.asarray(n) - 1)
+def _df(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """A t-test's degrees of freedom over the weighted units: their weight less 1, as the tests' p uses."""
+    return np.where(np.isnan(x), 0.0, w).sum(-1) - 1
 
 
 def _levels(panel: Panel, factor: str) -> np.ndarray:
     return panel.setups[factor].astype(float).to_numpy()
 
 
-def claim_1(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -> list[Verdict]:
-    """The paper's claim 1: minibatch size explains more variance than capacity (eta^2, one-way ANOVA), with
-    ANOVA p < 0.05, for convergence stability per run and experiment stability per setup. ``s_exp``: the draws'
-    experiment stability (B, S), where the caller has it already."""
-    if not {CAPACITY, BATCH} <= set(panel.setups) or min(panel.setups[[CAPACITY, BATCH]].nunique()) < 2:
-        return []
+def _jackknife_test(
+    estimate: np.ndarray, leave_one_out: np.ndarray, counts: np.ndarray, alpha: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(low, high, p) of a statistic of all seeds from its delete-one-seed values: t on n - 1 df (n distinct
+    seeds); NaN below 3 seeds."""
+    se, n = jackknife_se(leave_one_out, counts)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = np.where(n >= 3, _t_p(estimate / se, n - 1, estimate, se), np.nan)
+    low, high = _interval(estimate, se, n - 1, alpha)
+    return np.where(n >= 3, low, np.nan), np.where(n >= 3, high, np.nan), p
+
+
+def omega_difference(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -> dict[str, tuple]:
+    """Claim 1's two parts: part -> (omega^2 minibatch - omega^2 capacity on each draw (B,), and with one copy of
+    each seed left out (B, m)). s_conv per run, and s_exp per setup (eqs. 7-9 over the setup's seeds)."""
     batch, capacity = _levels(panel, BATCH), _levels(panel, CAPACITY)
-    B = len(counts)
     s_conv = panel.values["convergence_stability"]
     s_exp = panel.experiment_stability(counts) if s_exp is None else s_exp
-    parts = []
-    for name, eta in [
-        ("s_conv per run", lambda groups: eta_squared_runs(s_conv, counts, groups)),
-        ("s_exp per setup", lambda groups: eta_squared(s_exp, np.ones_like(s_exp), groups)),
+    s_exp_out = panel.experiment_stability_leave_one_out(counts)
+
+    def setup_sums(x: np.ndarray) -> tuple:  # one value per setup, weight 1
+        present = ~np.isnan(x)
+        x0 = np.where(present, x, 0.0)
+        return present.astype(np.float64), x0, x0**2
+
+    found = {}
+    for part, sums, out in [
+        ("s_conv per run", run_sums(s_conv, counts), leave_one_out_sums(s_conv, counts)),
+        ("s_exp per setup", setup_sums(s_exp), setup_sums(s_exp_out)),
     ]:
-        eta_b, p_b = eta(batch)
-        eta_c, _ = eta(capacity)
-        holds = (eta_b > eta_c) & (p_b < ALPHA)
-        nan = np.full(B, np.nan)
+        difference = omega_squared(*sums, batch) - omega_squared(*sums, capacity)
+        left_out = omega_squared(*out, batch) - omega_squared(*out, capacity)
+        found[part] = (difference, np.where(counts > 0, left_out, np.nan))
+    return found
+
+
+def claim_1(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -> list[Verdict]:
+    """The paper's claim 1: minibatch size explains more variance than capacity, for convergence stability per run
+    and experiment stability per setup. Each part: omega^2 (adjusted for the levels: 4 minibatch sizes against 19
+    capacities) of minibatch minus capacity, with its delete-one-seed jackknife CI at 1 - PRIMARY_ALPHA; "yes"
+    where the CI lies above 0. The claim holds where both parts do (an intersection-union test, Berger 1982: each
+    part at the claim's level). ``s_exp``: the draws' experiment stability (B, S), where the caller has it."""
+    if not {CAPACITY, BATCH} <= set(panel.setups) or min(panel.setups[[CAPACITY, BATCH]].nunique()) < 2:
+        return []
+    B = len(counts)
+    parts = []
+    for name, (difference, left_out) in omega_difference(panel, counts, s_exp).items():
+        low, high, p = _jackknife_test(difference, left_out, counts, PRIMARY_ALPHA)
         parts.append(
             Verdict(
                 f"claim 1, {name}: minibatch explains more variance than capacity",
-                np.where(holds, "yes", "no"),
-                eta_b - eta_c,
-                nan,
-                nan,
-                p_b,
-                "eta^2 minibatch > eta^2 capacity and ANOVA p (minibatch) < 0.05",
+                _direction(difference, p < PRIMARY_ALPHA, "yes", "no", "not shown"),
+                difference,
+                low,
+                high,
+                p,
+                f"omega^2 minibatch - omega^2 capacity > 0: its seed jackknife CI at {1 - PRIMARY_ALPHA:.1%} above 0",
             )
         )
     supported = np.logical_and.reduce([v.outcome == "yes" for v in parts])
@@ -110,17 +149,19 @@ def claim_1(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -
         np.full(B, np.nan),
         np.full(B, np.nan),
         np.maximum(*(v.p for v in parts)),
-        "both parts hold",
+        f"both parts hold (intersection-union: the larger p below {PRIMARY_ALPHA:g})",
     )
     return [overall, *parts]
 
 
 def claim_2(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -> list[Verdict]:
-    """The paper's claim 2: minibatch 10 is the most stable. s_conv of minibatch 10 against each other
-    minibatch (at capacity 500, else pooled over capacities; paired by capacity and seed), and s_exp per
-    capacity (paired by capacity); Holm over the family. Supported where 10 beats every other minibatch, by
-    Welch's tests (the paper's unpaired rule) and by paired t-tests (common random numbers). ``s_exp`` as for
-    ``claim_1``."""
+    """The paper's claim 2: minibatch 10 is the most stable. s_conv of minibatch 10 against each other minibatch
+    (at capacity 500, else over the capacities both have), and s_exp (eqs. 7-9, as each seed's share) over the
+    capacities both have. Each comparison takes the seed as its unit: each seed's mean difference over the
+    matched setups, a paired t-test over the seeds (for s_exp with the jackknife's standard error), and a CI at
+    1 - PRIMARY_ALPHA. Supported where 10 beats every other minibatch on both metrics (intersection-union: each
+    comparison at the claim's level). ``s_exp`` is unused (the shares carry it), kept for ``paper_claims``."""
+    del s_exp
     if not {CAPACITY, BATCH} <= set(panel.setups):
         return []
     batch, capacity = _levels(panel, BATCH), _levels(panel, CAPACITY)
@@ -130,69 +171,49 @@ def claim_2(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -
     others = sorted(b for b in np.unique(batch[unit]) if b != 10)
     if 10 not in set(batch[unit]) or not others:
         return []
-    B, m = counts.shape
-    s_conv = panel.values["convergence_stability"]
-    s_exp = panel.experiment_stability(counts) if s_exp is None else s_exp
-    comparisons = []  # (key, x, y, weights), each (B, pairs)
-    for b in others:
-        caps = sorted(set(capacity[unit & (batch == 10)]) & set(capacity[unit & (batch == b)]))
-        rows_a = [np.flatnonzero(unit & (batch == 10) & (capacity == c))[0] for c in caps]
-        rows_b = [np.flatnonzero(unit & (batch == b) & (capacity == c))[0] for c in caps]
-        x = np.broadcast_to(s_conv[rows_a].reshape(-1), (B, len(caps) * m))
-        y = np.broadcast_to(s_conv[rows_b].reshape(-1), (B, len(caps) * m))
-        w = np.tile(counts, len(caps))
-        comparisons.append((f"s_conv, minibatch 10 vs {int(b)} ({where}, per seed)", x, y, w))
+    B = len(counts)
+    metrics = [("s_conv", unit, f"{where}, per seed", "convergence_stability")]
     if len(np.unique(capacity)) >= 2:
-        for b in others:
-            caps = sorted(set(capacity[batch == 10]) & set(capacity[batch == b]))
-            rows_a = [np.flatnonzero((batch == 10) & (capacity == c))[0] for c in caps]
-            rows_b = [np.flatnonzero((batch == b) & (capacity == c))[0] for c in caps]
-            x, y = s_exp[:, rows_a], s_exp[:, rows_b]
-            comparisons.append((f"s_exp, minibatch 10 vs {int(b)} (per capacity)", x, y, np.ones_like(x)))
-    tests = []  # (key, paired mean difference, its se, paired p, complete pairs, Welch p)
-    for key, x, y, w in comparisons:
-        mean, se, p = paired_t(x, y, w)
-        tests.append((key, mean, se, p, np.where(np.isnan(x - y), 0.0, w).sum(-1), welch_t(x, y, w, w)[1]))
-    paired_holm = holm(np.stack([t[3] for t in tests], axis=-1))
-    welch_holm = holm(np.stack([t[5] for t in tests], axis=-1))
+        metrics.append(("s_exp", np.ones_like(unit), "per capacity", "experiment_stability"))
     verdicts = []
-    for k, (key, mean, se, _, n, _) in enumerate(tests):
-        low, high = _t_interval(mean, se, n)
-        verdicts.append(
-            Verdict(
-                f"claim 2: {key}",
-                _direction(mean, paired_holm[:, k], "10 more stable", "10 less stable", "no difference"),
-                mean,
-                low,
-                high,
-                paired_holm[:, k],
-                "paired t-test, Holm over the claim's comparisons, p < 0.05",
+    for label, rows, place, metric in metrics:
+        values, u = _run_values(panel, counts, metric)
+        for b in others:
+            caps = sorted(set(capacity[rows & (batch == 10)]) & set(capacity[rows & (batch == b)]))
+            ia = [np.flatnonzero(rows & (batch == 10) & (capacity == c))[0] for c in caps]
+            ib = [np.flatnonzero(rows & (batch == b) & (capacity == c))[0] for c in caps]
+            x = seed_means(values[:, ia] - values[:, ib], np.arange(len(caps)))
+            mean, se, p = paired_t(x, np.zeros_like(x), counts, u)
+            low, high = _interval(mean, se, _df(x, counts), PRIMARY_ALPHA)
+            verdicts.append(
+                Verdict(
+                    f"claim 2: {label}, minibatch 10 vs {int(b)} ({place})",
+                    _direction(mean, p < PRIMARY_ALPHA, "10 more stable", "10 less stable", "no difference"),
+                    mean,
+                    low,
+                    high,
+                    p,
+                    f"paired t-test over seeds, p < {PRIMARY_ALPHA:g}"
+                    + (" (jackknife standard error of eqs. 7-9)" if u else ""),
+                )
             )
-        )
-    welch_all = np.logical_and.reduce([(t[1] > 0) & (welch_holm[:, k] < ALPHA) for k, t in enumerate(tests)])
-    paired_all = np.logical_and.reduce([v.outcome == "10 more stable" for v in verdicts])
+    supported = np.logical_and.reduce([v.outcome == "10 more stable" for v in verdicts])
     nan = np.full(B, np.nan)
-    smallest = np.min(np.stack([t[1] for t in tests]), axis=0)
-    overall = [
-        Verdict(
-            key,
-            np.where(holds, "supported", "not supported"),
-            smallest,
-            nan,
-            nan,
-            np.max(adjusted, axis=-1),
-            f"minibatch 10 beats every other minibatch, {test}, Holm p < 0.05, both metrics",
-        )
-        for key, holds, adjusted, test in [
-            (CLAIM_2_WELCH, welch_all, welch_holm, "Welch's t-test"),
-            (CLAIM_2_PAIRED, paired_all, paired_holm, "paired t-test"),
-        ]
-    ]
-    return [*overall, *verdicts]
+    overall = Verdict(
+        CLAIM_2,
+        np.where(supported, "supported", "not supported"),
+        np.min(np.stack([v.estimate for v in verdicts]), axis=0),
+        nan,
+        nan,
+        np.max(np.stack([v.p for v in verdicts]), axis=0),
+        f"minibatch 10 beats every other minibatch on both metrics (intersection-union: the largest p below "
+        f"{PRIMARY_ALPHA:g})",
+    )
+    return [overall, *verdicts]
 
 
 def paper_claims(panel: Panel, counts: np.ndarray) -> list[Verdict]:
-    """The paper's two claims, where the sweep has the paper's axes."""
+    """The paper's two claims, where the sweep has the paper's axes: the primary verdicts, sharing ALPHA."""
     s_exp = panel.experiment_stability(counts)
     return [*claim_1(panel, counts, s_exp), *claim_2(panel, counts, s_exp)]
 
@@ -246,81 +267,77 @@ def _run_values(panel: Panel, counts: np.ndarray, metric: str) -> tuple[np.ndarr
     return np.broadcast_to(values, (len(counts), *values.shape)), False
 
 
-def _runs_of(values: np.ndarray, counts: np.ndarray, rows: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-    """The runs of the setups ``rows`` as (B, rows x m) values and their weights, the seeds' counts."""
-    return values[:, rows].reshape(len(counts), -1), np.tile(counts, len(rows))
-
-
-def _seed_means(values: np.ndarray, rows: Sequence[int]) -> np.ndarray:
-    """(B, m): each seed's mean over the setups ``rows`` (NaN where it has no run there): for shares of eqs. 7-9
-    the seed is the unit, as a seed's runs share its pairs with every other seed."""
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a seed with no run at these setups: NaN
-        return np.nanmean(values[:, rows], axis=1)
-
-
-def _units(values: np.ndarray, counts: np.ndarray, rows: Sequence[int], u: bool) -> tuple[np.ndarray, np.ndarray]:
-    """A level's units and their weights: its runs, or for s_exp's shares its seeds (``_seed_means``)."""
-    return (_seed_means(values, rows), counts) if u else _runs_of(values, counts, rows)
-
-
 def _level_means(values: np.ndarray, counts: np.ndarray, rows: dict[str, np.ndarray], u: bool) -> dict:
-    """level -> (mean, CI low, CI high) over its units on each draw (t interval; the jackknife's for shares)."""
+    """level -> (mean, 95 % CI low, high) on each draw: the t interval over the seeds' means at the level (the
+    jackknife's for s_exp's shares). Descriptive: the intervals are marginal, one per level."""
     found = {}
     for level, index in rows.items():
-        n, mean, var = moments(*_units(values, counts, index, u))
+        x = seed_means(values, index)
+        n, mean, var = moments(x, counts)
         with np.errstate(invalid="ignore", divide="ignore"):
-            found[level] = (mean, *_interval(mean, standard_error_scale(n, u) * np.sqrt(var / n), n - 1))
+            se = standard_error_scale(n, u) * np.sqrt(var / n)
+        found[level] = (mean, *_interval(mean, se, n - 1))
     return found
 
 
-def _against(
-    counts: np.ndarray, values: tuple[np.ndarray, np.ndarray, bool], grouping: tuple, pair: tuple, rows: dict
-) -> tuple:
-    """Level ``pair[0]`` against the most stable level ``pair[1]`` on one metric (``values``: its per-run values on
-    the draws and on the observed sweep, and whether they are s_exp's shares): paired by seed and the other params
-    where the sweep has at least 2 such pairs, Welch's t-test on all their runs otherwise; for shares the units are
-    seeds (each seed's mean over the pairs, or over the level's setups) with the jackknife's standard error.
-    (how, difference, low, high, p)."""
-    (drawn, seen, u), (level, best) = values, pair
+@dataclass(frozen=True)
+class _Test:
+    """One t-test on B draws: (difference, its standard error, degrees of freedom, two-sided p) and how."""
+
+    how: str
+    mean: np.ndarray
+    se: np.ndarray
+    df: np.ndarray
+    p: np.ndarray
+
+
+def _against(counts: np.ndarray, values: tuple[np.ndarray, bool], grouping: tuple, pair: tuple, rows: dict) -> _Test:
+    """Level ``pair[0]`` minus level ``pair[1]`` on one metric (``values``: its per-run values on the draws, and
+    whether they are s_exp's shares), with the seed as the unit: each seed's mean difference over the setups that
+    differ only in this factor (paired t-test over the seeds), or where fewer than 2 seeds have such a difference,
+    each seed's mean at each level (paired by seed where both levels have at least 2 seeds in common, Welch's
+    t-test otherwise). For shares,
+    the jackknife's standard error (``u_statistic_scale``)."""
+    (drawn, u), (level, best) = values, pair
     ia, ib = _pairs(grouping, level, best)
-    if ia and np.count_nonzero(~np.isnan(seen[0, ia] - seen[0, ib])) >= 2:
-        difference = drawn[:, ia] - drawn[:, ib]
-        x, w = _units(difference, counts, np.arange(len(ia)), u)
-        mean, se, p = paired_t(x, np.zeros_like(x), w, u)
-        n = np.where(np.isnan(x), 0.0, w).sum(-1)
-        return ("paired", mean, *_t_interval(mean, se, n), p)
-    (x, wx), (y, wy) = _units(drawn, counts, rows[level], u), _units(drawn, counts, rows[best], u)
-    mean, se, df, p = welch(x, y, wx, wy, u)
-    return ("Welch", mean, *_interval(mean, se, df), p)
+    x = seed_means(drawn[:, ia] - drawn[:, ib], np.arange(len(ia))) if ia else np.full(counts.shape, np.nan)
+    if np.count_nonzero(~np.isnan(x[0])) >= 2:  # which seeds have a value is the same on every draw
+        mean, se, p = paired_t(x, np.zeros_like(x), counts, u)
+        return _Test("paired", mean, se, _df(x, counts), p)
+    x, y = seed_means(drawn, rows[level]), seed_means(drawn, rows[best])
+    if np.count_nonzero(~np.isnan(x[0] - y[0])) >= 2:
+        mean, se, p = paired_t(x, y, counts, u)
+        return _Test("paired", mean, se, _df(x - y, counts), p)
+    mean, se, df, p = welch(x, y, counts, counts, u)
+    return _Test("Welch", mean, se, df, p)
 
 
-def _variance_explained(values: np.ndarray, counts: np.ndarray, levels: np.ndarray, u: bool) -> tuple:
-    """(eta^2, p) of the per-run values by the setups' ``levels`` of a factor: one-way ANOVA over the runs; for
-    s_exp's shares eta^2 over the runs and p from the ANOVA of the seeds' means per level, F over the jackknife's
-    scale squared (``eta_squared``)."""
-    if not u:  # the same values on every draw
-        return eta_squared_runs(values[0], counts, levels)
-    eta, _ = eta_squared(*_runs_of(values, counts, np.arange(values.shape[1])), np.repeat(levels, counts.shape[1]))
-    names = np.unique(levels)
-    means = np.concatenate([_seed_means(values, np.flatnonzero(levels == name)) for name in names], axis=-1)
-    _, p = eta_squared(means, np.tile(counts, len(names)), np.repeat(names, counts.shape[1]), u_statistic=True)
-    return eta, p
+def _factor_test(values: np.ndarray, counts: np.ndarray, rows: dict[str, np.ndarray], u: bool) -> np.ndarray:
+    """p of "the factor matters" with the seed as the unit: the repeated-measures ANOVA of the seeds' means per
+    level (Greenhouse-Geisser), or for levels that share no seeds a one-way ANOVA of the seeds' means."""
+    means = np.stack([seed_means(values, index) for index in rows.values()], axis=-1)  # (B, m, k)
+    if np.count_nonzero(~np.isnan(means[0]).any(-1)) >= 2:
+        return repeated_measures_anova(means, counts, u)[1]
+    k = means.shape[-1]
+    flat = np.moveaxis(means, -1, 1).reshape(len(counts), -1)
+    return eta_squared(flat, np.tile(counts, k), np.repeat(np.arange(k), counts.shape[1]), u)[1]
 
 
 def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
     """For every param the sweep varies (in at most ``MAX_LEVELS`` levels) and each stability metric (s_conv,
-    s_exp, stable gain, all per run): its levels ranked, each with its mean and 95 % CI; each level against the
-    most stable one (chosen on the observed sweep, so the keys are the same on every draw: paired t-test by seed
-    and the other params where seeds pair, Welch's otherwise, Holm as over every pair of the factor's levels);
-    eta^2 of the factor with its one-way ANOVA p; and, where several factors vary, which explains most variance
-    (the paper's claim 1, generalised). s_exp's tests take seeds as units, with the jackknife's standard error
-    (``u_statistic_scale``)."""
+    s_exp as each run's share of eqs. 7-9, stable gain): its levels ranked by their mean (descriptive, with 95 % t
+    CIs over the seeds' means); each level against the most stable one (chosen on the observed sweep, so the keys
+    are the same on every draw); eta^2 of the factor, tested by the repeated-measures ANOVA of the seeds' means;
+    and, where several factors vary, which explains most variance (descriptive). Exploratory: the family is every
+    pair of every factor's levels on every metric (the most stable level is chosen on the data, so its
+    comparisons are a subset of the pairs) and every ANOVA, under the Benjamini-Yekutieli false discovery rate
+    ALPHA; each comparison's interval is at the matching false-coverage level (``stats.benjamini_yekutieli``)."""
     factors = compared_factors(panel)
     groupings = {factor: _grouping(panel, factor) for factor in factors}
     B = len(counts)
     nan = np.full(B, np.nan)
     found: list[Verdict] = []
+    tested: list[tuple] = []  # (kind, payload, p (B,)): the exploratory family, in order
     for metric, label in STABILITY.items():
         values, u = _run_values(panel, counts, metric)
         seen, _ = _run_values(panel, panel.observed(), metric)
@@ -343,45 +360,23 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                         low,
                         high,
                         nan,
-                        "rank of the mean over the level's runs (1: most stable)",
+                        "rank of the level's mean over its seeds (1: most stable); 95 % t CI",
+                        descriptive=True,
                     )
                 )
-            # the best is chosen on the data, so its comparisons are a data-chosen subset of the k (k - 1) / 2
-            # pairwise ones: Holm with that family's size keeps the family-wise error (``stats.holm``)
-            tests = [
-                (level, *_against(counts, (values, seen, u), groupings[factor], (level, best), rows))
-                for level in rows
-                if level != best
-            ]
-            if tests:
-                pairs = len(rows) * (len(rows) - 1) // 2
-                adjusted = holm(np.stack([t[5] for t in tests], axis=-1), family=pairs)
-                for k, (level, how, mean, low, high, _) in enumerate(tests):
-                    found.append(
-                        Verdict(
-                            comparison_key(factor, level, best, label),
-                            _direction(mean, adjusted[:, k], "more stable", "less stable", "no difference"),
-                            mean,
-                            low,
-                            high,
-                            adjusted[:, k],
-                            f"{how} t-test, Holm as over every pair of the factor's levels, p < 0.05",
-                        )
-                    )
-            eta, p = _variance_explained(values, counts, level_of, u)
+            levels = list(rows)
+            for i, a in enumerate(levels):
+                for b in levels[i + 1 :]:
+                    pair = (b, a) if a == best else (a, b)  # a shown comparison is the level minus the best
+                    test = _against(counts, (values, u), groupings[factor], pair, rows)
+                    shown = best in pair
+                    tested.append(("pair", (factor, label, pair[0], best, test) if shown else None, test.p))
+            if u:
+                eta, _ = _share_eta(values, counts, level_of)
+            else:
+                eta, _ = eta_squared_runs(panel.values[metric], counts, level_of)
             etas.append(eta)
-            found.append(
-                Verdict(
-                    eta_key(factor, label),
-                    np.where(p < ALPHA, "explains variance", "no evidence"),
-                    eta,
-                    nan,
-                    nan,
-                    p,
-                    "one-way ANOVA over the runs, p < 0.05"
-                    + (" (for s_exp: of the seeds' means per level, jackknife F)" if u else ""),
-                )
-            )
+            tested.append(("eta", (factor, label, eta), _factor_test(values, counts, rows, u)))
         if len(factors) >= 2:
             stacked = np.stack(etas, axis=-1)
             found.append(
@@ -393,9 +388,52 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                     nan,
                     nan,
                     "the largest eta^2",
+                    descriptive=True,
+                )
+            )
+    if not tested:
+        return found
+    adjusted, level = benjamini_yekutieli(np.stack([p for *_, p in tested], axis=-1), ALPHA)
+    for k, (kind, payload, _) in enumerate(tested):
+        if payload is None:
+            continue
+        decided = adjusted[:, k] < ALPHA
+        if kind == "pair":
+            factor, label, other, best, test = payload
+            low, high = _interval(test.mean, test.se, test.df, level)
+            found.append(
+                Verdict(
+                    comparison_key(factor, other, best, label),
+                    _direction(test.mean, decided, "more stable", "less stable", "no difference"),
+                    test.mean,
+                    low,
+                    high,
+                    adjusted[:, k],
+                    f"{test.how} t-test over seeds, Benjamini-Yekutieli over the exploratory family, q < {ALPHA:g}; "
+                    "CI at the matching false-coverage level",
+                )
+            )
+        else:
+            factor, label, eta = payload
+            found.append(
+                Verdict(
+                    eta_key(factor, label),
+                    np.where(decided, "explains variance", "no evidence"),
+                    eta,
+                    nan,
+                    nan,
+                    adjusted[:, k],
+                    "repeated-measures ANOVA of the seeds' means per level (Greenhouse-Geisser), "
+                    f"Benjamini-Yekutieli over the exploratory family, q < {ALPHA:g}",
                 )
             )
     return found
+
+
+def _share_eta(values: np.ndarray, counts: np.ndarray, level_of: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """eta^2 over the runs of s_exp's shares (B, S, m) by the setups' levels."""
+    S, m = values.shape[1:]
+    return eta_squared(values.reshape(len(counts), -1), np.tile(counts, S), np.repeat(level_of, m))
 
 
 def report_verdicts(panel: Panel, counts: np.ndarray) -> list[Verdict]:
@@ -434,35 +472,31 @@ def level_comparison(
     metrics: Sequence[str],
     label: str | None = None,
 ) -> list[Verdict]:
-    """Level ``a`` against level ``b`` of one factor, per run metric: the runs of setups that differ only in
-    ``factor`` are paired by those setups' other params and the seed (paired t-test over the pairs, Holm over
-    ``metrics``). Outcome: "<a> higher", "<a> lower" or "no difference"."""
+    """Level ``a`` against level ``b`` of one factor, per run metric (or s_exp as each run's share of eqs. 7-9, with
+    the jackknife's standard error), with the seed as the unit: each seed's mean difference over the setups that
+    differ only in ``factor`` (paired t-test over the seeds), Bonferroni over ``metrics`` with CIs at the same level.
+    Outcome: "<a> higher", "<a> lower" or "no difference"."""
     ia, ib = matched_rows(panel, factor, a, b)
     if not ia:
         return []
-    B, m = counts.shape
-    w = np.tile(counts, len(ia))
-    tests = []
-    for metric in metrics:
-        values = panel.values[metric]
-        x = np.broadcast_to(values[ia].reshape(-1), (B, len(ia) * m))
-        y = np.broadcast_to(values[ib].reshape(-1), (B, len(ia) * m))
-        n = np.where(~np.isnan(x - y), w, 0.0).sum(-1)
-        tests.append((metric, *paired_t(x, y, w), n))
-    adjusted = holm(np.stack([t[3] for t in tests], axis=-1))
+    alpha = ALPHA / len(metrics)
     name = label or f"{factor}: {a} vs {b}"
     verdicts = []
-    for k, (metric, mean, se, _, n) in enumerate(tests):
-        low, high = _t_interval(mean, se, n)
+    for metric in metrics:
+        values, u = _run_values(panel, counts, metric)
+        x = seed_means(values[:, ia] - values[:, ib], np.arange(len(ia)))
+        mean, se, p = paired_t(x, np.zeros_like(x), counts, u)
+        adjusted = np.minimum(p * len(metrics), 1.0)
+        low, high = _interval(mean, se, _df(x, counts), alpha)
         verdicts.append(
             Verdict(
                 f"{name}, {metric}",
-                _direction(mean, adjusted[:, k], f"{a} higher", f"{a} lower", "no difference"),
+                _direction(mean, adjusted < ALPHA, f"{a} higher", f"{a} lower", "no difference"),
                 mean,
                 low,
                 high,
-                adjusted[:, k],
-                "paired t-test by setup and seed, Holm over the metrics, p < 0.05",
+                adjusted,
+                f"paired t-test over seeds, Bonferroni over the metrics, p < {ALPHA:g}; CI at {1 - alpha:.1%}",
             )
         )
     return verdicts

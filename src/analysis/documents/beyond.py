@@ -28,13 +28,12 @@ from src.analysis.figures import variant_lines
 from src.analysis.panel import Panel
 from src.analysis.replication import Reliability, reliability
 from src.analysis.report import assess, format_ci, outcome_cell, seeds_text, verdict
-from src.analysis.verdicts import CLAIM_1, CLAIM_2_WELCH, VerdictFunction, level_comparison
+from src.analysis.verdicts import CLAIM_1, CLAIM_2, VerdictFunction, level_comparison
 from src.engine.envs import quiet_versions
 from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
 from src.tracking.sqlstore import metric_curves
 
-DQN_METRICS = ("convergence_stability", "stable_gain", "mean_return", "final_return")  # Double DQN vs DQN, per run
 ENVS = {"cartpole": ("CartPole-v0", 0.0, 200.0), "acrobot": ("Acrobot-v1", -500.0, 0.0)}
 SWEEPS = {  # name -> (env preset, overrides of experiment=paper_grid)
     "DDQN 50": ("cartpole", []),
@@ -107,7 +106,7 @@ def at(table: pd.DataFrame, name: str, capacity: int = 500, batch: int = 10) -> 
 
 
 def mean_ci(values: np.ndarray, digits: int = 4) -> str:
-    low, high = stats.bootstrap_ci(values)
+    low, high = stats.t_interval(values)
     return f"{np.mean(values):.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
@@ -132,32 +131,37 @@ def claims(
     probabilities."""
     found = {r.verdict.key: r for r in assess(jobs, r_min, r_max)}
     text = verdict(table.drop(columns=["capacity", "batch"]), jobs, r_min, r_max, found)
-    cells = [outcome_cell(found.get(key)) for key in (CLAIM_1, CLAIM_2_WELCH)]
+    cells = [outcome_cell(found.get(key)) for key in (CLAIM_1, CLAIM_2)]
     return [f"#### {name}", "", *[line.replace("### ", "##### ") for line in text]], cells
 
 
-Effect = tuple[float, float, float, float]  # mean difference, its 95 % CI, paired t p (Holm)
+Effect = tuple[float, float, float, float]  # mean difference, its CI, paired t p over seeds (Bonferroni)
+DQN_LABELS = {"convergence_stability": "s_conv", "stable_gain": "stable gain", "mean_return": "mean return",
+              "final_return": "final return", "experiment_stability": "s_exp"}  # fmt: skip
 
 
-def paired_comparison(a: pd.DataFrame, b: pd.DataFrame, label: str) -> tuple[list[str], dict[str, Effect]]:
-    """Double DQN (a) against DQN (b), job by job paired on (capacity, minibatch, seed), pooled over the grid:
-    table rows, and each metric's effect."""
-    key = ["capacity", "batch", "seed"]
-    left, right = a.set_index(key), b.set_index(key)
+def paired_comparison(
+    a: pd.DataFrame, b: pd.DataFrame, label: str, found: dict[str, Reliability]
+) -> tuple[list[str], dict[str, Effect]]:
+    """Double DQN (a) against DQN (b), paired by seed (each seed's mean difference over the grid's setups): table
+    rows from the verdicts ``found`` (``dqn_reliability``), and each metric's effect."""
     rows, effects = [], {}
-    columns = [("convergence_stability", "s_conv"), ("stable_gain", "stable gain"),
-               ("mean_return", "mean return"), ("final_return", "final return")]  # fmt: skip
-    pairs = [(f"{label}: {text}", left[column], right[column]) for column, text in columns]
-    for (name, x, y), c in zip(pairs, stats.compare(pairs), strict=True):
-        x, y = x.align(y, join="inner")
-        diff = (x - y).to_numpy()
-        low, high = stats.bootstrap_ci(diff)
+    for metric, text in DQN_LABELS.items():
+        v, r = found[metric].verdict, found[metric]
+        if metric == "experiment_stability":
+            means = [float(frame.groupby(["capacity", "batch"])["returns"].apply(_s_exp).mean()) for frame in (a, b)]
+        else:
+            means = [float(frame[metric].mean()) for frame in (a, b)]
         rows.append(
-            f"| {name} | {c.mean_a:.4f} | {c.mean_b:.4f} | {diff.mean():+.4f} [{low:+.4f}, {high:+.4f}] | "
-            f"{c.p_paired_holm:.2g} | {c.p_wilcoxon:.2g} | {c.n_pairs} | {c.hedges_g:.2f} |"
+            f"| {label}: {text} | {means[0]:.4f} | {means[1]:.4f} | {v.estimate[0]:+.4f} [{v.low[0]:+.4f}, "
+            f"{v.high[0]:+.4f}] | {v.p[0]:.2g} | {outcome_cell(r)} |"
         )
-        effects[name.split(": ", 1)[1]] = (float(diff.mean()), low, high, c.p_paired_holm)
+        effects[text] = (float(v.estimate[0]), float(v.low[0]), float(v.high[0]), float(v.p[0]))
     return rows, effects
+
+
+def _s_exp(returns: pd.Series) -> float:
+    return metrics.experiment_stability(np.stack(returns.to_list()), 0.0, 200.0)
 
 
 def direction(effect: Effect, more: str, less: str) -> str:
@@ -167,8 +171,8 @@ def direction(effect: Effect, more: str, less: str) -> str:
 
 
 def dqn_reliability(ddqn: pd.DataFrame, dqn: pd.DataFrame, r_min: float, r_max: float) -> dict[str, Reliability]:
-    """Double DQN against DQN as verdicts (paired by capacity, minibatch and seed) with their replication
-    probabilities: metric -> Reliability."""
+    """Double DQN against DQN as verdicts (paired by seed over the capacities and minibatch sizes) with their
+    replication probabilities: metric -> Reliability."""
     panel = Panel.from_jobs(pd.concat([ddqn, dqn], ignore_index=True), r_min, r_max)
     return {r.verdict.key.rsplit(", ", 1)[1]: r for r in reliability(panel, dqn_verdicts(panel))}
 
@@ -177,35 +181,28 @@ def dqn_verdicts(panel: Panel) -> VerdictFunction:
     """The verdict function of Double DQN against DQN on a panel of both (``agent.double`` true and false)."""
     double, single = sorted(panel.setups["agent.double"].unique(), key=lambda v: v.lower() != "true")
     return partial(
-        level_comparison, factor="agent.double", a=double, b=single, metrics=DQN_METRICS, label="Double DQN vs DQN"
+        level_comparison,
+        factor="agent.double",
+        a=double,
+        b=single,
+        metrics=tuple(DQN_LABELS),
+        label="Double DQN vs DQN",
     )
 
 
 def dqn_verdict(label: str, effects: dict[str, Effect], found: dict[str, Reliability]) -> str:
     stable, learning = effects["s_conv"], effects["final return"]
     again = "; ".join(
-        f"{text}: {r.outcome} in {r.replication:.0%} of seed resamples ({seeds_text(r)})"
+        f"{text}: {r.outcome}, predicted to replicate in a new sweep with probability {r.replication:.0%} "
+        f"({seeds_text(r)})"
         for r, text in ((found["convergence_stability"], "s_conv"), (found["final_return"], "final return"))
     )
     return (
         f"**Verdict, {label}:** by s_conv, Double DQN is {direction(stable, 'more stable', 'less stable')} than "
-        f"DQN ({stable[0]:+.4f} [{stable[1]:+.4f}, {stable[2]:+.4f}], paired t p = {stable[3]:.2g}); it "
+        f"DQN ({stable[0]:+.4f} [{stable[1]:+.4f}, {stable[2]:+.4f}], p = {stable[3]:.2g}); it "
         f"{direction(learning, 'learns more', 'learns less')} (final return {learning[0]:+.1f} "
-        f"[{learning[1]:+.1f}, {learning[2]:+.1f}], p = {learning[3]:.2g}). How sure (paired t-tests, Holm over "
-        f"the four metrics; `true higher` means Double DQN higher): {again}."
-    )
-
-
-def setup_exp_comparison(a: pd.DataFrame, b: pd.DataFrame, label: str) -> str:
-    """Experiment stability of Double DQN against DQN, setup by setup (paired on capacity and minibatch)."""
-    key = ["capacity", "batch"]
-    x, y = a.set_index(key)["experiment_stability"].align(b.set_index(key)["experiment_stability"], join="inner")
-    (c,) = stats.compare([("s_exp", x, y)])
-    diff = (x - y).to_numpy()
-    low, high = stats.bootstrap_ci(diff)
-    return (
-        f"| {label}: s_exp (per setup) | {c.mean_a:.4f} | {c.mean_b:.4f} | {diff.mean():+.4f} [{low:+.4f}, "
-        f"{high:+.4f}] | {c.p_paired:.2g} | {c.p_wilcoxon:.2g} | {c.n_pairs} | {c.hedges_g:.2f} |"
+        f"[{learning[1]:+.1f}, {learning[2]:+.1f}], p = {learning[3]:.2g}). How sure (paired t-tests over seeds, "
+        f"Bonferroni over the {len(DQN_LABELS)} metrics; `true higher` means Double DQN higher): {again}."
     )
 
 
@@ -325,10 +322,10 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], trials: int
         claim_rows.append(f"| {name} | {verdicts[name][0]} | {verdicts[name][1]} |")
     dqn_rows, dqn_effects, dqn_found = {}, {}, {}
     for episodes in (50, 300):
-        dqn_rows[episodes], dqn_effects[episodes] = paired_comparison(
-            jobs[f"DDQN {episodes}"], jobs[f"DQN {episodes}"], f"{episodes} episodes"
-        )
         dqn_found[episodes] = dqn_reliability(jobs[f"DDQN {episodes}"], jobs[f"DQN {episodes}"], 0.0, 200.0)
+        dqn_rows[episodes], dqn_effects[episodes] = paired_comparison(
+            jobs[f"DDQN {episodes}"], jobs[f"DQN {episodes}"], f"{episodes} episodes", dqn_found[episodes]
+        )
 
     study_client, study_experiment = open_experiment(uri, f"{experiment}-study")
     study_lines, wrong, mixed = [], {}, {}
@@ -357,7 +354,11 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], trials: int
     )  # fmt: skip
 
     total = time.perf_counter() - start
-    header = "| comparison | DDQN | DQN | DDQN − DQN [95 % CI] | paired t p (Holm) | Wilcoxon p | pairs | Hedges' g |"
+    level = f"{1 - 0.05 / len(DQN_LABELS):.0%}"
+    header = (
+        f"| comparison | DDQN | DQN | DDQN − DQN [{level} CI] | paired t p over seeds (Bonferroni) | "
+        "outcome (replication) |"
+    )
     metric_header = [
         "| grid | metric | Spearman ρ with final return (p) | mean at random play [95 % CI] (jobs) | "
         "mean of clear learners [95 % CI] (jobs) |",
@@ -382,10 +383,9 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], trials: int
         f"{random['cartpole'][0]:.1f} ± {random['cartpole'][1]:.1f}, Acrobot-v1 {random['acrobot'][0]:.1f} ± "
         f"{random['acrobot'][1]:.1f}.",
         "",
-        "95 % CIs: percentile bootstrap over seeds for per-seed metrics, jackknife over seeds for s_exp, bootstrap "
-        "over pairs for paired differences. Tests: Welch, paired t (Holm-corrected over each family) and "
-        "Wilcoxon signed-rank; a seed shares its initial weights, exploration and start states across setups, "
-        "so runs of the same seed are paired.",
+        "95 % CIs: Student's t over seeds for per-seed metrics, jackknife over seeds for s_exp. Every test takes "
+        "the seed as its unit: a seed shares its initial weights, exploration and start states across setups, "
+        "so its runs are paired, and each seed's mean difference over the setups is one observation.",
         "",
         "## The paper's claims on every grid",
         "",
@@ -414,11 +414,9 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], trials: int
         "job of the same capacity, minibatch and seed; pooled over the grid:",
         "",
         header,
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|",
         *dqn_rows[50],
-        setup_exp_comparison(tables["DDQN 50"], tables["DQN 50"], "50 episodes"),
         *dqn_rows[300],
-        setup_exp_comparison(tables["DDQN 300"], tables["DQN 300"], "300 episodes"),
         "",
         dqn_verdict("50 episodes", dqn_effects[50], dqn_found[50]),
         "",
@@ -476,8 +474,8 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], trials: int
         "",
         "## 5. Paired statistics and Chan et al.'s metrics",
         "",
-        "Both are in `docs/reproduction.md` and the README: the claims' tests there report paired t-tests "
-        "(Holm) and Wilcoxon beside Welch, and the reliability metrics follow the reference implementation "
+        "Both are in `docs/reproduction.md` and the README: the claims' tests there take the seed as their unit "
+        "(paired by seed across setups), and the reliability metrics follow the reference implementation "
         "(google-research/rl-reliability-metrics), whose own test cases are ported.",
         "",
         "## Every grid's claim tests in full",

@@ -35,7 +35,7 @@ from src.analysis.report import (
     reliability_section,
     verdict,
 )
-from src.analysis.verdicts import CLAIM_1, CLAIM_2_WELCH
+from src.analysis.verdicts import CLAIM_1, CLAIM_2
 from src.engine.kernels import cpu_model
 from src.tracking.runs import PROJECT_ROOT, git_commit, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
@@ -168,7 +168,7 @@ def sensitivity(results: dict[str, tuple[pd.DataFrame, pd.DataFrame]]) -> list[s
         at = table[table["capacity"] == 500].set_index("batch")
         conv, exp, ret = at["convergence_stability_mean"], at["experiment_stability"], at["mean_return"]
         found = {r.verdict.key: r for r in assess(jobs, 0.0, 200.0)}
-        claims = [outcome_cell(found.get(key)) for key in (CLAIM_1, CLAIM_2_WELCH)]
+        claims = [outcome_cell(found.get(key)) for key in (CLAIM_1, CLAIM_2)]
         lines.append(
             f"| {name} | {conv[10]:.4f} / {conv[150]:.4f} | {exp[10]:.4f} / {exp[150]:.4f} | "
             f"{conv[10] - conv[150]:+.4f} | {ret[10]:.1f} / {ret[150]:.1f} | {claims[0]} | {claims[1]} |"

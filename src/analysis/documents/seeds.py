@@ -22,7 +22,7 @@ from src.analysis.panel import Panel
 from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, reliability
 from src.analysis.report import seeds_text
 from src.analysis.sequential import Plan, decide_jobs, sequential_section
-from src.analysis.verdicts import CLAIM_1, CLAIM_2_PAIRED, CLAIM_2_WELCH, paper_claims
+from src.analysis.verdicts import CLAIM_1, CLAIM_2, paper_claims
 from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
 
@@ -31,7 +31,7 @@ SWEEPS = {  # name -> overrides of experiment=paper_grid with seed=range(seeds)
     "DDQN 300": ["train.episodes=300"],
     "DQN 300": ["agent.double=false", "train.episodes=300"],
 }
-HEADLINES = (CLAIM_1, CLAIM_2_WELCH, CLAIM_2_PAIRED)
+HEADLINES = (CLAIM_1, CLAIM_2)
 AUTO = ["seeds=auto"]  # the grid at 50 episodes with seeds added until decided (conf/seeds/auto.yaml)
 
 
@@ -155,9 +155,9 @@ def dqn_section(ddqn: pd.DataFrame, dqn: pd.DataFrame, seeds: int, size: int) ->
         for metric, r in found.items()
     }  # fmt: skip
     lines = [
-        f"## Double DQN against DQN at 300 episodes, {seeds} seeds, paired by capacity, minibatch and seed",
+        f"## Double DQN against DQN at 300 episodes, {seeds} seeds, paired by seed",
         "",
-        f"| metric | on {seeds} seeds: outcome | effect [95 % CI], p | replication | disjoint sets of {size} "
+        f"| metric | on {seeds} seeds: outcome | effect [CI], p | replication | disjoint sets of {size} "
         f"agreeing | first {size} seeds: outcome | predicted seeds for 0.8, 0.95 |",
         "|---|---|---|---|---|---|---|",
         *[
@@ -167,7 +167,8 @@ def dqn_section(ddqn: pd.DataFrame, dqn: pd.DataFrame, seeds: int, size: int) ->
         ],
         "",
         f"`true higher`: Double DQN (`agent.double=true`) higher than DQN; the effect is Double DQN's minus DQN's. "
-        f"Paired t-tests over the {len(dqn)} pairs, Holm over the four metrics.",
+        f"Paired t-tests over the {seeds} seeds (each seed's mean difference over the grid's setups), Bonferroni "
+        "over the five metrics, with CIs at the same level.",
         "",
     ]
     return lines, summary
