@@ -8,6 +8,7 @@ import optuna
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import stats as scipy_stats
 
 from hydra_plugins.ddqn_stability._confirm import Confirmed, confirms, trial_score, winner
 from src.analysis.study import fresh_seeds, objective_ci, seeds_objective, top_trials
@@ -43,13 +44,15 @@ def test_top_trials_best_first_ties_to_the_earlier_trial():
         top_trials(scores, 0)
 
 
-def test_objective_ci_is_a_bootstrap_of_the_seeds_scores_with_diverged_seeds_at_zero():
+def test_objective_ci_is_a_t_interval_of_the_seeds_scores_with_diverged_seeds_at_zero():
     # seeds' stable gains 1, 0.5, 0 and a diverged seed: objective 3/4 x mean(1, 0.5, 0) = mean(1, 0.5, 0, 0)
     curves, diverged = [RISE, HALF, FLAT, RISE], [False, False, False, True]
     value, low, high = objective_ci(curves, diverged, 0.0, 10.0, {"stable_gain": 1.0})
     assert value == pytest.approx(0.375)
     assert value == pytest.approx(seeds_objective(curves, diverged, 0.0, 10.0, {"stable_gain": 1.0}))
-    assert 0.0 <= low < value < high <= 1.0  # a percentile bootstrap stays within the scores' range
+    scores = [seeds_objective([c], [False], 0.0, 10.0, {"stable_gain": 1.0}) for c in curves[:3]] + [0.0]
+    reference = scipy_stats.ttest_1samp(scores, 0.0).confidence_interval(0.95)
+    assert (low, high) == pytest.approx((reference.low, reference.high))
 
 
 def test_objective_ci_of_a_statistic_of_all_seeds_is_a_jackknife():
@@ -76,7 +79,7 @@ def test_objective_ci_holds_the_objective(seeds):
     if all(diverged):
         assert np.isnan([value, low, high]).all()  # no objective, as for a trial that fails
     else:
-        assert 0.0 <= low <= value + 1e-12 and value <= high + 1e-12 <= 1.0 + 1e-12
+        assert low <= value + 1e-12 and value <= high + 1e-12
 
 
 State = optuna.trial.TrialState

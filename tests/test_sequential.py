@@ -170,6 +170,7 @@ def test_adastop_keeps_its_error_rate_under_the_null():
 
 def test_the_report_columns_and_section():
     from src.analysis.sequential import sequential_columns, sequential_section
+
     table = pd.DataFrame({"verdict": [CLAIM_1, CLAIM_2], "outcome": ["supported"] * 2})
     decisions = [
         Decision(CLAIM_1, "supported", 20, 0.1, "its parts"),
