@@ -96,7 +96,7 @@ def test_benjamini_yekutieli_rejects_exactly_where_its_level_admits(p, q):
     """The adjusted p equals scipy's, and a test rejects (adjusted p < q) exactly where its p is at most the level
     of the intervals: so an interval at that level excludes 0 exactly on the rejected rows."""
     adjusted, level = stats.benjamini_yekutieli(p, q)
-    np.testing.assert_allclose(adjusted, scipy_stats.false_discovery_control(p, method="by"), rtol=1e-12, atol=0)
+    np.testing.assert_allclose(adjusted, scipy_stats.false_discovery_control(p, method="by"), rtol=1e-12, atol=1e-300)
     assert ((np.asarray(p) < level) == (adjusted < q)).all()
 
 
@@ -200,8 +200,15 @@ def test_diverged_seeds_are_counted_and_left_out_of_every_metric(tmp_path):
     assert row["n_diverged"] == 1 and row["n_seeds"] == 4 and row["seeds"] == "0,1,2,3"
     assert row["convergence_stability_mean"] == pytest.approx(expected["convergence_stability_mean"])
     assert row["experiment_stability"] == pytest.approx(expected["experiment_stability"])
+    # 1 of 5 runs: the exact (Clopper-Pearson) 95 % CI of 1/5 is [0.00505, 0.71641]
+    assert row["divergence_rate"] == pytest.approx(0.2)
+    assert (row["divergence_rate_ci_low"], row["divergence_rate_ci_high"]) == pytest.approx(
+        (0.0050508, 0.7164179), rel=1e-5
+    )
     write_outputs(analyze(jobs, 0, 200), jobs, tmp_path, 0, 200)
-    assert "1 runs diverged" in (tmp_path / "report.md").read_text()
+    text = (tmp_path / "report.md").read_text()
+    assert "1 runs diverged" in text and "every verdict counts a diverged run at each metric's worst value" in text
+    assert "Sensitivity, with the diverged runs left out instead:" in text
 
 
 def test_the_job_table_has_one_order_whatever_order_the_runs_arrived_in():

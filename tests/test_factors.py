@@ -294,3 +294,27 @@ def test_factor_ranks_are_a_permutation_and_tests_are_differences_of_the_ranked_
         for k in set(range(levels)) - {best}:
             test = observed[comparison_key("agent.lr", str(k), str(best), label)]
             assert test.estimate[0] == pytest.approx(means[k] - means[best]) and test.estimate[0] <= 0
+
+
+def test_a_setup_that_diverges_often_does_not_look_stable():
+    """lr "2" diverges on 4 of its 6 seeds, with the flat returns of an agent stuck on one action: left out, its 2
+    other runs rank it first; counted at the worst value, it ranks last, and its divergence rate differs."""
+    rng = np.random.default_rng(0)
+    jobs = _two_level_jobs(range(6), rng).assign(diverged=False)
+    stuck = (jobs["setup"] == "2") & (jobs["seed"] < 4)
+    jobs.loc[stuck, "returns"] = pd.Series([np.full(25, 9.0)] * int(stuck.sum()), index=jobs.index[stuck])
+    jobs.loc[stuck, "diverged"] = True
+    worst = Panel.from_jobs(jobs, 0.0, 200.0)
+    assert worst.diverged.sum() == 4 and (worst.values["convergence_stability"][worst.diverged] == 0).all()
+    found = {v.key: v for v in factor_comparisons(worst, worst.observed())}
+    assert found[rank_key("agent.lr", "2", "s_conv")].outcome[0] == "rank 2"
+    assert found[comparison_key("agent.lr", "2", "1", "s_exp")].estimate[0] < 0
+    assert found["factor agent.lr: divergence rate differs between levels"].estimate[0] == pytest.approx(4 / 6)
+    flat = np.full(25, 9.0)
+    assert metrics.convergence_stability(flat, 0, 200) == 1.0  # what dropping nothing and counting it as is gives
+    dropped = Panel.from_jobs(jobs, 0.0, 200.0, diverged="drop")
+    assert (
+        dropped.values["convergence_stability"].shape == (2, 6) and np.isnan(dropped.values["stable_gain"][1, :4]).all()
+    )
+    with pytest.raises(ValueError, match="diverged must be one of"):
+        Panel.from_jobs(jobs, 0.0, 200.0, diverged="keep")

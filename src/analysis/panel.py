@@ -29,23 +29,39 @@ PER_RUN = {  # per-run metrics a verdict may test: name -> f(curve, r_min, r_max
 }
 
 
+WORST = {  # each per-run metric's worst value: where a diverged run is counted (r_min, r_max) -> value
+    "convergence_stability": lambda r_min, r_max: 0.0,
+    "stable_gain": lambda r_min, r_max: 0.0,
+    "learnings": lambda r_min, r_max: 0.0,
+    "mean_return": lambda r_min, r_max: r_min,
+    "final_return": lambda r_min, r_max: r_min,
+}
+DIVERGED = ("worst", "drop")  # how a panel counts diverged runs
+
+
 @dataclass(frozen=True)
 class Panel:
-    """setups x seeds: ``values[name]`` is (S, m), NaN where a setup lacks the seed (or it diverged);
-    ``pairwise`` is (S, m, m), eqs. 7-9 for each pair of a setup's seeds (NaN on the diagonal and where a
-    run is missing)."""
+    """setups x seeds: ``values[name]`` is (S, m), NaN where a setup lacks the seed; ``pairwise`` is (S, m, m),
+    eqs. 7-9 for each pair of a setup's seeds (NaN on the diagonal and where a run is missing); ``diverged`` (S, m)
+    marks the runs that diverged (a non-finite loss or Q-value)."""
 
     setups: pd.DataFrame  # one row per setup (axis 0 of the arrays): the setup key and its params
     seeds: np.ndarray  # (m,) the original seeds (axis 1)
     values: dict[str, np.ndarray]
     pairwise: np.ndarray
+    diverged: np.ndarray | None = None
 
     @classmethod
-    def from_jobs(cls, jobs: pd.DataFrame, r_min: float, r_max: float) -> Panel:
-        """From a job table (columns setup, seed, params, returns, optionally diverged); diverged runs are
-        left out, as in the report."""
-        if "diverged" in jobs:
-            jobs = jobs[~jobs["diverged"].astype(bool)]
+    def from_jobs(cls, jobs: pd.DataFrame, r_min: float, r_max: float, diverged: str = "worst") -> Panel:
+        """From a job table (columns setup, seed, params, returns, optionally diverged). A diverged run counts at
+        each metric's worst value (``WORST``; 0 for its pairs of eqs. 7-9), so that a setup does not look more
+        stable for diverging more often: its flat returns would otherwise score as steady. ``diverged="drop"``
+        leaves such runs out instead (the report's sensitivity check)."""
+        if diverged not in DIVERGED:
+            raise ValueError(f"diverged must be one of {DIVERGED}, got {diverged!r}")
+        failed = jobs["diverged"].astype(bool).to_numpy() if "diverged" in jobs else np.zeros(len(jobs), bool)
+        if diverged == "drop":
+            jobs, failed = jobs[~failed], failed[~failed]
         if jobs.empty:
             raise ValueError("no runs to analyse")
         setups = jobs.drop_duplicates("setup")[["setup", "params"]].reset_index(drop=True)
@@ -56,12 +72,14 @@ class Panel:
         column = {s: j for j, s in enumerate(seeds)}
         S, m = len(setups), len(seeds)
         values = {name: np.full((S, m), np.nan) for name in PER_RUN}
+        marked = np.zeros((S, m), bool)
         curves: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(S)]
-        for setup, seed, returns in zip(jobs["setup"], jobs["seed"], jobs["returns"], strict=True):
+        for setup, seed, returns, failure in zip(jobs["setup"], jobs["seed"], jobs["returns"], failed, strict=True):
             i, j = row[setup], column[int(seed)]
             curve = np.asarray(returns, dtype=np.float64)
             for name, metric in PER_RUN.items():
-                values[name][i, j] = metric(curve, r_min, r_max)
+                values[name][i, j] = WORST[name](r_min, r_max) if failure else metric(curve, r_min, r_max)
+            marked[i, j] = failure
             curves[i].append((j, curve))
         pairwise = np.full((S, m, m), np.nan)
         for i, runs in enumerate(curves):
@@ -69,9 +87,11 @@ class Panel:
                 continue
             index = np.array([j for j, _ in runs])
             square = squareform(metrics.pairwise_experiment_stability(np.stack([c for _, c in runs]), r_min, r_max))
+            failure = marked[i, index]
+            square[failure, :] = square[:, failure] = 0.0  # a diverged run is as unlike every other run as can be
             np.fill_diagonal(square, np.nan)
             pairwise[i][np.ix_(index, index)] = square
-        return cls(setups, seeds, values, pairwise)
+        return cls(setups, seeds, values, pairwise, marked)
 
     @property
     def n_seeds(self) -> int:

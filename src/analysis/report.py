@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from mlflow.tracking import MlflowClient
+from scipy import stats as scipy_stats
 
 from src.analysis import metrics, stats
 from src.analysis.figures import (
@@ -40,6 +41,7 @@ from src.analysis.verdicts import (
     PRIMARY_ALPHA,
     STABILITY,
     comparison_key,
+    divergence_key,
     eta_key,
     most_key,
     ordered_levels,
@@ -156,6 +158,11 @@ def _setup_row(group: pd.DataFrame, r_min: float, r_max: float) -> dict:
     seeds = ",".join(map(str, sorted(healthy["seed"])))
     values = setup_metrics(np.stack(healthy["returns"].to_list()), r_min, r_max) if len(healthy) else {}
     counts = {"n_seeds": float(len(healthy)), "n_diverged": float(diverged.sum())}
+    if diverged.any():  # the rate over the setup's seeds, with its exact (Clopper-Pearson) 95 % CI
+        rate = scipy_stats.binomtest(int(diverged.sum()), len(group))
+        interval = rate.proportion_ci(0.95, method="exact")
+        counts |= {"divergence_rate": rate.statistic, "divergence_rate_ci_low": interval.low}
+        counts |= {"divergence_rate_ci_high": interval.high}
     return {"setup": group["setup"].iloc[0], **group["params"].iloc[0], **values, **counts, "seeds": seeds}
 
 
@@ -178,7 +185,8 @@ def write_outputs(
     ``skipped`` with the reason), verdicts.csv (every verdict with its replication probability and the seeds it
     needs), report.md (CIs and the verdicts, after the ``notes``), figures, drawn in parallel (power.png: each
     verdict's predicted replication by seeds; factor_<param>.png: each varied param's levels); the diverged runs are
-    left out of all of them but their count (``n_diverged``). With a ``plan`` (``seeds=auto``), the seeds at which
+    left out of the setups' metrics and the figures but their count and rate, and count at the worst value in the
+    verdicts (``Panel.from_jobs``). With a ``plan`` (``seeds=auto``), the seeds at which
     each verdict was decided, or that it is open, in both. Returns the verdicts and the sequential decisions."""
     folder.mkdir(parents=True, exist_ok=True)
     params = list(jobs["params"].iloc[0])
@@ -189,7 +197,7 @@ def write_outputs(
     run_table(healthy, [c for c in params if c not in constant], r_min, r_max, skipped).to_csv(
         folder / "runs.csv", index=False
     )
-    found = assess(healthy, r_min, r_max) if len(healthy) else []
+    found = assess(jobs, r_min, r_max)
     decisions = decide_jobs(jobs, plan) if plan is not None else []
     sequential_columns(reliability_table(found), decisions).to_csv(folder / "verdicts.csv", index=False)
     text = markdown_report(tidy, healthy, [c for c in params if c not in constant], r_min, r_max, found)
@@ -197,10 +205,7 @@ def write_outputs(
         text += "\n" + "\n".join(sequential_section(decisions, plan, int(jobs["seed"].nunique())))
     notes = list(notes)
     if len(healthy) < len(jobs):
-        notes.append(
-            f"{len(jobs) - len(healthy)} runs diverged (a non-finite loss or Q-value): they are left out of every "
-            "metric, test and figure here, and counted per setup in setups.csv (`n_diverged`)."
-        )
+        notes.append(divergence_note(jobs, len(jobs) - len(healthy), found, r_min, r_max))
     if notes:
         text = text.replace("\n\n", "\n\n" + "\n\n".join(notes) + "\n\n", 1)
     (folder / "report.md").write_text(text)
@@ -215,6 +220,22 @@ def write_outputs(
                 figures.append(functools.partial(factor_levels, factor, levels, folder / f"factor_{slug(factor)}.png"))
     parallel_map(operator.call, figures, per_worker=1)  # a second or so of matplotlib's each, on every CPU
     return found, decisions
+
+
+def divergence_note(jobs: pd.DataFrame, diverged: int, found: list[Reliability], r_min: float, r_max: float) -> str:
+    """What the report does with diverged runs, and which verdicts change where they are left out instead."""
+    panel = Panel.from_jobs(jobs, r_min, r_max, diverged="drop") if not jobs["diverged"].all() else None
+    dropped = report_verdicts(panel, panel.observed()) if panel else []
+    outcome = {v.key: str(v.outcome[0]) for v in dropped if not v.descriptive}
+    changed = [f"{r.verdict.key}: {r.outcome} -> {outcome[r.verdict.key]}" for r in found
+               if r.verdict.key in outcome and outcome[r.verdict.key] != r.outcome]  # fmt: skip
+    return (
+        f"{diverged} runs diverged (a non-finite loss or Q-value). The setup table and the figures describe the "
+        "other runs; every verdict counts a diverged run at each metric's worst value (stability and gain 0, "
+        "return r_min, its pairs of eqs. 7-9 at 0), so that diverging never looks stable. Each setup's rate, with "
+        "its exact 95 % CI, is in setups.csv (`divergence_rate`), and each factor's test of it below. Sensitivity, "
+        "with the diverged runs left out instead: " + ("; ".join(changed) + "." if changed else "no verdict changes.")
+    )
 
 
 def slug(text: str) -> str:
@@ -544,6 +565,19 @@ def factor_section(found: list[Reliability], table: pd.DataFrame) -> list[str]:
                     f"| {factor} | {label} | {r.verdict.estimate[0]:.3f} | {r.verdict.p[0]:.2g} | "
                     f"{outcome_cell(r)} | {r.needed[TARGETS[0]] or '–'} |"
                 )
+    diverging = [(factor, by_key.get(divergence_key(factor))) for factor in factors]
+    if any(r for _, r in diverging):
+        lines += [
+            "",
+            "Divergence by factor (the highest level's rate less the lowest's; the test of each seed's share of "
+            "diverged runs per level, with the seed as the unit): "
+            + "; ".join(
+                f"{factor}: {r.verdict.estimate[0]:.2f}, BY p {r.verdict.p[0]:.2g}, {outcome_cell(r)}"
+                for factor, r in diverging
+                if r is not None
+            )
+            + ".",
+        ]
     most = [(label, by_key.get(most_key(label))) for label in STABILITY.values()]
     if any(r for _, r in most):
         lines += [

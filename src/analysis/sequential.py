@@ -337,14 +337,11 @@ def finished(decisions: Sequence[Decision], seeds: int, plan: Plan) -> bool:
 
 
 def decide_jobs(jobs: pd.DataFrame, plan: Plan) -> list[Decision]:
-    """``decide`` on a sweep's job table (``src.analysis.report.outcome_table`` or ``job_table``). A diverged run
-    keeps its score here (from its returns clipped to the env's bounds): a sequential test cannot drop a run of a
-    look it has made, and AdaStop needs every seed's score."""
+    """``decide`` on a sweep's job table (``src.analysis.report.outcome_table`` or ``job_table``), on the panel the
+    fixed-sample verdicts use: a diverged run counts at each metric's worst value (``Panel.from_jobs``), so that
+    every seed has a score, as AdaStop needs, and a sequential test never drops a run of a look it has made."""
     params = jobs["params"].iloc[0]
-    panel = Panel.from_jobs(
-        jobs.drop(columns="diverged", errors="ignore"), float(params["env.r_min"]), float(params["env.r_max"])
-    )
-    return decide(panel, plan)
+    return decide(Panel.from_jobs(jobs, float(params["env.r_min"]), float(params["env.r_max"])), plan)
 
 
 def plan_of(sweeper: Mapping[str, Any]) -> Plan | None:

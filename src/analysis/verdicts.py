@@ -234,6 +234,10 @@ def eta_key(factor: str, label: str) -> str:
     return f"{FACTOR_PREFIX}{factor}: variance of {label} explained (eta^2)"
 
 
+def divergence_key(factor: str) -> str:
+    return f"{FACTOR_PREFIX}{factor}: divergence rate differs between levels"
+
+
 def most_key(label: str) -> str:
     return f"{FACTOR_PREFIX}explaining most variance of {label}"
 
@@ -328,7 +332,8 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
     s_exp as each run's share of eqs. 7-9, stable gain): its levels ranked by their mean (descriptive, with 95 % t
     CIs over the seeds' means); each level against the most stable one (chosen on the observed sweep, so the keys
     are the same on every draw); eta^2 of the factor, tested by the repeated-measures ANOVA of the seeds' means;
-    and, where several factors vary, which explains most variance (descriptive). Exploratory: the family is every
+    where runs diverged, whether the factor's levels diverge at different rates; and, where several factors vary,
+    which explains most variance (descriptive). Exploratory: the family is every
     pair of every factor's levels on every metric (the most stable level is chosen on the data, so its
     comparisons are a subset of the pairs) and every ANOVA, under the Benjamini-Yekutieli false discovery rate
     ALPHA; each comparison's interval is at the matching false-coverage level (``stats.benjamini_yekutieli``)."""
@@ -391,6 +396,14 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                     descriptive=True,
                 )
             )
+    if panel.diverged is not None and panel.diverged.any():
+        failed = np.broadcast_to(panel.diverged.astype(np.float64), (B, *panel.diverged.shape))
+        for factor in factors:
+            level_of = panel.setups[factor].astype(str).to_numpy()
+            rows = {level: np.flatnonzero(level_of == level) for level in ordered_levels(panel.setups[factor])}
+            rates = np.stack([moments(seed_means(failed, index), counts)[1] for index in rows.values()], axis=-1)
+            spread = rates.max(-1) - rates.min(-1)
+            tested.append(("divergence", (factor, spread), _factor_test(failed, counts, rows, False)))
     if not tested:
         return found
     adjusted, level = benjamini_yekutieli(np.stack([p for *_, p in tested], axis=-1), ALPHA)
@@ -411,6 +424,20 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                     adjusted[:, k],
                     f"{test.how} t-test over seeds, Benjamini-Yekutieli over the exploratory family, q < {ALPHA:g}; "
                     "CI at the matching false-coverage level",
+                )
+            )
+        elif kind == "divergence":
+            factor, spread = payload
+            found.append(
+                Verdict(
+                    divergence_key(factor),
+                    np.where(decided, "differs", "no evidence"),
+                    spread,
+                    nan,
+                    nan,
+                    adjusted[:, k],
+                    "repeated-measures ANOVA of each seed's share of diverged runs per level, Benjamini-Yekutieli "
+                    f"over the exploratory family, q < {ALPHA:g}; estimate: the highest level's rate less the lowest's",
                 )
             )
         else:
