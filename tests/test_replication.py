@@ -304,3 +304,16 @@ def test_the_seeds_document_gives_what_seeds_auto_decided_and_at_how_many_seeds(
         row = f"| {d.key} | {d.outcome if d.decided else 'open at 20 seeds'} | {d.seeds or '–'} |"
         assert row in text
     assert f"on all the seeds of the 50-episode grid above: {CLAIM_1}: supported." in text
+
+
+def test_the_seeds_document_checks_the_coverage_of_each_sets_cis():
+    from src.analysis.documents.seeds import coverage_section
+
+    jobs = _grid(3.0, 8, np.random.default_rng(4))
+    text = "\n".join(coverage_section("50", jobs, 4))
+    assert text.startswith("### 50 episodes: do the CIs of 4 seeds cover the value on 8 seeds?")
+    # claim 2: s_conv and s_exp, 10 vs 50: 2 comparisons x 2 sets; each factor: 1 level against the best x 2 sets
+    assert "| claim 2's comparisons (97.5% CIs) | 4 | " in text
+    for factor in ("replay.capacity", "agent.batch_size"):
+        for label in ("s_conv", "s_exp", "stable gain"):
+            assert f"| {factor}: each level − the most stable, {label} (95 % CIs) | 2 | " in text

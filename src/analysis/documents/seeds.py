@@ -10,11 +10,13 @@ from the first 10 seeds alone.
 
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from src.analysis.documents.beyond import completed_trials, dqn_reliability, dqn_verdicts
 from src.analysis.documents.reproduce import command_line, provenance, run_train, sweep_tables
@@ -22,7 +24,19 @@ from src.analysis.panel import Panel
 from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, reliability
 from src.analysis.report import seeds_text
 from src.analysis.sequential import Plan, decide_jobs, sequential_section
-from src.analysis.verdicts import CLAIM_1, CLAIM_2, paper_claims
+from src.analysis.verdicts import (
+    CLAIM_1,
+    CLAIM_2,
+    PRIMARY_ALPHA,
+    STABILITY,
+    claim_2,
+    compared_factors,
+    factor_comparisons,
+    level_comparison,
+    ordered_levels,
+    paper_claims,
+    rank_key,
+)
 from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
 
@@ -95,6 +109,52 @@ def grid_section(name: str, jobs: pd.DataFrame, size: int) -> tuple[list[str], d
         summary.setdefault(key, {"outcome": "n/a", "agree": 0, "sets": len(sets[size])})
         summary[key] |= {"first": r.outcome, "needed": {t: r.needed[t] for t in TARGETS}}
     return [*lines, ""], summary
+
+
+def coverage_section(name: str, jobs: pd.DataFrame, size: int) -> list[str]:
+    """How often the CIs of disjoint sets of ``size`` seeds cover the value on all the seeds: claim 2's comparisons
+    (their CIs at the claim's level) and each factor's levels against its most stable level on all the seeds (a
+    comparison fixed in advance, at 95 %: ``level_comparison`` of one metric)."""
+    full = Panel.from_jobs(jobs, 0.0, 200.0)
+    sets = [Panel.from_jobs(s, 0.0, 200.0) for s in seed_sets(jobs, size)]
+    hits: dict[str, list[bool]] = {}
+    truth = {v.key: v.estimate[0] for v in claim_2(full, full.observed()) if v.key.startswith("claim 2: s_")}
+    for panel in sets:
+        for v in claim_2(panel, panel.observed()):
+            if v.key in truth:
+                hits.setdefault(f"claim 2's comparisons ({1 - PRIMARY_ALPHA:.1%} CIs)", []).append(
+                    bool(v.low[0] <= truth[v.key] <= v.high[0])
+                )
+    ranked = {v.key: v for v in factor_comparisons(full, full.observed()) if v.descriptive}
+    for factor in compared_factors(full):
+        for metric, label in STABILITY.items():
+            levels = ordered_levels(full.setups[factor])
+            best = next(level for level in levels if ranked[rank_key(factor, level, label)].outcome[0] == "rank 1")
+            for level in (level for level in levels if level != best):
+                compare = functools.partial(level_comparison, factor=factor, a=level, b=best, metrics=[metric])
+                (whole,) = compare(full, full.observed())
+                for panel in sets:
+                    (part,) = compare(panel, panel.observed())
+                    covered = bool(part.low[0] <= whole.estimate[0] <= part.high[0])
+                    hits.setdefault(f"{factor}: each level − the most stable, {label} (95 % CIs)", []).append(covered)
+    lines = [
+        f"### {name} episodes: do the CIs of {size} seeds cover the value on {full.n_seeds} seeds?",
+        "",
+        f"Each of the {len(sets)} disjoint sets of {size} seeds gives a CI for each comparison; the share of them "
+        f"that hold the comparison's value on all {full.n_seeds} seeds. Every CI takes the seed as its unit. That "
+        f"value has its own noise, about 1/√{full.n_seeds // size} of a set's, so a 95 % CI is expected to hold it "
+        "in about 94 % of the sets. The range is the exact 95 % CI of the share (Clopper-Pearson; the comparisons "
+        "of one set share its seeds, so it is a little narrow).",
+        "",
+        "| comparisons | CIs | covering | share [95 % CI] |",
+        "|---|---|---|---|",
+    ]
+    for what, found in hits.items():
+        interval = stats.binomtest(sum(found), len(found)).proportion_ci(0.95, method="exact")
+        lines.append(
+            f"| {what} | {len(found)} | {sum(found)} | {np.mean(found):.1%} [{interval.low:.1%}, {interval.high:.1%}] |"
+        )
+    return [*lines, ""]
 
 
 def status(said: str, outcome: str, agree: int, sets: int, seeds: int, size: int) -> str:
@@ -216,7 +276,7 @@ def confirmation_section(uri: str, experiment: str) -> list[str]:
         f"`python -m src.train -m hparams_search=stability` (the default study, here named {STUDY}), then its top "
         "trials trained again on fresh seeds (`hydra.sweeper.confirm`, [optuna_confirm.md](optuna_confirm.md)): "
         "each trial's objective on its study seeds beside the same objective on seeds the study never used "
-        "(percentile bootstrap CI over the fresh seeds).",
+        "(Student's t CI over the fresh seeds).",
         "",
         "| study rank | trial | study value | fresh seeds: value [95 % CI] | change |",
         "|---|---|---|---|---|",
@@ -267,7 +327,7 @@ def generate(
     sections, summaries = [], {}
     for name in [n for n in sweeps if n.startswith("DDQN")]:
         text, summaries[name.split()[1]] = grid_section(name.split()[1], jobs[name], size)
-        sections += text
+        sections += [*text, *coverage_section(name.split()[1], jobs[name], size)]
     dqn: dict[str, dict] = {}
     if {"DDQN 300", "DQN 300"} <= set(jobs):
         text, dqn = dqn_section(jobs["DDQN 300"], jobs["DQN 300"], seeds, size)
@@ -298,10 +358,14 @@ def generate(
         "",
         "## The method",
         "",
-        "- **Replication probability**: the share of 1,000 bootstrap resamples of the seeds in which a verdict "
-        "comes out the same. A resample draws seeds, not runs: a seed pairs its runs across setups (the same "
-        "initial weights, exploration, sampling and start states), so one draw of seeds serves every setup; "
-        "a seed drawn twice is never paired with itself in s_exp.",
+        "- **Every test and CI takes the seed as its unit**: a seed pairs its runs across setups (the same "
+        "initial weights, exploration, sampling and start states), so its runs are not independent "
+        "([analysis.md](analysis.md#statistics)). The paper's two claims are the primary verdicts (α = 0.05 "
+        "shared between them); the factor comparisons in the sweeps' reports are exploratory (a false discovery "
+        "rate); a draw of seeds serves every setup, and a seed drawn twice is never paired with itself in s_exp.",
+        "- **Replication probability**: the predicted probability that an independent sweep of as many seeds "
+        "gives the same verdict, from 1,000 two-stage draws (next item) of that many seeds. It carries the new "
+        "sweep's own noise, so it is not the observed power that a plain bootstrap of the seeds would give.",
         "- **Predicted replication at n seeds** and **seeds needed**: bootstrapping n out of 10 seeds treats the "
         "10 as the whole population, so every verdict would look certain at n = 100. Each replicate is drawn in "
         "two stages instead: a population, weights w ~ Dirichlet(1, …, 1) over the observed seeds (Rubin's "
