@@ -164,10 +164,10 @@ def _s_exp(returns: pd.Series) -> float:
     return metrics.experiment_stability(np.stack(returns.to_list()), 0.0, 200.0)
 
 
-def direction(effect: Effect, more: str, less: str) -> str:
-    """``more`` if the CI of the difference lies above 0, ``less`` if below, else that no difference shows."""
+def direction(effect: Effect, more: str, less: str, none: str) -> str:
+    """``more`` if the CI of the difference lies above 0, ``less`` if below, else ``none``."""
     _, low, high, _ = effect
-    return more if low > 0 else less if high < 0 else "not shown to differ"
+    return more if low > 0 else less if high < 0 else none
 
 
 def dqn_reliability(ddqn: pd.DataFrame, dqn: pd.DataFrame, r_min: float, r_max: float) -> dict[str, Reliability]:
@@ -198,9 +198,11 @@ def dqn_verdict(label: str, effects: dict[str, Effect], found: dict[str, Reliabi
         for r, text in ((found["convergence_stability"], "s_conv"), (found["final_return"], "final return"))
     )
     return (
-        f"**Verdict, {label}:** by s_conv, Double DQN is {direction(stable, 'more stable', 'less stable')} than "
-        f"DQN ({stable[0]:+.4f} [{stable[1]:+.4f}, {stable[2]:+.4f}], p = {stable[3]:.2g}); it "
-        f"{direction(learning, 'learns more', 'learns less')} (final return {learning[0]:+.1f} "
+        f"**Verdict, {label}:** by s_conv, Double DQN "
+        f"{direction(stable, 'is more stable than', 'is less stable than', 'is not shown to differ from')} DQN "
+        f"({stable[0]:+.4f} [{stable[1]:+.4f}, {stable[2]:+.4f}], p = {stable[3]:.2g}); it "
+        f"{direction(learning, 'learns more', 'learns less', 'is not shown to learn more or less')} (final return "
+        f"{learning[0]:+.1f} "
         f"[{learning[1]:+.1f}, {learning[2]:+.1f}], p = {learning[3]:.2g}). How sure (paired t-tests over seeds, "
         f"Bonferroni over the {len(DQN_LABELS)} metrics; `true higher` means Double DQN higher): {again}."
     )
@@ -330,12 +332,12 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], trials: int
     study_client, study_experiment = open_experiment(uri, f"{experiment}-study")
     study_lines, wrong, mixed = [], {}, {}
     for name, (study, _) in studies.items():
-        trials = trial_table(study_client, study_experiment, study)
-        learner = learns(trials, study_client, study_experiment, random["cartpole"][0])
-        rows, wrong[name] = objective_ranking(trials, learner)
+        table = trial_table(study_client, study_experiment, study)
+        learner = learns(table, study_client, study_experiment, random["cartpole"][0])
+        rows, wrong[name] = objective_ranking(table, learner)
         mixed[name] = bool(learner.any() and not learner.all())
-        spans[f"study: {name}"] = (trials["end"].max() - trials["start"].min()) / 1000
-        study_lines += [f"**Study optimising the {name} objective** ({len(trials)} completed trials, "
+        spans[f"study: {name}"] = (table["end"].max() - table["start"].min()) / 1000
+        study_lines += [f"**Study optimising the {name} objective** ({len(table)} completed trials, "
                         f"{int(learner.sum())} whose agents learn):", "",
                         "| objective | range over trials | every non-learner below every learner? | "
                         "Spearman ρ with final return |", "|---|---|---|---|", *rows, ""]  # fmt: skip

@@ -245,7 +245,8 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str]) -> Path:
         f"of CartPole-v0){' with ' + ' '.join(extra) if extra else ''}: {len(jobs)} runs, MLflow "
         f"experiment `{experiment}`.",
         "",
-        "95 % CIs: percentile bootstrap over seeds for s_conv; jackknife over seeds for s_exp.",
+        "95 % CIs: Student's t over seeds for s_conv; jackknife over seeds for s_exp. Every test takes the seed as "
+        "its unit ([analysis.md](analysis.md#statistics)).",
         "",
         "## Our values beside the paper's",
         "",
