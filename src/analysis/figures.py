@@ -97,25 +97,42 @@ def learning_curves(curves: np.ndarray, seeds: list[int], path: Path) -> Path:
     return path
 
 
-def replication_curves(curves: dict[str, pd.Series], n_seeds: int, path: Path) -> Path:
-    """Predicted P(same verdict) against the number of seeds, one line per verdict; the sweep's own seeds and
-    the 0.8 and 0.95 targets marked."""
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+def replication_curves(curves: dict[str, pd.Series], n_seeds: int, path: Path, primary: set[str]) -> Path:
+    """Predicted P(same verdict) for a new sweep of n seeds, one line per verdict: the ``primary`` ones in colour
+    with short labels (the full names are in verdicts.csv), the others as thin grey lines; the sweep's own seeds
+    and the 0.8 and 0.95 targets marked."""
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    others = [curve for key, curve in curves.items() if key not in primary]
+    for curve in others:
+        ax.plot(curve.index, curve.to_numpy(), color="0.75", lw=0.6, zorder=1)
+    if others:
+        ax.plot([], [], color="0.75", lw=0.6, label=f"{len(others)} exploratory verdicts")
     for key, curve in curves.items():
-        ax.plot(curve.index, curve.to_numpy(), marker="o", ms=3, lw=1.2, label=key)
+        if key in primary:
+            ax.plot(curve.index, curve.to_numpy(), marker="o", ms=3, lw=1.4, label=short_label(key), zorder=2)
     for target in (0.8, 0.95):
         ax.axhline(target, color="grey", lw=0.8, ls="--")
     ax.axvline(n_seeds, color="black", lw=0.8, ls=":", label=f"this sweep: {n_seeds} seeds")
-    ax.set(xscale="log", xlabel="seeds", ylabel="P(same verdict)", ylim=(0, 1.02), title="Replication by seeds")
-    ax.legend(fontsize=6, loc="lower left", bbox_to_anchor=(1.01, 0.0))
+    ax.set(xscale="log", xlabel="seeds of the new sweep", ylabel="P(same verdict)", ylim=(0, 1.02))
+    ax.set_title("P(same verdict): how likely a new sweep of n seeds is to give this sweep's verdict", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
 
+def short_label(key: str, width: int = 40) -> str:
+    """A verdict's key, shortened for a legend: "claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"
+    -> "claim 2: s_conv, minibatch 10 vs 50"; "claim 2: minibatch 10 is the most stable" -> "claim 2, as a whole"."""
+    label = key.split(" (")[0].replace(": minibatch explains more variance than capacity", "")
+    if label.startswith("claim ") and "," not in label:  # a claim as a whole, not one of its parts
+        label = label.split(":")[0] + ", as a whole"
+    return label if len(label) <= width else label[: width - 1] + "…"
+
+
 def factor_levels(factor: str, levels: pd.DataFrame, path: Path) -> Path:
-    """One panel per stability metric: each level's mean over its runs with its 95 % CI, the most stable level
+    """One panel per stability metric: each level's mean over its seeds with its 95 % CI, the most stable level
     filled (``levels``: metric, level, mean, low, high, best; levels in order). Numeric levels on a numeric axis
     (logarithmic where they span more than a factor of 20), others evenly spaced."""
     metrics = list(dict.fromkeys(levels["metric"]))
@@ -134,7 +151,7 @@ def factor_levels(factor: str, levels: pd.DataFrame, path: Path) -> Path:
         ax.plot(x[best], data["mean"].to_numpy()[best], "o", ms=9, mfc="none", color="tab:red", label="most stable")
         ax.set(xlabel=factor, ylabel=metric, xscale="log" if log else "linear")
         ax.legend(fontsize=7)
-    fig.suptitle("mean over the level's runs, 95 % CI", fontsize=9)
+    fig.suptitle("mean over the level's seeds (each seed's mean over the level's setups), 95 % t CI", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -211,9 +211,10 @@ def write_outputs(
     (folder / "report.md").write_text(text)
     figures = [functools.partial(draw_figures, table, healthy, folder)]
     if found:
-        curves = {r.verdict.key: r.curve for r in found if len(r.curve) and ": rank by " not in r.verdict.key}
-        seeds = int(healthy["seed"].nunique())
-        figures.append(functools.partial(replication_curves, curves, seeds, folder / "power.png"))
+        curves = {r.verdict.key: r.curve for r in found if len(r.curve)}
+        primary = {key for key in curves if not key.startswith(FACTOR_PREFIX)}
+        seeds = int(jobs["seed"].nunique())
+        figures.append(functools.partial(replication_curves, curves, seeds, folder / "power.png", primary))
         for factor in (k for k in params if k in tidy and tidy[k].astype(str).nunique() > 1):
             levels = level_estimates(found, factor, tidy)
             if len(levels):
@@ -415,9 +416,10 @@ def verdict(
                 )
         lines += [
             "",
-            "ω² (Hays) is η² less what the number of levels explains by chance (4 minibatch sizes, but 19 "
-            "capacities); its CI is the delete-one-seed jackknife's. The paper's own rule, η² minibatch > η² "
-            "capacity, holds for "
+            f"ω² (Hays) is η² less what the number of levels explains by chance ({table[NAMED_ALWAYS[1]].nunique()} "
+            f"minibatch sizes, {table[NAMED_ALWAYS[0]].nunique()} capacities), so it is below 0 where a factor "
+            "explains less than chance; its CI is the delete-one-seed jackknife's. The paper's own rule, η² "
+            "minibatch > η² capacity, holds for "
             + (", ".join(name for name, (b, c) in eta.items() if b > c) or "neither metric")
             + ".",
         ]
