@@ -11,15 +11,21 @@ from omegaconf import DictConfig
 
 from src.analysis.documents.beyond import generate
 from src.analysis.documents.reproduce import DOCS
+from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.tracking.runs import tracking_uri
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="beyond")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     out = DOCS if cfg.out is None else Path(cfg.out)
     uri = tracking_uri(cfg.mlflow.tracking_uri)
     generate(uri, cfg.mlflow.experiment, out, list(cfg.extra), cfg.trials, cfg.random_episodes)
+
+
+def main() -> None:
+    """The command: Hydra's app, an expected failure as one message (``src.cli``)."""
+    run_command(app)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ from mlflow.entities import Metric
 from omegaconf import DictConfig
 
 from src.agents import load_agent
+from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.engine.envs import quiet_versions
 from src.tracking.runs import Record, Tracker, base_tags, now_ms, summary_metrics, tracking_uri, ui_link
@@ -122,9 +123,14 @@ def evaluate(cfg: DictConfig) -> Evaluation:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="evaluate")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     evaluation = evaluate(cfg)
     print(" ".join(f"{k}={v:.4f}" for k, v in evaluation.summary.items()))
+
+
+def main() -> None:
+    """The command: Hydra's app, an expected failure as one message (``src.cli``)."""
+    run_command(app)
 
 
 if __name__ == "__main__":

@@ -20,8 +20,8 @@ from omegaconf import DictConfig
 
 from src.analysis.aligned import align, bounds, report_curves
 from src.analysis.report import find_sweep, report
+from src.cli import run_command
 from src.config.location import CONFIG_PATH
-from src.sources.curves import SourceError
 from src.sources.imports import import_runs
 from src.sources.read import SourceSpec, read
 from src.tracking.runs import Tracker, client_for, tracking_uri, ui_link
@@ -65,7 +65,7 @@ def report_source(cfg: DictConfig) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="report")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     if cfg.source.kind is None:
         tracker = Tracker(tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment)
         sweep = find_sweep(tracker, cfg.sweep_id)
@@ -73,11 +73,13 @@ def main(cfg: DictConfig) -> None:
             report(tracker, sweep, str(cfg.out))
         folder = Path(cfg.out) / "report"
     else:
-        try:
-            folder = report_source(cfg)
-        except SourceError as error:
-            raise SystemExit(f"error: {error}") from None
+        folder = report_source(cfg)
     print((folder / "report.md").read_text())
+
+
+def main() -> None:
+    """The command: Hydra's app, an expected failure as one message (``src.cli``)."""
+    run_command(app)
 
 
 if __name__ == "__main__":

@@ -9,14 +9,20 @@ import hydra
 from omegaconf import DictConfig
 
 from src.analysis.documents.reproduce import DOCS, generate
+from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.tracking.runs import tracking_uri
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="reproduce")
-def main(cfg: DictConfig) -> None:
+def app(cfg: DictConfig) -> None:
     out = DOCS if cfg.out is None else Path(cfg.out)
     generate(tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment, out, list(cfg.extra))
+
+
+def main() -> None:
+    """The command: Hydra's app, an expected failure as one message (``src.cli``)."""
+    run_command(app)
 
 
 if __name__ == "__main__":

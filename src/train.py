@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from src.analysis import metrics
 from src.analysis.study import PruningPlan, TrialMonitor
-from src.config import ConfigError
+from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.config.yaml_text import YamlCache
 from src.engine.loop import engine_identity
@@ -284,18 +284,16 @@ def train(cfg: DictConfig) -> JobOutcome:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train")
 @batched(train_jobs)
 def run(cfg: DictConfig) -> JobOutcome:
-    try:
-        outcome = train(cfg)
-    except ConfigError as error:  # the message says all: no traceback
-        raise SystemExit(str(error)) from None
+    outcome = train(cfg)
     print(" ".join(f"{k}={v:.4f}" for k, v in outcome.summary.items()))
     return outcome
 
 
 def main() -> None:
-    """The command (``python -m src.train``, ``ddqn-stability``): Hydra's app, then the process ends."""
+    """The command (``python -m src.train``, ``ddqn-stability``): Hydra's app, an expected failure as one message
+    (``src.cli``), then the process ends."""
     try:
-        run()
+        run_command(run)
     finally:
         skip_last_pass()
 

@@ -150,6 +150,7 @@ def test_the_auth_server_lets_no_one_in_without_credentials(tmp_path, auth_serve
     ]:
         refused = _sweep(tmp_path, url, name, **env)
         assert refused.returncode != 0 and says in refused.stdout, refused.stdout[-3000:]
+        assert "Traceback" not in refused.stdout and "error: " in refused.stdout  # one message (src.cli)
         assert "agents training" not in refused.stdout  # stopped before any agent trained
         assert not [p for p in (tmp_path / name).glob("*") if p.is_dir()], "a job started"
     in_url = url.replace("http://", f"http://{USER}:{PASSWORD}@")
