@@ -75,3 +75,12 @@ def test_run_command_keeps_a_users_full_error_setting_and_unexpected_tracebacks(
     with pytest.raises(ConfigError):
         run_command(fails(ConfigError("agent.lr: must be > 0")))
     assert os.environ["HYDRA_FULL_ERROR"] == "1"
+
+
+def test_the_seeds_document_says_how_to_set_its_seeds(tmp_path):
+    """``extra`` reaches every sweep; a seed override there would clash with the document's own ``seeds``."""
+    out = _command(
+        tmp_path, "src.seeds", "extra=['seed=range(3)']", f"mlflow.tracking_uri=sqlite:///{tmp_path / 'm.db'}"
+    )
+    assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr[-2000:]
+    assert "use seeds=N" in out.stderr and not (tmp_path / "m.db").exists()

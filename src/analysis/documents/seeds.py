@@ -37,6 +37,7 @@ from src.analysis.verdicts import (
     paper_claims,
     rank_key,
 )
+from src.config.check import ConfigError
 from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
 
@@ -311,7 +312,9 @@ def generate(
     confirmation; read them back and write ``out/seeds.md``; the document's path."""
     unknown = set(sweeps) - set(SWEEPS)
     if unknown:
-        raise ValueError(f"unknown sweeps {sorted(unknown)}: choose among {list(SWEEPS)}")
+        raise ConfigError(f"unknown sweeps {sorted(unknown)}: choose among {list(SWEEPS)}")
+    if any(override.split("=")[0].lstrip("+~") == "seed" for override in extra):
+        raise ConfigError(f"extra sets the seeds, which this document sets itself: use seeds=N (now {seeds})")
     start = time.perf_counter()
     tasks = {name: [f"seed=range({seeds})", *SWEEPS[name], *extra] for name in sweeps}
     base = ["experiment=paper_grid", f"mlflow.experiment={experiment}"]
