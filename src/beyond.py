@@ -1,4 +1,4 @@
-"""``python -m src.beyond [key=value ...]``: regenerate docs/beyond.md (``src.analysis.documents.beyond``).
+"""``python -m src.beyond [key=value ...]``: regenerate docs/beyond.md (``src.documents.beyond_the_paper``).
 
 The keys are ``conf/beyond.yaml``'s: ``extra`` (overrides added to every grid sweep), ``trials``,
 ``random_episodes``, ``out``, ``mlflow.*``.
@@ -9,10 +9,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from src.analysis.documents.beyond import generate
-from src.analysis.documents.reproduce import DOCS
 from src.cli import run_command
 from src.config.location import CONFIG_PATH
+from src.documents.beyond_the_paper import generate
+from src.documents.common import DOCS
 from src.tracking.runs import tracking_uri
 
 

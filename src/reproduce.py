@@ -1,4 +1,4 @@
-"""``python -m src.reproduce [key=value ...]``: regenerate docs/reproduction.md (``src.analysis.documents.reproduce``).
+"""``python -m src.reproduce [key=value ...]``: regenerate docs/reproduction.md (``src.documents.reproduction``).
 
 The keys are ``conf/reproduce.yaml``'s: ``extra`` (overrides added to every sweep), ``out``, ``mlflow.*``.
 """
@@ -8,9 +8,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from src.analysis.documents.reproduce import DOCS, generate
 from src.cli import run_command
 from src.config.location import CONFIG_PATH
+from src.documents.common import DOCS
+from src.documents.reproduction import generate
 from src.tracking.runs import tracking_uri
 
 

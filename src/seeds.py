@@ -1,4 +1,4 @@
-"""``python -m src.seeds [key=value ...]``: regenerate docs/seeds.md (``src.analysis.documents.seeds``).
+"""``python -m src.seeds [key=value ...]``: regenerate docs/seeds.md (``src.documents.seeds_needed``).
 
 The keys are ``conf/seeds.yaml``'s: ``seeds``, ``set_size``, ``sweeps``, ``auto``, ``study``, ``extra`` (overrides
 added to every sweep), ``out``, ``mlflow.*``.
@@ -9,10 +9,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from src.analysis.documents.reproduce import DOCS
-from src.analysis.documents.seeds import generate
 from src.cli import run_command
 from src.config.location import CONFIG_PATH
+from src.documents.common import DOCS
+from src.documents.seeds_needed import generate
 from src.tracking.runs import tracking_uri
 
 

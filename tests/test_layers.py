@@ -20,7 +20,7 @@ def _lint(folder: Path) -> subprocess.CompletedProcess:
 def test_the_layers_hold():
     out = _lint(ROOT)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "3 kept, 0 broken" in out.stdout
+    assert "4 kept, 0 broken" in out.stdout
 
 
 def test_a_lower_layer_importing_a_higher_one_breaks_the_contract(tmp_path):

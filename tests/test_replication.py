@@ -262,7 +262,7 @@ def test_the_predicted_replication_is_calibrated_by_simulation():
 
 
 def test_the_seeds_document_checks_each_verdict_on_disjoint_sets():
-    from src.analysis.documents.seeds import dqn_section, grid_section, seed_sets, status, survival
+    from src.documents.seeds_needed import dqn_section, grid_section, seed_sets, status, survival
 
     jobs = _grid(3.0, 8, np.random.default_rng(4))
     assert [sorted(s["seed"].unique()) for s in seed_sets(jobs, 4)] == [[0, 1, 2, 3], [4, 5, 6, 7]]
@@ -292,8 +292,8 @@ def test_the_seeds_document_checks_each_verdict_on_disjoint_sets():
 
 
 def test_the_seeds_document_gives_what_seeds_auto_decided_and_at_how_many_seeds():
-    from src.analysis.documents.seeds import auto_section
     from src.analysis.sequential import Plan, decide_jobs
+    from src.documents.seeds_needed import auto_section
 
     jobs = _grid(3.0, 20, np.random.default_rng(5))
     jobs["params"] = [p | {"env.r_min": "0", "env.r_max": "200"} for p in jobs["params"]]
@@ -307,7 +307,7 @@ def test_the_seeds_document_gives_what_seeds_auto_decided_and_at_how_many_seeds(
 
 
 def test_the_seeds_document_checks_the_coverage_of_each_sets_cis():
-    from src.analysis.documents.seeds import coverage_section
+    from src.documents.seeds_needed import coverage_section
 
     jobs = _grid(3.0, 8, np.random.default_rng(4))
     text = "\n".join(coverage_section("50", jobs, 4))

@@ -18,8 +18,6 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from src.analysis.documents.beyond import completed_trials, dqn_reliability, dqn_verdicts
-from src.analysis.documents.reproduce import command_line, provenance, run_train, sweep_tables
 from src.analysis.panel import Panel
 from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, reliability
 from src.analysis.report import seeds_text
@@ -38,6 +36,15 @@ from src.analysis.verdicts import (
     rank_key,
 )
 from src.config.check import ConfigError
+from src.documents.common import (
+    command_line,
+    completed_trials,
+    dqn_reliability,
+    dqn_verdicts,
+    provenance,
+    run_train,
+    sweep_tables,
+)
 from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
 

@@ -12,23 +12,27 @@ from __future__ import annotations
 
 import shutil
 import time
-from functools import partial
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import optuna
 import pandas as pd
-from optuna.trial import TrialState
 from scipy import stats as scipy_stats
 
 from src.analysis import metrics, stats
-from src.analysis.documents.reproduce import command_line, provenance, run_train, sweep_tables
 from src.analysis.figures import variant_lines
-from src.analysis.panel import Panel
-from src.analysis.replication import Reliability, reliability
+from src.analysis.replication import Reliability
 from src.analysis.report import assess, format_ci, outcome_cell, seeds_text, verdict
-from src.analysis.verdicts import CLAIM_1, CLAIM_2, VerdictFunction, level_comparison
+from src.analysis.verdicts import CLAIM_1, CLAIM_2
+from src.documents.common import (
+    DQN_LABELS,
+    command_line,
+    completed_trials,
+    dqn_reliability,
+    provenance,
+    run_train,
+    sweep_tables,
+)
 from src.engine.envs import quiet_versions
 from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
 from src.tracking.schema import RunKind, runs_filter
@@ -75,14 +79,6 @@ def random_play(env_id: str, episodes: int = 1000, seed: int = 0) -> tuple[float
         returns.append(total)
     env.close()
     return float(np.mean(returns)), float(np.std(returns))
-
-
-def completed_trials(storage: str, study: str) -> int:
-    """How many trials of ``study`` in ``storage`` are complete (0 if there is no such study yet)."""
-    try:
-        return len(optuna.load_study(study_name=study, storage=storage).get_trials(states=[TrialState.COMPLETE]))
-    except KeyError:
-        return 0
 
 
 def per_job(jobs: pd.DataFrame, r_min: float, r_max: float) -> pd.DataFrame:
@@ -136,8 +132,6 @@ def claims(
 
 
 Effect = tuple[float, float, float, float]  # mean difference, its CI, paired t p over seeds (Bonferroni)
-DQN_LABELS = {"convergence_stability": "s_conv", "stable_gain": "stable gain", "mean_return": "mean return",
-              "final_return": "final return", "experiment_stability": "s_exp"}  # fmt: skip
 
 
 def paired_comparison(
@@ -168,26 +162,6 @@ def direction(effect: Effect, more: str, less: str, none: str) -> str:
     """``more`` if the CI of the difference lies above 0, ``less`` if below, else ``none``."""
     _, low, high, _ = effect
     return more if low > 0 else less if high < 0 else none
-
-
-def dqn_reliability(ddqn: pd.DataFrame, dqn: pd.DataFrame, r_min: float, r_max: float) -> dict[str, Reliability]:
-    """Double DQN against DQN as verdicts (paired by seed over the capacities and minibatch sizes) with their
-    replication probabilities: metric -> Reliability."""
-    panel = Panel.from_jobs(pd.concat([ddqn, dqn], ignore_index=True), r_min, r_max)
-    return {r.verdict.key.rsplit(", ", 1)[1]: r for r in reliability(panel, dqn_verdicts(panel))}
-
-
-def dqn_verdicts(panel: Panel) -> VerdictFunction:
-    """The verdict function of Double DQN against DQN on a panel of both (``agent.double`` true and false)."""
-    double, single = sorted(panel.setups["agent.double"].unique(), key=lambda v: v.lower() != "true")
-    return partial(
-        level_comparison,
-        factor="agent.double",
-        a=double,
-        b=single,
-        metrics=tuple(DQN_LABELS),
-        label="Double DQN vs DQN",
-    )
 
 
 def dqn_verdict(label: str, effects: dict[str, Effect], found: dict[str, Reliability]) -> str:

@@ -13,11 +13,7 @@ MLflow and writes the document and its figures to docs/.
 
 from __future__ import annotations
 
-import os
-import platform
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -26,22 +22,22 @@ import pandas as pd
 
 from src.analysis import metrics
 from src.analysis.report import (
-    analyze,
     assess,
     draw_figures,
     format_ci,
-    job_table,
     outcome_cell,
     reliability_section,
     verdict,
 )
 from src.analysis.verdicts import CLAIM_1, CLAIM_2
-from src.engine.kernels import cpu_model
-from src.tracking.runs import PROJECT_ROOT, git_commit, open_experiment, search_all
-from src.tracking.schema import RunKind, runs_filter
+from src.documents.common import (
+    command_line,
+    provenance,
+    run_train,
+    sweep_tables,
+)
+from src.tracking.runs import open_experiment
 
-DOCS = PROJECT_ROOT / "docs"
-# The paper's reported values (section 5.2): figure -> {setting: value}.
 PAPER = {
     "fig5_s_conv_by_batch_at_500": {10: 0.9545, 150: 0.9211},
     "fig5_s_conv_std": {10: 0.0141, 150: 0.0269},
@@ -72,46 +68,6 @@ VARIANTS = {  # name -> (description, extra overrides)
         ["replay.with_replacement=false", "replay.capacity=range(150,1000,50)"],
     ),
 }
-
-
-def run_train(uri: str, arguments: list[str]) -> float:
-    """``python -m src.train`` with ``arguments`` against the store ``uri``; its wall time."""
-    command = [sys.executable, "-m", "src.train", *arguments]
-    start = time.perf_counter()
-    out = subprocess.run(command, cwd=PROJECT_ROOT, env={**os.environ, "MLFLOW_TRACKING_URI": uri},
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
-    if out.returncode != 0:
-        raise SystemExit(out.stdout[-3000:])
-    return time.perf_counter() - start
-
-
-def provenance() -> list[str]:
-    """A generated document's commit and machine lines."""
-    return [
-        f"- Commit: `{git_commit()}`",
-        f"- Machine: {os.cpu_count()} cores ({cpu_model()}), {platform.system()} {platform.release()}, "
-        f"Python {platform.python_version()}",
-    ]
-
-
-def sweep_tables(
-    client, experiment_id: str, overrides: list[str], experiment: str, r_min: float = 0, r_max: float = 200
-) -> tuple[pd.DataFrame, pd.DataFrame, float]:
-    """The setups and jobs of the paper-grid sweep with ``overrides`` in ``experiment``, and the span from its
-    first job's start to its last job's end (s)."""
-    task = " ".join(["experiment=paper_grid", f"mlflow.experiment={experiment}", *overrides])
-    sweeps = [
-        r for r in search_all(client, experiment_id, runs_filter(RunKind.SWEEP)) if r.data.tags["overrides"] == task
-    ]
-    if not sweeps:
-        raise SystemExit(f"no sweep for {task!r}")
-    sweep_id = sweeps[0].data.tags["sweep_id"]
-    jobs = job_table(client, experiment_id, sweep_id)
-    runs = search_all(client, experiment_id, runs_filter(RunKind.JOB, sweep_id))
-    span = (max(r.info.end_time for r in runs) - min(r.info.start_time for r in runs)) / 1000
-    table = analyze(jobs, r_min, r_max)
-    table = table.assign(capacity=table["replay.capacity"].astype(int), batch=table["agent.batch_size"].astype(int))
-    return table, jobs, span
 
 
 def by_batch_table(table: pd.DataFrame) -> list[str]:
@@ -198,13 +154,6 @@ def confound(table: pd.DataFrame, jobs: pd.DataFrame) -> list[str]:
     lines += ["", f"Across all {len(jobs)} runs, the correlation of a run's s_conv with its mean return is "
               f"r = {r:.2f}. Random play scores about 20 on CartPole."]  # fmt: skip
     return lines
-
-
-def command_line(module: str, extra: list[str]) -> str:
-    """The command that generated a document, as a user types it (Hydra's ``extra=[...]`` list quoted for a
-    shell)."""
-    listed = ",".join(f"'{override}'" for override in extra)
-    return f"python -m {module}" + (f' "extra=[{listed}]"' if extra else "")
 
 
 def generate(uri: str, experiment: str, out: Path, extra: list[str]) -> Path:
