@@ -52,7 +52,7 @@ def _execute(part: Part) -> Iterator[tuple[str, int, AgentResult]]:
 
 
 class RayBackend:
-    """``address`` None starts a local Ray with ``workers`` CPUs (once per process); ``auto`` or
+    """``address`` None starts a local Ray of its own with ``workers`` CPUs (once per process); ``auto`` or
     ``ray://host:port`` joins a running cluster, and then ``workers`` is the cluster's CPU count: each
     population is split into that many parts, so that the whole cluster trains it."""
 
@@ -73,7 +73,11 @@ class RayBackend:
         if ray.is_initialized():
             return
         if self.address is None:
-            ray.init(num_cpus=self.local_workers, include_dashboard=False, logging_level=logging.WARNING)
+            # "local": a new Ray of its own, even where another runs on this machine (ray.init would join the last
+            # cluster started here, found in /tmp/ray, and refuse the CPU count)
+            ray.init(
+                address="local", num_cpus=self.local_workers, include_dashboard=False, logging_level=logging.WARNING
+            )
         else:
             ray.init(address=self.address, logging_level=logging.WARNING)
         log.info("Ray: %s CPUs on %d nodes", ray.cluster_resources().get("CPU"), len(ray.nodes()))
