@@ -255,22 +255,26 @@ def eta_squared(
 def eta_squared_runs(values: np.ndarray, counts: np.ndarray, groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``eta_squared`` of per-run values (S, m) under draws of seeds (B, m), grouped by a factor of the setups
     (S,), from each setup's weighted sums (three matrix products, not B x S x m arrays)."""
-    present = ~np.isnan(values)
-    x = np.where(present, values, 0.0)
-    n_s, s1, s2 = counts @ present.T.astype(np.float64), counts @ x.T, counts @ (x**2).T  # (B, S)
+    n, k, total, between = _one_way(*run_sums(values, counts), groups)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        eta = np.where(total > 0, between / total, 0.0)
+        f = (between / (k - 1)) / (_within(total, between) / (n - k))
+        p = stats.f.sf(f, k - 1, n - k)
+    return eta, p
+
+
+def _one_way(n_s: np.ndarray, s1: np.ndarray, s2: np.ndarray, groups: np.ndarray) -> tuple:
+    """A one-way layout's (N, k, SS_total, SS_between) from each setup's weighted count, sum and sum of squares
+    (..., S), the setups grouped by ``groups`` (S,)."""
     levels, index = np.unique(groups, return_inverse=True)
     one_hot = np.eye(len(levels))[index]  # (S, k)
     n, total_sum = n_s.sum(-1), s1.sum(-1)
-    k = len(levels)
     with np.errstate(invalid="ignore", divide="ignore"):
         correction = total_sum**2 / n
         total = _spread(s2.sum(-1) - correction, s2.sum(-1))
         n_g, sum_g = n_s @ one_hot, s1 @ one_hot
         between = np.where(total > 0, np.where(n_g > 0, sum_g**2 / n_g, 0.0).sum(-1) - correction, 0.0)
-        eta = np.where(total > 0, between / total, 0.0)
-        f = (between / (k - 1)) / (_within(total, between) / (n - k))
-        p = stats.f.sf(f, k - 1, n - k)
-    return eta, p
+    return n, len(levels), total, between
 
 
 def seed_means(values: np.ndarray, rows: Sequence[int]) -> np.ndarray:
@@ -301,15 +305,8 @@ def omega_squared(n_s: np.ndarray, s1: np.ndarray, s2: np.ndarray, groups: np.nd
     """omega^2 of a one-way layout from each setup's weighted count, sum and sum of squares (..., S), the setups
     grouped by ``groups`` (S,): (SS_between - (k - 1) MS_within) / (SS_total + MS_within) (Hays 1963). Unlike
     eta^2 it does not grow with the number of levels k by chance alone, so factors of 19 and of 4 levels compare."""
-    levels, index = np.unique(groups, return_inverse=True)
-    one_hot = np.eye(len(levels))[index]
-    n, total_sum = n_s.sum(-1), s1.sum(-1)
-    k = len(levels)
+    n, k, total, between = _one_way(n_s, s1, s2, groups)
     with np.errstate(invalid="ignore", divide="ignore"):
-        correction = total_sum**2 / n
-        total = _spread(s2.sum(-1) - correction, s2.sum(-1))
-        n_g, sum_g = n_s @ one_hot, s1 @ one_hot
-        between = np.where(total > 0, np.where(n_g > 0, sum_g**2 / n_g, 0.0).sum(-1) - correction, 0.0)
         within = _within(total, between) / (n - k)
         return np.where(total > 0, (between - (k - 1) * within) / (total + within), 0.0)
 
