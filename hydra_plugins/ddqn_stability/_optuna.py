@@ -9,7 +9,6 @@ curves, which reach it in memory with their `JobReturn`s. Search space syntax is
 import logging
 import math
 import threading
-import time
 import uuid
 import warnings
 from pathlib import Path
@@ -77,8 +76,15 @@ def _plain(node: Any) -> dict:
     return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node)
 
 
+def worker_seed_offset(run_id: str, others: int) -> int:
+    """A worker's sampler seed offset: 0 for a study's first worker (it saw no other), else one drawn from its sweep
+    run's id (a random UUID), so that workers started together never share a seed, as they would by their count
+    (two workers that tag at once each see the other)."""
+    return 0 if others == 0 else 1 + int(run_id, 16) % 2**31
+
+
 def make_sampler(config: dict, seed_offset: int, space: dict) -> optuna.samplers.BaseSampler:
-    """A sampler from its ``_target_`` config; its ``seed`` offset by the worker's index in the study, and the
+    """A sampler from its ``_target_`` config; its ``seed`` offset by the worker's ``seed_offset``, and the
     grid sampler's ``search_space`` filled in from the search space (choice and range params only)."""
     config = dict(config)
     if config.get("seed") is not None:
@@ -171,9 +177,9 @@ class OptunaStudySweeper:
         arguments = self.arguments = [o.input_line for o in fixed]
         tracker = Tracker(tracking_uri(self.config.mlflow.tracking_uri), self.config.mlflow.experiment)
         sweep = current_sweep(tracker.experiment_id)
-        rank = self._worker_rank(tracker, sweep)
-        study = self._study(rank, space)
-        log.info("study %s: worker %d, sampler %s", s.study_name, rank, type(study.sampler).__name__)
+        offset = self._seed_offset(tracker, sweep)
+        study = self._study(offset, space)
+        log.info("study %s: sampler %s, seed offset %d", s.study_name, type(study.sampler).__name__, offset)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         job_idx, asked = 0, 0
         with tracker.ending_open_runs(), Progress(s.n_trials, "trials", log, every=0) as progress:
@@ -199,21 +205,18 @@ class OptunaStudySweeper:
             )
         return study
 
-    def _worker_rank(self, tracker: Tracker, sweep: Sweep | None) -> int:
-        """This worker's index among every worker the study has had (their sweep runs, in the order they joined):
-        each worker seeds its sampler with its ``seed + index``, so that neither workers started together
-        nor a study resumed later draw the params of another worker again; the first worker keeps the seed as
-        given. Indices are distinct: a worker notes when it joins before it looks at the others, so a worker
-        that sees fewer of them joined earlier (on one host's clock; across hosts, up to clock skew)."""
+    def _seed_offset(self, tracker: Tracker, sweep: Sweep | None) -> int:
+        """This worker's sampler seed offset (``seed_offset``). A worker tags its sweep run with the study before it
+        looks at the study's other workers, so of any two the later one to tag sees the earlier: at most one
+        worker of a study ever sees only itself, and it keeps the seed as given."""
         if sweep is None:
             return 0
         study = {Tag.STUDY_NAME: self.settings.study_name, Tag.STUDY_STORAGE: self.storage}
-        tracker.set_tags(sweep.run_id, {**study, Tag.JOINED: str(time.time_ns())})
+        tracker.set_tags(sweep.run_id, study)
         workers = search_all(
             tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, study_name=self.settings.study_name)
         )
-        order = sorted(workers, key=lambda r: (int(r.data.tags.get(Tag.JOINED, 0)), r.info.run_id))
-        return [r.info.run_id for r in order].index(sweep.run_id)
+        return worker_seed_offset(sweep.run_id, others=len({r.info.run_id for r in workers} - {sweep.run_id}))
 
     def _trial_run(self, sweep: Sweep | None, trial: optuna.Trial) -> NewRun:
         tags = base_tags(RunKind.TRIAL, trial_number=str(trial.number), study_name=self.settings.study_name)

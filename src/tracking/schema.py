@@ -35,7 +35,6 @@ class Tag(StrEnum):
     STUDY_STORAGE = "study_storage"  # redacted of any password
     CONFIRM_ID = "confirm_id"  # a confirmation's identity: study, trial, its config and the fresh seeds (a hash)
     CONFIRM_SEEDS = "confirm_seeds"  # the fresh seeds of a confirmation, first-last
-    JOINED = "study_joined"  # when an Optuna worker's sweep run joined its study (ns since the epoch)
     DRIVER = "driver"  # host/pid/start of the process that runs a sweep (its rerun ends what a dead one left)
     END_REASON = "end_reason"  # why another process ended this run (its own died: Tracker.end_abandoned)
     PARENT = "mlflow.parentRunId"
