@@ -24,7 +24,7 @@ from benchmarks.checkouts import ROOT  # noqa: E402
 from src.analysis.aligned import align, bounds, report_curves  # noqa: E402
 from src.sources.imports import import_runs  # noqa: E402
 from src.sources.read import SourceSpec, read  # noqa: E402
-from src.tracking.runs import Tracker  # noqa: E402
+from src.tracking.runs import Tracker
 
 PATTERN = r"lr=(?P<lr>[^/]+)/seed(?P<seed>\d+)$"
 

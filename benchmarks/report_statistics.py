@@ -1,5 +1,5 @@
 """The report's statistics at many seeds: every verdict with its replication probability and seeds needed
-(``src.analysis.report.assess``) on a paper-shaped job table, its wall time and peak memory.
+(``src.analysis.tables.assess``) on a paper-shaped job table, its wall time and peak memory.
 
     python benchmarks/report_statistics.py [--seeds 10,100] [--episodes 50] [--against REF]
 
@@ -48,7 +48,7 @@ def job_table(seeds: int, episodes: int) -> pd.DataFrame:
 
 def measure(seeds: int, episodes: int) -> dict:
     """In this process: assess the table once; wall time, peak resident memory and the number of verdicts."""
-    from src.analysis.report import assess
+    from src.analysis.tables import assess
 
     jobs = job_table(seeds, episodes)
     start = time.perf_counter()

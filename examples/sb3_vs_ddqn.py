@@ -22,7 +22,7 @@ import pandas as pd
 
 from examples.sb3_dqn import ENV_ID, train_dqn
 from src.sources.read import SourceSpec, read
-from src.tracking.runs import client_for
+from src.tracking.connection import client_for
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "sb3_vs_ddqn"
 SB3_SEED_OFFSET = 100  # another codebase's seed 0 shares no random numbers with ours: distinct seeds, Welch's test

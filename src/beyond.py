@@ -13,7 +13,7 @@ from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.documents.beyond_the_paper import generate
 from src.documents.common import DOCS
-from src.tracking.runs import tracking_uri
+from src.tracking.connection import tracking_uri
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="beyond")

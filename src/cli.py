@@ -15,7 +15,8 @@ from hydra.errors import HydraException
 
 from src.config.check import ConfigError
 from src.sources.curves import SourceError
-from src.tracking.runs import TrackingAccessError, TrackingUnreachable
+from src.tracking.credentials import TrackingAccessError
+from src.tracking.retries import TrackingUnreachable
 
 EXPECTED = (ConfigError, SourceError, TrackingAccessError, TrackingUnreachable, HydraException)
 

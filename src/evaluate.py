@@ -27,7 +27,9 @@ from src.agents import load_agent
 from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.engine.envs import quiet_versions
-from src.tracking.runs import Record, Tracker, base_tags, now_ms, summary_metrics, tracking_uri, ui_link
+from src.tracking.connection import tracking_uri, ui_link
+from src.tracking.provenance import base_tags
+from src.tracking.runs import Record, Tracker, now_ms, summary_metrics
 from src.tracking.schema import RunKind, Tag
 from src.tracking.sqlstore import NewRun
 

@@ -1,5 +1,5 @@
 """``python -m src.report [key=value ...]``: the stability report of a sweep, or of runs another tool trained
-(``src.analysis.report``, ``src.sources``).
+(``src.sweep.report``, ``src.sources``).
 
     python -m src.report [sweep_id=ID] [out=DIR] [mlflow.experiment=NAME] [mlflow.tracking_uri=URI]
     python -m src.report source.kind=monitor source.path=RUNS [source.pattern=REGEX] [curves.env_id=ID] ...
@@ -19,12 +19,14 @@ import hydra
 from omegaconf import DictConfig
 
 from src.analysis.aligned import align, bounds, report_curves
-from src.analysis.report import find_sweep, report
 from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.sources.imports import import_runs
 from src.sources.read import SourceSpec, read
-from src.tracking.runs import Tracker, client_for, tracking_uri, ui_link
+from src.sweep import report
+from src.tracking.connection import client_for, tracking_uri, ui_link
+from src.tracking.runs import Tracker
+from src.tracking.sweep import find_sweep
 
 log = logging.getLogger(__name__)
 

@@ -3,7 +3,8 @@
 It opens the sweep run at the start of a multirun (or reopens it: the same command resumes its
 sweep), lets every job find it through the environment, collects each job's outcome from its
 ``JobReturn`` and at the end writes the setup report from them (from the job runs in MLflow when
-the jobs ended in other processes, as joblib's do), then ends the sweep run.
+the jobs ended in other processes, as joblib's do), then ends the sweep run. ``report`` writes a sweep's report:
+its setup runs' metrics, the sweep run's verdict metrics and the report's files as the sweep run's artifacts.
 """
 
 from __future__ import annotations
@@ -11,19 +12,28 @@ from __future__ import annotations
 import atexit
 import logging
 import signal
+import time
 import uuid
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
+import pandas as pd
 from hydra.core.utils import JobReturn, JobStatus
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from src.execution.batch import JobOutcome
 from src.execution.collector import objects_set_aside
-from src.tracking.runs import Record, Tracker, base_tags, search_all, server_lost, tracking_uri
-from src.tracking.schema import RunKind, Tag, runs_filter
+from src.tracking.connection import search_all, tracking_uri, ui_link
+from src.tracking.provenance import base_tags
+from src.tracking.retries import server_lost
+from src.tracking.runs import Record, Tracker, summary_metrics
+from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep, driver_gone, driver_identity, sweep_id_of
+
+if TYPE_CHECKING:
+    from src.analysis.sequential import Plan
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +98,7 @@ class SweepCallback(Callback):
         self._close(Record())
 
     def _report(self, config: DictConfig) -> None:
-        from src.analysis.report import outcome_table, report
+        from src.analysis.jobs import outcome_table  # the analysis (scipy, matplotlib) loads where a sweep ends
         from src.analysis.sequential import plan_of
 
         assert self.sweep is not None and self.tracker is not None
@@ -128,6 +138,70 @@ class SweepCallback(Callback):
             [self.tracker.experiment_id], f"tags.{Tag.SWEEP_ID} = '{self.sweep.sweep_id}'", max_results=2
         )
         return any(run.info.run_id != self.sweep.run_id for run in found)
+
+
+def report(
+    tracker: Tracker,
+    sweep: Sweep,
+    out_dir: str | None = None,
+    jobs: pd.DataFrame | None = None,
+    plan: Plan | None = None,
+) -> pd.DataFrame:
+    """Aggregate a sweep: its setup runs' metrics, setups.csv and the figures.
+
+    A grid's setup runs exist from when its jobs were planned, and are filled in here; a setup without one (an
+    Optuna study's, or a sweep tracked before setups were planned) gets one here, a child of the sweep run.
+    ``jobs`` is the sweep's job table from memory; without it, it is read from the sweep's job runs in MLflow.
+    ``plan``: the sweep added seeds in batches (``seeds=auto``): the report says when each verdict was decided.
+    """
+    from src.analysis.jobs import job_table
+    from src.analysis.report_files import write_outputs
+    from src.analysis.tables import analyze, sweep_metrics
+
+    start = time.perf_counter()
+    client, experiment_id = tracker.client, tracker.experiment_id
+    if jobs is None:
+        jobs = job_table(client, experiment_id, sweep.sweep_id)
+    existing = {setup: run.run_id for setup, run in sweep.setup_runs(client).items()}
+    params0 = jobs["params"].iloc[0]
+    r_min, r_max = float(params0["env.r_min"]), float(params0["env.r_max"])
+    table = analyze(jobs, r_min, r_max)
+    metric_columns = [c for c in table.columns if c not in ("setup", "seeds", *params0)]
+    rows = {row["setup"]: row for _, row in table.iterrows()}
+    new = [setup for setup in rows if setup not in existing]
+    tags = {setup: sweep.setup_tags(setup) for setup in new}
+    named = [
+        *(k for k in NAMED_ALWAYS if k in params0),
+        *(k for k in params0 if k not in NAMED_ALWAYS and table[k].nunique() > 1),
+    ]
+    opened = tracker.open(
+        [NewRun(run_name({k: rows[s][k] for k in named}), tags[s], {k: str(rows[s][k]) for k in params0}) for s in new]
+    )
+    run_ids = dict(zip(new, opened, strict=True))
+    for setup in rows:
+        if setup in existing:  # a rerun of the report updates the setup's run (its params cannot change)
+            tracker.reopen(existing[setup])
+            run_ids[setup] = existing[setup]
+    tracker.finish(
+        {
+            run_ids[setup]: Record(metrics=summary_metrics({k: row[k] for k in metric_columns if pd.notna(row[k])}))
+            for setup, row in rows.items()
+        }
+    )
+    folder = Path(out_dir or ".") / "report"
+    found, decisions = write_outputs(table, jobs, folder, r_min, r_max, plan=plan)
+    tracker.log_metrics(sweep.run_id, sweep_metrics(found, decisions))
+    tracker.log_artifacts(sweep.run_id, str(folder), "report")
+    log.info(
+        "report of sweep %s: %d setups, %d jobs in %.1fs -> %s; in MLflow's UI: %s",
+        sweep.sweep_id,
+        len(table),
+        len(jobs),
+        time.perf_counter() - start,
+        folder,
+        ui_link(tracker.uri, tracker.experiment_id),
+    )
+    return table
 
 
 def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:

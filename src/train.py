@@ -34,8 +34,9 @@ from src.execution.collector import skip_last_pass
 from src.execution.execute import Part
 from src.execution.plan import Job, parts, plan_jobs, populations
 from src.execution.progress import Progress
-from src.tracking.runs import Record, Tracker, base_tags, flatten
-from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, setup_of, setup_params
+from src.tracking.provenance import base_tags
+from src.tracking.runs import Record, Tracker
+from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, flatten, run_name, setup_of, setup_params
 from src.tracking.sqlstore import NewRun, metric_curves
 from src.tracking.sweep import Sweep, current_sweep
 

@@ -13,9 +13,11 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy import stats as scipy_stats
 
-from src.analysis import metrics, parallel, report, stats
+from src.analysis import metrics, parallel, stats, tables
 from src.analysis.aligned import align
-from src.analysis.report import analyze, setup_metrics, write_outputs
+from src.analysis.jobs import outcome_table
+from src.analysis.report_files import write_outputs
+from src.analysis.tables import analyze, setup_metrics
 from src.sources.read import SourceSpec, read
 
 CURVE = np.array([0, 10, 5, 20, 15, 30, 10, 40, 50, 45.0])  # diffs 10 -5 15 -5 15 -20 30 10 -5
@@ -222,7 +224,7 @@ def test_the_job_table_has_one_order_whatever_order_the_runs_arrived_in():
                         params={**params, "agent.batch_size": b, "replay.capacity": c, "seed": str(k)})
         for b, c, k in grid
     ]  # fmt: skip
-    tables = [report.outcome_table(order) for order in (outcomes, outcomes[::-1], outcomes[3:] + outcomes[:3])]
+    tables = [outcome_table(order) for order in (outcomes, outcomes[::-1], outcomes[3:] + outcomes[:3])]
     for other in tables[1:]:
         assert list(other["run_id"]) == list(tables[0]["run_id"])
     expected = [f"{b}-{c}-{k}" for b in ("10", "50", "150") for c in ("50", "1000") for k in (0, 1)]
@@ -236,10 +238,10 @@ def test_setups_analyzed_in_worker_processes_are_those_analyzed_here(monkeypatch
     rows = [{"run_id": f"{s}-{k}", "seed": k, "setup": f"s{s}", "params": {"x": str(s)}} for s, k in grid]
     jobs = pd.DataFrame([{**row, "returns": rng.uniform(0, 200, 8)} for row in rows])
     parallel = analyze(jobs, 0, 200)
-    monkeypatch.setattr(report, "parallel_map", lambda function, items: [function(item) for item in items])
+    monkeypatch.setattr(tables, "parallel_map", lambda function, items: [function(item) for item in items])
     pd.testing.assert_frame_equal(parallel, analyze(jobs, 0, 200), check_exact=True)
     assert list(parallel["setup"]) == [f"s{s}" for s in range(20)]
-    assert report.parallel_map(abs, list(range(-40, 0))) == list(range(40, 0, -1))
+    assert tables.parallel_map(abs, list(range(-40, 0))) == list(range(40, 0, -1))
 
 
 def test_the_reports_workers_exit_on_their_own(monkeypatch):

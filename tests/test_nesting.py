@@ -5,11 +5,12 @@ import numpy as np
 import pytest
 from mlflow.entities import Metric
 
-from src.analysis.report import report
 from src.execution.backends import LocalBackend
 from src.execution.batch import NoHooks
 from src.execution.plan import plan_jobs
-from src.tracking.runs import Record, Tracker, base_tags, now_ms
+from src.sweep import report
+from src.tracking.provenance import base_tags
+from src.tracking.runs import Record, Tracker, now_ms
 from src.tracking.schema import RunKind, Tag, runs_filter, setup_of, setup_params
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import ENV, Sweep

@@ -17,7 +17,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
-from src.analysis.report import job_table
+from src.analysis.jobs import job_table
 from src.analysis.study import seeds_objective
 from tests.conftest import CONF, until
 

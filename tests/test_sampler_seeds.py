@@ -3,7 +3,8 @@
 from types import SimpleNamespace
 
 from hydra_plugins.ddqn_stability._optuna import OptunaStudySweeper
-from src.tracking.runs import Tracker, base_tags
+from src.tracking.provenance import base_tags
+from src.tracking.runs import Tracker
 from src.tracking.schema import RunKind, Tag
 from src.tracking.sweep import Sweep
 

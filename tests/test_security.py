@@ -18,7 +18,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.protos.databricks_pb2 import PERMISSION_DENIED, UNAUTHENTICATED
 
 from src.engine.kernels import cache_dir
-from src.tracking.runs import CREDENTIALS_FROM, TrackingAccessError, access_error, refuse_url_credentials
+from src.tracking.credentials import CREDENTIALS_FROM, TrackingAccessError, access_error, refuse_url_credentials
 from tests.conftest import free_port, mlflow_server
 from tests.test_sweep import GRID, ROOT
 

@@ -13,7 +13,9 @@ import pytest
 from mlflow.entities import Metric
 from mlflow.tracking import MlflowClient
 
-from src.tracking.runs import Record, Tracker, interrupts_held, open_experiment
+from src.tracking.connection import open_experiment
+from src.tracking.interrupts import interrupts_held
+from src.tracking.runs import Record, Tracker
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun, metric_curves, time_ordered_ids
 

@@ -20,7 +20,7 @@ from src.analysis import metrics
 from src.config import ConfigError
 from src.engine.kernels import build_identity
 from src.engine.loop import engine_source
-from src.tracking import runs as tracking
+from src.tracking import connection
 from src.train import job_names, train
 from tests.conftest import TINY, free_port, serving
 
@@ -258,10 +258,10 @@ def test_command_line(tmp_path, tracking_uri, client):
 
 def test_tracking_uri_precedence(monkeypatch):
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
-    assert tracking.tracking_uri(None) == f"sqlite:///{ROOT / 'mlruns' / 'mlflow.db'}"
+    assert connection.tracking_uri(None) == f"sqlite:///{ROOT / 'mlruns' / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:////tmp/elsewhere.db")
-    assert tracking.tracking_uri(None) == "sqlite:////tmp/elsewhere.db"
-    assert tracking.tracking_uri("sqlite:////tmp/configured.db") == "sqlite:////tmp/configured.db"
+    assert connection.tracking_uri(None) == "sqlite:////tmp/elsewhere.db"
+    assert connection.tracking_uri("sqlite:////tmp/configured.db") == "sqlite:////tmp/configured.db"
 
 
 @pytest.mark.slow
@@ -322,6 +322,6 @@ def test_without_a_compiler_native_stops_and_auto_trains_with_torch(tmp_path):
     out = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True)  # engine=auto
     assert out.returncode == 0, out.stderr
     assert "engine: torch on cpu (auto: the training kernels need a C compiler" in out.stdout  # Hydra's log
-    (run,) = tracking.client_for(f"sqlite:///{store}").search_runs(["1"])
+    (run,) = connection.client_for(f"sqlite:///{store}").search_runs(["1"])
     assert run.info.status == "FINISHED" and run.data.params["engine.name"] == "torch"
     assert run.data.tags["engine_build"].startswith("torch 2.")

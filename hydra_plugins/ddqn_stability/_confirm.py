@@ -28,7 +28,10 @@ import optuna
 import pandas as pd
 
 from src.analysis.study import fresh_seeds, objective_ci, top_trials
-from src.tracking.runs import Record, Tracker, base_tags, redact, search_all, summary_metrics
+from src.tracking.connection import search_all
+from src.tracking.credentials import redact
+from src.tracking.provenance import base_tags
+from src.tracking.runs import Record, Tracker, summary_metrics
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep

@@ -34,7 +34,10 @@ from src.analysis.study import (
     top_trials,
 )
 from src.execution.progress import Progress
-from src.tracking.runs import Record, Tracker, base_tags, retry, search_all, summary_metrics, tracking_uri
+from src.tracking.connection import search_all, tracking_uri
+from src.tracking.provenance import base_tags
+from src.tracking.retries import retry
+from src.tracking.runs import Record, Tracker, summary_metrics
 from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep import Sweep, current_sweep

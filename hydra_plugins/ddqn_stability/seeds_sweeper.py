@@ -86,7 +86,7 @@ class SeedsSweeper(Sweeper):
         return [list(point) for point in itertools.product(*axes.values())]
 
     def sweep(self, arguments: list[str]) -> list[list[JobReturn]]:
-        from src.analysis.report import outcome_table
+        from src.analysis.jobs import outcome_table
         from src.analysis.sequential import decide_jobs, finished
 
         assert self.config is not None and self.launcher is not None

@@ -25,7 +25,8 @@ import pandas as pd
 
 from src.analysis import metrics
 from src.analysis.replication import Reliability
-from src.analysis.report import analyze, write_outputs
+from src.analysis.report_files import write_outputs
+from src.analysis.tables import analyze
 from src.config.check import env_presets
 from src.engine.envs import return_bounds
 from src.sources.curves import Curves, SourceError
@@ -172,7 +173,7 @@ def bounds(curves: Curves, r_min: float | None, r_max: float | None, env_id: str
 def report_curves(
     curves: Curves, aligned: Aligned, bounds: tuple[float, float, str], folder: Path
 ) -> list[Reliability]:
-    """The stability report of aligned curves in ``folder`` (``src.analysis.report.write_outputs``), saying what
+    """The stability report of aligned curves in ``folder`` (``src.analysis.report_files.write_outputs``), saying what
     was read, how it was aligned, the bounds, and which runs were left out and why. Returns the verdicts."""
     r_min, r_max, where = bounds
     clipped = [metrics.clip_to_bounds(c, r_min, r_max) for c in aligned.jobs["returns"]]

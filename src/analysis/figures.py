@@ -12,6 +12,14 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from numpy.typing import ArrayLike  # noqa: E402
 
+from src.tracking.schema import NAMED_ALWAYS  # noqa: E402
+
+# The paper's figures' grid points (section 5): figures 5 and 7 at capacity 500, figures 6 and 8 at minibatch 10
+# and 50, and figures 1-2 of its preferred setup (capacity 500, minibatch 10).
+PAPER_CAPACITY = 500
+PAPER_MINIBATCHES = (10, 50)
+PREFERRED_SETUP = (500, 10)
+
 
 def learning_curve(returns: ArrayLike, path: Path, title: str = "") -> Path:
     """Return per episode, increases and decreases coloured as in the paper's figure 1."""
@@ -156,3 +164,33 @@ def factor_levels(factor: str, levels: pd.DataFrame, path: Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def paper_figures(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path) -> None:
+    """The paper's figures where the sweep has their grid points: 5 and 7 (stability vs minibatch at capacity
+    ``PAPER_CAPACITY``), 6 and 8 (vs capacity at each of ``PAPER_MINIBATCHES``), 9, and 1-2 (the learning curves of
+    the paper's preferred setup, ``PREFERRED_SETUP``, or else of the first setup)."""
+    if all(key in table for key in NAMED_ALWAYS):
+        table = table.assign(capacity=table[NAMED_ALWAYS[0]].astype(int), batch=table[NAMED_ALWAYS[1]].astype(int))
+        for name, mean_column in [
+            ("convergence_stability", "convergence_stability_mean"),
+            ("experiment_stability",) * 2,
+        ]:
+            if mean_column not in table:
+                continue
+            at_capacity = table[table["capacity"] == PAPER_CAPACITY]
+            if at_capacity["batch"].nunique() >= 2:
+                stability_lines(at_capacity, "batch", mean_column, f"{name}_vs_minibatch.png", folder, "minibatch size")
+            for batch in PAPER_MINIBATCHES:
+                lines = table[table["batch"] == batch]
+                if lines["capacity"].nunique() >= 2:
+                    filename = f"{name}_vs_capacity_b{batch}.png"
+                    stability_lines(lines, "capacity", mean_column, filename, folder, "replay buffer size")
+        capacity, batch = PREFERRED_SETUP
+        preferred = table[(table["capacity"] == capacity) & (table["batch"] == batch)]
+    else:
+        table, preferred = table.assign(batch="all"), table.iloc[:0]
+    learnings_vs_instability(table, folder / "learnings_vs_instability.png")
+    setup = (preferred if len(preferred) else table).iloc[0]["setup"]
+    seeds = jobs[jobs["setup"] == setup].sort_values("seed")
+    learning_curves(np.stack(seeds["returns"].to_list()), seeds["seed"].to_list(), folder / "learning_curves.png")

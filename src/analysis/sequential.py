@@ -337,7 +337,7 @@ def finished(decisions: Sequence[Decision], seeds: int, plan: Plan) -> bool:
 
 
 def decide_jobs(jobs: pd.DataFrame, plan: Plan) -> list[Decision]:
-    """``decide`` on a sweep's job table (``src.analysis.report.outcome_table`` or ``job_table``), on the panel the
+    """``decide`` on a sweep's job table (``src.analysis.jobs``), on the panel the
     fixed-sample verdicts use: a diverged run counts at each metric's worst value (``Panel.from_jobs``), so that
     every seed has a score, as AdaStop needs, and a sequential test never drops a run of a look it has made."""
     params = jobs["params"].iloc[0]

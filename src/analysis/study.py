@@ -19,10 +19,10 @@ import numpy as np
 import optuna
 
 from src.analysis import metrics, stats
-from src.tracking.runs import retry
+from src.tracking.retries import retry
 
 ENV = "DDQN_STABILITY_PRUNING"
-# the setup metric (src.analysis.report.setup_metrics) behind each objective name
+# the setup metric (src.analysis.tables.setup_metrics) behind each objective name
 METRIC = {
     "convergence_stability": "convergence_stability_mean",
     "experiment_stability": "experiment_stability",
@@ -42,7 +42,7 @@ def scalar_objective(values: dict[str, float], weights: dict[str, float]) -> flo
 
 
 def curves_objective(curves: np.ndarray, r_min: float, r_max: float, weights: dict[str, float]) -> float:
-    from src.analysis.report import setup_metrics
+    from src.analysis.tables import setup_metrics
 
     return scalar_objective(setup_metrics(metrics.clip_to_bounds(curves, r_min, r_max)[0], r_min, r_max), weights)
 
@@ -52,7 +52,7 @@ def healthy_metrics(
 ) -> tuple[float, dict[str, float]] | None:
     """The setup metrics of the seeds that did not diverge (returns clipped to the bounds), and those seeds' share of
     all seeds: a trial's objective is that share times the objective of its metrics. None if every seed diverged."""
-    from src.analysis.report import setup_metrics
+    from src.analysis.tables import setup_metrics
 
     healthy = [c for c, d in zip(curves, diverged, strict=True) if not d]
     if not healthy:

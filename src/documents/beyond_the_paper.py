@@ -21,8 +21,9 @@ from scipy import stats as scipy_stats
 
 from src.analysis import metrics, stats
 from src.analysis.figures import variant_lines
+from src.analysis.markdown import claims_section, format_ci, outcome_cell, seeds_text
 from src.analysis.replication import Reliability
-from src.analysis.report import assess, format_ci, outcome_cell, seeds_text, verdict
+from src.analysis.tables import assess
 from src.analysis.verdicts import CLAIM_1, CLAIM_2
 from src.documents.common import (
     DQN_LABELS,
@@ -34,7 +35,8 @@ from src.documents.common import (
     sweep_tables,
 )
 from src.engine.envs import quiet_versions
-from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
+from src.tracking.connection import open_experiment, search_all
+from src.tracking.provenance import PROJECT_ROOT
 from src.tracking.schema import RunKind, runs_filter
 from src.tracking.sqlstore import metric_curves
 
@@ -126,7 +128,7 @@ def claims(
     """The paper's two claims on one sweep: the full test (markdown) and the two verdicts with their replication
     probabilities."""
     found = {r.verdict.key: r for r in assess(jobs, r_min, r_max)}
-    text = verdict(table.drop(columns=["capacity", "batch"]), jobs, r_min, r_max, found)
+    text = claims_section(table.drop(columns=["capacity", "batch"]), jobs, r_min, r_max, found)
     cells = [outcome_cell(found.get(key)) for key in (CLAIM_1, CLAIM_2)]
     return [f"#### {name}", "", *[line.replace("### ", "##### ") for line in text]], cells
 

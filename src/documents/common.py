@@ -14,12 +14,14 @@ import optuna
 import pandas as pd
 from optuna.trial import TrialState
 
+from src.analysis.jobs import job_table
 from src.analysis.panel import Panel
 from src.analysis.replication import Reliability, reliability
-from src.analysis.report import analyze, job_table
+from src.analysis.tables import analyze
 from src.analysis.verdicts import VerdictFunction, level_comparison
 from src.engine.kernels import cpu_model
-from src.tracking.runs import PROJECT_ROOT, git_commit, search_all
+from src.tracking.connection import search_all
+from src.tracking.provenance import PROJECT_ROOT, git_commit
 from src.tracking.schema import RunKind, runs_filter
 
 DOCS = PROJECT_ROOT / "docs"

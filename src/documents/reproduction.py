@@ -21,14 +21,9 @@ import numpy as np
 import pandas as pd
 
 from src.analysis import metrics
-from src.analysis.report import (
-    assess,
-    draw_figures,
-    format_ci,
-    outcome_cell,
-    reliability_section,
-    verdict,
-)
+from src.analysis.figures import paper_figures
+from src.analysis.markdown import claims_section, format_ci, outcome_cell, reliability_section
+from src.analysis.tables import assess
 from src.analysis.verdicts import CLAIM_1, CLAIM_2
 from src.documents.common import (
     command_line,
@@ -36,7 +31,7 @@ from src.documents.common import (
     run_train,
     sweep_tables,
 )
-from src.tracking.runs import open_experiment
+from src.tracking.connection import open_experiment
 
 PAPER = {
     "fig5_s_conv_by_batch_at_500": {10: 0.9545, 150: 0.9211},
@@ -171,11 +166,11 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str]) -> Path:
     figures = out / "reproduction"
     shutil.rmtree(figures, ignore_errors=True)
     figures.mkdir(parents=True)
-    draw_figures(table.drop(columns=["capacity", "batch"]), jobs, figures)
+    paper_figures(table.drop(columns=["capacity", "batch"]), jobs, figures)
     total = time.perf_counter() - start
     found = assess(jobs, 0.0, 200.0)
     claims = [
-        *verdict(table.drop(columns=["capacity", "batch"]), jobs, 0.0, 200.0, {r.verdict.key: r for r in found}),
+        *claims_section(table.drop(columns=["capacity", "batch"]), jobs, 0.0, 200.0, {r.verdict.key: r for r in found}),
         "",
         *[line.replace("## ", "### ", 1) for line in reliability_section(found)],
     ]

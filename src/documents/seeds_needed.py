@@ -18,9 +18,9 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from src.analysis.markdown import seeds_text
 from src.analysis.panel import Panel
 from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, reliability
-from src.analysis.report import seeds_text
 from src.analysis.sequential import Plan, decide_jobs, sequential_section
 from src.analysis.verdicts import (
     CLAIM_1,
@@ -45,7 +45,8 @@ from src.documents.common import (
     run_train,
     sweep_tables,
 )
-from src.tracking.runs import PROJECT_ROOT, open_experiment, search_all
+from src.tracking.connection import open_experiment, search_all
+from src.tracking.provenance import PROJECT_ROOT
 from src.tracking.schema import RunKind, runs_filter
 
 SWEEPS = {  # name -> overrides of experiment=paper_grid with seed=range(seeds)

@@ -18,7 +18,7 @@ from src.engine.envs import env_backend_identity, resolve_env_backend, return_bo
 from src.engine.loop import check_network, engine_identity, resolve_engine
 from src.engine.spec import ENGINES, ENV_BACKENDS, MLP, AgentSpec, SharedSpec
 from src.execution.split import balanced_split, population_cost
-from src.tracking.runs import tracking_uri
+from src.tracking.connection import tracking_uri
 
 log = logging.getLogger(__name__)
 

@@ -11,306 +11,35 @@ server), through MLflow's client.
 
 from __future__ import annotations
 
-import configparser
 import errno
 import logging
-import os
-import re
-import signal
-import subprocess
 import tempfile
-import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from functools import cache
 from pathlib import Path
-from typing import Any, TypeVar
 from urllib.parse import unquote, urlsplit
 
 import mlflow
 import numpy as np
 from mlflow.entities import Metric, Param, RunStatus, RunTag
 from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
-from mlflow.tracking import MlflowClient
-from mlflow.tracking.context.registry import resolve_tags
 from mlflow.utils.file_utils import local_file_uri_to_path
 
 from src.tracking import sqlstore
-from src.tracking.schema import EXPERIMENT_TAGS, RunKind, Tag
+from src.tracking.connection import open_experiment, search_all
+from src.tracking.credentials import redact, redacted
+from src.tracking.interrupts import interrupts_held
+from src.tracking.retries import retry, server_lost
+from src.tracking.schema import Tag
 from src.tracking.sqlstore import NewRun
 
 log = logging.getLogger(__name__)
-T = TypeVar("T")
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 METRICS_PER_CALL = 1000  # MLflow's limit for one log_batch
 CLIENT_THREADS = 8
-
-
-def tracking_uri(configured: str | None = None) -> str:
-    """The configured URI, else MLFLOW_TRACKING_URI, else a sqlite store in ./mlruns/ of the working folder."""
-    if configured:
-        return configured
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path.cwd() / 'mlruns' / 'mlflow.db'}"
-
-
-_CREDENTIALS = re.compile(r"(?P<scheme>[a-zA-Z][a-zA-Z0-9+.-]*://)(?P<user>[^:/@\s]*):(?P<password>[^@/\s]+)@")
-
-
-def redact(text: str) -> str:
-    """``text`` with the password of every URL in it replaced by ``***`` (``postgresql://user:***@host/db``)."""
-    return _CREDENTIALS.sub(r"\g<scheme>\g<user>:***@", text)
-
-
-def redacted(run: NewRun) -> NewRun:
-    """A run whose name, tags and params hold no password: every run is opened through this."""
-    return NewRun(
-        redact(run.name),
-        {k: redact(v) for k, v in run.tags.items()},
-        {k: redact(v) for k, v in run.params.items()},
-    )
-
-
-@cache
-def git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=PROJECT_ROOT, capture_output=True, text=True, timeout=10)
-    except OSError:
-        return "unknown"
-    return out.stdout.strip() if out.returncode == 0 else "unknown"
-
-
-def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
-    """Nested config -> {"a.b": "value"}, as MLflow params; booleans and None as in YAML (true, null)."""
-    flat: dict[str, str] = {}
-    for key, value in config.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(flatten(value, f"{name}."))
-        else:
-            flat[name] = "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
-    return flat
-
-
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-@contextmanager
-def interrupts_held() -> Iterator[None]:
-    """Ctrl-C and SIGTERM wait until the block has run: an interrupt inside a store transaction would leave
-    it open, holding the write lock that the cleanup then waits for, or lose track of a run it created.
-
-    Python runs signal handlers in the main thread, whichever thread the kernel hands the signal to, so
-    masking the signal in this thread (``pthread_sigmask``) holds nothing while another thread (MLflow
-    starts some) can take it. The handlers are swapped for one that notes the signal, which is raised
-    again once the block is over. Only the main thread can be interrupted, and only it swaps handlers.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    noted: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, frame: noted.append(signum)) for s in _STOP_SIGNALS}
-    try:
-        yield
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-        if noted:
-            signal.raise_signal(noted[0])
-
-
-PATIENCE = "DDQN_STABILITY_SERVER_PATIENCE"  # s to wait for an unreachable tracking server (default 300)
-# What MLflow's REST client (once its own retries are spent) and psycopg raise for a server down or restarting.
-_UNREACHABLE = re.compile(
-    r"Max retries exceeded|Connection (refused|aborted)|Read timed out|error code 50[234]|connection failed"
-    r"|server closed the connection|terminating connection|the database system is (starting|shutting|in recovery)"
-)
-_given_up = threading.Event()  # this process gave up on the server: later calls fail at once
-
-
-class TrackingUnreachable(ConnectionError):
-    """The tracking server or database stayed unreachable for longer than the patience."""
-
-
-def unreachable(error: BaseException | None) -> bool:
-    """Whether the error, or one it came from (Optuna wraps SQLAlchemy's), says the server cannot be reached."""
-    while error is not None:
-        if _UNREACHABLE.search(str(error)):
-            return True
-        error = error.__cause__ or error.__context__
-    return False
-
-
-def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-    """Call a store method with interrupts held, retrying while another process holds the sqlite write lock, and
-    waiting (interruptible, with a message every 30 s) while the tracking server is unreachable, for up to
-    ``$DDQN_STABILITY_SERVER_PATIENCE`` s; then ``TrackingUnreachable``. The caller's results wait meanwhile."""
-    started = None
-    while True:
-        try:
-            with interrupts_held():
-                result = _retry_locked(call, *args, **kwargs)
-        except Exception as error:
-            if not unreachable(error):
-                raise
-            patience = float(os.environ.get(PATIENCE, "300"))
-            now = time.monotonic()
-            started = now if started is None else started
-            what = "the tracking server" if "API request to" in str(error) else "the database"
-            if _given_up.is_set() or now - started >= patience:
-                _given_up.set()
-                raise TrackingUnreachable(
-                    f"{what} stayed unreachable for {now - started:.0f} s (patience: {PATIENCE}="
-                    f"{patience:.0f}); stopping. Run the same command again once it is back: it resumes the sweep, "
-                    f"keeping the jobs recorded FINISHED (last error: {redact(str(error))[:300]})"
-                ) from None
-            if now == started:
-                log.warning("%s is unreachable; waiting up to %.0f s for it (%s)", what, patience, PATIENCE)
-            elif int(now - started) // 30 > int(now - started - 2) // 30:
-                log.warning("still waiting for %s (%.0f of %.0f s)", what, now - started, patience)
-            time.sleep(min(2.0, max(0.0, started + patience - now)))
-            continue
-        if started is not None:
-            log.warning("the store answers again after %.0f s: carrying on", time.monotonic() - started)
-        return result
-
-
-def _retry_locked(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-    for attempt in range(40):
-        try:
-            return call(*args, **kwargs)
-        except Exception as error:  # MlflowException or sqlalchemy's OperationalError
-            if "database is locked" not in str(error) or attempt == 39:
-                raise
-            time.sleep(0.05 * (attempt + 1))
-    raise AssertionError("unreachable")
-
-
-def server_lost() -> bool:
-    """Whether this process gave up on the tracking server (its open runs cannot be ended there)."""
-    return _given_up.is_set()
-
-
-CREDENTIALS_FROM = (
-    "set MLFLOW_TRACKING_USERNAME and MLFLOW_TRACKING_PASSWORD in the environment, or put them in MLflow's "
-    "credentials file ~/.mlflow/credentials (an [mlflow] section with mlflow_tracking_username and "
-    "mlflow_tracking_password)"
-)
-
-
-class TrackingAccessError(PermissionError):
-    """The tracking server refused this client: no credentials, wrong ones, or no permission."""
-
-
-def _is_server(uri: str) -> bool:
-    return uri.startswith(("http://", "https://"))
-
-
-def refuse_url_credentials(uri: str) -> None:
-    """A tracking server's credentials never come in its URL (a command line, a config, ``.hydra``, a shell's
-    history): only from the environment or MLflow's credentials file."""
-    if _is_server(uri) and "@" in urlsplit(uri).netloc:
-        raise ValueError(f"the tracking URI {redact(uri)} holds credentials: {CREDENTIALS_FROM} instead")
-
-
-def credentials_given() -> bool:
-    """Whether MLflow's client has a username to send: from the environment or its credentials file."""
-    if os.environ.get("MLFLOW_TRACKING_USERNAME"):
-        return True
-    parser = configparser.ConfigParser()
-    parser.read(Path("~/.mlflow/credentials").expanduser())
-    return parser.has_option("mlflow", "mlflow_tracking_username")
-
-
-def access_error(uri: str, error: mlflow.exceptions.MlflowException) -> TrackingAccessError | None:
-    """What to tell the user when the server answers 401 or 403 (MLflow's ``--app-name basic-auth``), else None."""
-    status = error.get_http_status_code()
-    if status not in (401, 403):
-        return None
-    if status == 403:
-        what = "accepted the credentials but does not let this user work in the experiment (ask its admin)"
-    elif credentials_given():
-        what = "rejected the credentials (a wrong username or password)"
-    else:
-        what = f"asks for credentials and none were given: {CREDENTIALS_FROM}"
-    return TrackingAccessError(f"the tracking server {redact(uri)} {what}; nothing was trained")
-
-
-@cache
-def client_for(uri: str) -> MlflowClient:
-    """One client per store in this process: a database store is opened (and its schema checked) once."""
-    refuse_url_credentials(uri)
-    if _is_server(uri):  # MLflow's own retries (about 2 min, silent) short: ours, with a message, take over
-        os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "2")
-        os.environ.setdefault("MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR", "1")
-    if uri.startswith("sqlite:///"):
-        Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-    client = MlflowClient(tracking_uri=uri)
-    sqlstore.use_wal(client)
-    return client
-
-
-def open_experiment(uri: str, name: str) -> tuple[MlflowClient, str]:
-    """A client and the id of experiment ``name``, created if missing; artifacts go beside a sqlite db. The
-    experiment is tagged a model-training one, so that MLflow's UI opens it on its runs (not as GenAI)."""
-    client = client_for(uri)
-    try:
-        experiment = retry(client.get_experiment_by_name, name)
-    except mlflow.exceptions.MlflowException as error:
-        refused = access_error(uri, error)
-        if refused is None:
-            raise
-        raise refused from None
-    if experiment is None:
-        location = None
-        if uri.startswith("sqlite:///"):
-            safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
-            location = (Path(uri.removeprefix("sqlite:///")).parent / safe).as_uri()
-        try:
-            return client, retry(client.create_experiment, name, artifact_location=location, tags=EXPERIMENT_TAGS)
-        except mlflow.exceptions.MlflowException:  # created meanwhile by another process
-            experiment = retry(client.get_experiment_by_name, name)
-    for key, value in EXPERIMENT_TAGS.items():
-        if experiment.tags.get(key) != value:  # an experiment made before the tag existed, or by another tool
-            retry(client.set_experiment_tag, experiment.experiment_id, key, value)
-    return client, experiment.experiment_id
-
-
-def ui_link(uri: str, experiment_id: str) -> str:
-    """Where MLflow's UI shows the experiment's runs. ``workflowType=machine_learning`` opens its runs table: the
-    3.18 UI lands on its GenAI pages by default, whatever the experiment's kind."""
-    page = f"#/experiments/{experiment_id}/runs?workflowType=machine_learning"
-    if uri.startswith(("http://", "https://")):
-        return f"{redact(uri.rstrip('/'))}/{page}"
-    return f"`mlflow ui --backend-store-uri {redact(uri)}`, then http://127.0.0.1:5000/{page}"
-
-
-def search_all(client: MlflowClient, experiment_id: str, filter_string: str) -> list:
-    """Every run of the experiment that matches the filter (all pages)."""
-    runs, token = [], None
-    while True:
-        page = retry(client.search_runs, [experiment_id], filter_string, max_results=1000, page_token=token)
-        runs += list(page)
-        token = page.token
-        if not token:
-            return runs
-
-
-def base_tags(kind: RunKind, **tags: str | None) -> dict[str, str]:
-    """The tags every run of ``kind`` carries, with the given ones (None values left out)."""
-    named = {str(Tag(name)): value for name, value in tags.items() if value is not None}
-    return {**system_tags(), Tag.KIND: str(kind), **named}
-
-
-@cache
-def system_tags() -> dict[str, str]:
-    """MLflow's standard tags for runs started by this process (user, source name and type, as its fluent
-    ``start_run`` sets them) and the project's git commit where it is a checkout."""
-    commit = git_commit()
-    return resolve_tags() | ({Tag.GIT_COMMIT: commit} if commit != "unknown" else {})
 
 
 @contextmanager

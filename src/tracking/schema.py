@@ -1,10 +1,13 @@
-"""The MLflow schema of this project: run kinds, tag names and the filter strings that select runs."""
+"""The MLflow schema of this project: run kinds, tag names, the filter strings that select runs, and names and
+params made from configs."""
 
 from __future__ import annotations
 
 import hashlib
+import re
 from collections.abc import Mapping
 from enum import StrEnum
+from typing import Any
 
 
 class RunKind(StrEnum):
@@ -88,3 +91,20 @@ def runs_filter(kind: RunKind, sweep_id: str | None = None, status: str | None =
     if status is not None:
         clauses.append(f"attributes.status = '{status}'")
     return " and ".join(clauses)
+
+
+def slug(text: str) -> str:
+    """``agent.lr`` -> ``agent_lr``: a name for files and MLflow keys."""
+    return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+
+
+def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested config -> {"a.b": "value"}, as MLflow params; booleans and None as in YAML (true, null)."""
+    flat: dict[str, str] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten(value, f"{name}."))
+        else:
+            flat[name] = "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
+    return flat

@@ -16,13 +16,17 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import numpy as np
 from mlflow.entities import RunInfo
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
 
-from src.tracking.runs import Tracker, base_tags, search_all
+from src.tracking.connection import search_all
+from src.tracking.provenance import base_tags
+from src.tracking.retries import retry
+from src.tracking.runs import Tracker
 from src.tracking.schema import RunKind, Tag, runs_filter
-from src.tracking.sqlstore import NewRun, RunExists
+from src.tracking.sqlstore import NewRun, RunExists, metric_curves
 
 ENV = "DDQN_STABILITY_SWEEP"
 SUMMARY = ("convergence_stability", "learnings", "mean_return")
@@ -77,6 +81,30 @@ class Sweep:
     @staticmethod
     def remove() -> None:
         os.environ.pop(ENV, None)
+
+
+def finished_job_curves(
+    client: MlflowClient, experiment_id: str, sweep_id: str, key: str
+) -> list[tuple[str, dict[str, str], np.ndarray, dict[str, float]]]:
+    """(run id, params, metric ``key`` by step, summary metrics) of each of the sweep's FINISHED job runs."""
+    runs = search_all(client, experiment_id, runs_filter(RunKind.JOB, sweep_id, "FINISHED"))
+    curves = metric_curves(client, [r.info.run_id for r in runs], key)
+    return [(r.info.run_id, r.data.params, curves[r.info.run_id], r.data.metrics) for r in runs]
+
+
+def find_sweep(tracker: Tracker, sweep_id: str | None) -> Sweep:
+    """The sweep ``sweep_id`` of the tracker's experiment, or its latest sweep."""
+    found = retry(
+        tracker.client.search_runs,
+        [tracker.experiment_id],
+        runs_filter(RunKind.SWEEP, sweep_id),
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+    )
+    if not found:
+        raise SystemExit(f"no sweep {sweep_id or ''} in experiment {tracker.experiment_id}")
+    run = found[0]
+    return Sweep(tracker.uri, tracker.experiment_id, run.data.tags[Tag.SWEEP_ID], run.info.run_id)
 
 
 def current_sweep(experiment_id: str) -> Sweep | None:
