@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.checkouts import ROOT, checkout, measured_run  # noqa: E402
 from src.tracking.connection import client_for, search_all
-from src.tracking.schema import RunKind, runs_filter  # noqa: E402
+from src.tracking.run_schema import RunKind, runs_filter  # noqa: E402
 from src.tracking.sqlstore import metric_curves  # noqa: E402
 
 JOBS_PER_SEED = 19 * 4

@@ -29,8 +29,8 @@ from src.config.location import CONFIG_PATH
 from src.engine.envs import quiet_versions
 from src.tracking.connection import tracking_uri, ui_link
 from src.tracking.provenance import base_tags
+from src.tracking.run_schema import RunKind, Tag
 from src.tracking.runs import Record, Tracker, now_ms, summary_metrics
-from src.tracking.schema import RunKind, Tag
 from src.tracking.sqlstore import NewRun
 
 log = logging.getLogger(__name__)

@@ -26,7 +26,7 @@ from src.sources.read import SourceSpec, read
 from src.sweep import report
 from src.tracking.connection import client_for, tracking_uri, ui_link
 from src.tracking.runs import Tracker
-from src.tracking.sweep import find_sweep
+from src.tracking.sweep_runs import find_sweep
 
 log = logging.getLogger(__name__)
 

@@ -23,14 +23,14 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from src.execution.batch import JobOutcome
-from src.execution.collector import objects_set_aside
+from src.execution.garbage_collector import objects_set_aside
 from src.tracking.connection import search_all, tracking_uri, ui_link
 from src.tracking.provenance import base_tags
 from src.tracking.retries import server_lost
+from src.tracking.run_schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
 from src.tracking.runs import Record, Tracker, summary_metrics
-from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep import Sweep, driver_gone, driver_identity, sweep_id_of
+from src.tracking.sweep_runs import Sweep, driver_gone, driver_identity, sweep_id_of
 
 if TYPE_CHECKING:
     from src.analysis.sequential import Plan

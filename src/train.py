@@ -30,15 +30,15 @@ from src.engine.loop import engine_identity
 from src.engine.spec import AgentResult
 from src.execution.backends import Backend, LocalBackend
 from src.execution.batch import JobHooks, JobOutcome, NoHooks, batched
-from src.execution.collector import skip_last_pass
 from src.execution.execute import Part
+from src.execution.garbage_collector import skip_last_pass
 from src.execution.plan import Job, parts, plan_jobs, populations
 from src.execution.progress import Progress
 from src.tracking.provenance import base_tags
+from src.tracking.run_schema import NAMED_ALWAYS, RunKind, Tag, flatten, run_name, setup_of, setup_params
 from src.tracking.runs import Record, Tracker
-from src.tracking.schema import NAMED_ALWAYS, RunKind, Tag, flatten, run_name, setup_of, setup_params
 from src.tracking.sqlstore import NewRun, metric_curves
-from src.tracking.sweep import Sweep, current_sweep
+from src.tracking.sweep_runs import Sweep, current_sweep
 
 log = logging.getLogger(__name__)
 CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")

@@ -15,7 +15,7 @@ from hydra_plugins.ddqn_stability import _compose
 from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
 from hydra_plugins.ddqn_stability._jobs import LazyJobReturn, to_yaml
 from src.config.yaml_text import YamlCache
-from src.execution.collector import objects_set_aside
+from src.execution.garbage_collector import objects_set_aside
 from tests.conftest import CONF
 
 

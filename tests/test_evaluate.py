@@ -11,7 +11,7 @@ from hydra import compose, initialize_config_dir
 from src.agents import load_agent
 from src.engine.envs import check_env
 from src.evaluate import evaluate
-from src.tracking.schema import RunKind
+from src.tracking.run_schema import RunKind
 from src.train import train
 from tests.conftest import CONF, TINY
 

@@ -10,10 +10,10 @@ from src.execution.batch import NoHooks
 from src.execution.plan import plan_jobs
 from src.sweep import report
 from src.tracking.provenance import base_tags
+from src.tracking.run_schema import RunKind, Tag, runs_filter, setup_of, setup_params
 from src.tracking.runs import Record, Tracker, now_ms
-from src.tracking.schema import RunKind, Tag, runs_filter, setup_of, setup_params
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep import ENV, Sweep
+from src.tracking.sweep_runs import ENV, Sweep
 from src.train import job_params, train_jobs
 
 GRID = [(capacity, batch) for capacity in (100, 50) for batch in (10, 5)]  # Hydra's order; not sorted

@@ -4,9 +4,9 @@ from types import SimpleNamespace
 
 from hydra_plugins.ddqn_stability._optuna import OptunaStudySweeper
 from src.tracking.provenance import base_tags
+from src.tracking.run_schema import RunKind, Tag
 from src.tracking.runs import Tracker
-from src.tracking.schema import RunKind, Tag
-from src.tracking.sweep import Sweep
+from src.tracking.sweep_runs import Sweep
 
 
 def test_workers_that_tag_at_once_get_distinct_sampler_seeds(tracking_uri):

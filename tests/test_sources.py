@@ -17,8 +17,8 @@ from src.analysis.aligned import align, bounds
 from src.sources.curves import Curves, RunCurve, SourceError, curve_table, match_folder
 from src.sources.imports import import_runs
 from src.sources.read import SourceSpec, read
+from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Tracker
-from src.tracking.schema import RunKind, Tag, runs_filter
 
 
 def _curves(runs: dict[str, tuple[list, list]], seeds: dict[str, int] | None = None) -> Curves:

@@ -15,8 +15,8 @@ from mlflow.tracking import MlflowClient
 
 from src.tracking.connection import open_experiment
 from src.tracking.interrupts import interrupts_held
+from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Record, Tracker
-from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun, metric_curves, time_ordered_ids
 
 

@@ -10,7 +10,7 @@ population launcher installs this on Hydra's config loader, so whichever sweeper
 fast path; and a sweeper that composes each job to check it (``BasicSweeper``) composes it for the launcher, which
 takes that config rather than composing it again.
 The configs composed live until the launcher's batch ends: every ``SET_ASIDE_EVERY`` of them, the objects alive
-are left out of the garbage collector's passes (``src.execution.collector``), and the launcher gives them back.
+are left out of the garbage collector's passes (``src.execution.garbage_collector``), and the launcher gives them back.
 """
 
 from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
@@ -19,7 +19,7 @@ from hydra.core.override_parser.types import Override
 from omegaconf import DictConfig, open_dict
 
 from src.config.containers import copied
-from src.execution.collector import set_aside
+from src.execution.garbage_collector import set_aside
 
 SET_ASIDE_EVERY = 500  # composed configs
 

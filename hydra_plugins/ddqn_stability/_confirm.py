@@ -31,10 +31,10 @@ from src.analysis.study import fresh_seeds, objective_ci, top_trials
 from src.tracking.connection import search_all
 from src.tracking.credentials import redact
 from src.tracking.provenance import base_tags
+from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Record, Tracker, summary_metrics
-from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep import Sweep
+from src.tracking.sweep_runs import Sweep
 
 log = logging.getLogger(__name__)
 # A trial's user attr, set as it is told (one write): {"worker": the id of the sweeper that told it, "seeds": the

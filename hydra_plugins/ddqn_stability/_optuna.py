@@ -37,10 +37,10 @@ from src.execution.progress import Progress
 from src.tracking.connection import search_all, tracking_uri
 from src.tracking.provenance import base_tags
 from src.tracking.retries import retry
+from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Record, Tracker, summary_metrics
-from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep import Sweep, current_sweep
+from src.tracking.sweep_runs import Sweep, current_sweep
 
 log = logging.getLogger(__name__)
 

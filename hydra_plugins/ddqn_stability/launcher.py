@@ -23,7 +23,7 @@ from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
 from hydra_plugins.ddqn_stability._jobs import HydraJobs
 from src.execution.backends import Backend, LocalBackend
 from src.execution.batch import batch_of
-from src.execution.collector import objects_set_aside
+from src.execution.garbage_collector import objects_set_aside
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +75,7 @@ class PopulationLauncher(Launcher):
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         """The jobs' returns; their configs, alive until the batch ends, are left out of the garbage collector's
-        passes meanwhile (``src.execution.collector``)."""
+        passes meanwhile (``src.execution.garbage_collector``)."""
         start = time.perf_counter()
         configs = self._compose(job_overrides, initial_job_idx)
         with objects_set_aside():

@@ -12,7 +12,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from numpy.typing import ArrayLike  # noqa: E402
 
-from src.tracking.schema import NAMED_ALWAYS  # noqa: E402
+from src.tracking.run_schema import NAMED_ALWAYS  # noqa: E402
 
 # The paper's figures' grid points (section 5): figures 5 and 7 at capacity 500, figures 6 and 8 at minibatch 10
 # and 50, and figures 1-2 of its preferred setup (capacity 500, minibatch 10).

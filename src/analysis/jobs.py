@@ -1,6 +1,6 @@
 """The job table: one row per job (one setup and seed) of a sweep, as the report's computations take it.
 
-Columns ``run_id``, ``seed``, ``setup`` (``schema.setup_of``), ``params`` (the setup's), ``returns`` (the episode
+Columns ``run_id``, ``seed``, ``setup`` (``run_schema.setup_of``), ``params`` (the setup's), ``returns`` (the episode
 returns clipped to the env's bounds) and ``diverged``; rows by setup, its params compared as numbers where they are
 numbers, then by seed.
 """
@@ -12,8 +12,8 @@ import pandas as pd
 from mlflow.tracking import MlflowClient
 
 from src.analysis import metrics
-from src.tracking.schema import setup_of, setup_params
-from src.tracking.sweep import finished_job_curves
+from src.tracking.run_schema import setup_of, setup_params
+from src.tracking.sweep_runs import finished_job_curves
 
 CURVE = "episode_return"
 

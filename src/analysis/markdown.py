@@ -19,7 +19,7 @@ from src.analysis.verdicts import (
     eta_key,
     most_key,
 )
-from src.tracking.schema import NAMED_ALWAYS, slug
+from src.tracking.run_schema import NAMED_ALWAYS, slug
 
 
 def format_ci(row: pd.Series, name: str, mean_column: str) -> str:

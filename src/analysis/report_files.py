@@ -17,7 +17,7 @@ from src.analysis.replication import table as reliability_table
 from src.analysis.sequential import Decision, Plan, decide_jobs, sequential_columns, sequential_section
 from src.analysis.tables import assess, diverged_left_out, level_estimates, run_table
 from src.analysis.verdicts import FACTOR_PREFIX
-from src.tracking.schema import NAMED_ALWAYS, slug
+from src.tracking.run_schema import NAMED_ALWAYS, slug
 
 
 def write_outputs(

@@ -23,7 +23,7 @@ from src.analysis.verdicts import (
     rank_key,
     report_verdicts,
 )
-from src.tracking.schema import NAMED_ALWAYS, slug
+from src.tracking.run_schema import NAMED_ALWAYS, slug
 
 
 def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, float]:

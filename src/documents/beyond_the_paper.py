@@ -37,7 +37,7 @@ from src.documents.common import (
 from src.engine.envs import quiet_versions
 from src.tracking.connection import open_experiment, search_all
 from src.tracking.provenance import PROJECT_ROOT
-from src.tracking.schema import RunKind, runs_filter
+from src.tracking.run_schema import RunKind, runs_filter
 from src.tracking.sqlstore import metric_curves
 
 ENVS = {"cartpole": ("CartPole-v0", 0.0, 200.0), "acrobot": ("Acrobot-v1", -500.0, 0.0)}

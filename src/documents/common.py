@@ -22,7 +22,7 @@ from src.analysis.verdicts import VerdictFunction, level_comparison
 from src.engine.kernels import cpu_model
 from src.tracking.connection import search_all
 from src.tracking.provenance import PROJECT_ROOT, git_commit
-from src.tracking.schema import RunKind, runs_filter
+from src.tracking.run_schema import RunKind, runs_filter
 
 DOCS = PROJECT_ROOT / "docs"
 # The paper's reported values (section 5.2): figure -> {setting: value}.

@@ -47,7 +47,7 @@ from src.documents.common import (
 )
 from src.tracking.connection import open_experiment, search_all
 from src.tracking.provenance import PROJECT_ROOT
-from src.tracking.schema import RunKind, runs_filter
+from src.tracking.run_schema import RunKind, runs_filter
 
 SWEEPS = {  # name -> overrides of experiment=paper_grid with seed=range(seeds)
     "DDQN 50": [],

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
 
-from src.tracking.schema import setup_key
+from src.tracking.run_schema import setup_key
 
 CORE = ("run", "setup", "seed", "step", "return", "source_path")
 # A folder's last part ends in the seed; the folders above it, if any, name the setup.

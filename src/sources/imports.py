@@ -13,8 +13,8 @@ from mlflow.entities import Metric
 from src.sources.curves import Curves, SourceError
 from src.tracking.connection import search_all
 from src.tracking.provenance import base_tags
+from src.tracking.run_schema import RunKind, Tag, run_name, runs_filter
 from src.tracking.runs import Record, Tracker, now_ms
-from src.tracking.schema import RunKind, Tag, run_name, runs_filter
 from src.tracking.sqlstore import NewRun
 
 

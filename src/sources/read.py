@@ -23,7 +23,7 @@ from mlflow.tracking import MlflowClient
 
 from src.sources.curves import DEFAULT_PATTERN, Curves, RunCurve, SourceError, curve_table, match_folder
 from src.tracking.connection import search_all
-from src.tracking.schema import RunKind, Tag
+from src.tracking.run_schema import RunKind, Tag
 from src.tracking.sqlstore import metric_points
 
 SOURCES = ("mlflow", "monitor", "tensorboard", "table")

@@ -12,7 +12,7 @@ from mlflow.tracking import MlflowClient
 from src.tracking import sqlstore
 from src.tracking.credentials import access_error, is_server, redact, refuse_url_credentials
 from src.tracking.retries import retry
-from src.tracking.schema import EXPERIMENT_TAGS
+from src.tracking.run_schema import EXPERIMENT_TAGS
 
 
 def tracking_uri(configured: str | None = None) -> str:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from mlflow.tracking.context.registry import resolve_tags
 
-from src.tracking.schema import RunKind, Tag
+from src.tracking.run_schema import RunKind, Tag
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 

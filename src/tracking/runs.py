@@ -34,7 +34,7 @@ from src.tracking.connection import open_experiment, search_all
 from src.tracking.credentials import redact, redacted
 from src.tracking.interrupts import interrupts_held
 from src.tracking.retries import retry, server_lost
-from src.tracking.schema import Tag
+from src.tracking.run_schema import Tag
 from src.tracking.sqlstore import NewRun
 
 log = logging.getLogger(__name__)

@@ -68,7 +68,7 @@ def remove_runs(client: MlflowClient, run_ids: Sequence[str]) -> None:
 def use_wal(client: MlflowClient) -> None:
     """sqlite in WAL mode: readers do not block the writer, and a commit need not wait for a full fsync. Its
     connections are closed at exit, which writes the log back into the database file, whatever the garbage
-    collector does with the store's objects (``src.execution.collector.skip_last_pass``)."""
+    collector does with the store's objects (``src.execution.garbage_collector.skip_last_pass``)."""
     engine = sql_engine(client)
     if (
         engine is None

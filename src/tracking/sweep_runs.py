@@ -24,8 +24,8 @@ from omegaconf import DictConfig, OmegaConf
 from src.tracking.connection import search_all
 from src.tracking.provenance import base_tags
 from src.tracking.retries import retry
+from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Tracker
-from src.tracking.schema import RunKind, Tag, runs_filter
 from src.tracking.sqlstore import NewRun, RunExists, metric_curves
 
 ENV = "DDQN_STABILITY_SWEEP"
@@ -43,7 +43,7 @@ class Sweep:
         return {Tag.SWEEP_ID: self.sweep_id, Tag.PARENT: self.run_id}
 
     def setup_tags(self, setup: str) -> dict[str, str]:
-        """The tags of the sweep's setup run of key ``setup`` (``schema.setup_of``), a child of the sweep run."""
+        """The tags of the sweep's setup run of key ``setup`` (``run_schema.setup_of``), a child of the sweep run."""
         return base_tags(RunKind.SETUP, setup=setup) | self.child_tags()
 
     def finished_jobs(self, client: MlflowClient) -> dict[str, tuple[str, dict[str, float]]]:
