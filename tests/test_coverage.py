@@ -18,6 +18,8 @@ from src.analysis.verdicts import (
     CAPACITY,
     CLAIM_1,
     CLAIM_2,
+    EQUIVALENT,
+    NO_EVIDENCE,
     PRIMARY_ALPHA,
     STABILITY,
     claim_1,
@@ -112,13 +114,14 @@ def error_rates(seeds: int, sweeps_per_block: int, blocks: int, seed: int) -> di
                 hits.setdefault("minibatch 10 - 50", []).append((fixed.low <= difference) & (difference <= fixed.high))
                 continue
             exploratory = [v for v in factor_comparisons(panel, counts) if not v.descriptive]
-            decided = np.logical_or.reduce([~np.isin(v.outcome, ["no difference", "no evidence"]) for v in exploratory])
+            decided = np.logical_or.reduce([~np.isin(v.outcome, [NO_EVIDENCE, EQUIVALENT]) for v in exploratory])
             hits.setdefault("exploratory: any rejection", []).append(decided)
             primary = {v.key: v for v in [*claim_1(panel, counts), *claim_2(panel, counts)]}
             hits.setdefault("claim 1 supported", []).append(primary[CLAIM_1].outcome == "supported")
             for key, v in primary.items():
                 if key.startswith("claim 2: s_"):
-                    hits.setdefault("claim 2 part: any direction", []).append(v.outcome != "no difference")
+                    directed = ~np.isin(v.outcome, [NO_EVIDENCE, EQUIVALENT])
+                    hits.setdefault("claim 2 part: any direction", []).append(directed)
             hits.setdefault("claim 2 supported", []).append(primary[CLAIM_2].outcome == "supported")
     return {key: float(np.mean(np.concatenate(parts))) for key, parts in hits.items()}
 

@@ -18,7 +18,9 @@ from src.analysis.verdicts import (
     ALPHA,
     BATCH,
     CAPACITY,
+    EQUIVALENT,
     MAX_LEVELS,
+    NO_EVIDENCE,
     PRIMARY_ALPHA,
     claim_1,
     comparison_key,
@@ -196,18 +198,21 @@ def test_experiment_stability_left_out_by_seed_is_that_of_the_other_seeds():
 @settings(max_examples=25, deadline=None)
 @given(st.integers(3, 8), st.floats(0.0, 40.0), st.integers(0, 2**32 - 1))
 def test_every_interval_agrees_with_its_verdict_on_every_draw(seeds, effect, seed):
-    """No "no difference" row has an interval that excludes 0, and no decided row one that includes it: for the
-    claims' parts and every factor comparison, on the sweep and on resamples of its seeds."""
+    """No undecided row (no evidence, or equivalent within its margin) has an interval that excludes 0, and no
+    decided row one that includes it: for the claims' parts and every factor comparison, on the sweep and on
+    resamples of its seeds. An equivalent row's interval lies within its margin."""
     rng = np.random.default_rng(seed)
     panel = Panel.from_jobs(_grid_jobs(rng, seeds, effect), 0.0, 200.0)
     draws = np.vstack([panel.observed(), rng.multinomial(seeds, np.full(seeds, 1 / seeds), size=15)])
     for v in report_verdicts(panel, draws):
         if v.descriptive or np.isnan(v.low).all():
             continue
-        decided = ~np.isin(v.outcome, ["no difference", "not shown"])
+        decided = ~np.isin(v.outcome, [NO_EVIDENCE, EQUIVALENT])
         excludes = (v.low > 0) | (v.high < 0)
         tested = ~np.isnan(v.p)
         assert (decided[tested] == excludes[tested]).all(), v.key
+        equivalent = v.outcome == EQUIVALENT
+        assert ((v.low[equivalent] > -v.margin) & (v.high[equivalent] < v.margin)).all(), v.key
 
 
 def _null_sweep(rng: np.random.Generator, levels: int, seeds: int, episodes: int = 50) -> pd.DataFrame:

@@ -12,7 +12,18 @@ from scipy import stats as scipy_stats
 from src.analysis import metrics, stats
 from src.analysis.panel import Panel, eta_squared, eta_squared_runs, moments, paired_t, welch
 from src.analysis.replication import predictive_counts, reliability, seeds_needed
-from src.analysis.verdicts import CLAIM_1, claim_1, claim_2, level_comparison, paper_claims
+from src.analysis.verdicts import (
+    CLAIM_1,
+    CLAIM_2,
+    EQUIVALENT,
+    MARGINS,
+    NO_EVIDENCE,
+    PRIMARY_ALPHA,
+    claim_1,
+    claim_2,
+    level_comparison,
+    paper_claims,
+)
 
 counts_and_values = st.integers(3, 12).flatmap(
     lambda m: st.tuples(
@@ -199,7 +210,7 @@ def test_replication_in_worker_processes_equals_it_here(monkeypatch):
     serial = reliability(panel, paper_claims, resamples=600, curve_resamples=300, seeds_grid=(5, 20))
     assert [r.verdict.key for r in here] == [r.verdict.key for r in serial]
     for a, b in zip(here, serial, strict=True):
-        assert (a.replication, a.needed) == (b.replication, b.needed)
+        np.testing.assert_equal((a.replication, a.needed), (b.replication, b.needed))  # NaN equals NaN
         pd.testing.assert_series_equal(a.curve, b.curve)
 
 
@@ -271,7 +282,7 @@ def test_the_seeds_document_checks_each_verdict_on_disjoint_sets():
     assert "every verdict on 8 seeds, and on 2 disjoint sets of 4" in text
     key = "claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"
     assert summary[key]["outcome"] == "10 more stable" and summary[key]["sets"] == 2
-    assert 0 <= summary[key]["agree"] <= 2 and summary[key]["first"] in ("10 more stable", "no difference")
+    assert 0 <= summary[key]["agree"] <= 2 and summary[key]["first"] in ("10 more stable", "no evidence", "equivalent")
     assert "nan" not in text.split("Predicted from the first")[1]  # the prediction at the sets' own size exists
     double = jobs.assign(params=[p | {"agent.double": "true"} for p in jobs["params"]])
     single = _grid(0.0, 8, np.random.default_rng(5))
@@ -317,3 +328,66 @@ def test_the_seeds_document_checks_the_coverage_of_each_sets_cis():
     for factor in ("replay.capacity", "agent.batch_size"):
         for label in ("s_conv", "s_exp", "stable gain"):
             assert f"| {factor}: each level − the most stable, {label} (95 % CIs) | 2 | " in text
+
+
+@pytest.mark.parametrize(
+    ("seed_sd", "margin", "alpha", "power", "seeds"),  # statsmodels 0.15's TTestPower().solve_power, rounded up
+    [
+        (0.02, 0.01, 0.025, 0.8, 41),
+        (0.02, 0.01, 0.05, 0.95, 54),
+        (0.05, 0.01, 0.05, 0.8, 199),
+        (1.0, 0.5, 0.05, 0.8, 34),
+    ],
+)
+def test_seeds_to_detect_a_margin_equal_statsmodels_power_solution(seed_sd, margin, alpha, power, seeds):
+    assert stats.seeds_to_detect(seed_sd, margin, alpha, power) == seeds
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.001, 1.0), st.floats(0.001, 1.0), st.floats(1.1, 4.0))
+def test_seeds_to_detect_fall_with_the_margin_and_rise_with_the_spread(seed_sd, margin, factor):
+    n = stats.seeds_to_detect(seed_sd, margin, 0.05, 0.8)
+    wider = stats.seeds_to_detect(seed_sd, margin * factor, 0.05, 0.8)
+    assert n is None or (wider is not None and 2 <= wider <= n)
+    assert (
+        stats.seeds_to_detect(seed_sd, np.nan, 0.05, 0.8) is None and stats.seeds_to_detect(0.0, 0.1, 0.05, 0.8) is None
+    )
+
+
+def test_a_few_seeds_sweep_with_a_true_effect_is_no_evidence_with_the_seeds_to_find_it(tmp_path):
+    """6 seeds of a real but small effect: the tests do not reject, and the report says so, without a replication
+    probability (too few seeds fail to reject whatever the truth) and with the seeds that would find the margin."""
+    from src.analysis.markdown import outcome_cell
+    from src.analysis.report_files import write_outputs
+    from src.analysis.tables import analyze, sweep_metrics
+
+    jobs = _grid(0.3, 6, np.random.default_rng(11))
+    panel = Panel.from_jobs(jobs, 0.0, 200.0)
+    found = {r.verdict.key: r for r in reliability(panel, claim_2, resamples=100, curve_resamples=50)}
+    key = "claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"
+    r = found[key]
+    assert r.outcome == NO_EVIDENCE and np.isnan(r.replication) and r.curve.empty
+    assert r.needed[0.8] is not None and 6 < r.needed[0.8] <= r.needed[0.95]
+    sd = float(r.verdict.seed_sd[0])
+    assert r.needed[0.8] == stats.seeds_to_detect(sd, MARGINS["convergence_stability"], PRIMARY_ALPHA, 0.8)
+    assert outcome_cell(r) == "no evidence at 6 seeds"
+    assert found[CLAIM_2].outcome == NO_EVIDENCE and np.isnan(found[CLAIM_2].replication)
+    metrics_ = sweep_metrics(list(found.values()))
+    assert not any(k.startswith("replication/claim_2") for k in metrics_)
+    assert any(k.startswith("seeds_to_find_margin_0.8/claim_2_s_conv") for k in metrics_)
+    jobs = jobs.assign(run_id=[f"run{k}" for k in range(len(jobs))])
+    write_outputs(analyze(jobs, 0.0, 200.0), jobs, tmp_path, 0.0, 200.0)
+    table = pd.read_csv(tmp_path / "verdicts.csv").set_index("verdict")
+    assert table.loc[key, "outcome"] == NO_EVIDENCE and pd.isna(table.loc[key, "replication"])
+    text = (tmp_path / "report.md").read_text()
+    assert "no evidence at 6 seeds" in text and "% )" not in text and "nan%" not in text
+
+
+def test_a_difference_within_the_margin_on_many_seeds_is_equivalent_and_replicates():
+    rng = np.random.default_rng(2)
+    panel = Panel.from_jobs(_grid(0.0, 60, rng, noise=4.0), 0.0, 200.0)
+    found = {r.verdict.key: r for r in reliability(panel, claim_2, resamples=100, curve_resamples=50)}
+    r = found["claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"]
+    assert r.outcome == EQUIVALENT and -0.01 < r.verdict.low[0] < r.verdict.high[0] < 0.01
+    assert 0 < r.replication <= 1 and not r.curve.empty
+    assert found[CLAIM_2].outcome == "not supported"  # 10 is not more stable than a size it is equivalent to

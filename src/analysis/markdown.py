@@ -11,8 +11,10 @@ from src.analysis.verdicts import (
     ALPHA,
     CLAIM_1,
     CLAIM_2,
+    EQUIVALENT,
     FACTOR_PREFIX,
     MAX_LEVELS,
+    NO_EVIDENCE,
     PRIMARY_ALPHA,
     STABILITY,
     divergence_key,
@@ -20,6 +22,15 @@ from src.analysis.verdicts import (
     most_key,
 )
 from src.tracking.run_schema import NAMED_ALWAYS, slug
+
+OUTCOMES = (
+    "Outcomes: a comparison is decided one way or the other where its test rejects; it is *equivalent* where it "
+    "does not and its CI lies within ± its metric's margin, the smallest difference worth finding, shown with the "
+    "outcome (two one-sided tests at the CI's level); otherwise there is *no evidence* at the sweep's seeds. No "
+    "evidence is not a verdict that no difference exists: too few seeds fail to find one whatever the truth, so it "
+    "has no replication probability, and its seeds are those from which its t-test finds a true difference of the "
+    "margin with probability 0.8 and 0.95 (the noncentral t at the spread of the seeds' differences on this sweep)."
+)
 
 
 def format_ci(row: pd.Series, name: str, mean_column: str) -> str:
@@ -35,7 +46,10 @@ def interval_cell(estimate: float, low: float, high: float) -> str:
 
 
 def seeds_text(r: Reliability) -> str:
-    """ "0.8 from 10 seeds, 0.95 from 30" (None: not within the curve)."""
+    """ "0.8 from 10 seeds, 0.95 from 30" (None: not within the curve); for no evidence, the seeds to find a
+    difference of the margin: "0.8 from 41 seeds, 0.95 from 54" (None: no margin, or beyond 10,000 seeds)."""
+    if r.no_evidence:
+        return ", ".join(f"{t:g} from {r.needed[t]} seeds" if r.needed[t] else f"{t:g}: –" for t in TARGETS)
     parts = [
         f"{t:g} from {r.needed[t]} seeds" if r.needed[t] else f"{t:g} not within {int(r.curve.index.max())}"
         for t in TARGETS
@@ -44,17 +58,41 @@ def seeds_text(r: Reliability) -> str:
 
 
 def outcome_cell(r: Reliability | None) -> str:
-    """ "supported (83 %)": the outcome and its replication probability (none for a descriptive rank); n/a where
-    the verdict cannot be made."""
+    """ "supported (83 %)": the outcome and its replication probability (none for a descriptive rank); "no
+    evidence at 6 seeds" for a test that did not reject; "equivalent within ±0.01 (90 %)"; n/a where the verdict
+    cannot be made."""
     if r is None:
         return "n/a"
-    return r.outcome if np.isnan(r.replication) else f"{r.outcome} ({r.replication:.0%})"
+    if r.no_evidence:
+        return f"{NO_EVIDENCE} at {r.seeds} seeds"
+    outcome = f"{EQUIVALENT} within ±{r.verdict.margin:g}" if r.outcome == EQUIVALENT else r.outcome
+    return outcome if np.isnan(r.replication) else f"{outcome} ({r.replication:.0%})"
+
+
+def replication_cell(r: Reliability) -> str:
+    """ "83 %", or – where the verdict has no replication probability (descriptive, or no evidence)."""
+    return "–" if np.isnan(r.replication) else f"{r.replication:.0%}"
+
+
+def seeds_cell(r: Reliability) -> str:
+    """The seeds for replication 0.8, or for a test without evidence the seeds to find its margin with power 0.8
+    (marked "to find ±margin"); – where none."""
+    n = r.needed[TARGETS[0]]
+    if n is None:
+        return "–"
+    return f"{n} to find ±{r.verdict.margin:g}" if r.no_evidence else str(n)
 
 
 def verdict_line(r: Reliability | None, rule: str) -> str:
     """The verdict in bold, its rule, how often it replicates and the seeds it needs."""
     if r is None:
         return "**Verdict:** cannot be tested on this sweep (it lacks the setups the claim compares)."
+    if r.no_evidence:
+        return (
+            f"**Verdict:** {NO_EVIDENCE} at {r.seeds} seeds ({rule}): no part is decided against the claim, and not "
+            "every part for it. This is not a verdict, and has no replication probability: too few seeds fail to "
+            "decide whatever the truth. The comparisons above say how many seeds would find their margins."
+        )
     return (
         f"**Verdict:** {r.outcome} on this sweep ({rule}). An independent sweep of as many seeds is predicted to "
         f"give the same verdict with probability {r.replication:.0%}; to replicate with probability {seeds_text(r)}."
@@ -125,7 +163,7 @@ def claims_section(
         v = r.verdict
         lines.append(
             f"| {v.key.removeprefix('claim 2: ')} | {interval_cell(v.estimate[0], v.low[0], v.high[0])} | "
-            f"{v.p[0]:.2g} | {outcome_cell(r)} | {r.needed[TARGETS[0]] or '–'} |"
+            f"{v.p[0]:.2g} | {outcome_cell(r)} | {seeds_cell(r)} |"
         )
     lines += [
         "",
@@ -171,7 +209,7 @@ def factor_section(found: list[Reliability], table: pd.DataFrame) -> list[str]:
             if r is not None:
                 lines.append(
                     f"| {factor} | {label} | {r.verdict.estimate[0]:.3f} | {r.verdict.p[0]:.2g} | "
-                    f"{outcome_cell(r)} | {r.needed[TARGETS[0]] or '–'} |"
+                    f"{outcome_cell(r)} | {seeds_cell(r)} |"
                 )
     diverging = [(factor, by_key.get(divergence_key(factor))) for factor in factors]
     if any(r for _, r in diverging):
@@ -215,7 +253,7 @@ def factor_section(found: list[Reliability], table: pd.DataFrame) -> list[str]:
                     f"{v.p[0]:.2g}",
                     v.rule.split(" t-test")[0],
                     outcome_cell(test),
-                    str(test.needed[TARGETS[0]] or "–"),
+                    seeds_cell(test),
                 ]
             lines.append("| " + " | ".join(cells) + " |")
     return [*lines, ""]
@@ -243,11 +281,13 @@ def reliability_section(found: list[Reliability]) -> list[str]:
     for r in found:
         v = r.verdict
         ci = f" [{v.low[0]:.4f}, {v.high[0]:.4f}]" if np.isfinite(v.low[0]) else ""
-        needed = [str(r.needed[t]) if r.needed[t] else f"> {int(r.curve.index.max())}" for t in TARGETS]
+        if r.no_evidence:
+            needed = [f"{r.needed[t]} to find ±{v.margin:g}" if r.needed[t] else "–" for t in TARGETS]
+        else:
+            needed = [str(r.needed[t]) if r.needed[t] else f"> {int(r.curve.index.max())}" for t in TARGETS]
         lines.append(
-            f"| {v.key} | {r.outcome} | {v.estimate[0]:.4f}{ci} | {v.p[0]:.2g} | {r.replication:.0%} | "
-            + " | ".join(needed)
-            + " |"
+            f"| {v.key} | {outcome_cell(r).split(' (')[0]} | {v.estimate[0]:.4f}{ci} | {v.p[0]:.2g} | "
+            f"{replication_cell(r)} | " + " | ".join(needed) + " |"
         )
     return [*lines, ""]
 
@@ -299,6 +339,8 @@ def markdown_report(
         "",
         "DT: dispersion across time (IQR of differences, lower is steadier); SRT: short-term risk (CVaR of "
         "differences, higher is safer); max DD: maximum drawdown; RR: risk across runs (CVaR of final returns).",
+        "",
+        OUTCOMES,
         "",
         "## The paper's claims",
         "",

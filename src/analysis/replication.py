@@ -12,7 +12,12 @@
   estimated effect, so for large n the curve tends to the posterior probability that the effect has the
   observed sign (assurance, O'Hagan et al. 2005), not to 1.
 - **Seeds needed** for a target probability: the smallest n on the curve from which on it stays at or above
-  the target; None where it does not within the curve (a "no difference" verdict weakens with more seeds).
+  the target; None where it does not within the curve.
+- **No evidence is not a verdict.** A test that did not reject (``NO_EVIDENCE``) comes out again at few seeds
+  whatever the truth, since too few seeds always fail to reject: it gets no replication probability. Its seeds
+  needed are those from which its t-test finds a true difference of its metric's margin with probability 0.8 and
+  0.95 (``stats.seeds_to_detect``, at the spread of the seeds' differences on the sweep); None where it has no
+  margin.
 """
 
 from __future__ import annotations
@@ -26,7 +31,8 @@ import pandas as pd
 
 from src.analysis.panel import Panel
 from src.analysis.parallel import parallel_map
-from src.analysis.verdicts import Verdict, VerdictFunction
+from src.analysis.stats import seeds_to_detect
+from src.analysis.verdicts import NO_EVIDENCE, Verdict, VerdictFunction
 
 SEEDS_GRID = (5, 10, 15, 20, 30, 40, 50, 75, 100, 150, 200)
 TARGETS = (0.8, 0.95)
@@ -62,13 +68,18 @@ class Reliability:
     """A verdict's outcome on the sweep, how often it replicates, and the seeds it needs."""
 
     verdict: Verdict  # on the sweep itself (B = 1)
-    replication: float  # P(same outcome) for an independent sweep of as many seeds (NaN: descriptive)
-    curve: pd.Series  # predicted P(same outcome) by number of seeds
-    needed: dict[float, int | None]  # target probability -> seeds
+    replication: float  # P(same outcome) for an independent sweep of as many seeds (NaN: descriptive, no evidence)
+    curve: pd.Series  # predicted P(same outcome) by number of seeds (empty: descriptive, no evidence)
+    needed: dict[float, int | None]  # target probability -> seeds (no evidence: to find a difference of the margin)
+    seeds: int = 0  # the sweep's seeds
 
     @property
     def outcome(self) -> str:
         return str(self.verdict.outcome[0])
+
+    @property
+    def no_evidence(self) -> bool:
+        return self.outcome == NO_EVIDENCE
 
 
 def seeds_needed(curve: pd.Series, target: float) -> int | None:
@@ -90,7 +101,7 @@ def reliability(
 ) -> list[Reliability]:
     """Every verdict of ``verdict`` on the panel, with its replication probability, its predicted
     replication curve over ``seeds_grid`` and the seeds it needs for each of TARGETS. A descriptive verdict (a
-    rank) gets none of them."""
+    rank) gets none of them, and a test without evidence (``NO_EVIDENCE``) the seeds to find its margin instead."""
     rng = np.random.default_rng(seed)
     observed = verdict(panel, panel.observed())
     m = panel.n_seeds
@@ -102,8 +113,10 @@ def reliability(
     found = []
     for v in observed:
         outcome = v.outcome[0]
-        if v.descriptive:
-            found.append(Reliability(v, float("nan"), pd.Series(dtype=float, name=v.key), dict.fromkeys(TARGETS)))
+        if v.descriptive or outcome == NO_EVIDENCE:
+            sd = float(v.seed_sd[0]) if v.seed_sd is not None else float("nan")
+            needed = {t: None if v.descriptive else seeds_to_detect(sd, v.margin, v.alpha, t) for t in TARGETS}
+            found.append(Reliability(v, float("nan"), pd.Series(dtype=float, name=v.key), needed, m))
             continue
         share = float(np.mean(again[v.key] == outcome)) if v.key in again else float("nan")
         curve = pd.Series(
@@ -111,7 +124,7 @@ def reliability(
             index=list(seeds_grid),
             name=v.key,
         ).dropna()
-        found.append(Reliability(v, share, curve, {t: seeds_needed(curve, t) for t in TARGETS}))
+        found.append(Reliability(v, share, curve, {t: seeds_needed(curve, t) for t in TARGETS}, m))
     return found
 
 
@@ -128,6 +141,7 @@ def table(found: Sequence[Reliability]) -> pd.DataFrame:
                 "ci_low": float(v.low[0]),
                 "ci_high": float(v.high[0]),
                 "p": float(v.p[0]),
+                "margin": v.margin,
                 "replication": r.replication,
                 **{f"seeds_for_{t:g}": r.needed[t] for t in TARGETS},
                 "rule": v.rule,

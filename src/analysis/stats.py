@@ -89,3 +89,22 @@ def variance_explained(values: ArrayLike, groups: ArrayLike) -> tuple[float, flo
     testable = len(levels) > 1 and any(len(v) > 1 for v in levels) and total > 0
     p = float(stats.f_oneway(*levels).pvalue) if testable else float("nan")
     return (float(between / total) if total > 0 else 0.0), p
+
+
+def seeds_to_detect(seed_sd: float, margin: float, alpha: float, power: float, most: int = 10_000) -> int | None:
+    """The fewest seeds from which a two-sided t-test over seeds at ``alpha`` finds a true difference of ``margin``
+    with probability ``power``, where one seed's difference has standard deviation ``seed_sd``: the power of the
+    noncentral t on n - 1 degrees of freedom (as statsmodels' ``TTestPower``). None beyond ``most`` seeds or where
+    the spread is unknown."""
+    if not (np.isfinite(seed_sd) and np.isfinite(margin) and seed_sd > 0 and margin > 0):
+        return None
+    n = np.arange(2, most + 1)
+    critical = stats.t.ppf(1 - alpha / 2, n - 1)
+    shift = margin * np.sqrt(n) / seed_sd
+    with np.errstate(all="ignore"):  # scipy's noncentral t gives NaN far in its tails: the normal's there
+        upper = stats.nct.sf(critical, n - 1, shift)
+        lower = stats.nct.cdf(-critical, n - 1, shift)
+    upper = np.where(np.isnan(upper), stats.norm.sf(critical - shift), upper)
+    achieved = upper + np.where(np.isnan(lower), stats.norm.cdf(-critical - shift), lower)
+    enough = np.flatnonzero(achieved >= power)
+    return int(n[enough[0]]) if len(enough) else None

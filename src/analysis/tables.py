@@ -178,16 +178,18 @@ def diverged_left_out(jobs: pd.DataFrame, found: list[Reliability], r_min: float
 
 
 def sweep_metrics(found: list[Reliability], decisions: Sequence[Decision] = ()) -> dict[str, float]:
-    """The sweep run's metrics: each verdict's replication probability and the seeds it needs (MLflow keys); with
-    ``seeds=auto``, the seeds at which each verdict was decided (``decided_at_seeds/``), or 1 under ``open/``."""
+    """The sweep run's metrics: each verdict's replication probability and the seeds it needs (MLflow keys), or for
+    a test without evidence the seeds to find its margin (``seeds_to_find_margin_<power>/``); with ``seeds=auto``,
+    the seeds at which each verdict was decided (``decided_at_seeds/``), or 1 under ``open/``."""
     values = {}
     for r in found:
         key = slug(r.verdict.key)
-        if not r.verdict.descriptive:
+        if not np.isnan(r.replication):
             values[f"replication/{key}"] = r.replication
         for target, n in r.needed.items():
             if n is not None:
-                values[f"seeds_needed_{target:g}/{key}"] = float(n)
+                kind = "seeds_to_find_margin" if r.no_evidence else "seeds_needed"
+                values[f"{kind}_{target:g}/{key}"] = float(n)
     for d in decisions:
         values[f"decided_at_seeds/{slug(d.key)}" if d.decided else f"open/{slug(d.key)}"] = float(d.seeds or 1)
     return values

@@ -38,6 +38,12 @@ PRIMARY_ALPHA = ALPHA / 2  # the paper's two claims share ALPHA (Bonferroni), ea
 CAPACITY, BATCH = "replay.capacity", "agent.batch_size"
 CLAIM_1 = "claim 1: minibatch size matters more than replay buffer size"
 CLAIM_2 = "claim 2: minibatch 10 is the most stable"
+NO_EVIDENCE = "no evidence"  # a test that did not reject: no verdict, so it has no replication probability
+EQUIVALENT = "equivalent"  # no difference larger than the metric's margin: the CI lies inside (-margin, margin)
+# The margin of each metric, in its units: the smallest difference worth finding. s_conv and s_exp lie in [0, 1]
+# (0.95-0.99 on the paper's grid) and claim 2 rests on differences of 0.02-0.03; stable gain and the normalised
+# AUC lie in [0, 1] and spread over it. Returns, in each env's own units, have none.
+MARGINS = {"convergence_stability": 0.01, "experiment_stability": 0.01, "stable_gain": 0.05, "normalized_auc": 0.05}
 
 
 @dataclass(frozen=True)
@@ -52,14 +58,27 @@ class Verdict:
     p: np.ndarray  # (B,) the p-value the outcome uses (adjusted for its family)
     rule: str  # the decision rule, in words
     descriptive: bool = False  # an estimate (a level's rank), not a decision: it has no replication probability
+    margin: float = float("nan")  # a comparison's equivalence margin (NaN: none)
+    seed_sd: np.ndarray | None = None  # (B,) a comparison's standard error times the root of its seeds
+    alpha: float = float("nan")  # the level of the comparison's test and CI on the sweep
 
 
 VerdictFunction = Callable[[Panel, np.ndarray], list[Verdict]]
 
 
-def _direction(estimate: np.ndarray, decided: np.ndarray, more: str, less: str, none: str) -> np.ndarray:
-    """``more`` where decided and the estimate is positive, ``less`` where negative, else ``none``."""
-    return np.where(decided & (estimate > 0), more, np.where(decided & (estimate < 0), less, none))
+def _direction(estimate: np.ndarray, decided: np.ndarray, more: str, less: str) -> np.ndarray:
+    """``more`` where decided and the estimate is positive, ``less`` where negative, else ``NO_EVIDENCE``."""
+    return np.where(decided & (estimate > 0), more, np.where(decided & (estimate < 0), less, NO_EVIDENCE))
+
+
+def _comparison(
+    estimate: np.ndarray, low: np.ndarray, high: np.ndarray, decided: np.ndarray, margin: float, more: str, less: str
+) -> np.ndarray:
+    """A comparison's outcome: ``more`` or ``less`` where decided; else ``EQUIVALENT`` where its CI lies inside
+    (-margin, margin), the two one-sided tests at the CI's level (Schuirmann 1987); else ``NO_EVIDENCE``."""
+    with np.errstate(invalid="ignore"):
+        equivalent = ~decided & (low > -margin) & (high < margin)
+    return np.where(equivalent, EQUIVALENT, _direction(estimate, decided, more, less))
 
 
 def _interval(
@@ -133,7 +152,7 @@ def claim_1(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -
         parts.append(
             Verdict(
                 f"claim 1, {name}: minibatch explains more variance than capacity",
-                _direction(difference, p < PRIMARY_ALPHA, "yes", "no", "not shown"),
+                _direction(difference, p < PRIMARY_ALPHA, "yes", "no"),
                 difference,
                 low,
                 high,
@@ -141,26 +160,37 @@ def claim_1(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -
                 f"omega^2 minibatch - omega^2 capacity > 0: its seed jackknife CI at {1 - PRIMARY_ALPHA:.1%} above 0",
             )
         )
-    supported = np.logical_and.reduce([v.outcome == "yes" for v in parts])
     overall = Verdict(
         CLAIM_1,
-        np.where(supported, "supported", "not supported"),
+        _claim(parts, "yes"),
         np.minimum(*(v.estimate for v in parts)),
         np.full(B, np.nan),
         np.full(B, np.nan),
         np.maximum(*(v.p for v in parts)),
-        f"both parts hold (intersection-union: the larger p below {PRIMARY_ALPHA:g})",
+        f"both parts hold (intersection-union: the larger p below {PRIMARY_ALPHA:g}); not supported where a part "
+        "is decided against",
     )
     return [overall, *parts]
 
 
-def claim_2(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -> list[Verdict]:
+def _claim(parts: list[Verdict], holds: str) -> np.ndarray:
+    """A claim of ``parts`` (an intersection-union test): supported where every part's outcome is ``holds``, not
+    supported where a part is decided otherwise (against it, or equivalent), else no evidence."""
+    supported = np.logical_and.reduce([v.outcome == holds for v in parts])
+    against = np.logical_or.reduce([(v.outcome != holds) & (v.outcome != NO_EVIDENCE) for v in parts])
+    return np.where(supported, "supported", np.where(against, "not supported", NO_EVIDENCE))
+
+
+def claim_2(
+    panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None, margins: dict[str, float] = MARGINS
+) -> list[Verdict]:
     """The paper's claim 2: minibatch 10 is the most stable. s_conv of minibatch 10 against each other minibatch
     (at capacity 500, else over the capacities both have), and s_exp (eqs. 7-9, as each seed's share) over the
     capacities both have. Each comparison takes the seed as its unit: each seed's mean difference over the
     matched setups, a paired t-test over the seeds (for s_exp with the jackknife's standard error), and a CI at
-    1 - PRIMARY_ALPHA. Supported where 10 beats every other minibatch on both metrics (intersection-union: each
-    comparison at the claim's level). ``s_exp`` is unused (the shares carry it), kept for ``paper_claims``."""
+    1 - PRIMARY_ALPHA; equivalent where that CI lies within the metric's margin. Supported where 10 beats every
+    other minibatch on both metrics (intersection-union: each comparison at the claim's level). ``s_exp`` is
+    unused (the shares carry it), kept for ``paper_claims``."""
     del s_exp
     if not {CAPACITY, BATCH} <= set(panel.setups):
         return []
@@ -184,38 +214,43 @@ def claim_2(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -
             ib = [np.flatnonzero(rows & (batch == b) & (capacity == c))[0] for c in caps]
             x = seed_means(values[:, ia] - values[:, ib], np.arange(len(caps)))
             mean, se, p = paired_t(x, np.zeros_like(x), counts, u)
-            low, high = _interval(mean, se, _df(x, counts), PRIMARY_ALPHA)
+            df = _df(x, counts)
+            low, high = _interval(mean, se, df, PRIMARY_ALPHA)
+            margin = margins.get(metric, np.nan)
             verdicts.append(
                 Verdict(
                     f"claim 2: {label}, minibatch 10 vs {int(b)} ({place})",
-                    _direction(mean, p < PRIMARY_ALPHA, "10 more stable", "10 less stable", "no difference"),
+                    _comparison(mean, low, high, p < PRIMARY_ALPHA, margin, "10 more stable", "10 less stable"),
                     mean,
                     low,
                     high,
                     p,
                     f"paired t-test over seeds, p < {PRIMARY_ALPHA:g}"
-                    + (" (jackknife standard error of eqs. 7-9)" if u else ""),
+                    + (" (jackknife standard error of eqs. 7-9)" if u else "")
+                    + f"; equivalent where the CI lies within ±{margin:g}",
+                    margin=margin,
+                    seed_sd=se * np.sqrt(df + 1),
+                    alpha=PRIMARY_ALPHA,
                 )
             )
-    supported = np.logical_and.reduce([v.outcome == "10 more stable" for v in verdicts])
     nan = np.full(B, np.nan)
     overall = Verdict(
         CLAIM_2,
-        np.where(supported, "supported", "not supported"),
+        _claim(verdicts, "10 more stable"),
         np.min(np.stack([v.estimate for v in verdicts]), axis=0),
         nan,
         nan,
         np.max(np.stack([v.p for v in verdicts]), axis=0),
         f"minibatch 10 beats every other minibatch on both metrics (intersection-union: the largest p below "
-        f"{PRIMARY_ALPHA:g})",
+        f"{PRIMARY_ALPHA:g}); not supported where a comparison is decided against it or equivalent",
     )
     return [overall, *verdicts]
 
 
-def paper_claims(panel: Panel, counts: np.ndarray) -> list[Verdict]:
+def paper_claims(panel: Panel, counts: np.ndarray, margins: dict[str, float] = MARGINS) -> list[Verdict]:
     """The paper's two claims, where the sweep has the paper's axes: the primary verdicts, sharing ALPHA."""
     s_exp = panel.experiment_stability(counts)
-    return [*claim_1(panel, counts, s_exp), *claim_2(panel, counts, s_exp)]
+    return [*claim_1(panel, counts, s_exp), *claim_2(panel, counts, s_exp, margins)]
 
 
 STABILITY = {"convergence_stability": "s_conv", "experiment_stability": "s_exp", "stable_gain": "stable gain"}
@@ -293,6 +328,7 @@ class _Test:
     se: np.ndarray
     df: np.ndarray
     p: np.ndarray
+    n: np.ndarray  # the seeds (of each level, for Welch): the standard error is a seed's spread over its root
 
 
 def _against(counts: np.ndarray, values: tuple[np.ndarray, bool], grouping: tuple, pair: tuple, rows: dict) -> _Test:
@@ -307,13 +343,15 @@ def _against(counts: np.ndarray, values: tuple[np.ndarray, bool], grouping: tupl
     x = seed_means(drawn[:, ia] - drawn[:, ib], np.arange(len(ia))) if ia else np.full(counts.shape, np.nan)
     if np.count_nonzero(~np.isnan(x[0])) >= 2:  # which seeds have a value is the same on every draw
         mean, se, p = paired_t(x, np.zeros_like(x), counts, u)
-        return _Test("paired", mean, se, _df(x, counts), p)
+        df = _df(x, counts)
+        return _Test("paired", mean, se, df, p, df + 1)
     x, y = seed_means(drawn, rows[level]), seed_means(drawn, rows[best])
     if np.count_nonzero(~np.isnan(x[0] - y[0])) >= 2:
         mean, se, p = paired_t(x, y, counts, u)
-        return _Test("paired", mean, se, _df(x - y, counts), p)
+        df = _df(x - y, counts)
+        return _Test("paired", mean, se, df, p, df + 1)
     mean, se, df, p = welch(x, y, counts, counts, u)
-    return _Test("Welch", mean, se, df, p)
+    return _Test("Welch", mean, se, df, p, np.minimum(moments(x, counts)[0], moments(y, counts)[0]))
 
 
 def _factor_test(values: np.ndarray, counts: np.ndarray, rows: dict[str, np.ndarray], u: bool) -> np.ndarray:
@@ -327,7 +365,7 @@ def _factor_test(values: np.ndarray, counts: np.ndarray, rows: dict[str, np.ndar
     return eta_squared(flat, np.tile(counts, k), np.repeat(np.arange(k), counts.shape[1]), u)[1]
 
 
-def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
+def factor_comparisons(panel: Panel, counts: np.ndarray, margins: dict[str, float] = MARGINS) -> list[Verdict]:
     """For every param the sweep varies (in at most ``MAX_LEVELS`` levels) and each stability metric (s_conv,
     s_exp as each run's share of eqs. 7-9, stable gain): its levels ranked by their mean (descriptive, with 95 % t
     CIs over the seeds' means); each level against the most stable one (chosen on the observed sweep, so the keys
@@ -375,7 +413,8 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
                     pair = (b, a) if a == best else (a, b)  # a shown comparison is the level minus the best
                     test = _against(counts, (values, u), groupings[factor], pair, rows)
                     shown = best in pair
-                    tested.append(("pair", (factor, label, pair[0], best, test) if shown else None, test.p))
+                    payload = (factor, label, pair[0], best, test, margins.get(metric, np.nan))
+                    tested.append(("pair", payload if shown else None, test.p))
             if u:
                 eta, _ = _share_eta(values, counts, level_of)
             else:
@@ -412,18 +451,21 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
             continue
         decided = adjusted[:, k] < ALPHA
         if kind == "pair":
-            factor, label, other, best, test = payload
+            factor, label, other, best, test, margin = payload
             low, high = _interval(test.mean, test.se, test.df, level)
             found.append(
                 Verdict(
                     comparison_key(factor, other, best, label),
-                    _direction(test.mean, decided, "more stable", "less stable", "no difference"),
+                    _comparison(test.mean, low, high, decided, margin, "more stable", "less stable"),
                     test.mean,
                     low,
                     high,
                     adjusted[:, k],
                     f"{test.how} t-test over seeds, Benjamini-Yekutieli over the exploratory family, q < {ALPHA:g}; "
-                    "CI at the matching false-coverage level",
+                    f"CI at the matching false-coverage level; equivalent where it lies within ±{margin:g}",
+                    margin=margin,
+                    seed_sd=test.se * np.sqrt(test.n),
+                    alpha=float(np.asarray(level).reshape(-1)[0]),
                 )
             )
         elif kind == "divergence":
@@ -431,7 +473,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
             found.append(
                 Verdict(
                     divergence_key(factor),
-                    np.where(decided, "differs", "no evidence"),
+                    np.where(decided, "differs", NO_EVIDENCE),
                     spread,
                     nan,
                     nan,
@@ -445,7 +487,7 @@ def factor_comparisons(panel: Panel, counts: np.ndarray) -> list[Verdict]:
             found.append(
                 Verdict(
                     eta_key(factor, label),
-                    np.where(decided, "explains variance", "no evidence"),
+                    np.where(decided, "explains variance", NO_EVIDENCE),
                     eta,
                     nan,
                     nan,
@@ -463,10 +505,10 @@ def _share_eta(values: np.ndarray, counts: np.ndarray, level_of: np.ndarray) -> 
     return eta_squared(values.reshape(len(counts), -1), np.tile(counts, S), np.repeat(level_of, m))
 
 
-def report_verdicts(panel: Panel, counts: np.ndarray) -> list[Verdict]:
+def report_verdicts(panel: Panel, counts: np.ndarray, margins: dict[str, float] = MARGINS) -> list[Verdict]:
     """Every verdict of the stability report: the paper's claims where its axes are present, and the comparisons
-    of every factor the sweep varies."""
-    return [*paper_claims(panel, counts), *factor_comparisons(panel, counts)]
+    of every factor the sweep varies, with ``margins`` (metric -> its equivalence margin)."""
+    return [*paper_claims(panel, counts, margins), *factor_comparisons(panel, counts, margins)]
 
 
 def matched_rows(panel: Panel, factor: str, a: str, b: str) -> tuple[list[int], list[int]]:
@@ -498,11 +540,12 @@ def level_comparison(
     b: str,
     metrics: Sequence[str],
     label: str | None = None,
+    margins: dict[str, float] = MARGINS,
 ) -> list[Verdict]:
     """Level ``a`` against level ``b`` of one factor, per run metric (or s_exp as each run's share of eqs. 7-9, with
     the jackknife's standard error), with the seed as the unit: each seed's mean difference over the setups that
     differ only in ``factor`` (paired t-test over the seeds), Bonferroni over ``metrics`` with CIs at the same level.
-    Outcome: "<a> higher", "<a> lower" or "no difference"."""
+    Outcome: "<a> higher", "<a> lower", ``EQUIVALENT`` (within the metric's margin) or ``NO_EVIDENCE``."""
     ia, ib = matched_rows(panel, factor, a, b)
     if not ia:
         return []
@@ -514,16 +557,22 @@ def level_comparison(
         x = seed_means(values[:, ia] - values[:, ib], np.arange(len(ia)))
         mean, se, p = paired_t(x, np.zeros_like(x), counts, u)
         adjusted = np.minimum(p * len(metrics), 1.0)
-        low, high = _interval(mean, se, _df(x, counts), alpha)
+        df = _df(x, counts)
+        low, high = _interval(mean, se, df, alpha)
+        margin = margins.get(metric, np.nan)
         verdicts.append(
             Verdict(
                 f"{name}, {metric}",
-                _direction(mean, adjusted < ALPHA, f"{a} higher", f"{a} lower", "no difference"),
+                _comparison(mean, low, high, adjusted < ALPHA, margin, f"{a} higher", f"{a} lower"),
                 mean,
                 low,
                 high,
                 adjusted,
-                f"paired t-test over seeds, Bonferroni over the metrics, p < {ALPHA:g}; CI at {1 - alpha:.1%}",
+                f"paired t-test over seeds, Bonferroni over the metrics, p < {ALPHA:g}; CI at {1 - alpha:.1%}"
+                + (f"; equivalent where it lies within ±{margin:g}" if np.isfinite(margin) else ""),
+                margin=margin,
+                seed_sd=se * np.sqrt(df + 1),
+                alpha=alpha,
             )
         )
     return verdicts

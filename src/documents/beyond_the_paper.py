@@ -169,7 +169,9 @@ def direction(effect: Effect, more: str, less: str, none: str) -> str:
 def dqn_verdict(label: str, effects: dict[str, Effect], found: dict[str, Reliability]) -> str:
     stable, learning = effects["s_conv"], effects["final return"]
     again = "; ".join(
-        f"{text}: {r.outcome}, predicted to replicate in a new sweep with probability {r.replication:.0%} "
+        f"{text}: {outcome_cell(r)}, not a verdict (the seeds to find its margin: {seeds_text(r)})"
+        if r.no_evidence
+        else f"{text}: {r.outcome}, predicted to replicate in a new sweep with probability {r.replication:.0%} "
         f"({seeds_text(r)})"
         for r, text in ((found["convergence_stability"], "s_conv"), (found["final_return"], "final return"))
     )

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from src.analysis.markdown import seeds_text
+from src.analysis.markdown import replication_cell, seeds_text
 from src.analysis.panel import Panel
 from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, reliability
 from src.analysis.sequential import Plan, decide_jobs, sequential_section
@@ -97,7 +97,7 @@ def grid_section(name: str, jobs: pd.DataFrame, size: int) -> tuple[list[str], d
     for key, r in full.items():
         agree = sum(s.get(key) == r.outcome for s in sets[size])
         lines.append(
-            f"| {key} | {r.outcome} | {estimate_cell(r)} | {r.replication:.0%} | {agree} of {len(sets[size])} |"
+            f"| {key} | {r.outcome} | {estimate_cell(r)} | {replication_cell(r)} | {agree} of {len(sets[size])} |"
         )
         summary[key] = {"outcome": r.outcome, "agree": agree, "sets": len(sets[size])}
     lines += [
@@ -112,7 +112,7 @@ def grid_section(name: str, jobs: pd.DataFrame, size: int) -> tuple[list[str], d
         "|---|---|---|---|---|",
     ]
     for key, r in first.items():
-        predicted = " / ".join(f"{r.curve.get(n, np.nan):.2f}" for n in sizes)
+        predicted = " / ".join("–" if n not in r.curve else f"{r.curve[n]:.2f}" for n in sizes)
         observed = " / ".join(f"{np.mean([s.get(key) == r.outcome for s in sets[n]]):.2f}" for n in sizes)
         lines.append(f"| {key} | {r.outcome} | {predicted} | {observed} | {seeds_text(r)} |")
         summary.setdefault(key, {"outcome": "n/a", "agree": 0, "sets": len(sets[size])})
@@ -230,7 +230,7 @@ def dqn_section(ddqn: pd.DataFrame, dqn: pd.DataFrame, seeds: int, size: int) ->
         f"agreeing | first {size} seeds: outcome | predicted seeds for 0.8, 0.95 |",
         "|---|---|---|---|---|---|---|",
         *[
-            f"| {metric} | {r.outcome} | {estimate_cell(r)} | {r.replication:.0%} | {summary[metric]['agree']} of "
+            f"| {metric} | {r.outcome} | {estimate_cell(r)} | {replication_cell(r)} | {summary[metric]['agree']} of "
             f"{len(sets)} | {first[metric].outcome} | {seeds_text(first[metric])} |"
             for metric, r in found.items()
         ],
