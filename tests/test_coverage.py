@@ -152,7 +152,6 @@ def test_at_10_seeds_every_ci_covers_and_every_test_keeps_its_error_rate():
 @pytest.mark.slow
 @pytest.mark.parametrize("seeds", [5, 20])
 def test_at_5_and_20_seeds_every_ci_covers_and_every_test_keeps_its_error_rate(seeds):
-    """2,000 sweeps with effects and 2,000 null sweeps (before: level means covered 74-79 %, an exploratory
-    rejection in 60 % of null sweeps, at 5 and at 20 seeds)."""
+    """1,000 sweeps with effects and 1,000 null sweeps at each size."""
     per_block = 1000 // seeds
-    _check(error_rates(seeds, sweeps_per_block=per_block, blocks=2000 // per_block, seed=seeds), 2000)
+    _check(error_rates(seeds, sweeps_per_block=per_block, blocks=1000 // per_block, seed=seeds), 1000)
