@@ -7,6 +7,7 @@ defaults:
   - report_schema         # src/config/schema.py
   - mlflow: local         # mlflow.tracking_uri and mlflow.experiment: the store and experiment the sweep is in
   - no_hydra_outputs
+  - margins: default      # each metric's equivalence margin (conf/margins/default.yaml): margins.stable_gain=0.1
   - _self_
 
 sweep_id: null            # null: the latest sweep of mlflow.experiment

@@ -62,7 +62,8 @@ def report_source(cfg: DictConfig) -> Path:
             ui_link(uri, tracker.experiment_id),
         )
     folder = Path(cfg.out) / "report"
-    report_curves(curves, aligned, found_bounds, folder)
+    margins = {str(k): float(v) for k, v in cfg.margins.items()}
+    report_curves(curves, aligned, found_bounds, folder, margins)
     return folder
 
 
@@ -72,7 +73,7 @@ def app(cfg: DictConfig) -> None:
         tracker = Tracker(tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment)
         sweep = find_sweep(tracker, cfg.sweep_id)
         with tracker.ending_open_runs():
-            report(tracker, sweep, str(cfg.out))
+            report(tracker, sweep, str(cfg.out), margins=cfg.margins)
         folder = Path(cfg.out) / "report"
     else:
         folder = report_source(cfg)

@@ -14,6 +14,7 @@ import logging
 import signal
 import time
 import uuid
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -39,7 +40,8 @@ log = logging.getLogger(__name__)
 
 
 class SweepCallback(Callback):
-    def __init__(self) -> None:
+    def __init__(self, margins: Mapping[str, float] | None = None) -> None:
+        self.margins = margins  # each metric's equivalence margin in the report (hydra.callbacks.sweep.margins)
         self.sweep: Sweep | None = None
         self.tracker: Tracker | None = None
         self.outcomes: dict[str, JobOutcome] = {}
@@ -108,7 +110,8 @@ class SweepCallback(Callback):
             return
         with self.tracker.ending_open_runs():  # a report that fails fails the sweep run
             plan = plan_of(config.hydra.sweeper)  # seeds=auto: when each verdict was decided
-            report(self.tracker, self.sweep, out_dir=str(config.hydra.sweep.dir), jobs=jobs, plan=plan)
+            folder = str(config.hydra.sweep.dir)
+            report(self.tracker, self.sweep, out_dir=folder, jobs=jobs, plan=plan, margins=self.margins)
 
     def _close(self, record: Record | None) -> None:
         """End the sweep run: FINISHED with ``record``, or (None, at exit after an interrupt or an error)
@@ -146,6 +149,7 @@ def report(
     out_dir: str | None = None,
     jobs: pd.DataFrame | None = None,
     plan: Plan | None = None,
+    margins: Mapping[str, float] | None = None,
 ) -> pd.DataFrame:
     """Aggregate a sweep: its setup runs' metrics, setups.csv and the figures.
 
@@ -153,10 +157,12 @@ def report(
     Optuna study's, or a sweep tracked before setups were planned) gets one here, a child of the sweep run.
     ``jobs`` is the sweep's job table from memory; without it, it is read from the sweep's job runs in MLflow.
     ``plan``: the sweep added seeds in batches (``seeds=auto``): the report says when each verdict was decided.
+    ``margins``: each metric's equivalence margin (None: ``src.analysis.verdicts.MARGINS``).
     """
     from src.analysis.jobs import job_table
     from src.analysis.report_files import write_outputs
     from src.analysis.tables import analyze, sweep_metrics
+    from src.analysis.verdicts import MARGINS
 
     start = time.perf_counter()
     client, experiment_id = tracker.client, tracker.experiment_id
@@ -189,7 +195,8 @@ def report(
         }
     )
     folder = Path(out_dir or ".") / "report"
-    found, decisions = write_outputs(table, jobs, folder, r_min, r_max, plan=plan)
+    margins = MARGINS if margins is None else {str(k): float(v) for k, v in margins.items()}
+    found, decisions = write_outputs(table, jobs, folder, r_min, r_max, plan=plan, margins=margins)
     tracker.log_metrics(sweep.run_id, sweep_metrics(found, decisions))
     tracker.log_artifacts(sweep.run_id, str(folder), "report")
     log.info(

@@ -391,3 +391,20 @@ def test_a_difference_within_the_margin_on_many_seeds_is_equivalent_and_replicat
     assert r.outcome == EQUIVALENT and -0.01 < r.verdict.low[0] < r.verdict.high[0] < 0.01
     assert 0 < r.replication <= 1 and not r.curve.empty
     assert found[CLAIM_2].outcome == "not supported"  # 10 is not more stable than a size it is equivalent to
+
+
+def test_the_margins_config_holds_the_codes_defaults_and_reaches_the_report(tmp_path):
+    from omegaconf import OmegaConf
+
+    from src.analysis.report_files import write_outputs
+    from src.analysis.tables import analyze
+    from tests.conftest import CONF
+
+    assert OmegaConf.to_container(OmegaConf.load(CONF / "margins" / "default.yaml")) == MARGINS
+    jobs = _grid(0.3, 6, np.random.default_rng(11))
+    jobs = jobs.assign(run_id=[f"run{k}" for k in range(len(jobs))])
+    margins = {**MARGINS, "convergence_stability": 1.0}  # wider than any CI here
+    write_outputs(analyze(jobs, 0.0, 200.0), jobs, tmp_path, 0.0, 200.0, margins=margins)
+    table = pd.read_csv(tmp_path / "verdicts.csv").set_index("verdict")
+    row = table.loc["claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"]
+    assert row["outcome"] == EQUIVALENT and row["margin"] == 1.0 and 0 <= row["replication"] <= 1

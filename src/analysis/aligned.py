@@ -17,6 +17,7 @@ than ``min_fraction`` times the median run's. The metrics' eqs. 5 and 8 then cou
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from src.analysis import metrics
 from src.analysis.replication import Reliability
 from src.analysis.report_files import write_outputs
 from src.analysis.tables import analyze
+from src.analysis.verdicts import MARGINS
 from src.config.check import env_presets
 from src.engine.envs import return_bounds
 from src.sources.curves import Curves, SourceError
@@ -171,7 +173,11 @@ def bounds(curves: Curves, r_min: float | None, r_max: float | None, env_id: str
 
 
 def report_curves(
-    curves: Curves, aligned: Aligned, bounds: tuple[float, float, str], folder: Path
+    curves: Curves,
+    aligned: Aligned,
+    bounds: tuple[float, float, str],
+    folder: Path,
+    margins: Mapping[str, float] = MARGINS,
 ) -> list[Reliability]:
     """The stability report of aligned curves in ``folder`` (``src.analysis.report_files.write_outputs``), saying what
     was read, how it was aligned, the bounds, and which runs were left out and why. Returns the verdicts."""
@@ -187,5 +193,6 @@ def report_curves(
         listed = "; ".join(f"{row.run} ({row.reason})" for row in aligned.skipped.head(10).itertuples())
         more = f"; and {len(aligned.skipped) - 10} more" if len(aligned.skipped) > 10 else ""
         notes.append(f"{len(aligned.skipped)} runs left out, listed in runs.csv (column skipped): {listed}{more}.")
-    found, _ = write_outputs(analyze(jobs, r_min, r_max), jobs, folder, r_min, r_max, notes, aligned.skipped)
+    table = analyze(jobs, r_min, r_max)
+    found, _ = write_outputs(table, jobs, folder, r_min, r_max, notes, aligned.skipped, margins=margins)
     return found

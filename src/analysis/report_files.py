@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 import operator
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import pandas as pd
@@ -16,7 +16,7 @@ from src.analysis.replication import Reliability
 from src.analysis.replication import table as reliability_table
 from src.analysis.sequential import Decision, Plan, decide_jobs, sequential_columns, sequential_section
 from src.analysis.tables import assess, diverged_left_out, level_estimates, run_table
-from src.analysis.verdicts import FACTOR_PREFIX
+from src.analysis.verdicts import FACTOR_PREFIX, MARGINS
 from src.tracking.run_schema import NAMED_ALWAYS, slug
 
 
@@ -29,6 +29,7 @@ def write_outputs(
     notes: Sequence[str] = (),
     skipped: pd.DataFrame | None = None,
     plan: Plan | None = None,
+    margins: Mapping[str, float] = MARGINS,
 ) -> tuple[list[Reliability], list[Decision]]:
     """setups.csv (tidy: the params that vary, and the metrics), runs.csv (each run's own metrics, and the runs
     ``skipped`` with the reason), verdicts.csv (every verdict with its replication probability and the seeds it
@@ -36,7 +37,8 @@ def write_outputs(
     verdict's predicted replication by seeds; factor_<param>.png: each varied param's levels); the diverged runs are
     left out of the setups' metrics and the figures but their count and rate, and count at the worst value in the
     verdicts (``Panel.from_jobs``). With a ``plan`` (``seeds=auto``), the seeds at which
-    each verdict was decided, or that it is open, in both. Returns the verdicts and the sequential decisions."""
+    each verdict was decided, or that it is open, in both; ``margins``: each metric's equivalence margin. Returns the
+    verdicts and the sequential decisions."""
     folder.mkdir(parents=True, exist_ok=True)
     params = list(jobs["params"].iloc[0])
     constant = [c for c in params if c not in NAMED_ALWAYS and table[c].nunique() == 1 and len(table) > 1]
@@ -46,7 +48,7 @@ def write_outputs(
     run_table(healthy, [c for c in params if c not in constant], r_min, r_max, skipped).to_csv(
         folder / "runs.csv", index=False
     )
-    found = assess(jobs, r_min, r_max)
+    found = assess(jobs, r_min, r_max, margins=margins)
     decisions = decide_jobs(jobs, plan) if plan is not None else []
     sequential_columns(reliability_table(found), decisions).to_csv(folder / "verdicts.csv", index=False)
     text = markdown_report(tidy, healthy, [c for c in params if c not in constant], r_min, r_max, found)
@@ -54,7 +56,7 @@ def write_outputs(
         text += "\n" + "\n".join(sequential_section(decisions, plan, int(jobs["seed"].nunique())))
     notes = list(notes)
     if len(healthy) < len(jobs):
-        notes.append(divergence_note(len(jobs) - len(healthy), diverged_left_out(jobs, found, r_min, r_max)))
+        notes.append(divergence_note(len(jobs) - len(healthy), diverged_left_out(jobs, found, r_min, r_max, margins)))
     if notes:
         text = text.replace("\n\n", "\n\n" + "\n\n".join(notes) + "\n\n", 1)
     (folder / "report.md").write_text(text)

@@ -5,7 +5,7 @@ replication. Pure: the files are ``src.analysis.report_files``'s, the text ``src
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -17,6 +17,7 @@ from src.analysis.parallel import parallel_map
 from src.analysis.replication import Reliability, reliability
 from src.analysis.sequential import Decision
 from src.analysis.verdicts import (
+    MARGINS,
     STABILITY,
     comparison_key,
     ordered_levels,
@@ -93,9 +94,13 @@ def _setup_row(group: pd.DataFrame, r_min: float, r_max: float) -> dict:
     return {"setup": group["setup"].iloc[0], **group["params"].iloc[0], **values, **counts, "seeds": seeds}
 
 
-def assess(jobs: pd.DataFrame, r_min: float, r_max: float, seed: int = 0) -> list[Reliability]:
-    """Every verdict of the report on the (healthy) job table, with its replication probability and seeds needed."""
-    return reliability(Panel.from_jobs(jobs, r_min, r_max), report_verdicts, seed=seed)
+def assess(
+    jobs: pd.DataFrame, r_min: float, r_max: float, seed: int = 0, margins: Mapping[str, float] = MARGINS
+) -> list[Reliability]:
+    """Every verdict of the report on the job table, with its replication probability and seeds needed; ``margins``:
+    each metric's equivalence margin."""
+    verdicts = functools.partial(report_verdicts, margins=dict(margins))
+    return reliability(Panel.from_jobs(jobs, r_min, r_max), verdicts, seed=seed)
 
 
 def run_table(
@@ -167,11 +172,13 @@ def paper_eta(table: pd.DataFrame, jobs: pd.DataFrame, r_min: float, r_max: floa
     return found
 
 
-def diverged_left_out(jobs: pd.DataFrame, found: list[Reliability], r_min: float, r_max: float) -> list[str]:
+def diverged_left_out(
+    jobs: pd.DataFrame, found: list[Reliability], r_min: float, r_max: float, margins: Mapping[str, float] = MARGINS
+) -> list[str]:
     """The sensitivity of the verdicts to the diverged runs: "key: outcome -> outcome" for each verdict that
     changes where the diverged runs are left out instead of counted at the worst value."""
     panel = Panel.from_jobs(jobs, r_min, r_max, diverged="drop") if not jobs["diverged"].all() else None
-    dropped = report_verdicts(panel, panel.observed()) if panel else []
+    dropped = report_verdicts(panel, panel.observed(), dict(margins)) if panel else []
     outcome = {v.key: str(v.outcome[0]) for v in dropped if not v.descriptive}
     return [f"{r.verdict.key}: {r.outcome} -> {outcome[r.verdict.key]}" for r in found
             if r.verdict.key in outcome and outcome[r.verdict.key] != r.outcome]  # fmt: skip

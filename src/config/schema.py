@@ -169,6 +169,7 @@ class ReportConfig:
     out: str = MISSING
     source: SourceInput = field(default_factory=SourceInput)
     curves: CurvesInput = field(default_factory=CurvesInput)
+    margins: dict[str, float] = field(default_factory=dict)  # metric -> equivalence margin (conf/margins/)
 
 
 @dataclass
