@@ -53,7 +53,7 @@ def main() -> None:
         curves = read(SourceSpec("monitor", path=[str(args.monitor)], pattern=PATTERN))
         parts["read"] = time.perf_counter() - start
         start = time.perf_counter()
-        aligned = align(curves)
+        aligned = align(curves, curves.axis)
         found = bounds(curves, None, None, "CartPole-v1")
         parts["align"] = time.perf_counter() - start
         start = time.perf_counter()

@@ -30,10 +30,14 @@ source:                   # runs another tool trained, instead of a sweep (src/s
   import_runs: true       # monitor, tensorboard, table: import the runs into mlflow.experiment first (once)
 
 curves:                   # how those runs' curves are aligned and bounded (src/analysis/aligned.py)
-  axis: episodes          # episodes: each run's points in order, cut to the shortest run's; steps: a common grid of
-                          # logged steps (SB3: environment steps), each run's latest value at or before each step
+  axis: null              # null: the source's own axis, steps for Monitor and TensorBoard files (runs that train for
+                          # a number of steps), else episodes. episodes: each run's points in order, cut to the
+                          # shortest run's; steps: a common grid of logged steps, each run's latest value at or
+                          # before each step
   points: null            # axis steps: the grid's points (null: the fewest any run has on it)
-  min_fraction: 0.5       # runs shorter than this x the median run (points, or last step) are listed and left out
+  min_fraction: null      # runs shorter than this x the median run (points, or last step) are listed and left out;
+                          # null: 0.5, and the report stops where the runs left out all fall in one level of a
+                          # setting (it would compare that level's longer runs only); set it to report anyway
   r_min: null             # the least and greatest return of an episode (eqs. 5 and 8); null: from curves.env_id
   r_max: null
   env_id: null            # the env whose bounds apply (this project's presets, else its reward range); null: the

@@ -18,9 +18,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from src.analysis.aligned import align, bounds, report_curves
+from src.analysis.aligned import MIN_FRACTION, align, bounds, left_out_by_level, report_curves
 from src.cli import run_command
 from src.config.location import CONFIG_PATH
+from src.sources.curves import SourceError
 from src.sources.imports import import_runs
 from src.sources.read import SourceSpec, read
 from src.sweep import report
@@ -49,7 +50,15 @@ def report_source(cfg: DictConfig) -> Path:
         step_column=source.step_column,
     )
     curves = read(spec, client_for(uri) if source.kind == "mlflow" else None)
-    aligned = align(curves, cfg.curves.axis, cfg.curves.points, cfg.curves.min_fraction)
+    min_fraction = MIN_FRACTION if cfg.curves.min_fraction is None else cfg.curves.min_fraction
+    aligned = align(curves, cfg.curves.axis or curves.axis, cfg.curves.points, min_fraction)
+    biased = left_out_by_level(curves, aligned.skipped)
+    if biased and cfg.curves.min_fraction is None:
+        raise SourceError(
+            f"runs left out for being short bias a comparison ({'; '.join(biased)}): align on "
+            "curves.axis=steps where the runs trained for a number of steps, or set curves.min_fraction (0 keeps "
+            "every run of at least 2 points) to report anyway, with the bias stated"
+        )
     found_bounds = bounds(curves, cfg.curves.r_min, cfg.curves.r_max, cfg.curves.env_id)
     if source.kind != "mlflow" and source.import_runs:
         tracker = Tracker(uri, cfg.mlflow.experiment)

@@ -261,23 +261,25 @@ def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys
     setup_of = {run: run.split("/")[0].removeprefix("lr=") for run in folders}
     pattern = r"source.pattern='lr=(?P<lr>[^/]+)/seed(?P<seed>\d+)'"
     monitor = ("source.kind=monitor", f"source.path={tmp_path / 'sb3' / 'monitor'}", pattern)
-    # SB3 Monitor, per episode (axis episodes: each run cut to the fewest episodes)
+    # SB3 Monitor with the defaults: on environment steps, every run kept
     returns = {run: _monitor_returns(folder) for run, folder in folders.items()}
-    n = min(map(len, returns.values()))
-    folder = command("monitor", *monitor, "mlflow.experiment=sb3")
-    _check_report(folder, {run: r[:n] for run, r in returns.items()}, setup_of, 500.0)
-    # the same on environment steps
     steps = {
         run: pd.read_csv(f / "monitor.csv", skiprows=1)["l"].cumsum().to_numpy(float) for run, f in folders.items()
     }
-    folder = command("monitor_steps", *monitor, "curves.axis=steps", "source.import_runs=false")
+    folder = command("monitor", *monitor, "mlflow.experiment=sb3")
     _check_report(folder, _grid({run: (steps[run], returns[run]) for run in folders}), setup_of, 500.0)
+    assert "axis steps" in (folder / "report.md").read_text()
+    # the same per episode (axis episodes: each run cut to the fewest episodes; min_fraction 0 keeps every run)
+    n = min(map(len, returns.values()))
+    keep = "curves.min_fraction=0"
+    folder = command("monitor_episodes", *monitor, "curves.axis=episodes", keep, "source.import_runs=false")
+    _check_report(folder, {run: r[:n] for run, r in returns.items()}, setup_of, 500.0)
     # importing the Monitor files again adds nothing; the imported runs report alike through the mlflow source
     command("again", *monitor, "mlflow.experiment=sb3")
     client = MlflowClient(uri)
     imported = client.search_runs([client.get_experiment_by_name("sb3").experiment_id], runs_filter(RunKind.IMPORTED))
     assert len(imported) == 6 and {r.data.tags[Tag.SOURCE] for r in imported} == {"monitor"}
-    folder = command("mlflow", "source.kind=mlflow", "source.experiment=sb3", "source.setup=[lr]")
+    folder = command("mlflow", "source.kind=mlflow", "source.experiment=sb3", "source.setup=[lr]", keep)
     runs = pd.read_csv(folder / "runs.csv").set_index("seed")
     assert sorted(runs["convergence_stability"]) == pytest.approx(
         sorted(metrics.convergence_stability(r[:n], 0, 500) for r in returns.values())
@@ -296,7 +298,8 @@ def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys
         for e, r in enumerate(curve)
     ]
     pd.DataFrame(rows).to_csv(tmp_path / "table.csv", index=False)
-    folder = command("table", "source.kind=table", f"source.path={tmp_path / 'table.csv'}", "mlflow.experiment=table")
+    table = ("source.kind=table", f"source.path={tmp_path / 'table.csv'}", "mlflow.experiment=table", keep)
+    folder = command("table", *table)
     _check_report(folder, {run: r[:n] for run, r in returns.items()}, setup_of, 500.0)
     # a plain loop that logs to MLflow itself
     run_ids = plain_loop(uri, "plain-loop", range(3))
@@ -306,3 +309,39 @@ def test_the_report_on_real_stable_baselines3_runs(tmp_path, monkeypatch, capsys
     for run_id, curve in history.items():
         assert runs.at[run_id, "convergence_stability"] == pytest.approx(metrics.convergence_stability(curve, 0, 500))
     assert "noise" in (folder / "report.md").read_text()
+
+
+def _write_monitor(folder: Path, lengths: list[int], returns: list[float]) -> None:
+    """An SB3 Monitor file as SB3 2.9 writes it: a JSON header line, then r, l, t per episode."""
+    folder.mkdir(parents=True)
+    rows = "".join(f"{r},{n},{k + 1}.0\n" for k, (r, n) in enumerate(zip(returns, lengths, strict=True)))
+    (folder / "monitor.csv").write_text('#{"t_start": 0.0, "env_id": "CartPole-v1"}\nr,l,t\n' + rows)
+
+
+def test_monitor_runs_that_learn_are_kept_by_default_and_a_biased_cut_is_refused(tmp_path, monkeypatch):
+    """Runs trained for 2,000 steps: the learners (lr 1e-3) finish 10 long episodes, the others 100 short ones. On
+    episodes the learners would be left out as too short, all at one level: the defaults align on steps and keep
+    them; an episodes axis stops with the bias named, unless min_fraction is set, which reports it."""
+    rng = np.random.default_rng(0)
+    for seed in range(3):
+        _write_monitor(tmp_path / "runs" / "lr=0.001" / f"seed{seed}", [200] * 10, list(rng.uniform(150, 200, 10)))
+        _write_monitor(tmp_path / "runs" / "lr=0.0001" / f"seed{seed}", [20] * 100, list(rng.uniform(15, 25, 100)))
+    store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    source = ["source.kind=monitor", f"source.path={tmp_path / 'runs'}", "source.import_runs=false", store]
+    source.append("source.pattern='lr=(?P<lr>[^/]+)/seed(?P<seed>\\d+)$'")
+
+    def report(out: str, *overrides: str) -> Path:
+        monkeypatch.setattr(sys, "argv", ["src.report", *source, *overrides, f"out={tmp_path / out}"])
+        report_command.main()
+        return tmp_path / out / "report"
+
+    runs = pd.read_csv(report("default") / "runs.csv")
+    assert len(runs) == 6 and ("skipped" not in runs or runs["skipped"].isna().all())
+    with pytest.raises(SystemExit) as stopped:
+        report("episodes", "curves.axis=episodes")
+    assert "lr: all 3 runs left out are at lr=0.001" in str(stopped.value) and "curves.min_fraction" in str(
+        stopped.value
+    )
+    assert not (tmp_path / "episodes").exists()
+    text = (report("anyway", "curves.axis=episodes", "curves.min_fraction=0.5") / "report.md").read_text()
+    assert "Biased comparison: lr: all 3 runs left out are at lr=0.001" in text

@@ -34,6 +34,7 @@ from src.engine.envs import return_bounds
 from src.sources.curves import Curves, SourceError
 
 AXES = ("episodes", "steps")
+MIN_FRACTION = 0.5  # a run shorter than this x the median run is left out, unless the key min_fraction says else
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,28 @@ def align(curves: Curves, axis: str = "episodes", points: int | None = None, min
     return Aligned(jobs, skipped, note)
 
 
+def left_out_by_level(curves: Curves, skipped: pd.DataFrame) -> list[str]:
+    """Each setting whose levels lose runs unevenly to ``skipped``: every left-out run is at one level, which loses
+    a larger share of its runs than the other levels do. A comparison of that setting then sees that level's
+    survivors only (longer runs: the learners, on an episodes axis), which biases it."""
+    if not len(skipped):
+        return []
+    first = curves.table.drop_duplicates("run").set_index("run")
+    found = []
+    for setting in curves.settings:
+        levels = first[setting].astype(str)
+        if levels.nunique() < 2:
+            continue
+        lost = levels.loc[skipped["run"]].value_counts()
+        if len(lost) == 1:
+            level = lost.index[0]
+            found.append(
+                f"{setting}: all {int(lost.iloc[0])} runs left out are at {setting}={level} (of its "
+                f"{int((levels == level).sum())} runs), so its comparisons see that level's longer runs only"
+            )
+    return found
+
+
 def _constant(curves: Curves, key: str) -> str | None:
     """The value of a setting that every run shares, else None."""
     if key not in curves.table:
@@ -193,6 +216,7 @@ def report_curves(
         listed = "; ".join(f"{row.run} ({row.reason})" for row in aligned.skipped.head(10).itertuples())
         more = f"; and {len(aligned.skipped) - 10} more" if len(aligned.skipped) > 10 else ""
         notes.append(f"{len(aligned.skipped)} runs left out, listed in runs.csv (column skipped): {listed}{more}.")
+        notes += [f"Biased comparison: {text}." for text in left_out_by_level(curves, aligned.skipped)]
     table = analyze(jobs, r_min, r_max)
     found, _ = write_outputs(table, jobs, folder, r_min, r_max, notes, aligned.skipped, margins=margins)
     return found

@@ -152,9 +152,9 @@ class SourceInput:
 class CurvesInput:
     """How the curves of runs another tool trained are aligned and bounded (``src.analysis.aligned``)."""
 
-    axis: str = MISSING
+    axis: Optional[str] = None  # noqa: UP045
     points: Optional[int] = None  # noqa: UP045
-    min_fraction: float = MISSING
+    min_fraction: Optional[float] = None  # noqa: UP045
     r_min: Optional[float] = None  # noqa: UP045
     r_max: Optional[float] = None  # noqa: UP045
     env_id: Optional[str] = None  # noqa: UP045

@@ -47,6 +47,7 @@ class Curves:
     source: str  # mlflow, monitor, tensorboard, table
     metric: str  # what the returns are: episode_return, rollout/ep_rew_mean, ...
     step: str  # what a logged step counts, in words ("environment steps", "the logged step")
+    axis: str = "episodes"  # the x axis the source's runs share: steps where they train for a number of steps
 
     @property
     def settings(self) -> list[str]:

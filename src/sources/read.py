@@ -145,7 +145,7 @@ def monitor_folders(spec: SourceSpec) -> Curves:
         runs.append(
             RunCurve(relative, seed, _selected(spec, settings, relative), str(folder.resolve()), steps, episodes["r"])
         )
-    return Curves(curve_table(runs, ", ".join(spec.path)), "monitor", "episode_return", "environment steps")
+    return Curves(curve_table(runs, ", ".join(spec.path)), "monitor", "episode_return", "environment steps", "steps")
 
 
 def tensorboard_files(spec: SourceSpec) -> Curves:
@@ -176,7 +176,7 @@ def tensorboard_files(spec: SourceSpec) -> Curves:
         raise SourceError(
             f"{', '.join(spec.path)}: no event file logs the tag {metric!r}; they log {sorted(tags)[:20]}"
         )
-    return Curves(curve_table(runs, ", ".join(spec.path)), "tensorboard", metric, "the logged step")
+    return Curves(curve_table(runs, ", ".join(spec.path)), "tensorboard", metric, "the logged step", "steps")
 
 
 def table_file(spec: SourceSpec) -> Curves:
