@@ -14,13 +14,14 @@ sweep_id: null            # null: the latest sweep of mlflow.experiment
 out: .                    # the report goes to OUT/report/
 
 source:                   # runs another tool trained, instead of a sweep (src/sources/read.py)
-  kind: null              # mlflow | monitor (SB3) | tensorboard | table (CSV or parquet); null: this project's sweep
+  kind: null              # mlflow | monitor (SB3) | tensorboard | table (CSV or parquet) | zoo (RL Zoo logs/);
+                          # null: this project's sweep
   path: []                # monitor, tensorboard, table: a file or folder, or a list of them
   experiment: null        # mlflow: the experiment to read (null: mlflow.experiment)
   runs: []                # mlflow: run ids instead (default: the experiment's finished runs)
   filter: ""              # mlflow: an MLflow search filter, e.g. "params.algo = 'dqn'"
-  metric: null            # the curve; null: episode_return (mlflow, monitor), rollout/ep_rew_mean (tensorboard),
-                          # return (table)
+  metric: null            # the curve; null: episode_return (mlflow, monitor, zoo), rollout/ep_rew_mean
+                          # (tensorboard), return (table); zoo: eval, its evaluations' mean return
   seed: seed              # the param, tag, column or pattern group that names the seed
   setup: []               # the params that define a setup ([]: every param but the seed)
   pattern: '(?:(?P<setup>.+)/)?[^/]*?(?P<seed>\d+)$'  # monitor, tensorboard: a regex on each run folder's path
@@ -30,8 +31,8 @@ source:                   # runs another tool trained, instead of a sweep (src/s
   import_runs: true       # monitor, tensorboard, table: import the runs into mlflow.experiment first (once)
 
 curves:                   # how those runs' curves are aligned and bounded (src/analysis/aligned.py)
-  axis: null              # null: the source's own axis, steps for Monitor and TensorBoard files (runs that train for
-                          # a number of steps), else episodes. episodes: each run's points in order, cut to the
+  axis: null              # null: the source's own axis, steps for Monitor, TensorBoard and Zoo logs (runs that
+                          # train for a number of steps), else episodes. episodes: each run's points in order, cut to the
                           # shortest run's; steps: a common grid of logged steps, each run's latest value at or
                           # before each step
   points: null            # axis steps: the grid's points (null: the fewest any run has on it)

@@ -345,3 +345,79 @@ def test_monitor_runs_that_learn_are_kept_by_default_and_a_biased_cut_is_refused
     assert not (tmp_path / "episodes").exists()
     text = (report("anyway", "curves.axis=episodes", "curves.min_fraction=0.5") / "report.md").read_text()
     assert "Biased comparison: lr: all 3 runs left out are at lr=0.001" in text
+
+
+def _write_zoo_run(folder: Path, args: dict, config: dict, episodes: list[list[tuple[float, int, float]]]) -> None:
+    """A Zoo run folder as rl-zoo3 2.9 writes it: ``N.monitor.csv`` per env (r, l, t rows), and ``ENV/args.yml`` and
+    ``ENV/config.yml`` dumped by PyYAML from OrderedDicts (the Zoo's ``_save_config``)."""
+    from collections import OrderedDict
+
+    import yaml
+
+    params = folder / args["env"]
+    params.mkdir(parents=True)
+    (params / "args.yml").write_text(yaml.dump(OrderedDict(sorted(args.items()))))
+    (params / "config.yml").write_text(yaml.dump(OrderedDict(sorted(config.items()))))
+    for env, rows in enumerate(episodes):
+        text = "".join(f"{r},{n},{t}\n" for r, n, t in rows)
+        (folder / f"{env}.monitor.csv").write_text(f'#{{"t_start": 0.0, "env_id": "{args["env"]}"}}\nr,l,t\n{text}')
+
+
+def test_zoo_logs_take_the_seed_from_args_yml_and_merge_the_envs(tmp_path, monkeypatch):
+    """Two algos x two seeds, their EXPIDs in the other order than their seeds (as parallel runs take them): each run
+    gets the seed of its args.yml, the algo as a setting, both envs' episodes merged in time order, and the
+    hyperparameters only where its algo's runs vary them. The report compares the algos; run again, it imports
+    nothing twice."""
+    rng = np.random.default_rng(1)
+    seeds = {("dqn", 1): 7, ("dqn", 2): 3, ("ppo", 1): 3, ("ppo", 2): 7}
+    expected = {}
+    for (algo, expid), seed in seeds.items():
+        env_a = [(float(rng.uniform(10, 200)), 20, 2.0 * k + 1) for k in range(15)]
+        env_b = [(float(rng.uniform(10, 200)), 25, 2.0 * k + 2) for k in range(15)]
+        args = {"algo": algo, "env": "CartPole-v1", "seed": seed, "n_timesteps": -1, "hyperparams": None}
+        config = {"learning_rate": 0.0023 if algo == "dqn" else 0.001, "policy_kwargs": "dict(net_arch=[256, 256])"}
+        config |= {"n_steps": 32 * expid} if algo == "ppo" else {}  # a hyperparameter the ppo runs vary
+        _write_zoo_run(tmp_path / "logs" / algo / f"CartPole-v1_{expid}", args, config, [env_a, env_b])
+        merged = sorted(env_a + env_b, key=lambda row: row[2])  # SB3's load_results: by time
+        expected[f"{algo}/CartPole-v1_{expid}"] = (
+            seed,
+            np.cumsum([n for _, n, _ in merged]),
+            [r for r, _, _ in merged],
+        )
+    curves = read(SourceSpec("zoo", path=[str(tmp_path / "logs")]))
+    assert curves.axis == "steps" and curves.source == "zoo"
+    first = curves.table.drop_duplicates("run").set_index("run")
+    assert {run: int(first.at[run, "seed"]) for run in first.index} == {run: e[0] for run, e in expected.items()}
+    assert set(curves.settings) == {"algo", "env.id", "n_steps"}  # learning_rate only restates the algo
+    assert first.at["dqn/CartPole-v1_1", "algo"] == "dqn" and first.at["ppo/CartPole-v1_2", "n_steps"] == "64"
+    for run, (_, steps, returns) in expected.items():
+        points = curves.table[curves.table["run"] == run]
+        assert list(points["step"]) == list(steps) and list(points["return"]) == pytest.approx(returns)
+    store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    argv = ["src.report", "source.kind=zoo", f"source.path={tmp_path / 'logs'}", "source.setup=[algo,env.id]", store]
+    for out in ("first", "again"):
+        monkeypatch.setattr(sys, "argv", [*argv, f"out={tmp_path / out}"])
+        report_command.main()
+    client = MlflowClient(store.split("=", 1)[1])
+    imported = client.search_runs([client.get_experiment_by_name("ddqn-stability").experiment_id],
+                                  runs_filter(RunKind.IMPORTED))  # fmt: skip
+    assert len(imported) == 4 and {r.data.tags[Tag.SOURCE] for r in imported} == {"zoo"}
+    text = (tmp_path / "again" / "report" / "report.md").read_text()
+    assert "### algo" in text and "axis steps" in text
+
+
+def test_zoo_evaluations_are_a_second_curve_and_bad_zoo_folders_say_what_is_wrong(tmp_path):
+    args = {"algo": "dqn", "env": "CartPole-v1", "seed": 0}
+    _write_zoo_run(tmp_path / "logs" / "dqn" / "CartPole-v1_1", args, {}, [[(10.0, 10, 1.0), (20.0, 12, 2.0)]])
+    folder = tmp_path / "logs" / "dqn" / "CartPole-v1_1"
+    with pytest.raises(SourceError, match="no evaluations.npz"):
+        read(SourceSpec("zoo", path=[str(tmp_path / "logs")], metric="eval"))
+    np.savez(folder / "evaluations.npz", timesteps=np.array([100, 200]), results=np.array([[10.0, 20.0], [30.0, 50.0]]))
+    curves = read(SourceSpec("zoo", path=[str(tmp_path / "logs")], metric="eval"))
+    assert list(curves.table["step"]) == [100, 200] and list(curves.table["return"]) == [15.0, 40.0]
+    (folder / "CartPole-v1" / "args.yml").write_text("- not a mapping\n")
+    with pytest.raises(SourceError, match="the Zoo writes a mapping here"):
+        read(SourceSpec("zoo", path=[str(tmp_path / "logs")]))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SourceError, match="no Zoo run folders"):
+        read(SourceSpec("zoo", path=[str(tmp_path / "empty")]))

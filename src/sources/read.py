@@ -6,6 +6,8 @@
   each episode a point at the environment steps done by its end.
 - ``tensorboard``: TensorBoard event files, one run per folder, the points of one scalar tag (``tbparse``).
 - ``table``: a CSV or parquet table with columns run, seed, setting..., step, return.
+- ``zoo``: RL Baselines3 Zoo log folders (``logs/ALGO/ENV_EXPID/``, ``src.sources.zoo``): the seed, algo and env
+  from each run's ``args.yml``, the hyperparameters its algo's runs vary from its ``config.yml``.
 
 Folder sources take the seed and the settings from the folder's path (``match_folder``).
 """
@@ -14,7 +16,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pandas as pd
@@ -22,11 +24,12 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from src.sources.curves import DEFAULT_PATTERN, Curves, RunCurve, SourceError, curve_table, match_folder
+from src.sources.zoo import EVAL, varied_within_algo, zoo_runs
 from src.tracking.connection import search_all
 from src.tracking.run_schema import RunKind, Tag
 from src.tracking.sqlstore import metric_points
 
-SOURCES = ("mlflow", "monitor", "tensorboard", "table")
+SOURCES = ("mlflow", "monitor", "tensorboard", "table", "zoo")
 AGGREGATES = {str(k) for k in (RunKind.SWEEP, RunKind.SETUP, RunKind.TRIAL, RunKind.EVALUATION)}
 DEFAULT_METRIC = {"mlflow": "episode_return", "monitor": "episode_return", "tensorboard": "rollout/ep_rew_mean"}
 
@@ -61,7 +64,8 @@ def read(spec: SourceSpec, client: MlflowClient | None = None) -> Curves:
     missing = [p for p in spec.path if not Path(p).exists()]
     if missing:
         raise SourceError(f"source {spec.source}: no such file or folder: {missing}")
-    return {"monitor": monitor_folders, "tensorboard": tensorboard_files, "table": table_file}[spec.source](spec)
+    readers = {"monitor": monitor_folders, "tensorboard": tensorboard_files, "table": table_file, "zoo": zoo_logs}
+    return readers[spec.source](spec)
 
 
 def _selected(spec: SourceSpec, settings: dict[str, str], where: str) -> dict[str, str]:
@@ -177,6 +181,21 @@ def tensorboard_files(spec: SourceSpec) -> Curves:
             f"{', '.join(spec.path)}: no event file logs the tag {metric!r}; they log {sorted(tags)[:20]}"
         )
     return Curves(curve_table(runs, ", ".join(spec.path)), "tensorboard", metric, "the logged step", "steps")
+
+
+def zoo_logs(spec: SourceSpec) -> Curves:
+    """RL Baselines3 Zoo log folders (``src.sources.zoo``): per run, its Monitor files' episodes at environment
+    steps (``spec.metric`` ``eval``: its evaluations' mean return at their timesteps); settings ``algo``, ``env.id``
+    and the hyperparameters that its algo's runs vary."""
+    metric = spec.metric or "episode_return"
+    found = zoo_runs(list(spec.path), EVAL if metric == EVAL else "episode_return")
+    varied = varied_within_algo(found)
+    runs = [
+        replace(run, settings=_selected(spec, run.settings | {k: v for k, v in hp.items() if k in varied}, run.run))
+        for run, hp in found
+    ]
+    what = "timesteps of the evaluations" if metric == EVAL else "environment steps"
+    return Curves(curve_table(runs, ", ".join(spec.path)), "zoo", metric, what, "steps")
 
 
 def table_file(spec: SourceSpec) -> Curves:
