@@ -32,9 +32,9 @@ source:                   # runs another tool trained, instead of a sweep (src/s
 
 curves:                   # how those runs' curves are aligned and bounded (src/analysis/aligned.py)
   axis: null              # null: the source's own axis, steps for Monitor, TensorBoard and Zoo logs (runs that
-                          # train for a number of steps), else episodes. episodes: each run's points in order, cut to the
-                          # shortest run's; steps: a common grid of logged steps, each run's latest value at or
-                          # before each step
+                          # train for a number of steps), else episodes. episodes: each run's points in order, cut
+                          # to the shortest run's; steps: a common grid of logged steps, each run's latest value
+                          # at or before each step
   points: null            # axis steps: the grid's points (null: the fewest any run has on it)
   min_fraction: null      # runs shorter than this x the median run (points, or last step) are listed and left out;
                           # null: 0.5, and the report stops where the runs left out all fall in one level of a
