@@ -24,8 +24,9 @@ source:                   # runs another tool trained, instead of a sweep (src/s
                           # (tensorboard), return (table); zoo: eval, its evaluations' mean return
   seed: seed              # the param, tag, column or pattern group that names the seed
   setup: []               # the params that define a setup ([]: every param but the seed)
-  pattern: '(?:(?P<setup>.+)/)?[^/]*?(?P<seed>\d+)$'  # monitor, tensorboard: a regex on each run folder's path
-                          # (below source.path); group seed is the seed, each other group a setting (__ for a dot)
+  pattern: null           # monitor, tensorboard: a regex on each run folder's path (below source.path); group seed
+                          # is the seed, each other group a setting (__ for a dot). null: CleanRL's fields for its
+                          # folders (ENV__EXP__SEED__TIME), else the trailing number (src.sources.curves)
   run_column: run         # table: the columns of the run's name and of its steps
   step_column: step
   import_runs: true       # monitor, tensorboard, table: import the runs into mlflow.experiment first (once)

@@ -17,7 +17,6 @@ from src.config.containers import copied, plain
 from src.config.schema import settle_for_env
 from src.engine.spec import AgentSpec, SharedSpec, check_specs
 from src.execution.plan import resolved_job
-from src.sources.curves import DEFAULT_PATTERN
 from tests.conftest import CONF
 
 
@@ -114,7 +113,7 @@ def test_the_report_keys_are_typed():
         assert (cfg.sweep_id, cfg.out, cfg.source.path, cfg.curves.r_min, cfg.curves.r_max) == (
             "abc", "elsewhere", "c.csv", -500.0, None
         )  # fmt: skip
-        assert cfg.source.pattern == DEFAULT_PATTERN  # the command's default is the readers'
+        assert cfg.source.pattern is None  # the readers' own: CleanRL's fields, else DEFAULT_PATTERN
         with pytest.raises(ConfigCompositionException, match="curves.r_max"):
             compose("report", ["curves.r_max=high"])
         with pytest.raises(ConfigCompositionException, match="curves.points"):

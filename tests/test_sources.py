@@ -421,3 +421,40 @@ def test_zoo_evaluations_are_a_second_curve_and_bad_zoo_folders_say_what_is_wron
     (tmp_path / "empty").mkdir()
     with pytest.raises(SourceError, match="no Zoo run folders"):
         read(SourceSpec("zoo", path=[str(tmp_path / "empty")]))
+
+
+def test_cleanrl_runs_get_their_seed_from_cleanrls_folder_name(tmp_path, monkeypatch):
+    """TensorBoard logs as CleanRL's dqn.py writes them (torch's SummaryWriter into
+    runs/{env_id}__{exp_name}__{seed}__{unix time}, charts/episodic_return at global_step): the seed is the third
+    field, not the trailing timestamp, env id and exp_name are settings, and the metric is CleanRL's by default."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    rng = np.random.default_rng(3)
+    written = {}
+    for exp_name in ("dqn", "dqn_atari_lr"):
+        for seed in (1, 2):
+            run = f"CartPole-v1__{exp_name}__{seed}__{1766500000 + 7 * seed + len(exp_name)}"
+            writer = SummaryWriter(str(tmp_path / "runs" / run))
+            writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n|seed|{seed}|")
+            steps = np.cumsum(rng.integers(10, 60, 30))
+            returns = rng.uniform(10, 200, 30)
+            for step, value in zip(steps, returns, strict=True):
+                writer.add_scalar("charts/episodic_return", float(value), int(step))
+                writer.add_scalar("losses/td_loss", float(value) / 100, int(step))
+            writer.close()
+            written[run] = (seed, exp_name, steps, returns)
+    curves = read(SourceSpec("tensorboard", path=[str(tmp_path / "runs")]))
+    assert curves.metric == "charts/episodic_return" and curves.axis == "steps"
+    first = curves.table.drop_duplicates("run").set_index("run")
+    for run, (seed, exp_name, steps, returns) in written.items():
+        assert (int(first.at[run, "seed"]), first.at[run, "exp_name"], first.at[run, "env.id"]) == (
+            seed, exp_name, "CartPole-v1"
+        )  # fmt: skip
+        points = curves.table[curves.table["run"] == run]
+        assert list(points["step"]) == list(steps) and list(points["return"]) == pytest.approx(list(returns))
+    store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    argv = ["src.report", "source.kind=tensorboard", f"source.path={tmp_path / 'runs'}", store, f"out={tmp_path}"]
+    monkeypatch.setattr(sys, "argv", argv)
+    report_command.main()
+    runs = pd.read_csv(tmp_path / "report" / "runs.csv")
+    assert sorted(runs["seed"]) == [1, 1, 2, 2] and "### exp_name" in (tmp_path / "report" / "report.md").read_text()

@@ -142,7 +142,7 @@ class SourceInput:
     metric: Optional[str] = None  # noqa: UP045
     seed: str = MISSING
     setup: list[str] = field(default_factory=list)
-    pattern: str = MISSING
+    pattern: Optional[str] = None  # noqa: UP045
     run_column: str = MISSING
     step_column: str = MISSING
     import_runs: bool = MISSING

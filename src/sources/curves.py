@@ -21,6 +21,16 @@ from src.tracking.run_schema import setup_key
 CORE = ("run", "setup", "seed", "step", "return", "source_path")
 # A folder's last part ends in the seed; the folders above it, if any, name the setup.
 DEFAULT_PATTERN = r"(?:(?P<setup>.+)/)?[^/]*?(?P<seed>\d+)$"
+# CleanRL's run folders, runs/{env_id}__{exp_name}__{seed}__{unix time}: the seed is the third field, not the last.
+CLEANRL_PATTERN = r"(?:(?P<setup>.+)/)?(?P<env__id>[^/]+?)__(?P<exp_name>[^/]+?)__(?P<seed>\d+)__\d+$"
+
+
+def folder_pattern(relative: str, given: str | None) -> str:
+    """The pattern of a run folder: the one given, else CleanRL's for a folder named as CleanRL names its runs,
+    else ``DEFAULT_PATTERN``."""
+    if given:
+        return given
+    return CLEANRL_PATTERN if re.search(CLEANRL_PATTERN, relative) else DEFAULT_PATTERN
 
 
 class SourceError(ValueError):

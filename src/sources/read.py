@@ -23,7 +23,7 @@ import pandas as pd
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
-from src.sources.curves import DEFAULT_PATTERN, Curves, RunCurve, SourceError, curve_table, match_folder
+from src.sources.curves import Curves, RunCurve, SourceError, curve_table, folder_pattern, match_folder
 from src.sources.zoo import EVAL, varied_within_algo, zoo_runs
 from src.tracking.connection import search_all
 from src.tracking.run_schema import RunKind, Tag
@@ -31,7 +31,7 @@ from src.tracking.sqlstore import metric_points
 
 SOURCES = ("mlflow", "monitor", "tensorboard", "table", "zoo")
 AGGREGATES = {str(k) for k in (RunKind.SWEEP, RunKind.SETUP, RunKind.TRIAL, RunKind.EVALUATION)}
-DEFAULT_METRIC = {"mlflow": "episode_return", "monitor": "episode_return", "tensorboard": "rollout/ep_rew_mean"}
+TENSORBOARD_METRICS = ("rollout/ep_rew_mean", "charts/episodic_return")  # SB3's logger, CleanRL's
 
 
 @dataclass
@@ -46,7 +46,8 @@ class SourceSpec:
     metric: str | None = None  # the curve (episode_return; tensorboard: rollout/ep_rew_mean; table: return)
     seed: str = "seed"  # the param, tag, column or pattern group that names the seed
     setup: Sequence[str] = field(default_factory=tuple)  # the params that define a setup (default: all but the seed)
-    pattern: str = DEFAULT_PATTERN  # folder sources: a regex with named groups on each run folder's path
+    pattern: str | None = None  # folder sources: a regex with named groups on each run folder's path (None:
+    # CleanRL's fields for folders CleanRL names, else DEFAULT_PATTERN: the trailing number is the seed)
     run_column: str = "run"  # table: the columns of the run's name and its steps
     step_column: str = "step"
 
@@ -81,7 +82,7 @@ def _selected(spec: SourceSpec, settings: dict[str, str], where: str) -> dict[st
 def mlflow_runs(client: MlflowClient, spec: SourceSpec) -> Curves:
     """Finished runs of the experiment (or the given run ids), without this project's aggregate runs (sweeps,
     setups, trials, evaluations); the seed from the param or tag ``spec.seed``."""
-    metric = spec.metric or DEFAULT_METRIC["mlflow"]
+    metric = spec.metric or "episode_return"
     if spec.runs:
         try:
             found = [client.get_run(run_id) for run_id in spec.runs]
@@ -142,7 +143,7 @@ def monitor_folders(spec: SourceSpec) -> Curves:
             ]
         except (LoadMonitorResultsError, AssertionError, json.JSONDecodeError, KeyError) as error:
             raise SourceError(f"{folder}: not a Monitor file SB3 can read ({error or 'no # header line'})") from None
-        seed, settings = match_folder(relative, spec.pattern, spec.seed)
+        seed, settings = match_folder(relative, folder_pattern(relative, spec.pattern), spec.seed)
         env_ids = {h.get("env_id") for h in headers} - {None}
         settings |= {"env.id": env_ids.pop()} if len(env_ids) == 1 else {}
         steps = episodes["l"].cumsum().to_numpy()
@@ -154,32 +155,27 @@ def monitor_folders(spec: SourceSpec) -> Curves:
 
 def tensorboard_files(spec: SourceSpec) -> Curves:
     """TensorBoard event files (``tbparse``): one run per folder of event files, the points of the scalar tag
-    ``spec.metric`` at their global steps (for SB3, environment steps)."""
+    ``spec.metric`` at their global steps (for SB3 and CleanRL, environment steps). Without ``spec.metric``: SB3's
+    ``rollout/ep_rew_mean`` where the files log it, else CleanRL's ``charts/episodic_return``."""
     from tbparse import SummaryReader
 
-    metric = spec.metric or DEFAULT_METRIC["tensorboard"]
-    runs, tags = [], set()
-    for folder, relative in _folders(spec, "events.out.tfevents.*"):
-        scalars = SummaryReader(str(folder), event_types={"scalars"}).scalars
-        if scalars.empty:
-            scalars = pd.DataFrame(columns=["step", "tag", "value"])
-        tags |= set(scalars["tag"])
-        points = scalars[scalars["tag"] == metric].sort_values("step")
-        seed, settings = match_folder(relative, spec.pattern, spec.seed)
-        runs.append(
-            RunCurve(
-                relative,
-                seed,
-                _selected(spec, settings, relative),
-                str(folder.resolve()),
-                points["step"],
-                points["value"],
-            )
-        )
+    folders = _folders(spec, "events.out.tfevents.*")
+    scalars = {}
+    for folder, relative in folders:
+        found = SummaryReader(str(folder), event_types={"scalars"}).scalars
+        scalars[relative] = pd.DataFrame(columns=["step", "tag", "value"]) if found.empty else found
+    tags = set().union(*(set(s["tag"]) for s in scalars.values()))
+    metric = spec.metric or next((t for t in TENSORBOARD_METRICS if t in tags), TENSORBOARD_METRICS[0])
     if metric not in tags:
         raise SourceError(
             f"{', '.join(spec.path)}: no event file logs the tag {metric!r}; they log {sorted(tags)[:20]}"
         )
+    runs = []
+    for folder, relative in folders:
+        points = scalars[relative][scalars[relative]["tag"] == metric].sort_values("step")
+        seed, settings = match_folder(relative, folder_pattern(relative, spec.pattern), spec.seed)
+        selected = _selected(spec, settings, relative)
+        runs.append(RunCurve(relative, seed, selected, str(folder.resolve()), points["step"], points["value"]))
     return Curves(curve_table(runs, ", ".join(spec.path)), "tensorboard", metric, "the logged step", "steps")
 
 
