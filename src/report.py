@@ -6,12 +6,14 @@
     python -m src.report source.kind=mlflow source.experiment=NAME [source.metric=KEY] [curves.axis=steps] ...
 
 The keys are ``conf/report.yaml``'s. Without ``source.kind`` the latest sweep of the experiment (or ``sweep_id``)
-is reported. A file source's runs are first imported into ``mlflow.experiment`` (once: the same files again add
+is reported. Another tool's runs are reported as a run of kind ``report`` in ``mlflow.experiment``, with a setup run
+per setup as its child, and a file source's runs imported under their setups (once: the same files again add
 nothing). Every input is read and checked before anything is written. docs/your_own_runs.md has the commands.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 from pathlib import Path
 
@@ -22,10 +24,9 @@ from src.analysis.aligned import MIN_FRACTION, align, bounds, left_out_by_level,
 from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.sources.curves import SourceError
-from src.sources.imports import import_runs
 from src.sources.read import SourceSpec, read
-from src.sweep import report
-from src.tracking.connection import client_for, tracking_uri, ui_link
+from src.sweep import report, report_foreign
+from src.tracking.connection import client_for, tracking_uri
 from src.tracking.runs import Tracker
 from src.tracking.sweep_runs import find_sweep
 
@@ -33,8 +34,9 @@ log = logging.getLogger(__name__)
 
 
 def report_source(cfg: DictConfig) -> Path:
-    """Read, align and bound the source's curves (raising SourceError before anything is written), import them
-    (file sources, unless ``source.import_runs=false``), then write the report; its folder."""
+    """Read, align and bound the source's curves (raising SourceError before anything is written), then write the
+    report as MLflow runs (``src.sweep.report_foreign``: importing file sources' runs unless
+    ``source.import_runs=false``) and files; its folder."""
     uri, source = tracking_uri(cfg.mlflow.tracking_uri), cfg.source
     spec = SourceSpec(
         source.kind,
@@ -60,19 +62,12 @@ def report_source(cfg: DictConfig) -> Path:
             "every run of at least 2 points) to report anyway, with the bias stated"
         )
     found_bounds = bounds(curves, cfg.curves.r_min, cfg.curves.r_max, cfg.curves.env_id)
-    if source.kind != "mlflow" and source.import_runs:
-        tracker = Tracker(uri, cfg.mlflow.experiment)
-        with tracker.ending_open_runs():
-            new, held = import_runs(tracker, curves)
-        log.info(
-            "imported %d runs (%d held already); in MLflow's UI: %s",
-            len(new),
-            held,
-            ui_link(uri, tracker.experiment_id),
-        )
     folder = Path(cfg.out) / "report"
     margins = {str(k): float(v) for k, v in cfg.margins.items()}
-    report_curves(curves, aligned, found_bounds, folder, margins)
+    tracker = Tracker(uri, cfg.mlflow.experiment)
+    with tracker.ending_open_runs():
+        write = functools.partial(report_curves, curves, aligned, found_bounds, folder, margins)
+        report_foreign(tracker, curves, write, folder, import_files=source.kind != "mlflow" and source.import_runs)
     return folder
 
 

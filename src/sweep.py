@@ -14,7 +14,7 @@ import logging
 import signal
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,7 +25,10 @@ from omegaconf import DictConfig
 
 from src.execution.batch import JobOutcome
 from src.execution.garbage_collector import objects_set_aside
+from src.sources.curves import Curves
+from src.sources.imports import import_runs
 from src.tracking.connection import search_all, tracking_uri, ui_link
+from src.tracking.credentials import redact
 from src.tracking.provenance import base_tags
 from src.tracking.retries import server_lost
 from src.tracking.run_schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
@@ -34,6 +37,7 @@ from src.tracking.sqlstore import NewRun
 from src.tracking.sweep_runs import Sweep, driver_gone, driver_identity, sweep_id_of
 
 if TYPE_CHECKING:
+    from src.analysis.replication import Reliability
     from src.analysis.sequential import Plan
 
 log = logging.getLogger(__name__)
@@ -188,12 +192,7 @@ def report(
         if setup in existing:  # a rerun of the report updates the setup's run (its params cannot change)
             tracker.reopen(existing[setup])
             run_ids[setup] = existing[setup]
-    tracker.finish(
-        {
-            run_ids[setup]: Record(metrics=summary_metrics({k: row[k] for k in metric_columns if pd.notna(row[k])}))
-            for setup, row in rows.items()
-        }
-    )
+    tracker.finish({run_ids[setup]: setup_record(row, metric_columns) for setup, row in rows.items()})
     folder = Path(out_dir or ".") / "report"
     margins = MARGINS if margins is None else {str(k): float(v) for k, v in margins.items()}
     found, decisions = write_outputs(table, jobs, folder, r_min, r_max, plan=plan, margins=margins)
@@ -209,6 +208,53 @@ def report(
         ui_link(tracker.uri, tracker.experiment_id),
     )
     return table
+
+
+def setup_record(row: pd.Series, metric_columns: list[str]) -> Record:
+    """A setup run's record: its row's metrics (those it has)."""
+    return Record(metrics=summary_metrics({k: row[k] for k in metric_columns if k in row and pd.notna(row[k])}))
+
+
+def report_foreign(
+    tracker: Tracker,
+    curves: Curves,
+    write: Callable[[], tuple[list[Reliability], pd.DataFrame]],
+    folder: Path,
+    import_files: bool,
+) -> None:
+    """The report of runs another tool trained as MLflow runs: a report run (kind ``report``) with the verdicts'
+    metrics and the report's files as artifacts, a setup run per setup as its child with the setup's metrics, and
+    (``import_files``) the runs imported as children of their setups (``src.sources.imports``). ``write`` writes
+    the report's files into ``folder``: (its verdicts, its setup table)."""
+    from src.analysis.tables import sweep_metrics
+
+    paths = sorted(set(curves.table["source_path"]))
+    tags = base_tags(RunKind.REPORT, source=curves.source, source_path=redact(", ".join(paths))[:5000])
+    (report_id,) = tracker.open([NewRun(f"report-{curves.source}", tags, {})])
+    first = curves.table.drop_duplicates("setup").set_index("setup")
+    setups = list(first.index)
+    opened = tracker.open(
+        [
+            NewRun(
+                run_name({k: first.at[s, k] for k in curves.settings})[:250] or "all",
+                base_tags(RunKind.SETUP, setup=s) | {Tag.PARENT: report_id},
+                {k: str(first.at[s, k]) for k in curves.settings},
+            )
+            for s in setups
+        ]
+    )
+    setup_ids = dict(zip(setups, opened, strict=True))
+    if import_files:
+        new, held = import_runs(tracker, curves, setup_ids)
+        log.info("imported %d runs (%d held already)", len(new), held)
+    found, table = write()
+    metric_columns = [c for c in table.columns if c not in ("setup", "seeds", *curves.settings)]
+    rows = {row["setup"]: row for _, row in table.iterrows()}
+    tracker.finish({run_id: setup_record(rows.get(s, pd.Series()), metric_columns) for s, run_id in setup_ids.items()})
+    tracker.log_metrics(report_id, sweep_metrics(found))
+    tracker.log_artifacts(report_id, str(folder), "report")
+    tracker.finish({report_id: Record()})
+    log.info("report run %s; in MLflow's UI: %s", report_id, ui_link(tracker.uri, tracker.experiment_id))
 
 
 def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:

@@ -404,6 +404,21 @@ def test_zoo_logs_take_the_seed_from_args_yml_and_merge_the_envs(tmp_path, monke
     assert len(imported) == 4 and {r.data.tags[Tag.SOURCE] for r in imported} == {"zoo"}
     text = (tmp_path / "again" / "report" / "report.md").read_text()
     assert "### algo" in text and "axis steps" in text
+    # each report is a run of its own, its setups its children, and the imported runs the first one's setups'
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    reports = client.search_runs([experiment], runs_filter(RunKind.REPORT, status="FINISHED"))
+    assert len(reports) == 2 and {r.data.tags[Tag.SOURCE] for r in reports} == {"zoo"}
+    for r in reports:
+        setups = client.search_runs([experiment], f"tags.`{Tag.PARENT}` = '{r.info.run_id}'")
+        assert sorted(s.data.params["algo"] for s in setups) == ["dqn", "ppo"]
+        assert all("convergence_stability_mean" in s.data.metrics for s in setups)
+        assert any(k.startswith(("replication/", "seeds_to_find_margin")) for k in r.data.metrics)
+        assert "report/report.md" in {f.path for f in client.list_artifacts(r.info.run_id, "report")}
+    parents = {r.data.tags[Tag.PARENT] for r in imported}
+    first = min(reports, key=lambda r: r.info.start_time)
+    assert parents == {
+        s.info.run_id for s in client.search_runs([experiment], f"tags.`{Tag.PARENT}` = '{first.info.run_id}'")
+    }
 
 
 def test_zoo_evaluations_are_a_second_curve_and_bad_zoo_folders_say_what_is_wrong(tmp_path):

@@ -201,9 +201,10 @@ def report_curves(
     bounds: tuple[float, float, str],
     folder: Path,
     margins: Mapping[str, float] = MARGINS,
-) -> list[Reliability]:
+) -> tuple[list[Reliability], pd.DataFrame]:
     """The stability report of aligned curves in ``folder`` (``src.analysis.report_files.write_outputs``), saying what
-    was read, how it was aligned, the bounds, and which runs were left out and why. Returns the verdicts."""
+    was read, how it was aligned, the bounds, and which runs were left out and why. Returns the verdicts and the
+    setup table."""
     r_min, r_max, where = bounds
     clipped = [metrics.clip_to_bounds(c, r_min, r_max) for c in aligned.jobs["returns"]]
     jobs = aligned.jobs.assign(returns=[c for c, _ in clipped])
@@ -219,4 +220,4 @@ def report_curves(
         notes += [f"Biased comparison: {text}." for text in left_out_by_level(curves, aligned.skipped)]
     table = analyze(jobs, r_min, r_max)
     found, _ = write_outputs(table, jobs, folder, r_min, r_max, notes, aligned.skipped, margins=margins)
-    return found
+    return found, table

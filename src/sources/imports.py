@@ -7,6 +7,8 @@ curve as the metric the source names (each point at its logged step), and the ta
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 from mlflow.entities import Metric
 
@@ -18,9 +20,10 @@ from src.tracking.runs import Record, Tracker, now_ms
 from src.tracking.sqlstore import NewRun
 
 
-def import_runs(tracker: Tracker, curves: Curves) -> tuple[list[str], int]:
-    """Write the runs of ``curves`` that the tracker's experiment does not hold yet: (the new run ids, how many
-    it held already)."""
+def import_runs(tracker: Tracker, curves: Curves, parents: Mapping[str, str] | None = None) -> tuple[list[str], int]:
+    """Write the runs of ``curves`` that the tracker's experiment does not hold yet, each a child of its setup's
+    run in ``parents`` (setup key -> run id) where given: (the new run ids, how many it held already)."""
+    parents = parents or {}
     table = curves.table
     points = table[np.isfinite(table["step"])]
     if len(points) and not np.array_equal(points["step"], np.round(points["step"])):
@@ -42,7 +45,8 @@ def import_runs(tracker: Tracker, curves: Curves) -> tuple[list[str], int]:
                     setup=run["setup"],
                     source=curves.source,
                     source_path=run["source_path"],
-                ),
+                )
+                | ({Tag.PARENT: parents[run["setup"]]} if run["setup"] in parents else {}),
                 {k: str(run[k]) for k in settings} | {"seed": str(run["seed"])},
             )
             for _, run in new.iterrows()

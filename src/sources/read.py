@@ -30,7 +30,7 @@ from src.tracking.run_schema import RunKind, Tag
 from src.tracking.sqlstore import metric_points
 
 SOURCES = ("mlflow", "monitor", "tensorboard", "table", "zoo")
-AGGREGATES = {str(k) for k in (RunKind.SWEEP, RunKind.SETUP, RunKind.TRIAL, RunKind.EVALUATION)}
+AGGREGATES = {str(k) for k in (RunKind.SWEEP, RunKind.SETUP, RunKind.TRIAL, RunKind.EVALUATION, RunKind.REPORT)}
 TENSORBOARD_METRICS = ("rollout/ep_rew_mean", "charts/episodic_return")  # SB3's logger, CleanRL's
 
 

@@ -20,6 +20,8 @@ class RunKind(StrEnum):
     CONFIRMATION = "confirmation"  # a top trial of a study rerun on fresh seeds; those seeds' job runs are its children
     EVALUATION = "evaluation"  # greedy episodes of a job's saved agent (python -m src.evaluate), a child of the job
     IMPORTED = "imported"  # a run another tool trained, imported from its files (src.sources.imports)
+    REPORT = "report"  # a report of runs another tool trained (python -m src.report source.kind=...); its setups
+    # are its children, and the runs it imported theirs
 
 
 class Tag(StrEnum):
