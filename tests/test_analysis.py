@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from mlflow.tracking import MlflowClient
 from scipy import stats as scipy_stats
 
 from src.analysis import metrics, parallel, stats, tables
@@ -19,6 +20,7 @@ from src.analysis.jobs import outcome_table
 from src.analysis.report_files import write_outputs
 from src.analysis.tables import analyze, setup_metrics
 from src.sources.read import SourceSpec, read
+from src.tracking.run_schema import RunKind, Tag, runs_filter
 
 CURVE = np.array([0, 10, 5, 20, 15, 30, 10, 40, 50, 45.0])  # diffs 10 -5 15 -5 15 -20 30 10 -5
 ROOT = Path(__file__).resolve().parents[1]
@@ -175,8 +177,14 @@ def test_the_report_command_on_a_csv_writes_only_its_report(tmp_path):
     assert out.stdout.strip() == text.strip()  # it prints the report; its logs go to stderr
     assert "Claim 2: minibatch 10 is the most stable" in text and "paired t-test over the seeds" in text
     assert (tmp_path / "report" / "learning_curves.png").exists()
-    # Hydra writes nothing of its own: no outputs/ in the working folder, no .hydra/ or log beside the report
-    assert list(work.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["curves.csv", "report", "work"]
+    # Hydra writes nothing of its own: no outputs/ in the working folder, no .hydra/ or log beside the report; the
+    # working folder holds the default MLflow store, with the report's run
+    assert [p.name for p in work.iterdir()] == ["mlruns"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["curves.csv", "report", "work"]
+    client = MlflowClient(f"sqlite:///{work / 'mlruns' / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    (run,) = client.search_runs([experiment], runs_filter(RunKind.REPORT))
+    assert run.info.status == "FINISHED" and run.data.tags[Tag.SOURCE] == "table"
 
 
 def test_jackknife_of_the_mean_is_the_standard_error():

@@ -75,13 +75,15 @@ def test_two_workers_carry_on_through_a_postgres_restart(tmp_path, postgres_url,
         )  # fmt: skip
         for k in range(2)
     ]
+    watch = optuna.storages.RDBStorage(storage)  # one engine for every poll: an engine per poll held 100 clients
     try:
 
         def complete() -> bool:  # a trial is complete (the workers still at their others)
-            trials = optuna.load_study(study_name="stability", storage=storage).trials if _study(storage) else []
+            trials = optuna.load_study(study_name="stability", storage=watch).trials if _study(watch) else []
             return any(t.state == optuna.trial.TrialState.COMPLETE for t in trials)
 
         until(complete, "a complete trial", workers[0], seconds=600)
+        watch.engine.dispose()
         assert all(w.poll() is None for w in workers), "a worker ended before the restart"
         begin = time.monotonic()
         postgres_server.restart()
@@ -108,5 +110,5 @@ def test_two_workers_carry_on_through_a_postgres_restart(tmp_path, postgres_url,
     print(f"\nPostgreSQL restarted in {restarted:.1f} s mid-study: {waited} calls waited for it, runs lost 0")
 
 
-def _study(storage: str) -> bool:
+def _study(storage: str | optuna.storages.BaseStorage) -> bool:
     return any(s.study_name == "stability" for s in optuna.get_all_study_summaries(storage))
