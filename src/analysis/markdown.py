@@ -57,16 +57,19 @@ def seeds_text(r: Reliability) -> str:
     return ", ".join(parts)
 
 
-def outcome_cell(r: Reliability | None) -> str:
-    """ "supported (83 %)": the outcome and its replication probability (none for a descriptive rank); "no
-    evidence at 6 seeds" for a test that did not reject; "equivalent within ±0.01 (90 %)"; n/a where the verdict
-    cannot be made."""
-    if r is None:
-        return "n/a"
+def outcome_text(r: Reliability) -> str:
+    """The outcome in words: "no evidence at 6 seeds" for a test that did not reject, "equivalent within ±0.01"."""
     if r.no_evidence:
         return f"{NO_EVIDENCE} at {r.seeds} seeds"
-    outcome = f"{EQUIVALENT} within ±{r.verdict.margin:g}" if r.outcome == EQUIVALENT else r.outcome
-    return outcome if np.isnan(r.replication) else f"{outcome} ({r.replication:.0%})"
+    return f"{EQUIVALENT} within ±{r.verdict.margin:g}" if r.outcome == EQUIVALENT else r.outcome
+
+
+def outcome_cell(r: Reliability | None) -> str:
+    """ "supported (83 %)": the outcome and its replication probability (none for a descriptive rank, or no
+    evidence); n/a where the verdict cannot be made."""
+    if r is None:
+        return "n/a"
+    return outcome_text(r) if np.isnan(r.replication) else f"{outcome_text(r)} ({r.replication:.0%})"
 
 
 def replication_cell(r: Reliability) -> str:
@@ -74,10 +77,10 @@ def replication_cell(r: Reliability) -> str:
     return "–" if np.isnan(r.replication) else f"{r.replication:.0%}"
 
 
-def seeds_cell(r: Reliability) -> str:
-    """The seeds for replication 0.8, or for a test without evidence the seeds to find its margin with power 0.8
-    (marked "to find ±margin"); – where none."""
-    n = r.needed[TARGETS[0]]
+def seeds_cell(r: Reliability, target: float = TARGETS[0]) -> str:
+    """The seeds for replication ``target``, or for a test without evidence the seeds to find its margin with power
+    ``target`` (marked "to find ±margin"); – where none."""
+    n = r.needed[target]
     if n is None:
         return "–"
     return f"{n} to find ±{r.verdict.margin:g}" if r.no_evidence else str(n)
@@ -281,12 +284,10 @@ def reliability_section(found: list[Reliability]) -> list[str]:
     for r in found:
         v = r.verdict
         ci = f" [{v.low[0]:.4f}, {v.high[0]:.4f}]" if np.isfinite(v.low[0]) else ""
-        if r.no_evidence:
-            needed = [f"{r.needed[t]} to find ±{v.margin:g}" if r.needed[t] else "–" for t in TARGETS]
-        else:
-            needed = [str(r.needed[t]) if r.needed[t] else f"> {int(r.curve.index.max())}" for t in TARGETS]
+        beyond = f"> {int(r.curve.index.max())}" if len(r.curve) else "–"  # not within the curve
+        needed = [seeds_cell(r, t) if r.no_evidence or r.needed[t] else beyond for t in TARGETS]
         lines.append(
-            f"| {v.key} | {outcome_cell(r).split(' (')[0]} | {v.estimate[0]:.4f}{ci} | {v.p[0]:.2g} | "
+            f"| {v.key} | {outcome_text(r)} | {v.estimate[0]:.4f}{ci} | {v.p[0]:.2g} | "
             f"{replication_cell(r)} | " + " | ".join(needed) + " |"
         )
     return [*lines, ""]
