@@ -282,10 +282,16 @@ class OptunaStudySweeper:
                 reason = results[t.number] if isinstance(results[t.number], Exception) else "a NaN objective"
                 log.info("trial %d failed: %s", t.number, reason)
                 tracker.fail([run_id])
-            else:
+            elif self._tell(study, t, outcome[0]):
                 self.completed += 1
-                self._tell(study, t, outcome[0])
                 tracker.finish({run_id: Record(metrics=self._values(*outcome))})
+            else:
+                log.warning(
+                    "trial %d was failed by another worker while this one could not reach the study (its "
+                    "heartbeat lapsed): its result is dropped, and the study runs its retried copy",
+                    t.number,
+                )
+                tracker.kill([run_id], **{Tag.END_REASON: "failed as stale by another worker"})
         return job_idx + sum(len(j) for j in jobs.values())
 
     def _best(self, study: optuna.Study) -> dict[str, Any]:
@@ -297,18 +303,32 @@ class OptunaStudySweeper:
         except ValueError:  # no complete trial yet
             return {}
 
-    def _tell(self, study: optuna.Study, trial: optuna.Trial, *args: Any, **kwargs: Any) -> None:
-        """``study.tell``; a sampler that ends the study (the grid sampler, once its grid is done) calls
-        ``study.stop``, which raises outside ``optimize``: the trial is stored all the same, and no more are asked."""
+    def _tell(self, study: optuna.Study, trial: optuna.Trial, values: Any = None, state: Any = None) -> bool:
+        """``study.tell``, once: a tell retried after its reply was lost finds its own outcome stored. Returns False if
+        another worker had failed the trial as stale meanwhile (its retried copy runs). A sampler that ends the study
+        (the grid sampler, once its grid is done) calls ``study.stop``, which raises outside ``optimize``: the trial is
+        stored all the same, and no more are asked."""
         seeds = list(range(self.settings.seeds_per_trial))
         told = {"worker": self.worker, "seeds": seeds, "arguments": self.arguments}
-        retry(trial.set_user_attr, _confirm.TOLD, told)  # waits out a database restart, as the tell does
+        state = optuna.trial.TrialState.COMPLETE if state is None else state
         try:
-            retry(study.tell, trial, *args, **kwargs)
+            retry(trial.set_user_attr, _confirm.TOLD, told)  # waits out a database restart, as the tell does
+            retry(study.tell, trial, values, state=state)
+        except (ValueError, optuna.exceptions.UpdateFinishedTrialError) as error:  # ended by this tell, or another
+            (stored,) = [t for t in retry(study.get_trials, deepcopy=False) if t.number == trial.number]
+            if stored.state == optuna.trial.TrialState.FAIL and state != stored.state:
+                return False
+            ours = stored.state == state and (values is None or stored.values == list(values))
+            if not ours:
+                raise RuntimeError(
+                    f"trial {trial.number} holds another outcome ({stored.state.name}, "
+                    f"{stored.values}) than this worker's ({state.name}, {values})"
+                ) from error
         except RuntimeError as error:
             if "Study.stop" not in str(error):
                 raise
             self.exhausted = True
+        return True
 
     def _objective(self, job_returns: Any) -> tuple[list[float], dict[str, float]] | None:
         """The trial's objective value(s) and setup metrics from its seeds' outcomes; None if it failed. Diverged
