@@ -15,5 +15,5 @@ extra: []                 # overrides added to every sweep, e.g. "extra=['train.
 seeds: 100                # seeds of each grid (seed=range(seeds))
 set_size: 10              # the disjoint sets of seeds each verdict is checked on, and the seeds it is predicted from
 sweeps: [DDQN 50, DDQN 300, DQN 300]  # the grids it runs: Double DQN at 50 and 300 episodes, DQN at 300
-auto: true               # the grid at 50 episodes with seeds=auto (seeds added until every verdict is decided)
+auto: true               # the grid at 50 episodes with seeds=auto (seeds added until both claims are decided)
 study: true              # the default Optuna study too, with its top trials confirmed on fresh seeds

@@ -10,7 +10,7 @@ defaults:
   - mlflow: local
   - experiment: null          # presets, e.g. experiment=paper_grid
   - hparams_search: null      # searches, e.g. hparams_search=stability
-  - seeds: null               # seeds=auto: seeds in batches until every verdict is decided (docs/seeds_auto.md)
+  - seeds: null               # seeds=auto: seeds in batches until the paper's claims are decided (docs/seeds_auto.md)
   - margins@hydra.callbacks.sweep.margins: default   # the report's equivalence margins (conf/margins/default.yaml)
   - override hydra/launcher: population
   - _self_

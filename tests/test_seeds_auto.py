@@ -23,7 +23,6 @@ TINY = [
     "train.episodes=6",
     "hydra.sweeper.seeds.batch=3",
     "hydra.sweeper.seeds.cap=9",
-    "hydra.sweeper.seeds.permutations=200",
     "hydra.sweeper.seeds.alpha=0.5",  # a loose error rate, so that a tiny sweep decides something
 ]
 

@@ -1,5 +1,5 @@
-"""The sequential looks of ``seeds=auto``: group-sequential boundaries, t-tests and AdaStop, their decisions on
-hand-made panels, and their error rates under the null by simulation."""
+"""The sequential looks of ``seeds=auto``: group-sequential boundaries, repeated confidence bounds, the claims'
+decisions on hand-made panels, and their error rates by simulation, futility stops included."""
 
 import numpy as np
 import pandas as pd
@@ -8,22 +8,20 @@ from scipy import stats
 
 from src.analysis.panel import Panel
 from src.analysis.sequential import (
-    CLAIM_1_PARTS,
     CLAIM_2,
     OPEN,
     Decision,
     Plan,
-    _combined,
-    adastop_decisions,
     boundaries,
+    claim_looks,
     decide,
     finished,
+    look_counts,
     nominal_levels,
-    sequential_t,
+    repeated_bounds,
     spent,
-    unit_test_looks,
 )
-from src.analysis.verdicts import BATCH, CAPACITY, CLAIM_1
+from src.analysis.verdicts import BATCH, CAPACITY, CLAIM_1, paper_claims
 
 
 def test_one_look_is_the_fixed_sample_test():
@@ -57,34 +55,112 @@ def test_pocock_spending_and_bad_fractions():
         boundaries(0.05, (0.5, 0.4, 1.0), "pocock")
 
 
-def test_sequential_t_by_hand():
-    # look 1: [1, 2], t = 3 on 1 df, p = 0.205 > 0.01; look 2: [1, 2, 3, 4], t = 3.873 on 3 df, p = 0.0305 < 0.5
-    at, estimate = sequential_t(np.array([1.0, 2, 3, 4]), [2, 4], np.array([0.01, 0.5]))
-    assert at == 1 and estimate == pytest.approx(2.5)
-    at, estimate = sequential_t(np.array([1.0, 2, 3, 4]), [2, 4], np.array([0.01, 0.01]))
-    assert at == -1 and estimate == pytest.approx(2.5)  # open: the mean at the last look
-    at, estimate = sequential_t(np.array([-1.0, -2, 30, 40]), [2, 4], np.array([0.3, 0.01]))
-    assert at == 0 and estimate == pytest.approx(-1.5)  # decided at look 1: its estimate stays
+def test_one_sided_boundaries_spend_their_alpha_on_one_side():
+    assert boundaries(0.025, (1.0,), "obrien_fleming", sides=1) == pytest.approx((stats.norm.isf(0.025),))
+    assert nominal_levels(0.02, (0.5, 1.0), "bonferroni", sides=1) == pytest.approx([0.01, 0.01])
+    c1, c2 = boundaries(0.025, (0.5, 1.0), "obrien_fleming", sides=1)
+    assert c1 == pytest.approx(stats.norm.isf(spent(0.025, np.array([0.5]), "obrien_fleming")[0]), rel=1e-9)
+    corr = np.sqrt(0.5)  # P(Z_1 >= c_1 or Z_2 >= c_2) = alpha under the canonical joint distribution
+    below = stats.multivariate_normal([0, 0], [[1, corr], [corr, 1]]).cdf([c1, c2], rng=np.random.default_rng(0))
+    assert 1 - below == pytest.approx(0.025, abs=2e-4)
+    # gsDesign's one-sided Lan-DeMets O'Brien-Fleming design, K = 3 equal looks, alpha 0.025: 3.710, 2.511, 1.993
+    assert boundaries(0.025, (1 / 3, 2 / 3, 1.0), "obrien_fleming", sides=1) == pytest.approx(
+        (3.7103, 2.5114, 1.9930), abs=2e-3
+    )
+    with pytest.raises(ValueError, match="1 or 2 sides"):
+        boundaries(0.05, (1.0,), "pocock", sides=3)
 
 
 def test_plan_checks_its_keys():
     assert Plan().looks == 10 and Plan(batch=3, cap=9).seeds_at(2) == 6
+    assert Plan(batch=3, cap=9).fractions == pytest.approx((1 / 3, 2 / 3, 1.0))
     for bad in ({"batch": 3, "cap": 10}, {"batch": 1}, {"alpha": 1.5}, {"spending": "linear"}):
         with pytest.raises(ValueError, match="seeds:"):
             Plan(**bad)
-    assert unit_test_looks(Plan(batch=3, cap=9), 2) == ([2, 3], [3, 4])  # pairs: 1 at look 1 is too few
 
 
-def test_claims_from_their_parts():
-    yes = Decision("a", "yes", 20, 0.1, "")
-    late = Decision("b", "yes", 40, 0.2, "")
-    no = Decision("c", "no", 30, -0.1, "")
-    still = Decision("d", OPEN, None, 0.0, "")
-    assert _combined("k", [yes, late], "yes", "supported", "not supported", "").seeds == 40
-    assert _combined("k", [yes, no, still], "yes", "supported", "not supported", "").outcome == "not supported"
-    assert _combined("k", [yes, still], "yes", "supported", "not supported", "").outcome == OPEN
+def test_look_counts_hold_each_orders_first_seeds():
+    counts = look_counts(np.array([[2, 0, 1, 3], [3, 2, 1, 0]]), Plan(batch=2, cap=4), 2)
+    assert counts.tolist() == [[1, 0, 1, 0], [1, 1, 1, 1], [0, 0, 1, 1], [1, 1, 1, 1]]
+
+
+def test_repeated_bounds_by_hand():
+    plan = Plan(batch=5, cap=10, spending="bonferroni")  # one-sided alpha / 2 per look
+    estimate, se, df = np.array([[0.5, 0.4]]), np.array([[0.2, 0.1]]), np.array([[4.0, 9.0]])
+    low, high = repeated_bounds(estimate, se, df, plan, 0.05, 0.01)
+    assert low.ravel() == pytest.approx([0.5 - stats.t.isf(0.025, 4) * 0.2, 0.4 - stats.t.isf(0.025, 9) * 0.1])
+    assert high.ravel() == pytest.approx([0.5 + stats.t.isf(0.005, 4) * 0.2, 0.4 + stats.t.isf(0.005, 9) * 0.1])
+    low, _ = repeated_bounds(estimate, se, np.array([[0.0, 9.0]]), plan, 0.05, 0.01)
+    assert np.isnan(low[0, 0])  # no df: no bound, no decision
+
+
+def _part(estimate, low_se=0.01, df=9.0, margin=0.1):
+    estimate = np.atleast_2d(np.asarray(estimate, dtype=float))
+    return estimate, np.full_like(estimate, low_se), np.full_like(estimate, df), margin
+
+
+def test_a_claim_is_decided_by_its_parts():
+    plan = Plan(batch=10, cap=30, alpha=0.05, spending="pocock")
+    # both parts clearly positive from look 2: supported at look 2 (index 1)
+    code, first, claim, at = claim_looks([_part([0.0, 1.0, 1.0], margin=0.001), _part([1.0, 1.0, 1.0])], plan)
+    assert code.ravel().tolist() == [1, 1] and first.ravel().tolist() == [1, 0]
+    assert claim.tolist() == [1] and at.tolist() == [1]
+    # one part clearly negative at look 1: not supported at once, whatever the others do later
+    _, _, claim, at = claim_looks([_part([-1.0, 0.0, 0.0]), _part([0.0, 1.0, 1.0], margin=0.001)], plan)
+    assert claim.tolist() == [2] and at.tolist() == [0]
+    # a part within its margin, tightly: equivalent, so the claim is not supported
+    code, _, claim, at = claim_looks([_part([0.0, 0.0, 0.0], margin=0.5), _part([1.0, 1.0, 1.0])], plan)
+    assert code[0].tolist() == [3] and claim.tolist() == [2] and at.tolist() == [0]
+    # neither: open
+    code, first, claim, at = claim_looks([_part([0.01, 0.01, 0.01], margin=0.001)], plan)
+    assert code.tolist() == [[0]] and first.tolist() == [[-1]] and claim.tolist() == [0] and at.tolist() == [-1]
+
+
+def _simulated_claim(effects, n_replicates, plan, margin, rng):
+    """A claim of len(effects) parts, each the mean of per-seed N(effect, 1) scores, looked at plan's looks."""
+    looks = np.arange(1, plan.looks + 1) * plan.batch
+    parts = []
+    for effect in effects:
+        x = rng.standard_normal((n_replicates, plan.cap)) + effect
+        total, squares = np.cumsum(x, axis=1), np.cumsum(x**2, axis=1)
+        n = looks[None, :]
+        mean = total[:, looks - 1] / n
+        sd = np.sqrt((squares[:, looks - 1] - n * mean**2) / (n - 1))
+        parts.append((mean, sd / np.sqrt(n), np.broadcast_to(n - 1.0, mean.shape), margin))
+    return claim_looks(parts, plan)
+
+
+@pytest.mark.parametrize("spending", ["obrien_fleming", "pocock", "bonferroni"])
+def test_each_claim_keeps_its_error_rate_over_every_look(spending):
+    # alpha / 2 per claim, 10 looks of 5 seeds, 20,000 seeded replicates: <= alpha / 2 + 3 Monte-Carlo SE
+    plan, margin, replicates = Plan(batch=5, cap=50, alpha=0.05, spending=spending), 0.3, 20000
+    rng = np.random.default_rng(1)
+    slack = 3 * np.sqrt(0.025 * 0.975 / replicates)
+    # the least favourable false claim: one part with no effect, the others certain
+    _, _, claim, _ = _simulated_claim([0.0, 5.0, 5.0], replicates, plan, margin, rng)
+    wrong = np.mean(claim == 1)
+    assert wrong <= 0.025 + slack and wrong >= 0.025 / 4  # and not vacuous
+    # the least favourable true claim: every part's effect exactly its margin
+    _, _, claim, _ = _simulated_claim([margin] * 3, replicates, plan, margin, rng)
+    assert np.mean(claim == 2) <= 0.025 + slack
+
+
+def test_a_claim_without_effects_stops_before_the_cap():
+    # every part null: the futility (equivalence) stop ends the claim "not supported" well before the cap
+    plan = Plan(batch=10, cap=100, alpha=0.05)
+    code, _, claim, at = _simulated_claim([0.0, 0.0], 4000, plan, 0.5, np.random.default_rng(2))
+    assert np.mean(claim == 2) > 0.99 and np.mean(claim == 1) < 0.001
+    assert np.mean(code == 3) > 0.95  # by equivalence, mostly
+    assert np.mean(at + 1) * plan.batch < 60
+
+
+def test_claims_and_stopping():
+    yes = Decision(CLAIM_1, "supported", 20, 0.1, 0.05, 0.2, "")
+    still = Decision(CLAIM_2, OPEN, None, 0.0, np.nan, np.nan, "")
+    part = Decision("claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)", OPEN, None, 0, 0, 0, "")
     plan = Plan(batch=3, cap=9)
-    assert not finished([yes, still], 6, plan) and finished([yes, still], 9, plan) and finished([yes], 3, plan)
+    assert not finished([yes, still], 6, plan) and finished([yes, still], 9, plan)
+    assert finished([yes, part], 3, plan) and not finished([part], 3, plan)  # a part alone never stops a sweep
 
 
 def panel(s_conv: np.ndarray, pairwise: np.ndarray, capacities=(500, 1000), batches=(10, 50)) -> Panel:
@@ -95,10 +171,10 @@ def panel(s_conv: np.ndarray, pairwise: np.ndarray, capacities=(500, 1000), batc
 
 
 def test_decide_a_clear_effect_on_a_hand_made_panel():
-    # minibatch 10 is steadier at every capacity and seed, by far: every claim 2 part is decided at the first look
-    # that tests it (AdaStop at 6 seeds: minibatch 10's scores all exceed 50's); pairs of seeds need 2 pairs (look 2)
+    # minibatch 10 is steadier at every capacity and seed, by far: claim 2's parts are decided at the first look
+    # whose t quantiles are finite, and the claim with them
     rng = np.random.default_rng(0)
-    m = 9
+    m = 12
     s_conv = np.stack(
         [
             0.9 + 0.01 * rng.standard_normal(m) if b == 10 else 0.3 + 0.01 * rng.standard_normal(m)
@@ -110,79 +186,60 @@ def test_decide_a_clear_effect_on_a_hand_made_panel():
     for i in range(4):
         values = (0.8 if i % 2 == 0 else 0.2) + 0.01 * rng.standard_normal((m, m))
         pairwise[i] = (values + values.T) / 2
-    plan = Plan(batch=3, cap=9, permutations=200, alpha=0.2)
+        np.fill_diagonal(pairwise[i], np.nan)
+    plan = Plan(batch=4, cap=12, alpha=0.2)
     found = {d.key: d for d in decide(panel(s_conv, pairwise), plan)}
     s_conv_key = "claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"
-    assert found[s_conv_key].outcome == "10 more stable" and found[s_conv_key].seeds in (3, 6)
+    assert found[s_conv_key].outcome == "10 more stable" and found[s_conv_key].seeds == 4
+    assert found[s_conv_key].low > 0 and found[s_conv_key].low < found[s_conv_key].estimate < found[s_conv_key].high
     assert found["claim 2: s_exp, minibatch 10 vs 50 (per capacity)"].outcome == "10 more stable"
-    assert found[CLAIM_2].outcome == "supported"
-    assert found[CLAIM_2].seeds == max(found[k].seeds for k in found if k.startswith("claim 2:"))
-    # minibatch explains nearly all the variance of s_conv within a seed: claim 1's s_conv part holds
-    assert found[CLAIM_1_PARTS["s_conv per run"]].outcome == "yes"
-    assert found[CLAIM_1].outcome in ("supported", OPEN)
+    assert found[CLAIM_2].outcome == "supported" and found[CLAIM_2].seeds == 4
     # the same panel with fewer seeds decides the same way as far as it goes: looks never see later seeds
-    early = {d.key: d for d in decide(panel(s_conv[:, :6], pairwise[:, :6, :6]), plan)}
+    early = {d.key: d for d in decide(panel(s_conv[:, :8], pairwise[:, :8, :8]), plan)}
     for key, d in early.items():
         if d.decided:
             assert found[key].outcome == d.outcome and found[key].seeds == d.seeds
-
-
-def test_adastop_needs_every_score():
-    scores = np.ones((2, 6))
-    scores[1, 2] = np.nan
-    with pytest.raises(ValueError, match="AdaStop needs every seed"):
-        adastop_decisions(Plan(batch=3, cap=6, permutations=20), 0.05, [10, 50], scores, 1)
-
-
-@pytest.mark.parametrize("spending", ["obrien_fleming", "pocock", "bonferroni"])
-def test_the_group_sequential_t_tests_keep_the_family_wise_error_under_the_null(spending):
-    # 4 hypotheses at alpha / 4 each, 10 looks of 5 units (the paper grid's pairs of seeds at batch 10), 10,000
-    # seeded replicates of scores with mean 0: P(any hypothesis decided at any look) <= alpha + 3 Monte-Carlo SE
-    alpha, hypotheses, replicates = 0.05, 4, 10000
-    plan = Plan(batch=10, cap=100, alpha=alpha, spending=spending)
-    _, units = unit_test_looks(plan, 2)
-    levels = nominal_levels(alpha / hypotheses, tuple(n / units[-1] for n in units), spending)
-    rng = np.random.default_rng(1)
-    scores = rng.standard_t(5, size=(replicates, hypotheses, units[-1]))  # heavier tails than normal
-    at, _ = sequential_t(scores, units, levels)
-    rate = np.mean((at >= 0).any(axis=1))
-    slack = 3 * np.sqrt(alpha * (1 - alpha) / replicates)
-    assert rate <= alpha + slack
-    assert rate >= alpha / 3  # not vacuous: the looks spend a good share of the error they may
-    # and with an effect, they decide, mostly in its direction
-    at, estimate = sequential_t(scores[:2000] + 0.8, units, levels)
-    assert np.mean(at >= 0) > 0.8 and np.mean(estimate[at >= 0] > 0) > 0.99
-
-
-@pytest.mark.slow
-def test_adastop_keeps_its_error_rate_under_the_null():
-    # claim 2's AdaStop comparisons (10 vs two other sizes) on scores with no difference: 150 seeded sweeps of 3
-    # looks of 5 seeds, B = 200 permutations, alpha 0.1: rejection rate <= alpha + 3 Monte-Carlo SE
-    alpha, replicates = 0.1, 150
-    rng = np.random.default_rng(2)
-    rejected = 0
-    for r in range(replicates):
-        plan = Plan(batch=5, cap=15, permutations=200, seed=r)
-        found = adastop_decisions(plan, alpha, [10, 50, 100], rng.normal(size=(3, 15)), 3)
-        rejected += any(d.decided for d in found)
-    assert rejected / replicates <= alpha + 3 * np.sqrt(alpha * (1 - alpha) / replicates)
 
 
 def test_the_report_columns_and_section():
     from src.analysis.sequential import sequential_columns, sequential_section
 
     table = pd.DataFrame({"verdict": [CLAIM_1, CLAIM_2], "outcome": ["supported"] * 2})
+    key = "claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"
     decisions = [
-        Decision(CLAIM_1, "supported", 20, 0.1, "its parts"),
-        Decision(CLAIM_2, OPEN, None, -0.01, "its parts"),
-        Decision("claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)", "10 more stable", 30, 0.02, "A"),
+        Decision(CLAIM_1, "supported", 20, 0.1, np.nan, np.nan, "its parts"),
+        Decision(CLAIM_2, OPEN, None, -0.01, np.nan, np.nan, "its parts"),
+        Decision(key, "10 more stable", 30, 0.02, 0.01, 0.03, "A"),
     ]
     out = sequential_columns(table, decisions)
     assert list(out["verdict"])[2] == decisions[2].key  # a decision without a fixed-sample row gets its own
     assert list(out["sequential"]) == ["supported", OPEN, "10 more stable"]
     assert list(out["decided_at_seeds"].astype(object).where(out["decided_at_seeds"].notna(), None)) == [20, None, 30]
     text = "\n".join(sequential_section(decisions, Plan(batch=10, cap=40), 40))
-    assert f"| {CLAIM_1} | supported | 20 | 0.1000 | its parts |" in text
+    assert f"| {CLAIM_1} | supported | 20 | 0.1000 | – |" in text
     assert f"| {CLAIM_2} | open at the cap (40 seeds) | – |" in text
+    assert f"| {key} | 10 more stable | 30 | 0.0200 | [0.0100, 0.0300] |" in text
     assert "the cap of 40 seeds was reached" in text
     assert "open at 30 seeds" in "\n".join(sequential_section(decisions, Plan(batch=10, cap=40), 30))
+
+
+def test_the_seeds_auto_document_replays_orders_against_the_full_verdicts():
+    from src.documents.seeds_auto import agreement, replay_section, settled_at, simulation_section
+    from tests.test_replication import _grid
+
+    panel = Panel.from_jobs(_grid(3.0, 20, np.random.default_rng(5)), 0.0, 200.0)
+    shares = agreement(panel, 10)
+    assert set(shares) == {v.key for v in paper_claims(panel, panel.observed())}
+    assert all(share in (0.0, 0.5, 1.0) for share in shares.values())  # 2 disjoint sets of 10
+    # settled at n: the smallest n of at least two disjoint sets at which 80 % of them agree
+    key = "claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"
+    n = settled_at(panel)[key]
+    assert n in (5, 10) and agreement(panel, n)[key] >= 0.8 and (n == 5 or agreement(panel, 5)[key] < 0.8)
+    orders = np.stack([np.random.default_rng(k).permutation(20) for k in range(6)])
+    text = "\n".join(replay_section("50", panel, orders))
+    rows = [line for line in text.splitlines() if line.startswith(f"| {CLAIM_2} |")]
+    assert len(rows) == 3  # one per spending
+    assert all(row.split(" | ")[4] in {"0%", "17%", "33%", "50%", "67%", "83%", "100%"} for row in rows)
+    simulated = "\n".join(simulation_section(np.random.default_rng(0)))
+    worst = [line for line in simulated.splitlines() if line.startswith("| false claim, least favourable")]
+    assert len(worst) == 3 and all(float(line.split(" | ")[2]) <= 0.025 + 0.0035 for line in worst)

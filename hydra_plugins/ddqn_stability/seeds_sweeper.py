@@ -1,12 +1,13 @@
-"""``hydra/sweeper=seeds`` (``seeds=auto``): a grid's seeds in batches, until every verdict is decided or a cap.
+"""``hydra/sweeper=seeds`` (``seeds=auto``): a grid's seeds in batches, until the paper's claims are decided or a cap.
 
 The grid is Hydra's basic sweep of ``hydra.sweeper.params`` and the command's sweeps, without its ``seed`` axis:
-the sweeper owns the seeds. It launches the grid at seeds 0..batch-1, looks at every verdict
-(``src.analysis.sequential``: AdaStop and group-sequential t-tests, at a family-wise error rate ``alpha`` over
-every verdict and look), and launches the next batch of seeds until every verdict is decided or ``cap`` seeds
-ran. Every batch runs in the same sweep (the sweep callback's one sweep run), so a rerun of the command skips
-the finished jobs of every batch and looks again in the same order, to the same decisions. This module is what
-Hydra's plugin scan imports on every command: the analysis is imported when the sweeper is made.
+the sweeper owns the seeds. It launches the grid at seeds 0..batch-1, looks at the paper's two claims
+(``src.analysis.sequential``: repeated confidence bounds on the report's own statistics, the two claims at a
+family-wise error rate ``alpha`` over every look), and launches the next batch of seeds until both claims are
+decided or ``cap`` seeds ran. Every batch runs in the same sweep (the sweep callback's one sweep run), so a rerun
+of the command skips the finished jobs of every batch and looks again in the same order, to the same decisions.
+This module is what Hydra's plugin scan imports on every command: the analysis is imported when the sweeper is
+made.
 """
 
 import itertools
@@ -31,9 +32,7 @@ class SeedsConf:
     batch: int = 10  # seeds added at each look
     cap: int = 100  # seeds at most (a multiple of batch)
     alpha: float = 0.05  # family-wise error rate over every verdict and every look
-    spending: str = "obrien_fleming"  # of the group-sequential t-tests: obrien_fleming, pocock or bonferroni
-    permutations: int = 10000  # AdaStop's B
-    seed: int = 0  # of AdaStop's random permutations
+    spending: str = "obrien_fleming"  # alpha spending over the looks: obrien_fleming, pocock or bonferroni
 
 
 @dataclass
@@ -63,6 +62,15 @@ class SeedsSweeper(Sweeper):
         self.launcher = Plugins.instance().instantiate_launcher(
             hydra_context=hydra_context, task_function=task_function, config=config
         )
+
+    def margins(self) -> dict[str, float]:
+        """The report's equivalence margins (``hydra.callbacks.sweep.margins``), so that the looks and the report
+        agree; the defaults where the sweep callback has none."""
+        from src.analysis.verdicts import MARGINS
+
+        assert self.config is not None
+        found = OmegaConf.select(self.config, "hydra.callbacks.sweep.margins")
+        return MARGINS if found is None else {str(k): float(v) for k, v in found.items()}
 
     def grid(self, arguments: list[str]) -> list[list[str]]:
         """The cartesian product of the params and the command's overrides, as Hydra's basic sweeper makes it,
@@ -103,7 +111,7 @@ class SeedsSweeper(Sweeper):
             results = list(self.launcher.launch(batch, initial_job_idx=len(grid) * seeds.start))
             outcomes += [r.return_value for r in results]  # a failed job raises here, as in the basic sweeper
             returns.append(results)
-            decisions = decide_jobs(outcome_table(outcomes), plan)
+            decisions = decide_jobs(outcome_table(outcomes), plan, self.margins())
             decided = [f"{d.key.split(' (')[0]}: {d.outcome}" for d in decisions if d.decided]
             log.info(
                 "seeds=auto, look %d of %d at %d seeds (%.1fs): %d of %d verdicts decided%s",

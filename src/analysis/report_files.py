@@ -49,7 +49,7 @@ def write_outputs(
         folder / "runs.csv", index=False
     )
     found = assess(jobs, r_min, r_max, margins=margins)
-    decisions = decide_jobs(jobs, plan) if plan is not None else []
+    decisions = decide_jobs(jobs, plan, margins) if plan is not None else []
     sequential_columns(reliability_table(found), decisions).to_csv(folder / "verdicts.csv", index=False)
     text = markdown_report(tidy, healthy, [c for c in params if c not in constant], r_min, r_max, found)
     if plan is not None:

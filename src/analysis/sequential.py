@@ -1,31 +1,34 @@
-"""Sequential looks: add seeds in batches and decide each verdict once the seeds so far decide it, at a family-wise
-error rate ``alpha`` over every verdict and every look (``hydra/sweeper=seeds``, ``seeds=auto``).
+"""Sequential looks: add seeds in batches and decide each of the paper's claims once the seeds so far settle it
+(``hydra/sweeper=seeds``, ``seeds=auto``), with every wrong decision's chance bounded over every look.
 
 A plan looks after every batch of seeds (seeds in order: the first ``batch``, then the next ...) up to a cap of
-K = cap / batch looks. Two methods, each valid under optional stopping:
+K = cap / batch looks. At each look the report's own verdicts (``src.analysis.verdicts.paper_claims``, the seed
+as the unit) are computed on the seeds so far: for each part of a claim its estimate, standard error and degrees
+of freedom (claim 1: omega^2 minibatch - omega^2 capacity with the seed jackknife's standard error; claim 2: the
+paired t-test over seeds of minibatch 10 against each other size, s_conv and s_exp).
 
-- **AdaStop** (Mathieu et al., "AdaStop: adaptive statistical testing for sound comparisons of deep RL agents";
-  ``adastop.MultipleAgentsComparator``): group-sequential permutation tests with a step-down over the
-  comparisons and a controlled family-wise error. It compares agents on one score per run, so it decides claim
-  2's s_conv comparisons: agents = the minibatch sizes at capacity 500, score = each seed's s_conv (eqs. 4-6),
-  comparisons = minibatch 10 against each other one.
-- **Group-sequential t-tests** (Lan-DeMets alpha spending over the K planned looks: O'Brien-Fleming type by
-  default, Pocock type, or Bonferroni alpha / K per look) for the verdicts that are not a comparison of agents
-  on one score per run. Each gets an i.i.d. score per unit, whose mean is tested two-sided (a t-test's p against
-  the look's nominal level from the z boundaries): claim 1's eta^2 comparison on s_conv per run, with a seed as
-  the unit (eta^2 minibatch - eta^2 capacity over the seed's grid of setups); on s_exp (eqs. 7-9 need two runs),
-  with a disjoint pair of seeds as the unit (the pair's eq. 7-9 value per setup); and claim 2's s_exp per
-  capacity, per pair of seeds (the mean over capacities of its value at minibatch 10 minus at the other one).
+Each part gets **repeated confidence bounds** (Jennison and Turnbull 2000, ch. 9): at look k, estimate -/+
+q_k x se, where q_k is the t quantile of the nominal level of a one-sided group-sequential boundary (Lan-DeMets
+alpha spending over the K planned looks at information fractions n_k / cap: O'Brien-Fleming type by default,
+Pocock type, or Bonferroni alpha / K per look). Over all K looks together, a lower bound lies above the true
+effect with chance at most its level. Per claim (each claim gets alpha / 2, as in the fixed report):
 
-Over the family, Bonferroni: each of the H hypotheses gets alpha / H (AdaStop alpha * c / H for its c
-comparisons), so the chance of any wrong decision, at any look, is at most alpha. Without a futility rule a
-true null is never decided: it stays open, and at the cap the report says so. The paper's claims are decided
-by their parts: supported once every part is decided in its favour, not supported once one is decided against.
+- a part is decided **in favour** once its lower bound, at one-sided alpha / 2, is above 0;
+- **against** once its upper bound, at one-sided alpha / 2 / H (H parts in the claim, Bonferroni), is below 0;
+- **equivalent** once both bounds lie within (-margin, margin), the metric's margin (two one-sided tests);
+- the claim is **supported** once every part is in favour (an intersection-union test, Berger 1982), and **not
+  supported** once one part is against or equivalent.
+
+A wrong "supported" needs a part with effect <= 0 whose lower bound crossed it: chance <= alpha / 2. A wrong "not
+supported" (every effect at least its margin) needs some part's upper bound below its effect: chance <= H x
+alpha / 2 / H. So each claim is wrong with chance at most alpha / 2, and the two together at most alpha, however
+the looks fall. The sweep stops once both claims are decided, or at the cap; a part the claim no longer needs
+stays open. An equivalence is a futility stop: a claim without an effect ends "not supported" instead of running
+to the cap.
 """
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
 from collections.abc import Mapping, Sequence
@@ -34,44 +37,37 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from adastop import MultipleAgentsComparator
 from scipy import optimize, stats
 
-from src.analysis.panel import Panel, _t_p, eta_squared, moments
-from src.analysis.verdicts import BATCH, CAPACITY, CLAIM_1, CLAIM_2
+from src.analysis.panel import Panel
+from src.analysis.verdicts import CLAIM_1, CLAIM_2, EQUIVALENT, MARGINS, paper_claims
 
 SPENDINGS = ("obrien_fleming", "pocock", "bonferroni")
 OPEN = "open"
-CLAIM_1_PARTS = {
-    "s_conv per run": "claim 1, s_conv per run: minibatch explains more variance than capacity",
-    "s_exp per setup": "claim 1, s_exp per setup: minibatch explains more variance than capacity",
-}
+CLAIMS = {CLAIM_1: ("claim 1,", "yes", "no"), CLAIM_2: ("claim 2:", "10 more stable", "10 less stable")}
 GRID = 401  # points of the numerical integration of the boundaries (odd: Simpson's rule)
+TAIL = 10.0  # the one-sided boundaries' continuation region starts this many SD below 0 (mass below: < 1e-23)
 
 
 @dataclass(frozen=True)
 class Plan:
-    """Seeds in batches of ``batch`` up to ``cap``, each verdict decided at family-wise error ``alpha``."""
+    """Seeds in batches of ``batch`` up to ``cap``, the two claims decided at a family-wise error ``alpha``."""
 
     batch: int = 10
     cap: int = 100
     alpha: float = 0.05
-    spending: str = "obrien_fleming"  # of the group-sequential t-tests: obrien_fleming, pocock or bonferroni
-    permutations: int = 10000  # AdaStop's B
-    seed: int = 0  # of AdaStop's random permutations
+    spending: str = "obrien_fleming"  # obrien_fleming, pocock or bonferroni
 
     def __post_init__(self) -> None:
         if self.batch < 2 or self.cap < self.batch or self.cap % self.batch:
             raise ValueError(
                 f"seeds: batch must be >= 2 and divide cap, got batch={self.batch}, cap={self.cap} "
-                "(AdaStop adds the same number of seeds at every look)"
+                "(every look adds the same number of seeds)"
             )
         if not 0 < self.alpha < 1:
             raise ValueError(f"seeds: alpha must be in (0, 1), got {self.alpha}")
         if self.spending not in SPENDINGS:
             raise ValueError(f"seeds: spending must be one of {SPENDINGS}, got {self.spending!r}")
-        if self.permutations < 2:
-            raise ValueError(f"seeds: permutations must be >= 2, got {self.permutations}")
 
     @property
     def looks(self) -> int:
@@ -80,6 +76,11 @@ class Plan:
     def seeds_at(self, look: int) -> int:
         """Seeds in hand at look ``look`` (1-based)."""
         return look * self.batch
+
+    @property
+    def fractions(self) -> tuple[float, ...]:
+        """Each look's information fraction: its seeds over the cap's."""
+        return tuple(self.seeds_at(k) / self.cap for k in range(1, self.looks + 1))
 
 
 def spent(alpha: float, t: np.ndarray, spending: str) -> np.ndarray:
@@ -99,52 +100,64 @@ def _simpson(n: int) -> np.ndarray:
     return w / 3
 
 
-def _exit_gap(z: float, scale: float, x: np.ndarray, f: np.ndarray, sigma: float, target: float) -> float:
-    """P(|S_k| >= z scale and no earlier exit) - target, from the density ``f`` (x quadrature weights) of S_{k-1}
-    on the grid ``x`` of its continuation region; S_k = S_{k-1} + N(0, sigma^2)."""
-    b = z * scale
-    return float(f @ (stats.norm.sf((b - x) / sigma) + stats.norm.cdf((-b - x) / sigma))) - target
+def _exit_gap(z: float, t: float, x: np.ndarray, f: np.ndarray, sigma: float, target: float, sides: int) -> float:
+    """P(S_k >= z sqrt(t), or with two sides |S_k| >= it, and no earlier exit) - target, from the density ``f``
+    (x quadrature weights) of S_{k-1} on the grid ``x`` of its continuation region; S_k = S_{k-1} + N(0, sigma^2)."""
+    b = z * np.sqrt(t)
+    below = stats.norm.cdf((-b - x) / sigma) if sides == 2 else 0.0
+    return float(f @ (stats.norm.sf((b - x) / sigma) + below)) - target
+
+
+def _continuation(z: float, t: float, sides: int) -> np.ndarray:
+    """The grid of S_k's continuation region: (-b, b) with two sides, else (-TAIL sqrt t, b); b = z sqrt t."""
+    return np.linspace(-z * np.sqrt(t) if sides == 2 else -TAIL * np.sqrt(t), z * np.sqrt(t), GRID)
 
 
 @functools.lru_cache(maxsize=256)
-def boundaries(alpha: float, fractions: tuple[float, ...], spending: str) -> tuple[float, ...]:
-    """Two-sided z boundaries c_1..c_K of a group-sequential test at information fractions ``fractions``
-    (increasing, the last 1): P(|Z_j| < c_j for j < k, |Z_k| >= c_k) = spent(t_k) - spent(t_{k-1}) under the
-    null, where Z_k = S_k / sqrt(t_k) and S is Brownian motion (independent increments: the canonical joint
-    distribution). Bonferroni: c_k = z_{alpha / 2K}. Computed by numerical integration over the continuation
+def boundaries(alpha: float, fractions: tuple[float, ...], spending: str, sides: int = 2) -> tuple[float, ...]:
+    """z boundaries c_1..c_K of a group-sequential test at information fractions ``fractions`` (increasing, the
+    last 1): P(Z_j < c_j for j < k, Z_k >= c_k) = spent(t_k) - spent(t_{k-1}) under the null (two-sided: |Z_j|),
+    where Z_k = S_k / sqrt(t_k) and S is Brownian motion (independent increments: the canonical joint
+    distribution). Bonferroni: c_k = z_{alpha / sides K}. Computed by numerical integration over the continuation
     region (Armitage, McPherson and Rowe 1969; Jennison and Turnbull 2000, ch. 19), Simpson's rule."""
     t = np.asarray(fractions, dtype=np.float64)
     if len(t) == 0 or np.any(np.diff(t) <= 0) or t[0] <= 0 or not math.isclose(t[-1], 1.0):
         raise ValueError(f"information fractions must increase to 1, got {fractions}")
+    if sides not in (1, 2):
+        raise ValueError(f"a boundary has 1 or 2 sides, got {sides}")
     if spending == "bonferroni":
-        return (float(stats.norm.isf(alpha / (2 * len(t)))),) * len(t)
+        return (float(stats.norm.isf(alpha / (sides * len(t)))),) * len(t)
     increments = np.diff(spent(alpha, t, spending), prepend=0.0)
-    c = [float(stats.norm.isf(increments[0] / 2))]
-    x = np.linspace(-c[0] * np.sqrt(t[0]), c[0] * np.sqrt(t[0]), GRID)  # S on the continuation region
+    c = [float(stats.norm.isf(increments[0] / sides))]
+    x = _continuation(c[0], t[0], sides)
     f = stats.norm.pdf(x, scale=np.sqrt(t[0])) * _simpson(GRID) * (x[1] - x[0])  # density x quadrature weight
     for k in range(1, len(t)):
         sigma = np.sqrt(t[k] - t[k - 1])
-        z = optimize.brentq(_exit_gap, 1e-6, 40.0, args=(np.sqrt(t[k]), x, f, sigma, increments[k]), xtol=1e-10)
+        gap = (t[k], x, f, sigma, increments[k], sides)
+        z = optimize.brentq(_exit_gap, 1e-6, 40.0, args=gap, xtol=1e-10)
         c.append(float(z))
-        y = np.linspace(-z * np.sqrt(t[k]), z * np.sqrt(t[k]), GRID)
+        y = _continuation(z, t[k], sides)
         f = (stats.norm.pdf((y[:, None] - x[None, :]) / sigma) / sigma) @ f * _simpson(GRID) * (y[1] - y[0])
         x = y
     return tuple(c)
 
 
-def nominal_levels(alpha: float, fractions: Sequence[float], spending: str) -> np.ndarray:
-    """The two-sided nominal p-value below which look k rejects: 2 (1 - Phi(c_k))."""
-    return 2 * stats.norm.sf(np.asarray(boundaries(alpha, tuple(fractions), spending)))
+def nominal_levels(alpha: float, fractions: Sequence[float], spending: str, sides: int = 2) -> np.ndarray:
+    """The nominal p-value (one- or two-sided) below which look k rejects: sides x (1 - Phi(c_k))."""
+    return sides * stats.norm.sf(np.asarray(boundaries(alpha, tuple(fractions), spending, sides)))
 
 
 @dataclass(frozen=True)
 class Decision:
-    """A verdict of the sequential looks: its outcome once decided (else OPEN) and the seeds it took."""
+    """A verdict of the sequential looks: its outcome once decided (else OPEN), the seeds it took, and its effect
+    with the repeated confidence bounds at that look (at the last look while open)."""
 
     key: str
     outcome: str
     seeds: int | None  # seeds in hand at the look that decided it; None while open
-    estimate: float  # the tested effect at that look (at the last look while open)
+    estimate: float
+    low: float
+    high: float
     method: str
 
     @property
@@ -152,196 +165,139 @@ class Decision:
         return self.outcome != OPEN
 
 
-@dataclass(frozen=True)
-class UnitTest:
-    """A hypothesis on the mean of i.i.d. unit scores: ``scores[u]`` from seeds u*per_unit .. (u+1)*per_unit-1."""
-
-    key: str
-    scores: np.ndarray
-    per_unit: int  # seeds per unit: 1 (a seed) or 2 (a disjoint pair of seeds)
-    more: str  # the outcome where the mean is decided > 0
-    less: str
+def look_counts(orders: np.ndarray, plan: Plan, looks: int) -> np.ndarray:
+    """(R looks, m) draws: row r looks + k holds the first ``seeds_at(k + 1)`` seeds of order ``orders[r]``."""
+    R, m = orders.shape
+    counts = np.zeros((R, looks, m))
+    for k in range(looks):
+        np.put_along_axis(counts[:, k], orders[:, : plan.seeds_at(k + 1)], 1.0, axis=1)
+    return counts.reshape(R * looks, m)
 
 
-def unit_test_looks(plan: Plan, per_unit: int) -> tuple[list[int], list[int]]:
-    """The plan's looks at which a unit test tests (those with >= 2 units) and its units there."""
-    looks = [k for k in range(1, plan.looks + 1) if plan.seeds_at(k) // per_unit >= 2]
-    return looks, [plan.seeds_at(k) // per_unit for k in looks]
+def repeated_bounds(
+    estimate: np.ndarray, se: np.ndarray, df: np.ndarray, plan: Plan, low_alpha: float, high_alpha: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Repeated confidence bounds (R, looks) of an effect from its estimate, standard error and degrees of freedom
+    at each look: estimate -/+ the t quantile (its df) of each look's one-sided nominal level (at ``low_alpha``,
+    ``high_alpha``) times the standard error; NaN below 1 df."""
+    looks = estimate.shape[-1]
+    bounds = []
+    for alpha, sign in ((low_alpha, -1), (high_alpha, 1)):
+        level = nominal_levels(alpha, plan.fractions, plan.spending, sides=1)[:looks]
+        with np.errstate(invalid="ignore"):
+            q = np.where(df >= 1, stats.t.isf(level, np.maximum(df, 1)), np.nan)
+        bounds.append(estimate + sign * q * se)
+    return bounds[0], bounds[1]
 
 
-def sequential_t(scores: np.ndarray, units: Sequence[int], levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Group-sequential two-sided one-sample t-tests of mean 0 on ``scores`` (..., N), looking at its first
-    ``units[j]`` units with nominal level ``levels[j]``: (index of the deciding look or -1, the mean there, or
-    at the last look if none decides). NaN scores are left out."""
-    scores = np.asarray(scores, dtype=np.float64)
-    shape = scores.shape[:-1]
-    decided_at = np.full(shape, -1)
-    estimate = np.full(shape, np.nan)
-    for j, (n, level) in enumerate(zip(units, levels, strict=True)):
-        x = scores[..., :n]
-        count, mean, var = moments(x, np.ones_like(x))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            se = np.sqrt(var / count)
-            p = np.where(count >= 2, _t_p(mean / se, count - 1, mean, se), np.nan)
-        new = (decided_at < 0) & (p < level)
-        decided_at = np.where(new, j, decided_at)
-        estimate = np.where((decided_at < 0) | new, mean, estimate)
-    return decided_at, estimate
+def _first(decided: np.ndarray) -> np.ndarray:
+    """(R,) the first look (index) where ``decided`` (R, looks) holds, or -1."""
+    return np.where(decided.any(-1), decided.argmax(-1), -1)
 
 
-def _eta_difference(x: np.ndarray, batch: np.ndarray, capacity: np.ndarray) -> np.ndarray:
-    """Per row of x (U, S): eta^2 of minibatch minus eta^2 of capacity over the S setups."""
-    w = np.ones_like(x)
-    return eta_squared(x, w, batch)[0] - eta_squared(x, w, capacity)[0]
+def _at(x: np.ndarray, look: np.ndarray) -> np.ndarray:
+    """x (R, looks) at each row's look, the last where it is -1."""
+    return x[np.arange(len(x)), np.where(look < 0, x.shape[1] - 1, look)]
 
 
-def _pairs(panel: Panel) -> np.ndarray:
-    """(S, U) eq. 7-9 value of each setup for the disjoint seed pairs (seeds 2u, 2u + 1)."""
-    u = np.arange(panel.n_seeds // 2)
-    return panel.pairwise[:, 2 * u, 2 * u + 1]
+PART_CODES = (OPEN, "more", "less", "equivalent")
 
 
-def unit_tests(panel: Panel) -> list[UnitTest]:
-    """The hypotheses the group-sequential t-tests decide (where the panel has the paper's axes)."""
-    if not {CAPACITY, BATCH} <= set(panel.setups):
-        return []
-    batch = panel.setups[BATCH].astype(float).to_numpy()
-    capacity = panel.setups[CAPACITY].astype(float).to_numpy()
-    tests = []
-    if min(len(np.unique(batch)), len(np.unique(capacity))) >= 2:
-        pieces = [
-            ("s_conv per run", panel.values["convergence_stability"].T, 1),
-            ("s_exp per setup", _pairs(panel).T, 2),
-        ]
-        for part, x, per_unit in pieces:
-            tests.append(UnitTest(CLAIM_1_PARTS[part], _eta_difference(x, batch, capacity), per_unit, "yes", "no"))
-    if 10 in batch and len(np.unique(capacity)) >= 2:
-        pairs = _pairs(panel)
-        for b in sorted(set(batch) - {10}):
-            caps = sorted(set(capacity[batch == 10]) & set(capacity[batch == b]))
-            rows_a = [np.flatnonzero((batch == 10) & (capacity == c))[0] for c in caps]
-            rows_b = [np.flatnonzero((batch == b) & (capacity == c))[0] for c in caps]
-            with np.errstate(invalid="ignore"):
-                d = np.nanmean(pairs[rows_a] - pairs[rows_b], axis=0) if caps else np.full(pairs.shape[1], np.nan)
-            key = f"claim 2: s_exp, minibatch 10 vs {int(b)} (per capacity)"
-            tests.append(UnitTest(key, d, 2, "10 more stable", "10 less stable"))
-    return tests
+def claim_looks(
+    parts: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray, float]], plan: Plan
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One claim decided from its H parts, each (estimate, se, df, margin) at every look (R, looks): a part's code
+    (index into PART_CODES) and first deciding look (-1 while open), (H, R) each, and the claim's code (0 open,
+    1 supported, 2 not supported) and deciding look, (R,) each. The lower bounds at one-sided alpha / 2, the upper
+    at alpha / 2 / H: see the module's docstring for why each claim is then wrong with chance <= alpha / 2."""
+    side = plan.alpha / 2
+    codes, firsts = [], []
+    for estimate, se, df, margin in parts:
+        low, high = repeated_bounds(estimate, se, df, plan, side, side / len(parts))
+        with np.errstate(invalid="ignore"):
+            code = np.select([low > 0, high < 0, (low > -margin) & (high < margin)], [1, 2, 3], default=0)
+        look = _first(code > 0)
+        codes.append(np.where(look >= 0, _at(code, look), 0))
+        firsts.append(look)
+    code, first = np.array(codes), np.array(firsts)
+    looks = parts[0][0].shape[-1]
+    supported = np.where(code == 1, first, looks).max(0)
+    refuted = np.where(code > 1, first, looks).min(0)
+    claim = np.select([supported < looks, refuted < looks], [1, 2], default=0)
+    return code, first, claim, np.select([claim == 1, claim == 2], [supported, refuted], default=-1)
 
 
-def adastop_agents(panel: Panel) -> tuple[list[int], np.ndarray] | None:
-    """Claim 2's AdaStop agents: the minibatch sizes at capacity 500 (10 first) and their s_conv, (agents, seeds)."""
-    if not {CAPACITY, BATCH} <= set(panel.setups):
-        return None
-    batch = panel.setups[BATCH].astype(float).to_numpy()
-    at_500 = panel.setups[CAPACITY].astype(float).to_numpy() == 500
-    sizes = sorted(set(batch[at_500]), key=lambda b: (b != 10, b))
-    if 10 not in sizes or len(sizes) < 2:
-        return None
-    rows = [np.flatnonzero(at_500 & (batch == b))[0] for b in sizes]
-    return [int(b) for b in sizes], panel.values["convergence_stability"][rows]
-
-
-@functools.lru_cache(maxsize=64)
-def _comparator(plan: Plan, alpha: float, agents: int, data: bytes, looks: int) -> MultipleAgentsComparator:
-    """AdaStop's state after ``looks`` looks at ``data`` (agents x seeds, float64 bytes), look by look; cached, so
-    that looking again after one more batch costs one look."""
+def sequential_table(
+    panel: Panel, plan: Plan, orders: np.ndarray, margins: Mapping[str, float] = MARGINS
+) -> pd.DataFrame:
+    """``seeds=auto`` replayed on each order of the panel's seeds (R, m): one row per order and claim or part,
+    with its outcome, the seeds at its decision (0 while open), its estimate and repeated bounds there, and the
+    seeds at which the sweep stops (both claims decided, or every look made). A part decided after the sweep
+    stopped stays open: its claim no longer needed it."""
+    looks = min(orders.shape[1], plan.cap) // plan.batch
+    columns = ["order", "key", "outcome", "seeds", "estimate", "low", "high", "stopped"]
     if looks == 0:
-        comparisons = np.array([(0, j) for j in range(1, agents)])
-        return MultipleAgentsComparator(
-            n=plan.batch, K=plan.looks, B=plan.permutations, comparisons=comparisons, alpha=alpha, seed=plan.seed
-        )
-    scores = np.frombuffer(data, dtype=np.float64).reshape(agents, -1)
-    comparator = copy.deepcopy(
-        _comparator(plan, alpha, agents, scores[:, : (looks - 1) * plan.batch].tobytes(), looks - 1)
-    )
-    if not comparator.is_finished:
-        seen = scores[:, : looks * plan.batch]
-        comparator.partial_compare({str(a): seen[a] for a in range(agents)}, verbose=False)
-    return comparator
-
-
-def adastop_decisions(plan: Plan, alpha: float, sizes: list[int], scores: np.ndarray, looks: int) -> list[Decision]:
-    """Claim 2's s_conv comparisons (minibatch 10 vs each other size at capacity 500) after ``looks`` looks of AdaStop
-    at level ``alpha``; a comparison still "equal" at the last look was not rejected: it stays open."""
-    if np.isnan(scores[:, : looks * plan.batch]).any():
-        raise ValueError("AdaStop needs every seed's s_conv at capacity 500; some run is missing")
-    decided_at: dict[int, tuple[str, int]] = {}
-    for k in range(1, looks + 1):
-        found = _comparator(plan, alpha, len(sizes), scores[:, : k * plan.batch].tobytes(), k).decisions
-        for j in range(1, len(sizes)):
-            label = found[str(np.array([0, j]))]
-            if j not in decided_at and label in ("larger", "smaller"):
-                decided_at[j] = ("10 more stable" if label == "larger" else "10 less stable", plan.seeds_at(k))
-    method = f"AdaStop (B = {plan.permutations}), family-wise alpha {alpha:.3g}"
-    out = []
-    for j, b in enumerate(sizes[1:], start=1):
-        outcome, seeds = decided_at.get(j, (OPEN, None))
-        n = seeds or plan.seeds_at(looks)
-        estimate = float(scores[0, :n].mean() - scores[j, :n].mean())
-        key = f"claim 2: s_conv, minibatch 10 vs {b} (at capacity 500, per seed)"
-        out.append(Decision(key, outcome, seeds, estimate, method))
-    return out
-
-
-def _combined(key: str, parts: list[Decision], more: str, yes: str, no: str, method: str) -> Decision:
-    """A claim from its parts: ``yes`` once every part is decided ``more``, ``no`` once any is decided otherwise."""
-    against = [d for d in parts if d.decided and d.outcome != more]
-    if against:
-        first = min(against, key=lambda d: d.seeds or 0)
-        return Decision(key, no, first.seeds, first.estimate, method)
-    if parts and all(d.decided for d in parts):
-        return Decision(key, yes, max(d.seeds or 0 for d in parts), min(d.estimate for d in parts), method)
-    return Decision(key, OPEN, None, min((d.estimate for d in parts), default=math.nan), method)
-
-
-def decide(panel: Panel, plan: Plan) -> list[Decision]:
-    """Every sequential verdict after the plan's looks at the panel's seeds (its first ``batch``, ``2 batch`` ...
-    seeds in order, up to the cap; an incomplete last batch waits): the claims first, then their parts."""
-    looks = min(panel.n_seeds, plan.cap) // plan.batch
-    if looks == 0:
-        return []
-    tests = unit_tests(panel)
-    agents = adastop_agents(panel)
-    hypotheses = len(tests) + (len(agents[0]) - 1 if agents else 0)
-    share = plan.alpha / max(hypotheses, 1)
-    found: dict[str, Decision] = {}
-    for test in tests:
-        planned, units = unit_test_looks(plan, test.per_unit)
-        levels = nominal_levels(share, tuple(n / units[-1] for n in units), plan.spending)
-        done = [k for k in planned if k <= looks]
-        method = f"group-sequential t-test ({plan.spending.replace('_', '-')} spending), alpha {share:.3g}"
-        if not done:
-            found[test.key] = Decision(test.key, OPEN, None, math.nan, method)
+        return pd.DataFrame(columns=columns)
+    found = paper_claims(panel, look_counts(orders, plan, looks), dict(margins))
+    rows: list[pd.DataFrame] = []
+    claim_at = []
+    for claim, (prefix, more, less) in CLAIMS.items():
+        parts = [v for v in found if v.key.startswith(prefix) and v.se is not None]
+        if not parts:
             continue
-        j, estimate = sequential_t(test.scores, units[: len(done)], levels[: len(done)])
-        outcome = OPEN if j < 0 else (test.more if estimate > 0 else test.less)
-        found[test.key] = Decision(
-            test.key, outcome, None if j < 0 else plan.seeds_at(done[j]), float(estimate), method
-        )
-    if agents:
-        for d in adastop_decisions(plan, share * (len(agents[0]) - 1), *agents, looks):
-            found[d.key] = d
-    claims = []
-    part_1 = [found[k] for k in CLAIM_1_PARTS.values() if k in found]
-    if part_1:
-        claims.append(_combined(CLAIM_1, part_1, "yes", "supported", "not supported", "its parts"))
-    part_2 = [d for k, d in found.items() if k.startswith("claim 2:")]
-    if part_2:
-        claims.append(_combined(CLAIM_2, part_2, "10 more stable", "supported", "not supported", "its parts"))
-    return [*claims, *found.values()]
+        arrays = [(v.estimate.reshape(-1, looks), v.se.reshape(-1, looks), v.df.reshape(-1, looks)) for v in parts]
+        code, first, outcome, at = claim_looks([(*a, v.margin) for a, v in zip(arrays, parts, strict=True)], plan)
+        bounds = [repeated_bounds(*a, plan, plan.alpha / 2, plan.alpha / 2 / len(parts)) for a in arrays]
+        labels = np.array([OPEN, more, less, EQUIVALENT])
+        estimates = [_at(a[0], look) for a, look in zip(arrays, first, strict=True)]
+        claim_at.append(at)
+        claim_outcome = np.array([OPEN, "supported", "not supported"])[outcome]
+        rows.append(_rows(claim, claim_outcome, at, plan.batch, np.min(estimates, 0)))
+        for v, c, look, estimate, (low, high) in zip(parts, code, first, estimates, bounds, strict=True):
+            rows.append(_rows(v.key, labels[c], look, plan.batch, estimate, _at(low, look), _at(high, look)))
+    stop = np.where(np.min(claim_at, axis=0) >= 0, np.max(claim_at, axis=0), looks - 1)
+    table = pd.concat(rows, ignore_index=True)
+    table["stopped"] = np.tile((stop + 1) * plan.batch, len(rows))
+    late = table["seeds"] > table["stopped"]  # decided after the sweep had stopped: never seen
+    table.loc[late, ["outcome", "seeds"]] = [OPEN, 0]
+    return table[columns]
+
+
+def _rows(key: str, outcome: np.ndarray, look: np.ndarray, batch: int, estimate, low=np.nan, high=np.nan):
+    """A claim's or part's rows of ``sequential_table``, one per order; seeds 0 while open."""
+    seeds = np.where(look >= 0, (look + 1) * batch, 0)
+    return pd.DataFrame({"order": np.arange(len(outcome)), "key": key, "outcome": outcome, "seeds": seeds,
+                         "estimate": estimate, "low": low, "high": high})  # fmt: skip
+
+
+def method(plan: Plan) -> str:
+    return (
+        f"repeated confidence bounds ({plan.spending.replace('_', '-')} spending), the claims at alpha {plan.alpha:g}"
+    )
+
+
+def decide(panel: Panel, plan: Plan, margins: Mapping[str, float] = MARGINS) -> list[Decision]:
+    """The sequential verdicts after the plan's looks at the panel's seeds in order (its first ``batch``,
+    ``2 batch`` ... seeds, up to the cap; an incomplete last batch waits): each claim, then its parts."""
+    table = sequential_table(panel, plan, np.arange(panel.n_seeds)[None, :], margins)
+    return [
+        Decision(r.key, r.outcome, int(r.seeds) or None, float(r.estimate), float(r.low), float(r.high), method(plan))
+        for r in table.itertuples()
+    ]
 
 
 def finished(decisions: Sequence[Decision], seeds: int, plan: Plan) -> bool:
-    """Whether the sweep stops: every verdict decided, or the cap reached."""
-    return seeds >= plan.cap or all(d.decided for d in decisions)
+    """Whether the sweep stops: both claims decided, or the cap reached."""
+    claims = [d for d in decisions if d.key in CLAIMS]
+    return seeds >= plan.cap or bool(claims) and all(d.decided for d in claims)
 
 
-def decide_jobs(jobs: pd.DataFrame, plan: Plan) -> list[Decision]:
-    """``decide`` on a sweep's job table (``src.analysis.jobs``), on the panel the
-    fixed-sample verdicts use: a diverged run counts at each metric's worst value (``Panel.from_jobs``), so that
-    every seed has a score, as AdaStop needs, and a sequential test never drops a run of a look it has made."""
+def decide_jobs(jobs: pd.DataFrame, plan: Plan, margins: Mapping[str, float] = MARGINS) -> list[Decision]:
+    """``decide`` on a sweep's job table (``src.analysis.jobs``), on the panel the fixed-sample verdicts use: a
+    diverged run counts at each metric's worst value (``Panel.from_jobs``), so that a sequential look never drops
+    a run it has seen."""
     params = jobs["params"].iloc[0]
-    return decide(Panel.from_jobs(jobs, float(params["env.r_min"]), float(params["env.r_max"])), plan)
+    return decide(Panel.from_jobs(jobs, float(params["env.r_min"]), float(params["env.r_max"])), plan, margins)
 
 
 def plan_of(sweeper: Mapping[str, Any]) -> Plan | None:
@@ -368,10 +324,12 @@ def sequential_columns(table: pd.DataFrame, decisions: Sequence[Decision]) -> pd
 
 
 def sequential_section(decisions: Sequence[Decision], plan: Plan, seeds: int) -> list[str]:
-    """report.md's section on the looks: for each verdict, the seeds at which it was decided, or that it is open."""
+    """report.md's section on the looks: for each claim and part, the seeds at which it was decided, or that it is
+    open, with its effect and repeated confidence bounds there."""
+    claims = [d for d in decisions if d.key in CLAIMS]
     stopped = (
-        "every verdict was decided"
-        if decisions and all(d.decided for d in decisions)
+        "both claims were decided"
+        if claims and all(d.decided for d in claims)
         else f"the cap of {plan.cap} seeds was reached"
         if seeds >= plan.cap
         else f"it stopped before the cap of {plan.cap} (interrupted, or still running)"
@@ -380,18 +338,20 @@ def sequential_section(decisions: Sequence[Decision], plan: Plan, seeds: int) ->
     lines = [
         "## Seeds added until decided (seeds=auto)",
         "",
-        f"Seeds in batches of {plan.batch} up to {plan.cap}, every verdict looked at again after each batch, at a "
-        f"family-wise error rate of {plan.alpha:g} over every verdict and every look: AdaStop (B = "
-        f"{plan.permutations}) for claim 2's s_conv comparisons at capacity 500, group-sequential t-tests with "
-        f"{plan.spending.replace('_', '-')} spending for claim 1's η² (per seed; for s_exp per pair of seeds) and "
-        "claim 2's s_exp per capacity (per pair of seeds), Bonferroni over the hypotheses (`src.analysis.sequential`). "
-        f"{seeds} seeds ran; the sweep stopped because {stopped}. A verdict that is not decided is open: no test "
-        "here accepts a null hypothesis.",
+        f"Seeds in batches of {plan.batch} up to {plan.cap}. After each batch the report's own statistics (the seed "
+        "as the unit) are computed on the seeds so far, and each part of a claim gets repeated confidence bounds "
+        f"({plan.spending.replace('_', '-')} alpha spending over the looks): in favour once its lower bound is "
+        "above 0, against once its upper bound is below 0, equivalent once both lie within its margin. A claim is "
+        "supported once every part is in favour, not supported once one is against or equivalent; each claim is "
+        f"wrong with chance at most {plan.alpha / 2:g} over every look (`src.analysis.sequential`, "
+        f"docs/seeds_auto.md). {seeds} seeds ran; the sweep stopped because {stopped}. A part that its claim no "
+        "longer needed stays open.",
         "",
-        "| verdict | decided | at seeds | effect at the decision | method |",
+        "| verdict | decided | at seeds | effect at the decision | repeated bounds |",
         "|---|---|---|---|---|",
     ]
     for d in decisions:
         outcome = d.outcome if d.decided else open_text
-        lines.append(f"| {d.key} | {outcome} | {d.seeds or '–'} | {d.estimate:.4f} | {d.method} |")
+        bounds = f"[{d.low:.4f}, {d.high:.4f}]" if np.isfinite([d.low, d.high]).all() else "–"
+        lines.append(f"| {d.key} | {outcome} | {d.seeds or '–'} | {d.estimate:.4f} | {bounds} |")
     return [*lines, ""]

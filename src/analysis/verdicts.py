@@ -43,7 +43,14 @@ EQUIVALENT = "equivalent"  # no difference larger than the metric's margin: the 
 # The margin of each metric, in its units: the smallest difference worth finding. s_conv and s_exp lie in [0, 1]
 # (0.95-0.99 on the paper's grid) and claim 2 rests on differences of 0.02-0.03; stable gain and the normalised
 # AUC lie in [0, 1] and spread over it. Returns, in each env's own units, have none.
-MARGINS = {"convergence_stability": 0.01, "experiment_stability": 0.01, "stable_gain": 0.05, "normalized_auc": 0.05}
+# Claim 1's omega^2 difference (a share of variance, in [-1, 1]) has 0.05: five points of variance explained.
+MARGINS = {
+    "convergence_stability": 0.01,
+    "experiment_stability": 0.01,
+    "stable_gain": 0.05,
+    "normalized_auc": 0.05,
+    "omega_squared": 0.05,
+}
 
 
 @dataclass(frozen=True)
@@ -61,6 +68,8 @@ class Verdict:
     margin: float = float("nan")  # a comparison's equivalence margin (NaN: none)
     seed_sd: np.ndarray | None = None  # (B,) a comparison's standard error times the root of its seeds
     alpha: float = float("nan")  # the level of the comparison's test and CI on the sweep
+    se: np.ndarray | None = None  # (B,) a claim part's standard error, and its t-test's degrees of freedom: what
+    df: np.ndarray | None = None  # the sequential looks (src.analysis.sequential) bound the effect with
 
 
 VerdictFunction = Callable[[Panel, np.ndarray], list[Verdict]]
@@ -103,14 +112,15 @@ def _levels(panel: Panel, factor: str) -> np.ndarray:
 
 def _jackknife_test(
     estimate: np.ndarray, leave_one_out: np.ndarray, counts: np.ndarray, alpha: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(low, high, p) of a statistic of all seeds from its delete-one-seed values: t on n - 1 df (n distinct
+) -> tuple[np.ndarray, ...]:
+    """(low, high, p, se, n) of a statistic of all seeds from its delete-one-seed values: t on n - 1 df (n distinct
     seeds); NaN below 3 seeds."""
     se, n = jackknife_se(leave_one_out, counts)
+    se = np.where(n >= 3, se, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         p = np.where(n >= 3, _t_p(estimate / se, n - 1, estimate, se), np.nan)
     low, high = _interval(estimate, se, n - 1, alpha)
-    return np.where(n >= 3, low, np.nan), np.where(n >= 3, high, np.nan), p
+    return low, high, p, se, n
 
 
 def omega_difference(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -> dict[str, tuple]:
@@ -137,27 +147,37 @@ def omega_difference(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None 
     return found
 
 
-def claim_1(panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None) -> list[Verdict]:
+def claim_1(
+    panel: Panel, counts: np.ndarray, s_exp: np.ndarray | None = None, margins: dict[str, float] = MARGINS
+) -> list[Verdict]:
     """The paper's claim 1: minibatch size explains more variance than capacity, for convergence stability per run
     and experiment stability per setup. Each part: omega^2 (adjusted for the levels: 4 minibatch sizes against 19
     capacities) of minibatch minus capacity, with its delete-one-seed jackknife CI at 1 - PRIMARY_ALPHA; "yes"
-    where the CI lies above 0. The claim holds where both parts do (an intersection-union test, Berger 1982: each
-    part at the claim's level). ``s_exp``: the draws' experiment stability (B, S), where the caller has it."""
+    where the CI lies above 0, equivalent where it lies within the ``omega_squared`` margin. The claim holds where
+    both parts do (an intersection-union test, Berger 1982: each part at the claim's level). ``s_exp``: the draws'
+    experiment stability (B, S), where the caller has it."""
     if not {CAPACITY, BATCH} <= set(panel.setups) or min(panel.setups[[CAPACITY, BATCH]].nunique()) < 2:
         return []
     B = len(counts)
+    margin = margins.get("omega_squared", np.nan)
     parts = []
     for name, (difference, left_out) in omega_difference(panel, counts, s_exp).items():
-        low, high, p = _jackknife_test(difference, left_out, counts, PRIMARY_ALPHA)
+        low, high, p, se, n = _jackknife_test(difference, left_out, counts, PRIMARY_ALPHA)
         parts.append(
             Verdict(
                 f"claim 1, {name}: minibatch explains more variance than capacity",
-                _direction(difference, p < PRIMARY_ALPHA, "yes", "no"),
+                _comparison(difference, low, high, p < PRIMARY_ALPHA, margin, "yes", "no"),
                 difference,
                 low,
                 high,
                 p,
-                f"omega^2 minibatch - omega^2 capacity > 0: its seed jackknife CI at {1 - PRIMARY_ALPHA:.1%} above 0",
+                f"omega^2 minibatch - omega^2 capacity > 0: its seed jackknife CI at {1 - PRIMARY_ALPHA:.1%} above 0; "
+                f"equivalent where it lies within ±{margin:g}",
+                margin=margin,
+                seed_sd=se * np.sqrt(n),
+                alpha=PRIMARY_ALPHA,
+                se=se,
+                df=n - 1,
             )
         )
     overall = Verdict(
@@ -231,6 +251,8 @@ def claim_2(
                     margin=margin,
                     seed_sd=se * np.sqrt(df + 1),
                     alpha=PRIMARY_ALPHA,
+                    se=se,
+                    df=df,
                 )
             )
     nan = np.full(B, np.nan)
@@ -250,7 +272,7 @@ def claim_2(
 def paper_claims(panel: Panel, counts: np.ndarray, margins: dict[str, float] = MARGINS) -> list[Verdict]:
     """The paper's two claims, where the sweep has the paper's axes: the primary verdicts, sharing ALPHA."""
     s_exp = panel.experiment_stability(counts)
-    return [*claim_1(panel, counts, s_exp), *claim_2(panel, counts, s_exp, margins)]
+    return [*claim_1(panel, counts, s_exp, margins), *claim_2(panel, counts, s_exp, margins)]
 
 
 STABILITY = {"convergence_stability": "s_conv", "experiment_stability": "s_exp", "stable_gain": "stable gain"}

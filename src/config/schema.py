@@ -206,6 +206,14 @@ class SeedsConfig(ReproduceConfig):
     study: bool = MISSING
 
 
+@dataclass
+class SeedsAutoConfig(ReproduceConfig):
+    """``python -m src.seeds_auto`` (``conf/seeds_auto.yaml``)."""
+
+    orders: int = MISSING
+    seed: int = MISSING
+
+
 def leaves(schema: type, prefix: str = "") -> dict[str, Any]:
     """Each leaf key of a schema (dotted) and its dataclass field."""
     out = {}
@@ -256,4 +264,5 @@ def register() -> None:
     store.store(name="reproduce_schema", node=ReproduceConfig)
     store.store(name="beyond_schema", node=BeyondConfig)
     store.store(name="seeds_schema", node=SeedsConfig)
+    store.store(name="seeds_auto_schema", node=SeedsAutoConfig)
     OmegaConf.register_new_resolver("for_env", for_env, replace=True)

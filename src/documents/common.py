@@ -25,6 +25,11 @@ from src.tracking.provenance import PROJECT_ROOT, git_commit
 from src.tracking.run_schema import RunKind, runs_filter
 
 DOCS = PROJECT_ROOT / "docs"
+SWEEPS = {  # the 100-seed grids of docs/seeds.md and docs/seeds_auto.md: name -> overrides of experiment=paper_grid
+    "DDQN 50": [],
+    "DDQN 300": ["train.episodes=300"],
+    "DQN 300": ["agent.double=false", "train.episodes=300"],
+}
 # The paper's reported values (section 5.2): figure -> {setting: value}.
 DQN_LABELS = {"convergence_stability": "s_conv", "stable_gain": "stable gain", "mean_return": "mean return",
               "final_return": "final return", "experiment_stability": "s_exp"}  # fmt: skip

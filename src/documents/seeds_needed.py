@@ -37,6 +37,7 @@ from src.analysis.verdicts import (
 )
 from src.config.check import ConfigError
 from src.documents.common import (
+    SWEEPS,
     command_line,
     completed_trials,
     dqn_reliability,
@@ -49,11 +50,6 @@ from src.tracking.connection import open_experiment, search_all
 from src.tracking.provenance import PROJECT_ROOT
 from src.tracking.run_schema import RunKind, runs_filter
 
-SWEEPS = {  # name -> overrides of experiment=paper_grid with seed=range(seeds)
-    "DDQN 50": [],
-    "DDQN 300": ["train.episodes=300"],
-    "DQN 300": ["agent.double=false", "train.episodes=300"],
-}
 HEADLINES = (CLAIM_1, CLAIM_2)
 AUTO = ["seeds=auto"]  # the grid at 50 episodes with seeds added until decided (conf/seeds/auto.yaml)
 
