@@ -8,6 +8,7 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -77,14 +78,21 @@ def outcome(uri: str) -> tuple[dict, Counter]:
     return curves, Counter((r.data.tags["run_kind"], r.info.status) for r in runs)
 
 
-@pytest.fixture
-def undisturbed(tmp_path) -> dict:
-    """The grid's curves from a sweep that nothing disturbed."""
-    uri = f"sqlite:///{tmp_path / 'undisturbed' / 'mlflow.db'}"
-    multirun(tmp_path, uri, *SLOW, name="undisturbed")
+@dataclass(frozen=True)
+class Undisturbed:
+    curves: dict  # the grid's curves
+    artifacts: Path  # the folder of its runs' artifacts
+
+
+@pytest.fixture(scope="module")
+def undisturbed(tmp_path_factory: pytest.TempPathFactory) -> Undisturbed:
+    """A sweep that nothing disturbed, once for every test here (training is deterministic)."""
+    folder = tmp_path_factory.mktemp("faults")
+    uri = f"sqlite:///{folder / 'undisturbed' / 'mlflow.db'}"
+    multirun(folder, uri, *SLOW, name="undisturbed")
     curves, _ = outcome(uri)
     assert len(curves) == 12
-    return curves
+    return Undisturbed(curves, folder / "undisturbed" / "ddqn-stability")
 
 
 def test_the_tracking_server_stops_mid_sweep_and_comes_back(tmp_path, undisturbed):
@@ -106,7 +114,7 @@ def test_the_tracking_server_stops_mid_sweep_and_comes_back(tmp_path, undisturbe
     finally:
         server.stop()
     assert kinds == {("job", "FINISHED"): 12, ("setup", "FINISHED"): 4, ("sweep", "FINISHED"): 1}, kinds
-    assert curves == undisturbed
+    assert curves == undisturbed.curves
     print(f"\nserver down mid-sweep: noticed after {noticed - stopped:.1f} s, carried on {back - restarted:.1f} s "
           f"after the server answered again, runs lost 0")  # fmt: skip
 
@@ -135,7 +143,7 @@ def test_a_server_down_beyond_the_patience_stops_the_sweep_and_a_rerun_resumes(t
         server.stop()
     assert f"{before[('job', 'FINISHED')]} jobs already finished" in out
     assert "runs its exited driver left RUNNING" in out
-    assert curves == undisturbed
+    assert curves == undisturbed.curves
     assert kinds[("job", "FINISHED")] == 12 and kinds[("sweep", "FINISHED")] == 1 and kinds[("setup", "FINISHED")] == 4
     assert kinds[("job", "FAILED")] == before[("job", "RUNNING")] and not [k for k in kinds if k[1] == "RUNNING"]
     print(f"\nserver down beyond the patience (5 s): stopped {gave_up - stopped:.1f} s after the server, "
@@ -156,7 +164,7 @@ def test_a_ray_worker_node_dies_mid_grid(tmp_path, undisturbed, two_nodes):
     assert sweep.returncode == 0, output[-3000:]
     curves, kinds = outcome(uri)
     assert kinds == {("job", "FINISHED"): 12, ("setup", "FINISHED"): 4, ("sweep", "FINISHED"): 1}, kinds
-    assert curves == undisturbed
+    assert curves == undisturbed.curves
     print(f"\nRay worker node killed mid-grid: the grid finished {done - killed:.1f} s later on the head node, "
           f"runs lost 0")  # fmt: skip
 
@@ -180,7 +188,7 @@ def small_disk(tmp_path) -> Iterator[tuple[Path, object]]:
 def test_the_disk_fills_while_artifacts_are_written(tmp_path, undisturbed, small_disk):
     mount, resize = small_disk
     page = 4096
-    files = [p for p in (tmp_path / "undisturbed" / "ddqn-stability").rglob("*") if p.is_file()]
+    files = [p for p in undisturbed.artifacts.rglob("*") if p.is_file()]
     per_job = sum(-(-p.stat().st_size // page) * page for p in files) // 12
     uri = f"sqlite:///{tmp_path / 'disk' / 'mlflow.db'}"
     MlflowClient(uri).create_experiment("ddqn-stability", artifact_location=mount.as_uri())
@@ -203,7 +211,7 @@ def test_the_disk_fills_while_artifacts_are_written(tmp_path, undisturbed, small
     rerun = time.monotonic() - start
     curves, kinds = outcome(uri)
     assert f"{before['job', 'FINISHED']} jobs already finished" in out
-    assert curves == undisturbed
+    assert curves == undisturbed.curves
     assert kinds[("job", "FINISHED")] == 12 and kinds[("sweep", "FINISHED")] == 1 and kinds[("setup", "FINISHED")] == 4
     assert not [k for k in kinds if k[1] == "RUNNING"], kinds
     print(f"\ndisk full: stopped at the failing write ({before['job', 'FINISHED']} jobs FINISHED before it, "

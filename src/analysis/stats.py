@@ -91,20 +91,33 @@ def variance_explained(values: ArrayLike, groups: ArrayLike) -> tuple[float, flo
     return (float(between / total) if total > 0 else 0.0), p
 
 
-def seeds_to_detect(seed_sd: float, margin: float, alpha: float, power: float, most: int = 10_000) -> int | None:
-    """The fewest seeds from which a two-sided t-test over seeds at ``alpha`` finds a true difference of ``margin``
-    with probability ``power``, where one seed's difference has standard deviation ``seed_sd``: the power of the
-    noncentral t on n - 1 degrees of freedom (as statsmodels' ``TTestPower``). None beyond ``most`` seeds or where
-    the spread is unknown."""
-    if not (np.isfinite(seed_sd) and np.isfinite(margin) and seed_sd > 0 and margin > 0):
-        return None
-    n = np.arange(2, most + 1)
+def t_test_power(n: np.ndarray, seed_sd: float, margin: float, alpha: float) -> np.ndarray:
+    """The power of a two-sided t-test over n seeds at ``alpha`` against a true difference of ``margin``, one seed's
+    difference of standard deviation ``seed_sd``: the noncentral t on n - 1 degrees of freedom (as statsmodels'
+    ``TTestPower``)."""
+    n = np.asarray(n, dtype=np.float64)
     critical = stats.t.ppf(1 - alpha / 2, n - 1)
     shift = margin * np.sqrt(n) / seed_sd
     with np.errstate(all="ignore"):  # scipy's noncentral t gives NaN far in its tails: the normal's there
         upper = stats.nct.sf(critical, n - 1, shift)
         lower = stats.nct.cdf(-critical, n - 1, shift)
     upper = np.where(np.isnan(upper), stats.norm.sf(critical - shift), upper)
-    achieved = upper + np.where(np.isnan(lower), stats.norm.cdf(-critical - shift), lower)
-    enough = np.flatnonzero(achieved >= power)
-    return int(n[enough[0]]) if len(enough) else None
+    return upper + np.where(np.isnan(lower), stats.norm.cdf(-critical - shift), lower)
+
+
+def seeds_to_detect(seed_sd: float, margin: float, alpha: float, power: float, most: int = 10_000) -> int | None:
+    """The fewest seeds from which a two-sided t-test over seeds at ``alpha`` finds a true difference of ``margin``
+    with probability ``power`` (``t_test_power``, increasing in n: found by bisection). None beyond ``most`` seeds
+    or where the spread is unknown."""
+    if not (np.isfinite(seed_sd) and np.isfinite(margin) and seed_sd > 0 and margin > 0):
+        return None
+    low, high = 2, most  # power(low - 1) < power <= power(high), once high qualifies
+    if t_test_power(high, seed_sd, margin, alpha) < power:
+        return None
+    while low < high:
+        middle = (low + high) // 2
+        if t_test_power(middle, seed_sd, margin, alpha) >= power:
+            high = middle
+        else:
+            low = middle + 1
+    return low
