@@ -149,7 +149,7 @@ def test_a_claim_without_effects_stops_before_the_cap():
     # every part null: the futility (equivalence) stop ends the claim "not supported" well before the cap
     plan = Plan(batch=10, cap=100, alpha=0.05)
     code, _, claim, at = _simulated_claim([0.0, 0.0], 4000, plan, 0.5, np.random.default_rng(2))
-    assert np.mean(claim == 2) > 0.99 and np.mean(claim == 1) < 0.001
+    assert np.mean(claim == 2) > 0.99 and np.mean(claim == 1) < 0.025
     assert np.mean(code == 3) > 0.95  # by equivalence, mostly
     assert np.mean(at + 1) * plan.batch < 60
 
@@ -206,18 +206,23 @@ def test_the_report_columns_and_section():
 
     table = pd.DataFrame({"verdict": [CLAIM_1, CLAIM_2], "outcome": ["supported"] * 2})
     key = "claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"
+    waiting = "claim 2: s_exp, minibatch 10 vs 50 (per capacity)"
     decisions = [
         Decision(CLAIM_1, "supported", 20, 0.1, np.nan, np.nan, "its parts"),
         Decision(CLAIM_2, OPEN, None, -0.01, np.nan, np.nan, "its parts"),
         Decision(key, "10 more stable", 30, 0.02, 0.01, 0.03, "A"),
+        Decision(waiting, OPEN, None, 0.004, -0.001, 0.012, "A", 0.01),
     ]
     out = sequential_columns(table, decisions)
     assert list(out["verdict"])[2] == decisions[2].key  # a decision without a fixed-sample row gets its own
-    assert list(out["sequential"]) == ["supported", OPEN, "10 more stable"]
-    assert list(out["decided_at_seeds"].astype(object).where(out["decided_at_seeds"].notna(), None)) == [20, None, 30]
+    assert list(out["sequential"]) == ["supported", OPEN, "10 more stable", OPEN]
+    decided_at = out["decided_at_seeds"].astype(object).where(out["decided_at_seeds"].notna(), None)
+    assert list(decided_at) == [20, None, 30, None]
     text = "\n".join(sequential_section(decisions, Plan(batch=10, cap=40), 40))
     assert f"| {CLAIM_1} | supported | 20 | 0.1000 | – |" in text
-    assert f"| {CLAIM_2} | open at the cap (40 seeds) | – |" in text
+    assert f"| {CLAIM_2} | open at the cap (40 seeds): 1 part open, none against | – |" in text
+    reason = "its bounds contain 0 (no effect shown) and reach beyond ±0.01 (no equivalence)"
+    assert f"| {waiting} | open at the cap (40 seeds): {reason} | – | 0.0040 | [-0.0010, 0.0120] |" in text
     assert f"| {key} | 10 more stable | 30 | 0.0200 | [0.0100, 0.0300] |" in text
     assert "the cap of 40 seeds was reached" in text
     assert "open at 30 seeds" in "\n".join(sequential_section(decisions, Plan(batch=10, cap=40), 30))
@@ -239,7 +244,7 @@ def test_the_seeds_auto_document_replays_orders_against_the_full_verdicts():
     text = "\n".join(replay_section("50", panel, orders))
     rows = [line for line in text.splitlines() if line.startswith(f"| {CLAIM_2} |")]
     assert len(rows) == 3  # one per spending
-    assert all(row.split(" | ")[4] in {"0%", "17%", "33%", "50%", "67%", "83%", "100%"} for row in rows)
+    assert all(round(float(row.split(" | ")[4].rstrip("%")) * 6 / 100, 3).is_integer() for row in rows)  # k of 6
     simulated = "\n".join(simulation_section(np.random.default_rng(0)))
     worst = [line for line in simulated.splitlines() if line.startswith("| false claim, least favourable")]
     assert len(worst) == 3 and all(float(line.split(" | ")[2]) <= 0.025 + 0.0035 for line in worst)

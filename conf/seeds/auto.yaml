@@ -14,4 +14,4 @@ hydra:
       batch: 10                  # seeds added at each look
       cap: 100                   # seeds at most (a multiple of batch)
       alpha: 0.05                # family-wise error rate over both claims and every look
-      spending: obrien_fleming   # over the looks: obrien_fleming, pocock or bonferroni (alpha / K per look)
+      spending: pocock           # over the looks: pocock, obrien_fleming or bonferroni (alpha / K per look)

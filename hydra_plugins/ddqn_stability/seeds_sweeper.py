@@ -32,7 +32,7 @@ class SeedsConf:
     batch: int = 10  # seeds added at each look
     cap: int = 100  # seeds at most (a multiple of batch)
     alpha: float = 0.05  # family-wise error rate over every verdict and every look
-    spending: str = "obrien_fleming"  # alpha spending over the looks: obrien_fleming, pocock or bonferroni
+    spending: str = "pocock"  # alpha spending over the looks: pocock, obrien_fleming or bonferroni
 
 
 @dataclass

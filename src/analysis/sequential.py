@@ -9,8 +9,9 @@ paired t-test over seeds of minibatch 10 against each other size, s_conv and s_e
 
 Each part gets **repeated confidence bounds** (Jennison and Turnbull 2000, ch. 9): at look k, estimate -/+
 q_k x se, where q_k is the t quantile of the nominal level of a one-sided group-sequential boundary (Lan-DeMets
-alpha spending over the K planned looks at information fractions n_k / cap: O'Brien-Fleming type by default,
-Pocock type, or Bonferroni alpha / K per look). Over all K looks together, a lower bound lies above the true
+alpha spending over the K planned looks at information fractions n_k / cap: Pocock type by default, which
+spends evenly and so stops early on a clear effect; O'Brien-Fleming type, which keeps nearly the fixed-sample
+level at the cap; or Bonferroni alpha / K per look). Over all K looks together, a lower bound lies above the true
 effect with chance at most its level. Per claim (each claim gets alpha / 2, as in the fixed report):
 
 - a part is decided **in favour** once its lower bound, at one-sided alpha / 2, is above 0;
@@ -56,7 +57,7 @@ class Plan:
     batch: int = 10
     cap: int = 100
     alpha: float = 0.05
-    spending: str = "obrien_fleming"  # obrien_fleming, pocock or bonferroni
+    spending: str = "pocock"  # pocock, obrien_fleming or bonferroni (docs/seeds_auto.md compares them)
 
     def __post_init__(self) -> None:
         if self.batch < 2 or self.cap < self.batch or self.cap % self.batch:
@@ -159,6 +160,7 @@ class Decision:
     low: float
     high: float
     method: str
+    margin: float = math.nan  # a part's equivalence margin
 
     @property
     def decided(self) -> bool:
@@ -231,11 +233,11 @@ def sequential_table(
     panel: Panel, plan: Plan, orders: np.ndarray, margins: Mapping[str, float] = MARGINS
 ) -> pd.DataFrame:
     """``seeds=auto`` replayed on each order of the panel's seeds (R, m): one row per order and claim or part,
-    with its outcome, the seeds at its decision (0 while open), its estimate and repeated bounds there, and the
-    seeds at which the sweep stops (both claims decided, or every look made). A part decided after the sweep
-    stopped stays open: its claim no longer needed it."""
+    with its outcome, the seeds at its decision (0 while open), its estimate and repeated bounds there (at the last
+    look while open), a part's margin, and the seeds at which the sweep stops (both claims decided, or every look
+    made). A part decided after the sweep stopped stays open: its claim no longer needed it."""
     looks = min(orders.shape[1], plan.cap) // plan.batch
-    columns = ["order", "key", "outcome", "seeds", "estimate", "low", "high", "stopped"]
+    columns = ["order", "key", "outcome", "seeds", "estimate", "low", "high", "margin", "stopped"]
     if looks == 0:
         return pd.DataFrame(columns=columns)
     found = paper_claims(panel, look_counts(orders, plan, looks), dict(margins))
@@ -254,7 +256,8 @@ def sequential_table(
         claim_outcome = np.array([OPEN, "supported", "not supported"])[outcome]
         rows.append(_rows(claim, claim_outcome, at, plan.batch, np.min(estimates, 0)))
         for v, c, look, estimate, (low, high) in zip(parts, code, first, estimates, bounds, strict=True):
-            rows.append(_rows(v.key, labels[c], look, plan.batch, estimate, _at(low, look), _at(high, look)))
+            part = _rows(v.key, labels[c], look, plan.batch, estimate, _at(low, look), _at(high, look))
+            rows.append(part.assign(margin=v.margin))
     stop = np.where(np.min(claim_at, axis=0) >= 0, np.max(claim_at, axis=0), looks - 1)
     table = pd.concat(rows, ignore_index=True)
     table["stopped"] = np.tile((stop + 1) * plan.batch, len(rows))
@@ -281,7 +284,7 @@ def decide(panel: Panel, plan: Plan, margins: Mapping[str, float] = MARGINS) -> 
     ``2 batch`` ... seeds, up to the cap; an incomplete last batch waits): each claim, then its parts."""
     table = sequential_table(panel, plan, np.arange(panel.n_seeds)[None, :], margins)
     return [
-        Decision(r.key, r.outcome, int(r.seeds) or None, float(r.estimate), float(r.low), float(r.high), method(plan))
+        Decision(r.key, r.outcome, int(r.seeds) or None, r.estimate, r.low, r.high, method(plan), r.margin)
         for r in table.itertuples()
     ]
 
@@ -351,7 +354,18 @@ def sequential_section(decisions: Sequence[Decision], plan: Plan, seeds: int) ->
         "|---|---|---|---|---|",
     ]
     for d in decisions:
-        outcome = d.outcome if d.decided else open_text
+        outcome = d.outcome if d.decided else open_text + _open_reason(d, decisions)
         bounds = f"[{d.low:.4f}, {d.high:.4f}]" if np.isfinite([d.low, d.high]).all() else "–"
         lines.append(f"| {d.key} | {outcome} | {d.seeds or '–'} | {d.estimate:.4f} | {bounds} |")
     return [*lines, ""]
+
+
+def _open_reason(d: Decision, decisions: Sequence[Decision]) -> str:
+    """Why an open verdict is open: a claim, which parts it waits for; a part, what its bounds still allow."""
+    if d.key in CLAIMS:
+        waiting = [p for p in decisions if p.key.startswith(CLAIMS[d.key][0]) and p.key not in CLAIMS and not p.decided]
+        return f": {len(waiting)} part{'s' * (len(waiting) != 1)} open, none against"
+    if not np.isfinite([d.low, d.high]).all():
+        return ": too few seeds for bounds"
+    beyond = f" and reach beyond ±{d.margin:g} (no equivalence)" if np.isfinite(d.margin) else ""
+    return f": its bounds contain 0 (no effect shown){beyond}"

@@ -64,7 +64,8 @@ def replay_section(name: str, panel: Panel, orders: np.ndarray) -> list[str]:
         f"### {name} episodes",
         "",
         f"*Settled at n*: the smallest n of {', '.join(map(str, SET_SIZES))} at which at least {AGREE:.0%} of the "
-        f"disjoint n-seed sets give the {panel.n_seeds}-seed verdict (fixed sample). *Seeds*: where decided, the "
+        f"disjoint n-seed sets give the {panel.n_seeds}-seed verdict (fixed sample; none for a verdict that is no "
+        "evidence, since too few seeds always fail to reject). *Seeds*: where decided, the "
         "seeds at the decision, mean and 90th percentile over the orders. *Same*: the share of orders whose "
         f'outcome is the {panel.n_seeds}-seed verdict (open counts as "no evidence").',
         "",
@@ -79,10 +80,10 @@ def replay_section(name: str, panel: Panel, orders: np.ndarray) -> list[str]:
         for key, rows in table.groupby("key", sort=False):
             decided = rows[rows["outcome"] != OPEN]
             seeds = f"{decided['seeds'].mean():.1f}, {decided['seeds'].quantile(0.9):.0f}" if len(decided) else "–"
-            at = settled.get(key)
+            at = "–" if full[key] == NO_EVIDENCE else settled.get(key) or f"> {SET_SIZES[-1]}"
             lines.append(
-                f"| {key} | {full[key]} | {at or f'> {SET_SIZES[-1]}'} | {spending.replace('_', '-')} | "
-                f"{len(decided) / len(rows):.0%} | {seeds} | {same(rows['outcome'], full[key]).mean():.0%} | "
+                f"| {key} | {full[key]} | {at} | {spending.replace('_', '-')} | "
+                f"{len(decided) / len(rows):.1%} | {seeds} | {same(rows['outcome'], full[key]).mean():.1%} | "
                 f"{stop if key in CLAIMS else ''} |"
             )
     return [*lines, ""]
@@ -168,7 +169,7 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], orders: int
         "",
         "```bash",
         "python -m src.train experiment=paper_grid seeds=auto                  # batches of 10 seeds, up to 100",
-        "python -m src.train experiment=paper_grid seeds=auto hydra.sweeper.seeds.spending=pocock",
+        "python -m src.train experiment=paper_grid seeds=auto hydra.sweeper.seeds.spending=obrien_fleming",
         "```",
         "",
         "`seeds=auto` (`conf/seeds/auto.yaml`) selects the sweeper `hydra/sweeper=seeds`",
@@ -183,8 +184,9 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], orders: int
         "| `hydra.sweeper.seeds.batch` | 10 | seeds added at each look |",
         "| `hydra.sweeper.seeds.cap` | 100 | seeds at most; a multiple of `batch` |",
         "| `hydra.sweeper.seeds.alpha` | 0.05 | family-wise error rate over both claims and every look (α / 2 each) |",
-        "| `hydra.sweeper.seeds.spending` | `obrien_fleming` | alpha spending over the looks: `obrien_fleming`, "
-        "`pocock`, or `bonferroni` (α / K per look) |",
+        "| `hydra.sweeper.seeds.spending` | `pocock` | alpha spending over the looks: `pocock` (even: stops "
+        "early on a clear effect), `obrien_fleming` (little at the first looks, nearly the fixed-sample level at the "
+        "cap), or `bonferroni` (α / K per look) |",
         "| `hydra.callbacks.sweep.margins.*` | "
         f"{margins} | each metric's equivalence margin, the report's too (`conf/margins/default.yaml`) |",
         "",
