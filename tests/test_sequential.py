@@ -160,7 +160,8 @@ def test_claims_and_stopping():
     part = Decision("claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)", OPEN, None, 0, 0, 0, "")
     plan = Plan(batch=3, cap=9)
     assert not finished([yes, still], 6, plan) and finished([yes, still], 9, plan)
-    assert finished([yes, part], 3, plan) and not finished([part], 3, plan)  # a part alone never stops a sweep
+    assert finished([yes, part], 3, plan) and not finished([still, part], 3, plan)  # a part alone stops nothing
+    assert finished([], 3, plan)  # a grid without the paper's claims has nothing to wait for
 
 
 def panel(s_conv: np.ndarray, pairwise: np.ndarray, capacities=(500, 1000), batches=(10, 50)) -> Panel:

@@ -290,9 +290,9 @@ def decide(panel: Panel, plan: Plan, margins: Mapping[str, float] = MARGINS) -> 
 
 
 def finished(decisions: Sequence[Decision], seeds: int, plan: Plan) -> bool:
-    """Whether the sweep stops: both claims decided, or the cap reached."""
-    claims = [d for d in decisions if d.key in CLAIMS]
-    return seeds >= plan.cap or bool(claims) and all(d.decided for d in claims)
+    """Whether the sweep stops: every claim decided (none, on a grid without the paper's axes: nothing to wait
+    for), or the cap reached."""
+    return seeds >= plan.cap or all(d.decided for d in decisions if d.key in CLAIMS)
 
 
 def decide_jobs(jobs: pd.DataFrame, plan: Plan, margins: Mapping[str, float] = MARGINS) -> list[Decision]:
