@@ -230,10 +230,20 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], orders: int
         "used: a part decided correctly can still hold a true null (an equivalence rejects |effect| ≥ margin, not "
         "effect = 0), and passing its α on then breaks the bound.",
         "",
-        "What is not covered: the estimate at the decision is the naive one (biased away from 0 when a look stops "
-        "early, most at the first looks); the report's fixed-sample p-values, CIs and replication probabilities "
-        "on a `seeds=auto` sweep treat its number of seeds as fixed in advance, so they corroborate and do not "
-        "replace the repeated bounds.",
+        "What is not covered:",
+        "",
+        "- **The parts one by one.** The bound is on each claim's verdict. A part's own \"in favour\" holds at "
+        "0.025 on its own, not jointly with the other parts, as in the fixed report.",
+        "- **The estimated standard error.** The boundaries are those of a known variance; each look takes the t "
+        "quantile of the boundary's nominal level on its degrees of freedom, the usual approximation (Jennison and "
+        "Turnbull, ch. 11). Claim 1's ω² difference is not a mean, and its jackknife standard error makes the "
+        "bound approximate too: the simulation below checks means.",
+        "- **Inference after stopping.** The estimate at the decision is the naive one (biased away from 0 when a "
+        "look stops early, most at the first looks); the report's fixed-sample p-values, CIs and replication "
+        "probabilities on a `seeds=auto` sweep treat its number of seeds as fixed in advance, so they corroborate "
+        "and do not replace the repeated bounds.",
+        "- **What the command did here**: [seeds.md](seeds.md#seeds-added-until-decided-seedsauto-at-50-episodes) "
+        "runs `python -m src.train experiment=paper_grid seeds=auto` and gives its decisions.",
         "",
         *simulated,
         f"## Seeds used: `seeds=auto` replayed on {orders} orders of the 100-seed grids",
