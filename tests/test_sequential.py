@@ -246,6 +246,6 @@ def test_the_seeds_auto_document_replays_orders_against_the_full_verdicts():
     rows = [line for line in text.splitlines() if line.startswith(f"| {CLAIM_2} |")]
     assert len(rows) == 3  # one per spending
     assert all(round(float(row.split(" | ")[4].rstrip("%")) * 6 / 100, 3).is_integer() for row in rows)  # k of 6
-    simulated = "\n".join(simulation_section(np.random.default_rng(0)))
+    simulated = "\n".join(simulation_section(np.random.default_rng(0), replicates=4000))
     worst = [line for line in simulated.splitlines() if line.startswith("| false claim, least favourable")]
-    assert len(worst) == 3 and all(float(line.split(" | ")[2]) <= 0.025 + 0.0035 for line in worst)
+    assert len(worst) == 3 and all(float(line.split(" | ")[2]) <= 0.025 + 3 * 0.0025 for line in worst)

@@ -89,12 +89,12 @@ def replay_section(name: str, panel: Panel, orders: np.ndarray) -> list[str]:
     return [*lines, ""]
 
 
-def _world(effects: list[float], plan: Plan, margin: float, rng: np.random.Generator) -> tuple:
+def _world(effects: list[float], plan: Plan, margin: float, rng: np.random.Generator, replicates: int) -> tuple:
     """A claim of len(effects) parts, each the mean of per-seed N(effect, 1) scores, looked at the plan's looks."""
     looks = np.arange(1, plan.looks + 1) * plan.batch
     parts = []
     for effect in effects:
-        x = rng.standard_normal((SIMULATED, plan.cap)) + effect
+        x = rng.standard_normal((replicates, plan.cap)) + effect
         total, squares = np.cumsum(x, axis=1)[:, looks - 1], np.cumsum(x**2, axis=1)[:, looks - 1]
         mean = total / looks
         se = np.sqrt((squares - looks * mean**2) / (looks - 1) / looks)
@@ -110,14 +110,15 @@ WORLDS = {  # name -> (the parts' effects in units of a seed's SD, the outcome t
 }
 
 
-def simulation_section(rng: np.random.Generator) -> list[str]:
+def simulation_section(rng: np.random.Generator, replicates: int = SIMULATED) -> list[str]:
     """Each design's error rate and seeds in simulated worlds of one claim with three parts, margin 0.5 SD."""
     lines = [
         "## Its error rates, by simulation",
         "",
         f"One claim of three parts, each part the mean of per-seed scores N(effect, 1), margin 0.5, the default plan "
-        f"(batches of 10 up to 100, the claim at one-sided α / 2 = 0.025); {SIMULATED:,} seeded replicates per world "
-        "(Monte-Carlo SE of a rate near 0.025: 0.0011). *Wrong*: the rate of the outcome that is wrong in that world "
+        f"(batches of 10 up to 100, the claim at one-sided α / 2 = 0.025); {replicates:,} seeded replicates per world "
+        f"(Monte-Carlo SE of a rate near 0.025: {np.sqrt(0.025 * 0.975 / replicates):.4f}). *Wrong*: the rate of "
+        "the outcome that is wrong in that world "
         "(supported for a false claim, not supported for a true one). `tests/test_sequential.py` checks the two "
         "least favourable worlds against 0.025 for every spending.",
         "",
@@ -127,7 +128,7 @@ def simulation_section(rng: np.random.Generator) -> list[str]:
     for world, (effects, wrong) in WORLDS.items():
         for spending in SPENDINGS:
             plan = Plan(spending=spending)
-            _, _, claim, at = _world(effects, plan, 0.5, rng)
+            _, _, claim, at = _world(effects, plan, 0.5, rng, replicates)
             seeds = np.where(at >= 0, (at + 1) * plan.batch, plan.cap)
             lines.append(
                 f"| {world} | {spending.replace('_', '-')} | {np.mean(claim == wrong):.4f} | "
