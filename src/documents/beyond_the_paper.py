@@ -33,6 +33,7 @@ from src.documents.common import (
     provenance,
     run_train,
     sweep_tables,
+    write_document,
 )
 from src.engine.envs import quiet_versions
 from src.tracking.connection import open_experiment, search_all
@@ -462,7 +463,4 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], trials: int
         "",
         *claim_text,
     ]
-    path = out / "beyond.md"
-    path.write_text("\n".join(doc))
-    print(f"wrote {path} in {total:.0f} s")
-    return path
+    return write_document(out / "beyond.md", doc, total)

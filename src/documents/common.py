@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from functools import partial
+from pathlib import Path
 
 import optuna
 import pandas as pd
@@ -44,6 +45,14 @@ def run_train(uri: str, arguments: list[str]) -> float:
     if out.returncode != 0:
         raise SystemExit(out.stdout[-3000:])
     return time.perf_counter() - start
+
+
+def write_document(path: Path, lines: list[str], seconds: float) -> Path:
+    """Write a generated document (its folder too) and say so with the time it took; its path."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+    print(f"wrote {path} in {seconds:.0f} s")
+    return path
 
 
 def provenance() -> list[str]:

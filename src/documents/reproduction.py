@@ -30,6 +30,7 @@ from src.documents.common import (
     provenance,
     run_train,
     sweep_tables,
+    write_document,
 )
 from src.tracking.connection import open_experiment
 
@@ -228,7 +229,4 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str]) -> Path:
         *confound(table, jobs),
         "",
     ]
-    path = out / "reproduction.md"
-    path.write_text("\n".join(doc))
-    print(f"wrote {path} in {total:.0f} s")
-    return path
+    return write_document(out / "reproduction.md", doc, total)

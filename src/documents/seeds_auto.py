@@ -19,7 +19,7 @@ import pandas as pd
 from src.analysis.panel import Panel
 from src.analysis.sequential import CLAIMS, OPEN, SPENDINGS, Plan, claim_looks, sequential_table
 from src.analysis.verdicts import MARGINS, NO_EVIDENCE, paper_claims
-from src.documents.common import SWEEPS, command_line, provenance, run_train, sweep_tables
+from src.documents.common import SWEEPS, command_line, provenance, run_train, sweep_tables, write_document
 from src.tracking.connection import open_experiment
 
 GRIDS = ("DDQN 50", "DDQN 300")  # of SWEEPS: the grids replayed
@@ -254,8 +254,4 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], orders: int
         "",
         *sections,
     ]
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "seeds_auto.md"
-    path.write_text("\n".join(doc))
-    print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
-    return path
+    return write_document(out / "seeds_auto.md", doc, time.perf_counter() - start)

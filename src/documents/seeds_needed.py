@@ -45,6 +45,7 @@ from src.documents.common import (
     provenance,
     run_train,
     sweep_tables,
+    write_document,
 )
 from src.tracking.connection import open_experiment, search_all
 from src.tracking.provenance import PROJECT_ROOT
@@ -391,8 +392,4 @@ def generate(
         *survival(summaries, dqn, seeds, size),
         "",
     ]
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "seeds.md"
-    path.write_text("\n".join(doc))
-    print(f"wrote {path} in {total:.0f} s")
-    return path
+    return write_document(out / "seeds.md", doc, total)
