@@ -44,6 +44,8 @@ log = logging.getLogger(__name__)
 
 
 class SweepCallback(Callback):
+    reads_job_config = False  # its job hook reads the job's return only (hydra_plugins/ddqn_stability/_jobs.py)
+
     def __init__(self, margins: Mapping[str, float] | None = None) -> None:
         self.margins = margins  # each metric's equivalence margin in the report (hydra.callbacks.sweep.margins)
         self.sweep: Sweep | None = None

@@ -11,7 +11,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from hydra_plugins.ddqn_stability import _compose
 from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
 from hydra_plugins.ddqn_stability._jobs import LazyJobReturn, to_yaml
 from src.config.yaml_text import YamlCache
@@ -96,18 +95,26 @@ def test_cached_nested_mappings_are_omegaconfs_yaml(key):
         assert cache.text(mapping) == to_yaml(mapping)
 
 
-def test_a_config_composed_for_the_sweepers_check_is_the_launchers():
-    """BasicSweeper composes each job to check it, then the launcher composes it again: once is enough."""
+def test_the_sweepers_check_composes_each_setup_once():
+    """BasicSweeper composes each job to check it: a job that differs from a checked one only in its seed is
+    checked by setting its seed on that one's config, which gives what composing it gives (but for the hydra
+    node's bookkeeping, which the check throws away)."""
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         loader = GlobalHydra.instance().config_loader()
         master = loader.load_configuration("train", ["train.episodes=4"], RunMode.MULTIRUN)
+        hydras = loader.load_sweep_config
         composer = install(loader)
         assert install(loader) is composer
-        checked = loader.load_sweep_config(master, ["seed=3"])  # as validate_batch_is_legal calls it
-        assert composer.take(master, ["seed=3"]) is checked
-        again = composer.take(master, ["seed=3"])  # handed out once: a new config after that
-        assert again is not checked and OmegaConf.to_container(again) == OmegaConf.to_container(checked)
-        assert composer.checked == {}
+        for seed in (3, 4, 5):  # as validate_batch_is_legal calls it
+            checked = loader.load_sweep_config(master, ["replay.capacity=100", f"seed={seed}"])
+            expected = hydras(master, ["replay.capacity=100", f"seed={seed}"])
+            task = [k for k in expected if k != "hydra"]  # the check sets no hydra bookkeeping: nobody reads it
+            assert OmegaConf.to_container(OmegaConf.masked_copy(checked, task)) == OmegaConf.to_container(
+                OmegaConf.masked_copy(expected, task)
+            )
+        assert len(composer.probes) == 1
+        with pytest.raises(Exception, match="seed"):
+            loader.load_sweep_config(master, ["replay.capacity=100", "seed=-x"])  # not a plain seed: composed
 
 
 def test_a_jobs_return_makes_its_task_config_when_read():
@@ -122,23 +129,14 @@ def test_a_jobs_return_makes_its_task_config_when_read():
     assert ret.cfg == "set" and JobReturn(cfg="x").cfg == "x"
 
 
-def test_composed_configs_are_set_aside_from_the_collector_until_the_batch_ends(monkeypatch):
-    """Every SET_ASIDE_EVERY configs a sweeper's check composes, the objects alive leave the garbage collector's
-    passes (``gc.freeze``); ``objects_set_aside`` gives everything back when its block ends, raised or not."""
-    monkeypatch.setattr(_compose, "SET_ASIDE_EVERY", 2)
+def test_objects_are_set_aside_from_the_collector_until_the_block_ends():
+    """``objects_set_aside`` leaves the objects alive out of the garbage collector's passes (``gc.freeze``) and
+    gives everything back when its block ends, raised or not."""
     gc.unfreeze()
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        loader = GlobalHydra.instance().config_loader()
-        master = loader.load_configuration("train", [], RunMode.MULTIRUN)
-        composer = FastSweepComposer(loader)
-        composer.check(master, ["seed=0"])
-        assert gc.get_freeze_count() == 0
-        config = composer.check(master, ["seed=1"])
+    with pytest.raises(RuntimeError), objects_set_aside():
         assert gc.get_freeze_count() > 0
-        with pytest.raises(RuntimeError), objects_set_aside():
-            assert gc.get_freeze_count() > 0
-            raise RuntimeError
-    assert gc.get_freeze_count() == 0 and config.seed == 1
+        raise RuntimeError
+    assert gc.get_freeze_count() == 0
 
 
 @settings(max_examples=40, deadline=None)
@@ -151,7 +149,7 @@ def test_composed_configs_are_set_aside_from_the_collector_until_the_batch_ends(
 )
 def test_a_runs_config_yaml_from_the_cache_is_yamls(configs):
     """A job run's config.yaml artifact comes from the entry cache, with PyYAML's safe dumper: the same text."""
-    from src.train import CONFIG_YAML
+    from src.execution.driver import CONFIG_YAML
 
     cache = YamlCache(CONFIG_YAML.dump, variants=2)
     for config in configs:

@@ -10,6 +10,7 @@ import pytest
 from src.config import ConfigError
 from src.engine.spec import AgentSpec, SharedSpec
 from src.execution.backends import LocalBackend
+from src.execution.batch import SetupJobs
 from src.execution.execute import Part, execute
 from src.execution.plan import chunks, plan_jobs, populations
 from src.execution.split import balanced_split
@@ -43,8 +44,9 @@ def test_every_start_method_gives_the_same_results(in_process, start_method):
         np.testing.assert_array_equal(results[k], returns)
 
 
-def test_a_part_starts_in_the_driver_once_its_worker_runs_and_before_its_results(monkeypatch):
-    """The driver's work for a part's start (its jobs' output dirs and hooks) overlaps the part's training."""
+def test_every_worker_runs_before_the_driver_starts_its_parts_jobs_and_before_their_results(monkeypatch):
+    """The driver's work for a part's start (its jobs' output dirs and hooks) overlaps the part's training, and
+    every worker is busy before it: the first parts' workers start before any of their starts."""
     split = balanced_split(MIXED, 3)
     parts = [Part(SHORT, [MIXED[i] for i in p], p) for p in split]
     part_of = {key: n for n, p in enumerate(split) for key in p}
@@ -62,9 +64,10 @@ def test_a_part_starts_in_the_driver_once_its_worker_runs_and_before_its_results
         lambda arrived: events.extend(("result", part_of[k]) for k, _ in arrived),
         lambda part: events.append(("start", part_of[part.keys[0]])),
     )
-    assert events[:4] == [("worker", 0), ("start", 0), ("worker", 1), ("start", 1)]
+    assert events[:4] == [("worker", 0), ("worker", 1), ("start", 0), ("start", 1)]
     for n in range(len(parts)):
-        assert events.index(("worker", n)) + 1 == events.index(("start", n)) < events.index(("result", n))
+        assert events.index(("worker", n)) < events.index(("start", n)) < events.index(("result", n))
+    assert events.index(("worker", 2)) + 1 == events.index(("start", 2))  # a later part: once a worker is free
 
 
 def test_a_failing_worker_stops_the_run_with_its_traceback():
@@ -96,7 +99,7 @@ def test_backend_settings_are_checked():
 def test_every_bad_job_is_reported_at_once(make_cfg, tracking_uri):
     cfgs = [make_cfg("agent.batch_size=0"), make_cfg(), make_cfg("agent.lr=-1")]
     with pytest.raises(ConfigError) as error:
-        plan_jobs(cfgs)
+        plan_jobs([SetupJobs.alone(cfg, i) for i, cfg in enumerate(cfgs)])
     assert "job 0" in str(error.value) and "agent.batch_size" in str(error.value)
     assert "job 2" in str(error.value) and "agent.lr" in str(error.value) and "job 1" not in str(error.value)
 
@@ -104,7 +107,7 @@ def test_every_bad_job_is_reported_at_once(make_cfg, tracking_uri):
 def test_jobs_group_by_shared_spec_and_trial_seeds_stay_together(make_cfg):
     cfgs = [make_cfg(f"seed={s}", f"mlflow.parent_run_id=trial{s // 3}") for s in range(6)]
     cfgs.append(make_cfg("agent.network.hidden_sizes=[8]"))
-    jobs = plan_jobs(cfgs)
+    jobs = plan_jobs([SetupJobs.alone(cfg, i) for i, cfg in enumerate(cfgs)])
     assert len({j.config_hash for j in jobs}) == 7
     assert [len(p.jobs) for p in populations(jobs)] == [6, 1]
     assert [[j.index for j in c] for c in chunks(jobs[:6], 2)] == [[0, 1, 2], [3, 4, 5]]

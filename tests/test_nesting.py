@@ -6,15 +6,15 @@ import pytest
 from mlflow.entities import Metric
 
 from src.execution.backends import LocalBackend
-from src.execution.batch import NoHooks
-from src.execution.plan import plan_jobs
+from src.execution.batch import NoHooks, SetupJobs
+from src.execution.driver import train_jobs
+from src.execution.plan import job_params, plan_jobs
 from src.sweep import report
 from src.tracking.provenance import base_tags
 from src.tracking.run_schema import RunKind, Tag, runs_filter, setup_of, setup_params
 from src.tracking.runs import Record, Tracker, now_ms
 from src.tracking.sqlstore import NewRun
 from src.tracking.sweep_runs import ENV, Sweep
-from src.train import job_params, train_jobs
 
 GRID = [(capacity, batch) for capacity in (100, 50) for batch in (10, 5)]  # Hydra's order; not sorted
 
@@ -30,12 +30,14 @@ def sweep(tracking_uri, monkeypatch) -> Sweep:
     return found
 
 
-def grid_cfgs(make_cfg, seeds=range(2)):
-    return [
-        make_cfg(f"replay.capacity={c}", f"agent.batch_size={b}", f"seed={s}", "train.episodes=3")
-        for c, b in GRID
-        for s in seeds
-    ]
+def grid_cfgs(make_cfg, seeds=range(2)) -> list[SetupJobs]:
+    """The grid's jobs as setups, as the launcher hands them over: one config per setup, its first seed's."""
+    setups = []
+    for c, b in GRID:
+        overrides = [[f"replay.capacity={c}", f"agent.batch_size={b}", f"seed={s}", "train.episodes=3"] for s in seeds]
+        indices = list(range(len(setups) * len(seeds), (len(setups) + 1) * len(seeds)))
+        setups.append(SetupJobs(make_cfg(*overrides[0]), indices, list(seeds), overrides))
+    return setups
 
 
 def children(tracker: Tracker, parent: str, kind: RunKind) -> list:
@@ -122,7 +124,7 @@ def old_shape_store(make_cfg, tracker: Tracker, sweep: Sweep, finished_seeds: in
     runs = [
         NewRun(
             f"job-{job.index}",
-            base_tags(RunKind.JOB, seed=str(job.cfg.seed), config_hash=job.config_hash) | sweep.child_tags(),
+            base_tags(RunKind.JOB, seed=str(job.agent.seed), config_hash=job.config_hash) | sweep.child_tags(),
             job_params(job.resolved),
         )
         for job in jobs

@@ -14,14 +14,14 @@ import pytest
 import yaml
 from hydra.errors import ConfigCompositionException
 from mlflow.tracking import MlflowClient
-from omegaconf import OmegaConf
 
 from src.analysis import metrics
 from src.config import ConfigError
 from src.engine.kernels import build_identity
 from src.engine.loop import engine_source
+from src.execution.job_runs import job_names
 from src.tracking import connection
-from src.train import job_names, train
+from src.train import train
 from tests.conftest import TINY, free_port, serving
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -282,17 +282,20 @@ def test_mlflow_ui_shows_the_run(make_cfg, tracking_uri, tmp_path):
 
 
 def test_job_names_show_the_axes_what_varies_and_the_seed():
-    def job(seed: int, lr: float) -> SimpleNamespace:
-        cfg = OmegaConf.create({"seed": seed, "replay": {"capacity": 500}, "agent": {"batch_size": 10, "lr": lr}})
-        return SimpleNamespace(cfg=cfg)
+    def job(seed: int, lr: float, overrides: list[str]) -> SimpleNamespace:
+        resolved = {"seed": seed, "replay": {"capacity": 500}, "agent": {"batch_size": 10, "lr": lr}}
+        return SimpleNamespace(resolved=resolved, agent=SimpleNamespace(seed=seed), overrides=overrides)
 
-    jobs = [job(0, 0.01), job(1, 0.02)]
-    overrides = [
-        ["agent.lr=0.01", "train.episodes=20", "seed=0", "mlflow.parent_run_id=x", "hydra.launcher.workers=1"],
-        ["agent.lr=0.02", "train.episodes=20", "seed=1"],
+    jobs = [
+        job(
+            0,
+            0.01,
+            ["agent.lr=0.01", "train.episodes=20", "seed=0", "mlflow.parent_run_id=x", "hydra.launcher.workers=2"],
+        ),
+        job(1, 0.02, ["agent.lr=0.02", "train.episodes=20", "seed=1"]),
     ]
-    assert job_names(jobs, overrides) == ["cap500-b10-lr=0.01-s0", "cap500-b10-lr=0.02-s1"]
-    assert job_names(jobs[:1], overrides[:1]) == ["cap500-b10-s0"]  # alone, nothing varies
+    assert job_names(jobs) == ["cap500-b10-lr=0.01-s0", "cap500-b10-lr=0.02-s1"]
+    assert job_names(jobs[:1]) == ["cap500-b10-s0"]  # alone, nothing varies
 
 
 def test_a_diverged_agent_finishes_marked_and_counted(make_cfg, client):

@@ -7,10 +7,8 @@ its config-group template plus its values, with the override bookkeeping set as
 ``load_sweep_config`` sets it. A job's copy of its template is ``src.config.containers.copied``: for the paper
 grid's job config 0.75 ms here, against 1.33 ms for a pickle round trip and 6.0 ms for ``copy.deepcopy``. The
 population launcher installs this on Hydra's config loader, so whichever sweeper runs (basic, Optuna) gets the
-fast path; and a sweeper that composes each job to check it (``BasicSweeper``) composes it for the launcher, which
-takes that config rather than composing it again.
-The configs composed live until the launcher's batch ends: every ``SET_ASIDE_EVERY`` of them, the objects alive
-are left out of the garbage collector's passes (``src.execution.garbage_collector``), and the launcher gives them back.
+fast path. Jobs that differ only in their seed are one setup: a sweeper's check composes a setup once and
+sets each other seed on it, and the launcher composes each setup once (``src.execution.batch.SetupJobs``).
 """
 
 from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
@@ -19,9 +17,7 @@ from hydra.core.override_parser.types import Override
 from omegaconf import DictConfig, open_dict
 
 from src.config.containers import copied
-from src.execution.garbage_collector import set_aside
-
-SET_ASIDE_EVERY = 500  # composed configs
+from src.execution.batch import seed_override
 
 
 class FastSweepComposer:
@@ -34,23 +30,35 @@ class FastSweepComposer:
         self.templates: dict[tuple, tuple[DictConfig, DictConfig]] = {}
         self.parsed: dict[str, Override] = {}  # a grid repeats each value override many times
         self.structural: dict[tuple[int, str], bool] = {}
-        self.checked: dict[tuple[int, tuple[str, ...]], DictConfig] = {}  # composed by a sweeper's check, unused
-        self.checks = 0  # configs composed for a sweeper's check
+        self.probes: dict[tuple, DictConfig] = {}  # a setup's config, checked: its other seeds are set on it
 
     def check(self, master_config: DictConfig, sweep_overrides: list[str]) -> DictConfig:
         """``load_sweep_config`` for a sweeper's check that a job composes (``Sweeper.validate_batch_is_legal``
-        throws the config away): kept for the launcher's ``take``, so that each job is composed once."""
+        throws the config away). A job that differs from one checked before only in its plain ``seed=N`` is
+        checked by setting that seed on the earlier one's config (which composing it would do, after the same
+        steps); the launcher composes each setup once, when it launches."""
+        setup = (id(master_config), tuple(o for o in sweep_overrides if not o.startswith("seed=")))
+        seed = seed_override(sweep_overrides)
+        probe = self.probes.get(setup) if seed is not None else None
+        if probe is not None:
+            ConfigLoaderImpl._apply_overrides_to_config([self._parse(f"seed={seed}", master_config)[0]], probe)
+            return probe
         config = self.load_sweep_config(master_config, sweep_overrides)
-        self.checked[id(master_config), tuple(sweep_overrides)] = config
-        self.checks += 1
-        if self.checks % SET_ASIDE_EVERY == 0:
-            set_aside()
+        if seed is not None:
+            self.probes[setup] = copied(config)
         return config
 
     def take(self, master_config: DictConfig, sweep_overrides: list[str]) -> DictConfig:
-        """The job's config: the one its check composed (handed out once), else composed now."""
-        found = self.checked.pop((id(master_config), tuple(sweep_overrides)), None)
-        return found if found is not None else self.load_sweep_config(master_config, sweep_overrides)
+        """The job's config, composed."""
+        return self.load_sweep_config(master_config, sweep_overrides)
+
+    def override_dirname(self, config: DictConfig, sweep_overrides: list[str]) -> str:
+        """``hydra.job.override_dirname`` of a job of ``config``'s sweep with these overrides."""
+        task = [o for o in (self._parse(line, config)[0] for line in sweep_overrides) if not o.is_hydra_override()]
+        dirname = config.hydra.job.config.override_dirname
+        return get_overrides_dirname(
+            overrides=task, kv_sep=dirname.kv_sep, item_sep=dirname.item_sep, exclude_keys=dirname.exclude_keys
+        )
 
     def _changes_defaults(self, override: Override, master: DictConfig) -> bool:
         key = override.key_or_group
@@ -76,19 +84,15 @@ class FastSweepComposer:
             self.templates[key] = (master_config, self.compose(master_config, list(structural)))
         config = copied(self.templates[key][1])
         ConfigLoaderImpl._apply_overrides_to_config([o for o in parsed if o.input_line not in structural], config)
-        task = [o for o in parsed if not o.is_hydra_override()]
-        dirname = config.hydra.job.config.override_dirname
         with open_dict(config):
-            config.hydra.overrides.task = [o.input_line for o in task]
-            config.hydra.job.override_dirname = get_overrides_dirname(
-                overrides=task, kv_sep=dirname.kv_sep, item_sep=dirname.item_sep, exclude_keys=dirname.exclude_keys
-            )
+            config.hydra.overrides.task = [o.input_line for o in parsed if not o.is_hydra_override()]
+            config.hydra.job.override_dirname = self.override_dirname(master_config, sweep_overrides)
         return config
 
 
 def install(config_loader) -> FastSweepComposer:
-    """Make ``config_loader.load_sweep_config`` the fast one (once), keeping what a sweeper's check composes for
-    the launcher (``take``); the composer."""
+    """Make ``config_loader.load_sweep_config`` the fast one (once), checking each setup once for a sweeper's
+    check; the composer."""
     composer = getattr(config_loader.load_sweep_config, "__self__", None)
     if not isinstance(composer, FastSweepComposer):
         composer = FastSweepComposer(config_loader)

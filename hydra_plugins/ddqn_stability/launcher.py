@@ -22,7 +22,7 @@ from omegaconf import DictConfig, open_dict
 from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
 from hydra_plugins.ddqn_stability._jobs import HydraJobs
 from src.execution.backends import Backend, LocalBackend
-from src.execution.batch import batch_of
+from src.execution.batch import SetupJobs, batch_of, group_by_setup, interpolates_seed, seed_override
 from src.execution.garbage_collector import objects_set_aside
 
 log = logging.getLogger(__name__)
@@ -74,52 +74,68 @@ class PopulationLauncher(Launcher):
         self.composer = install(hydra_context.config_loader)  # fast job composition, for the sweeper's checks too
 
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        """The jobs' returns; their configs, alive until the batch ends, are left out of the garbage collector's
-        passes meanwhile (``src.execution.garbage_collector``)."""
-        start = time.perf_counter()
-        configs = self._compose(job_overrides, initial_job_idx)
-        with objects_set_aside():
-            return self._launch(configs, time.perf_counter() - start)
-
-    def _compose(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> list[DictConfig]:
-        setup_globals()
+        """The jobs' returns. A batched task function gets the jobs as setups, each composed once; the configs
+        alive until the batch ends are left out of the garbage collector's passes meanwhile
+        (``src.execution.garbage_collector``)."""
         assert self.config is not None and self.hydra_context is not None and self.task_function is not None
         assert self.composer is not None
+        setup_globals()
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
-        configs = []
-        for idx, overrides in enumerate(job_overrides, start=initial_job_idx):
-            config = self.composer.take(self.config, list(overrides))
-            with open_dict(config):
-                config.hydra.job.id = idx
-                config.hydra.job.num = idx
-            configs.append(config)
-        return configs
-
-    def _launch(self, configs: list[DictConfig], composed: float) -> Sequence[JobReturn]:
-        assert self.hydra_context is not None and self.task_function is not None
         batch_task = batch_of(self.task_function)
-        log.info(
-            "Launching %d jobs %s (composed in %.1fs)",
-            len(configs),
-            f"as populations of {self.population_size or 'all'} agents on {type(self.backend).__name__}"
-            f"({self.backend.workers} workers)"
-            if batch_task
-            else "one at a time (the task function offers no batched path)",
-            composed,
-        )
         if batch_task is None:
-            return [
-                run_job(
-                    hydra_context=self.hydra_context,
-                    task_function=self.task_function,
-                    config=config,
-                    job_dir_key="hydra.sweep.dir",
-                    job_subdir_key="hydra.sweep.subdir",
-                )
-                for config in configs
-            ]
+            log.info("Launching %d jobs one at a time (the task function offers no batched path)", len(job_overrides))
+            return [self._run_job(list(o), idx) for idx, o in enumerate(job_overrides, start=initial_job_idx)]
         start = time.perf_counter()
-        hooks = HydraJobs(self.hydra_context, self.task_function, configs)
-        batch_task(configs, hooks, self.backend, self.population_size)
-        log.info("%d jobs trained, recorded and ended in %.1fs", len(configs), time.perf_counter() - start)
-        return hooks.returns()
+        with objects_set_aside():
+            setups = self._setups(job_overrides, initial_job_idx)
+            log.info(
+                "Launching %d jobs (%d setups, composed in %.1fs) as populations of %s agents on %s(%d workers)",
+                len(job_overrides),
+                len(setups),
+                time.perf_counter() - start,
+                self.population_size or "all",
+                type(self.backend).__name__,
+                self.backend.workers,
+            )
+            start = time.perf_counter()
+            hooks = HydraJobs(
+                self.hydra_context, self.task_function, setups, initial_job_idx, self.composer.override_dirname
+            )
+            batch_task(setups, hooks, self.backend, self.population_size)
+            log.info("%d jobs trained, recorded and ended in %.1fs", len(job_overrides), time.perf_counter() - start)
+            return hooks.returns()
+
+    def _compose(self, overrides: list[str], idx: int) -> DictConfig:
+        assert self.config is not None and self.composer is not None
+        config = self.composer.take(self.config, overrides)
+        with open_dict(config):
+            config.hydra.job.id = idx
+            config.hydra.job.num = idx
+        return config
+
+    def _setups(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> list[SetupJobs]:
+        """The jobs as setups (``group_by_setup``), each composed once, as its first job; a setup whose other keys
+        interpolate the seed is a setup per job."""
+        setups = []
+        for indices in group_by_setup(job_overrides):
+            overrides = [list(job_overrides[i]) for i in indices]
+            config = self._compose(overrides[0], initial_job_idx + indices[0])
+            if len(indices) > 1 and interpolates_seed(config):
+                setups += [
+                    SetupJobs.alone(self._compose(o, initial_job_idx + i), i)
+                    for i, o in zip(indices, overrides, strict=True)
+                ]
+                continue
+            seeds = [seed_override(o) for o in overrides]
+            setups.append(SetupJobs(config, indices, seeds, overrides))
+        return setups
+
+    def _run_job(self, overrides: list[str], idx: int) -> JobReturn:
+        assert self.hydra_context is not None and self.task_function is not None
+        return run_job(
+            hydra_context=self.hydra_context,
+            task_function=self.task_function,
+            config=self._compose(overrides, idx),
+            job_dir_key="hydra.sweep.dir",
+            job_subdir_key="hydra.sweep.subdir",
+        )

@@ -105,6 +105,14 @@ def validate(job: dict[str, Any]) -> tuple[SharedSpec, AgentSpec]:
     return shared, agent
 
 
+def check_seed(seed: Any) -> None:
+    """Raise ConfigError unless ``seed`` is a seed the engines take (a job's only setting apart from its setup's,
+    which ``validate`` checked)."""
+    rule = AgentSpec.__dataclass_fields__["seed"].metadata["allowed"]
+    if not rule.accepts(seed):
+        raise ConfigError(f"invalid config:\n  seed must be {rule.text}, got {seed!r}")
+
+
 def _frozen(value: Any) -> Any:
     """Lists as tuples, dicts as sorted item tuples: hashable, so a spec can group a population."""
     if isinstance(value, list | tuple):

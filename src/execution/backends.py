@@ -53,16 +53,16 @@ class LocalBackend:
         queue = context.SimpleQueue()
         waiting, processes = list(parts), []
 
-        def launch() -> None:
+        def launch() -> Part:
             part = waiting.pop(0)
             process = context.Process(target=_work, args=(part, queue), daemon=True)
             process.start()
             processes.append(process)
-            starting(part)  # results are read only once it has returned
+            return part
 
-        try:
-            while waiting and len(processes) < self.workers:
-                launch()
+        try:  # every worker busy before the driver's work for their jobs' starts (results are read after it)
+            for part in [launch() for _ in range(min(self.workers, len(waiting)))]:
+                starting(part)
             running = len(processes)
             while running:
                 arrived = [queue.get()]
@@ -77,7 +77,7 @@ class LocalBackend:
                     if kind == "done":
                         running -= 1
                         if waiting:
-                            launch()
+                            starting(launch())
                             running += 1
         finally:
             for process in processes:

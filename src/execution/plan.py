@@ -1,7 +1,10 @@
-"""Plan: composed job configs -> validated, hashed jobs, grouped into populations. Pure; no run exists yet."""
+"""Plan: setups (jobs that differ only in their seed, one composed config each) -> validated, hashed jobs,
+grouped into populations. Each setup's config is checked and resolved once; a job is its setup's spec with its own
+seed. Pure; no run exists yet."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -12,13 +15,16 @@ from typing import Any
 from omegaconf import DictConfig, open_dict, read_write
 
 from src.config import ConfigError, validate
+from src.config.check import check_seed
 from src.config.containers import plain
 from src.config.schema import settle_for_env
 from src.engine.envs import env_backend_identity, resolve_env_backend, return_bounds
 from src.engine.loop import check_network, engine_identity, resolve_engine
 from src.engine.spec import ENGINES, ENV_BACKENDS, MLP, AgentSpec, SharedSpec
+from src.execution.batch import SetupJobs
 from src.execution.split import balanced_split, population_cost
 from src.tracking.connection import tracking_uri
+from src.tracking.run_schema import flatten, setup_of
 
 log = logging.getLogger(__name__)
 
@@ -26,6 +32,11 @@ log = logging.getLogger(__name__)
 def resolved_job(cfg: DictConfig) -> dict[str, Any]:
     """The resolved config, without the hydra node a launcher's sweep config carries."""
     return plain(cfg, resolve=True, without=("hydra",))
+
+
+def job_params(resolved: dict[str, Any]) -> dict[str, str]:
+    """The job's settings as MLflow params: its resolved config without the tracking keys (``mlflow.*``)."""
+    return flatten({key: value for key, value in resolved.items() if key != "mlflow"})
 
 
 def config_hash(resolved: dict[str, Any]) -> str:
@@ -40,12 +51,15 @@ def config_hash(resolved: dict[str, Any]) -> str:
 
 @dataclass(frozen=True)
 class Job:
-    """One job: index = its position in the planned list (Hydra's job order)."""
+    """One job: a row (setup, seed); index = its position in Hydra's job order."""
 
     index: int
     store: tuple[str, str]  # (tracking URI, experiment) of its run
-    cfg: DictConfig
+    cfg: DictConfig  # its setup's config: read only keys other than the seed
+    overrides: list[str]  # its own Hydra overrides
     resolved: dict[str, Any]
+    params: dict[str, str]  # its settings as MLflow params (``job_params``)
+    setup: str  # its setup's key (``setup_of``)
     config_hash: str
     shared: SharedSpec
     agent: AgentSpec
@@ -114,15 +128,17 @@ def use_env_bounds(cfg: DictConfig) -> None:
             cfg.env.r_min, cfg.env.r_max = bounds
 
 
-def plan_jobs(cfgs: Sequence[DictConfig]) -> list[Job]:
-    """Check every config, that its engine runs here (a C compiler for native, a device for torch) and what
-    the engine will make of it (all problems of all jobs in one ConfigError); then hash each. So nothing is
-    tracked for a job that cannot train."""
+def plan_jobs(setups: Sequence[SetupJobs]) -> list[Job]:
+    """Check every setup's config once, that its engine runs here (a C compiler for native, a device for torch)
+    and what the engine will make of it, and every job's seed (all problems of all jobs in one ConfigError);
+    then hash each job, in Hydra's job order. So nothing is tracked for a job that cannot train."""
     problems = []
     chosen: dict[tuple, tuple[str, str]] = {}
     backends: dict[tuple, str] = {}
-    planned: list[tuple[dict[str, Any], SharedSpec, AgentSpec]] = []
-    for index, cfg in enumerate(cfgs):
+    jobs = []
+    alone = sum(len(setup.indices) for setup in setups) == 1
+    for setup in setups:
+        cfg = setup.config
         try:
             use_engine(cfg, chosen)
             settle_for_env(cfg.env)
@@ -130,18 +146,32 @@ def plan_jobs(cfgs: Sequence[DictConfig]) -> list[Job]:
             use_env_bounds(cfg)
             resolved = resolved_job(cfg)
             # the schema's rules and the engine's own limits, before any run exists
-            planned.append((resolved, *validate(resolved)))
-            check_network(planned[-1][1])
+            shared, agent = validate(resolved)
+            check_network(shared)
         except (ConfigError, ValueError, RuntimeError) as error:
-            problems.append(f"job {index}: {error}" if len(cfgs) > 1 else str(error))
-    if problems:
-        raise ConfigError("\n".join(problems))
-    jobs = []
-    for index, (cfg, (resolved, shared, agent)) in enumerate(zip(cfgs, planned, strict=True)):
+            problems.append(str(error) if alone else f"job {setup.indices[0]}: {error}")
+            continue
         trial = cfg.mlflow.get("parent_run_id")
         store = (tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment)
-        jobs.append(Job(index, store, cfg, resolved, config_hash(resolved), shared, agent, trial))
-    return jobs
+        params = job_params(resolved)
+        key = setup_of(params)
+        for index, seed, overrides in zip(setup.indices, setup.seeds, setup.overrides, strict=True):
+            try:
+                check_seed(seed)
+            except ConfigError as error:
+                problems.append(str(error) if alone else f"job {index}: {error}")
+                continue
+            own = resolved | {"seed": seed}
+            own_agent = dataclasses.replace(agent, seed=seed)
+            own_params = params | job_params({"seed": seed})
+            jobs.append(
+                Job(
+                    index, store, cfg, list(overrides), own, own_params, key, config_hash(own), shared, own_agent, trial
+                )
+            )
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return sorted(jobs, key=lambda job: job.index)
 
 
 def populations(jobs: Sequence[Job], population_size: int = 0) -> list[Population]:
