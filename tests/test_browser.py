@@ -5,6 +5,7 @@
 import re
 import shutil
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -88,6 +89,50 @@ def test_mlflow_ui_shows_the_sweep_its_setups_their_seeds_and_charts(tmp_path, t
         charts.nth(4).wait_for(timeout=60_000)  # they draw one by one: episode_return ... grad_steps, temperature
         assert page.locator(".js-plotly-plot .scatterlayer path").count() > 0  # a drawn curve, not an empty frame
         screenshot(page, "mlflow_job_metrics")
+        page.close()
+
+
+SHOWN = "p => [...document.querySelectorAll('[role=row][row-index]')].filter(r => r.innerText.includes(p)).length"
+
+
+def test_mlflow_ui_lists_the_sweep_first_and_its_setups_in_grid_order_at_100_seeds(tmp_path, tracking_uri, browser):
+    """MLflow's runs table loads the newest runs first, 100 at a time: 400 job runs must not bury their parents.
+    The first screen is the sweep run alone; expanded, its setups in grid order; a setup expanded, its seeds as
+    they load (each "Load more" brings the next 100 runs). The seconds until a setup's 100 seeds show are printed."""
+    multirun(tmp_path, tracking_uri, "train.episodes=3", "seed=range(100)", "mlflow.log_curve_png=false")
+    port = free_port()
+    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1",
+               "--port", str(port)]  # fmt: skip
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    (sweep,) = client.search_runs([experiment.experiment_id], "tags.run_kind = 'sweep'")
+    names = [r.info.run_name for r in client.search_runs([experiment.experiment_id], max_results=1000)]
+    assert len(names) == 1 + 4 + 400
+    setups = ["cap50-b10", "cap50-b50", "cap100-b10", "cap100-b50"]
+    with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        start = time.perf_counter()
+        page.goto(
+            f"http://127.0.0.1:{port}/#/experiments/{experiment.experiment_id}/runs?workflowType=machine_learning"
+        )
+        page.get_by_text(sweep.info.run_name, exact=True).wait_for(timeout=60_000)
+        assert listed(page, names) == [sweep.info.run_name]  # no setup or job run on top: all nested
+        expand(page, sweep.info.run_name)
+        page.get_by_text(setups[-1], exact=True).wait_for(timeout=30_000)
+        assert listed(page, names) == [sweep.info.run_name, *setups]
+        screenshot(page, "mlflow_runs_100_seeds")
+        expand(page, setups[0])
+        seeds = [f"{setups[0]}-s{seed}" for seed in range(100)]
+        page.get_by_text(seeds[0], exact=True).wait_for(timeout=30_000)
+        prefix = f"{setups[0]}-s"
+        for _ in range(4):  # 405 runs: the first page and at most 4 more hold them all
+            count = page.evaluate(SHOWN, prefix)
+            if count == len(seeds):
+                break
+            page.get_by_role("button", name="Load more").click()  # the next 100 runs: more of its seeds
+            page.wait_for_function(f"p => ({SHOWN})(p) > {count}", arg=prefix, timeout=60_000)
+        assert listed(page, names) == [sweep.info.run_name, setups[0], *seeds, *setups[1:]]
+        print(f"a setup's 100 seeds shown {time.perf_counter() - start:.1f} s after the page was opened")
         page.close()
 
 

@@ -72,6 +72,12 @@ def test_setups_are_children_of_the_sweep_and_parents_of_their_seeds_in_grid_ord
         assert sorted(r.data.params["seed"] for r in seeds) == ["0", "1", "2"]
         assert all(r.info.status == "FINISHED" for r in seeds)
 
+    # MLflow's runs table (newest first, 100 at a time) lists the sweep run, then its setups in grid order, then
+    # the jobs: parents are never buried under their children, also after a rerun added jobs
+    newest = tracker.client.search_runs([tracker.experiment_id], order_by=["attributes.start_time DESC"])
+    assert [r.info.run_id for r in newest[:5]] == [sweep.run_id, *(r.info.run_id for r in setups)]
+    assert {r.data.tags["run_kind"] for r in newest[5:]} == {"job"}
+
     # the report fills in the setup runs: metrics, no new run
     table = report(tracker, sweep, out_dir=str(tmp_path))
     assert len(table) == 4

@@ -104,6 +104,9 @@ def train_jobs(setups: Sequence[SetupJobs], hooks: JobHooks, backend: Backend, p
             setups = sweep.open_setups(tracker, setup_runs(mine, sweep)) if sweep is not None else {}
             setups_held[tracker] = [run_id for run_id in setups.values() if run_id in tracker.open_runs]
             run_ids |= dict(zip((j.index for j in mine), tracker.open(job_runs(mine, sweep, setups)), strict=True))
+            if sweep is not None:  # the sweep run, then its setups in grid order (or trials), above their jobs
+                trials = dict.fromkeys(job.trial_run for job in mine if job.trial_run is not None)
+                tracker.list_first([sweep.run_id, *setups.values(), *trials])
         opened = time.perf_counter()
 
         def starting(part: Part) -> None:

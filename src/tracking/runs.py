@@ -124,6 +124,17 @@ class Tracker:
             self.open_runs |= dict(created)
             return [run_id for run_id, _ in created]
 
+    def list_first(self, run_ids: Sequence[str]) -> None:
+        """Make MLflow's runs table, which lists the newest runs first, 100 at a time, list these runs (parents:
+        a sweep run and its setup or trial runs) before every run created so far, in the order given: their start
+        times become the latest, a millisecond apart. On a database store only: a tracking server's API cannot
+        change a start time, so there the parents stay where their start times put them."""
+        if not self.bulk or not run_ids:
+            return
+        latest = now_ms() + len(run_ids)  # after every run created so far (theirs are at most now)
+        with interrupts_held():
+            retry(sqlstore.set_start_times, self.client, {run_id: latest - i for i, run_id in enumerate(run_ids)})
+
     def _calls(self) -> ThreadPoolExecutor:
         """Threads for the client's calls, one run each: on a tracking server they wait on the network."""
         if self.pool is None:

@@ -224,6 +224,18 @@ def _end(connection: sqlalchemy.Connection, run_ids: list[str], status: int, end
         )
 
 
+def set_start_times(client: MlflowClient, start_times: Mapping[str, int]) -> None:
+    """Set runs' start times, in one transaction (MLflow's API cannot change a run's start time)."""
+    engine = sql_engine(client)
+    assert engine is not None
+    table = SqlRun.__table__
+    with engine.begin() as connection:
+        connection.execute(
+            sqlalchemy.update(table).where(table.c.run_uuid == sqlalchemy.bindparam("run")),
+            [{"run": run_id, "start_time": start} for run_id, start in start_times.items()],
+        )
+
+
 def metric_curves(client: MlflowClient, run_ids: list[str], key: str) -> dict[str, np.ndarray]:
     """Metric ``key`` of each run as an array ordered by step (``metric_points`` without the steps)."""
     return {run_id: values for run_id, (_, values) in metric_points(client, run_ids, key).items()}
