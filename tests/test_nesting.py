@@ -86,6 +86,23 @@ def test_setups_are_children_of_the_sweep_and_parents_of_their_seeds_in_grid_ord
     assert all(r.info.status == "FINISHED" and r.data.metrics["n_seeds"] == 3 for r in filled)
 
 
+def test_a_sweeps_finished_jobs_read_in_one_query_equal_mlflows_search(make_cfg, sweep, monkeypatch):
+    """A rerun finds the finished jobs with one Core query on a database store: what MLflow's search gives."""
+    from src.tracking import sweep_runs
+
+    tracker = Tracker(sweep.uri, "ddqn-stability")
+    train_jobs(grid_cfgs(make_cfg), NoHooks(), LocalBackend(workers=1))
+    (killed,) = tracker.open(
+        [NewRun("left", {Tag.KIND: RunKind.JOB, Tag.SWEEP_ID: sweep.sweep_id, Tag.CONFIG_HASH: "x"}, {})]
+    )
+    tracker.kill([killed])  # not finished: not found
+    found = sweep.finished_jobs(tracker.client)
+    monkeypatch.setattr(sweep_runs, "sql_engine", lambda client: None)  # as on a tracking server: MLflow's search
+    assert found == sweep.finished_jobs(tracker.client)
+    assert len(found) == 8 and "x" not in found
+    assert all(set(summary) == set(sweep_runs.SUMMARY) for _, summary in found.values())
+
+
 def test_an_interrupted_batch_kills_its_setup_runs_and_a_rerun_reopens_them(make_cfg, sweep, monkeypatch):
     tracker = Tracker(sweep.uri, "ddqn-stability")
 

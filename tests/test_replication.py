@@ -214,6 +214,23 @@ def test_replication_in_worker_processes_equals_it_here(monkeypatch):
         pd.testing.assert_series_equal(a.curve, b.curve)
 
 
+def test_draws_evaluated_in_smaller_chunks_give_the_same_outcomes(monkeypatch):
+    """A sweep of many seeds evaluates fewer draws at once (``CHUNK_VALUES``): each draw's outcomes are its own."""
+    from src.analysis import replication
+
+    panel = Panel.from_jobs(_grid(1.0, 6, np.random.default_rng(4)), 0.0, 200.0)
+    draws = [
+        predictive_counts(6, 6, 40, np.random.default_rng(1)),
+        predictive_counts(6, 10, 7, np.random.default_rng(2)),
+    ]
+    whole = replication.outcomes(panel, paper_claims, draws)
+    monkeypatch.setattr(replication, "CHUNK_VALUES", 3 * 4 * 6)  # 3 draws of the 4 setups x 6 seeds at a time
+    for a, b in zip(whole, replication.outcomes(panel, paper_claims, draws), strict=True):
+        assert a.keys() == b.keys() and len(a) > 0
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+
+
 def test_seeds_needed_hand_cases():
     curve = pd.Series([0.5, 0.7, 0.85, 0.79, 0.9, 0.96], index=[5, 10, 20, 30, 50, 100])
     assert seeds_needed(curve, 0.8) == 50  # it dips below 0.8 at 30, so from 50 on

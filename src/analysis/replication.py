@@ -36,7 +36,8 @@ from src.analysis.verdicts import NO_EVIDENCE, Verdict, VerdictFunction
 
 SEEDS_GRID = (5, 10, 15, 20, 30, 40, 50, 75, 100, 150, 200)
 TARGETS = (0.8, 0.95)
-CHUNK = 250  # draws evaluated at once (memory: draws x setups x seeds)
+CHUNK = 250  # draws evaluated at once, at most
+CHUNK_VALUES = CHUNK * 76 * 100  # draws x setups x seeds of one chunk, at most: the paper's grid at 100 seeds
 
 
 def predictive_counts(m: int, n: int, resamples: int, rng: np.random.Generator) -> np.ndarray:
@@ -46,10 +47,13 @@ def predictive_counts(m: int, n: int, resamples: int, rng: np.random.Generator) 
 
 
 def outcomes(panel: Panel, verdict: VerdictFunction, draws: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
-    """For each array of draws (B_i, m): key -> (B_i,) outcomes of the verdicts, evaluated in chunks of CHUNK draws,
-    the chunks spread over the CPUs (``parallel_map``)."""
+    """For each array of draws (B_i, m): key -> (B_i,) outcomes of the verdicts, evaluated in chunks of at most CHUNK
+    draws and CHUNK_VALUES draws x setups x seeds (the memory of a chunk's arrays: at 1,000 seeds, 25 draws), the
+    chunks spread over the CPUs (``parallel_map``). Each draw's outcomes are its own: the chunks do not change them."""
+    S, m = panel.pairwise.shape[:2]
+    size = min(CHUNK, max(1, CHUNK_VALUES // (S * m)))
     chunks = [
-        (i, counts[start : start + CHUNK]) for i, counts in enumerate(draws) for start in range(0, len(counts), CHUNK)
+        (i, counts[start : start + size]) for i, counts in enumerate(draws) for start in range(0, len(counts), size)
     ]
     evaluated = parallel_map(functools.partial(_chunk_outcomes, panel, verdict), [c for _, c in chunks], per_worker=1)
     found: list[dict[str, list[np.ndarray]]] = [{} for _ in draws]

@@ -236,6 +236,43 @@ def set_start_times(client: MlflowClient, start_times: Mapping[str, int]) -> Non
         )
 
 
+def finished_runs_by_tag(
+    client: MlflowClient, experiment_id: str, tags: Mapping[str, str], key: str, metrics: Sequence[str]
+) -> dict[str, tuple[str, dict[str, float]]]:
+    """{tag ``key``'s value: (run id, {metric: latest value})} of the experiment's active FINISHED runs that hold
+    ``tags``: what ``search_runs`` gives for them, in one Core query (MLflow's ORM builds every run's params, tags
+    and metrics: about 3 ms a run)."""
+    engine = sql_engine(client)
+    assert engine is not None
+    runs, tag, latest = SqlRun.__table__, SqlTag.__table__, SqlLatestMetric.__table__
+    wanted = [tag.alias(f"t{i}") for i in range(len(tags))]
+    keyed = tag.alias("keyed")
+    query = sqlalchemy.select(runs.c.run_uuid, keyed.c.value).join(
+        keyed, (keyed.c.run_uuid == runs.c.run_uuid) & (keyed.c.key == key)
+    )
+    for alias, (name, value) in zip(wanted, tags.items(), strict=True):
+        same = (alias.c.run_uuid == runs.c.run_uuid) & (alias.c.key == name) & (alias.c.value == value)
+        query = query.join(alias, same)
+    query = query.where(
+        runs.c.experiment_id == int(experiment_id),
+        runs.c.status == RunStatus.to_string(RunStatus.FINISHED),
+        runs.c.lifecycle_stage == "active",
+    )
+    with engine.connect() as connection:
+        found = {run_id: value for run_id, value in connection.execute(query)}
+        values: dict[str, dict[str, float]] = {run_id: {} for run_id in found}
+        ids = list(found)
+        for start in range(0, len(ids), 500):  # bound the parameters of one statement
+            rows = connection.execute(
+                sqlalchemy.select(latest.c.run_uuid, latest.c.key, latest.c.value, latest.c.is_nan).where(
+                    latest.c.run_uuid.in_(ids[start : start + 500]), latest.c.key.in_(list(metrics))
+                )
+            )
+            for run_id, name, value, is_nan in rows:
+                values[run_id][name] = math.nan if is_nan else float(value)
+    return {value: (run_id, values[run_id]) for run_id, value in found.items()}
+
+
 def metric_curves(client: MlflowClient, run_ids: list[str], key: str) -> dict[str, np.ndarray]:
     """Metric ``key`` of each run as an array ordered by step (``metric_points`` without the steps)."""
     return {run_id: values for run_id, (_, values) in metric_points(client, run_ids, key).items()}

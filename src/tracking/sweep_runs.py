@@ -26,7 +26,7 @@ from src.tracking.provenance import base_tags
 from src.tracking.retries import retry
 from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Tracker
-from src.tracking.sqlstore import NewRun, RunExists, metric_curves
+from src.tracking.sqlstore import NewRun, RunExists, finished_runs_by_tag, metric_curves, sql_engine
 
 ENV = "DDQN_STABILITY_SWEEP"
 SUMMARY = ("convergence_stability", "learnings", "mean_return")
@@ -48,6 +48,9 @@ class Sweep:
 
     def finished_jobs(self, client: MlflowClient) -> dict[str, tuple[str, dict[str, float]]]:
         """{config hash: (run id, summary)} of the sweep's FINISHED job runs."""
+        if sql_engine(client) is not None:  # a database store: one query, not a run object each
+            tags = {Tag.KIND: RunKind.JOB, Tag.SWEEP_ID: self.sweep_id}
+            return finished_runs_by_tag(client, self.experiment_id, tags, Tag.CONFIG_HASH, SUMMARY)
         runs = search_all(client, self.experiment_id, runs_filter(RunKind.JOB, self.sweep_id, "FINISHED"))
         return {r.data.tags[Tag.CONFIG_HASH]: (r.info.run_id, {k: r.data.metrics[k] for k in SUMMARY}) for r in runs}
 
