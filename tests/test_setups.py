@@ -1,6 +1,11 @@
 """Jobs that differ only in their seed are one setup: grouped from their overrides, composed once, their
 ``.hydra`` files filled from the setup's."""
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
@@ -99,3 +104,22 @@ def test_each_jobs_files_are_its_own_configs_yaml(extra):
             assert files["overrides.yaml"] == OmegaConf.to_yaml(config.hydra.overrides.task)
             assert files["output_dir"] == config.hydra.runtime.output_dir
         assert (configs.templates == {}) == (str(SEED_MARK) in extra[0])
+
+
+def test_a_sweep_that_sets_no_seed_trains_each_job_with_the_configs_seed(tmp_path, tracking_uri):
+    """Jobs without a ``seed=N`` override are setups of their own, with the seed their config holds."""
+    from mlflow.tracking import MlflowClient
+
+    command = [sys.executable, "-m", "src.train", "-m", "agent.batch_size=10,50", "train.episodes=2",
+               f"hydra.sweep.dir={tmp_path / 'multirun'}"]  # fmt: skip
+    env = {**os.environ, "MLFLOW_TRACKING_URI": tracking_uri}
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    runs = client.search_runs([experiment], "tags.run_kind = 'job'")
+    assert sorted((r.data.params["agent.batch_size"], r.data.params["seed"], r.info.status) for r in runs) == [
+        ("10", "0", "FINISHED"),
+        ("50", "0", "FINISHED"),
+    ]

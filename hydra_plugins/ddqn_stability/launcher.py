@@ -126,7 +126,7 @@ class PopulationLauncher(Launcher):
                     for i, o in zip(indices, overrides, strict=True)
                 ]
                 continue
-            seeds = [seed_override(o) for o in overrides]
+            seeds = [seed_override(o) for o in overrides] if len(indices) > 1 else [config.seed]  # alone: its own
             setups.append(SetupJobs(config, indices, seeds, overrides))
         return setups
 
