@@ -29,9 +29,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.checkouts import ROOT, checkout, measured_run  # noqa: E402
-from src.tracking.connection import client_for, search_all
-from src.tracking.run_schema import RunKind, runs_filter  # noqa: E402
-from src.tracking.sqlstore import metric_curves  # noqa: E402
+from src.tracking.connection import client_for  # noqa: E402
+from src.tracking.run_schema import RunKind, Tag  # noqa: E402
+from src.tracking.sqlstore import finished_runs_by_tag, metric_curves  # noqa: E402
 
 JOBS_PER_SEED = 19 * 4
 
@@ -46,8 +46,9 @@ def check(store: Path, jobs: int, episodes: int) -> str:
     """What the sweep left: finished job runs with all their per-episode returns, and job output dirs."""
     client = client_for(f"sqlite:///{store / 'mlflow.db'}")
     experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
-    runs = search_all(client, experiment, runs_filter(RunKind.JOB, status="FINISHED"))
-    curves = metric_curves(client, [r.info.run_id for r in runs], "episode_return")
+    found = finished_runs_by_tag(client, experiment, {Tag.KIND: RunKind.JOB}, Tag.CONFIG_HASH, [])  # one query
+    runs = [run_id for run_id, _ in found.values()]
+    curves = metric_curves(client, runs, "episode_return")
     complete = sum(len(points) == episodes for points in curves.values())
     dirs = len(list((store / "multirun").glob("*/.hydra/config.yaml")))
     if not (len(runs) == complete == dirs == jobs):
