@@ -17,7 +17,7 @@ from hydra.core.override_parser.types import Override
 from omegaconf import DictConfig, open_dict
 
 from src.config.containers import copied
-from src.execution.batch import seed_override
+from src.execution.batch import seed_override, without_seed
 
 
 class FastSweepComposer:
@@ -37,7 +37,7 @@ class FastSweepComposer:
         throws the config away). A job that differs from one checked before only in its plain ``seed=N`` is
         checked by setting that seed on the earlier one's config (which composing it would do, after the same
         steps); the launcher composes each setup once, when it launches."""
-        setup = (id(master_config), tuple(o for o in sweep_overrides if not o.startswith("seed=")))
+        setup = (id(master_config), without_seed(sweep_overrides))
         seed = seed_override(sweep_overrides)
         probe = self.probes.get(setup) if seed is not None else None
         if probe is not None:

@@ -63,6 +63,11 @@ def seed_override(overrides: Sequence[str]) -> int | None:
     return int(seeds[0])
 
 
+def without_seed(overrides: Sequence[str]) -> tuple[str, ...]:
+    """A job's overrides but its ``seed=``: the same for every job of its setup."""
+    return tuple(o for o in overrides if not o.startswith("seed="))
+
+
 def group_by_setup(job_overrides: Sequence[Sequence[str]]) -> list[list[int]]:
     """The jobs' indices grouped by setup, in order of first appearance: jobs whose overrides are equal but for
     their plain ``seed=N`` (``seed_override``) share one; any other job is a setup of its own."""
@@ -71,7 +76,7 @@ def group_by_setup(job_overrides: Sequence[Sequence[str]]) -> list[list[int]]:
         if seed_override(overrides) is None:
             groups[("job", index)] = [index]
         else:
-            groups.setdefault(tuple(o for o in overrides if not o.startswith("seed=")), []).append(index)
+            groups.setdefault(without_seed(overrides), []).append(index)
     return list(groups.values())
 
 
