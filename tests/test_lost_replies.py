@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import optuna
 import pytest
 
-from hydra_plugins.ddqn_stability._optuna import OptunaStudySweeper
+from hydra_plugins.ddqn_stability._optuna import ASK_DUPLICATE, ASK_KEY, KeyedAskStorage, OptunaStudySweeper, _ask
 
 
 def _sweeper() -> OptunaStudySweeper:
@@ -59,3 +59,48 @@ def test_a_trial_that_holds_another_outcome_is_an_error(tmp_path):
     study.tell(trial, 2.0)
     with pytest.raises(RuntimeError, match="holds another outcome"):
         _sweeper()._tell(study, trial, [1.0])
+
+
+def _keyed_study(tmp_path) -> tuple[optuna.Study, KeyedAskStorage]:
+    storage = KeyedAskStorage(f"sqlite:///{tmp_path / 'study.db'}")
+    return optuna.create_study(storage=storage), storage
+
+
+def test_an_ask_retried_after_its_reply_was_lost_makes_one_trial(tmp_path, monkeypatch):
+    """The database made the trial, then the connection dropped before the reply: the retried ask finds it. (The
+    study's storage calls the private ``_create_new_trial``; if Optuna stops calling it, this fails.)"""
+    study, storage = _keyed_study(tmp_path)
+    create, calls = optuna.storages.RDBStorage._create_new_trial, []
+
+    def lossy(self, study_id, template_trial=None):
+        calls.append(create(self, study_id, template_trial))
+        if len(calls) == 1:
+            raise ConnectionError("server closed the connection unexpectedly")
+        return calls[-1]
+
+    monkeypatch.setattr(optuna.storages.RDBStorage, "_create_new_trial", lossy)
+    space = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
+    trial = _ask(study, space, storage)
+    assert len(calls) == 1  # the retry found the first create's trial and made none
+    (stored,) = study.get_trials()
+    assert stored.number == trial.number and stored.params == trial.params and ASK_KEY in stored.system_attrs
+    assert storage.ask_key is None
+    assert _ask(study, space, storage).number == trial.number + 1  # the next ask has a key of its own
+
+
+def test_a_create_that_made_its_trial_twice_keeps_the_first_and_fails_the_other(tmp_path, monkeypatch):
+    """Optuna retries a create inside ``create_new_trial``: if the first attempt's reply was lost, the key's second
+    trial is failed at once, marked as the first's duplicate, and the ask goes on with the first."""
+    study, storage = _keyed_study(tmp_path)
+    create = optuna.storages.RDBStorage._create_new_trial
+
+    def twice(self, study_id, template_trial=None):
+        create(self, study_id, template_trial)
+        return create(self, study_id, template_trial)
+
+    monkeypatch.setattr(optuna.storages.RDBStorage, "_create_new_trial", twice)
+    trial = _ask(study, {}, storage)
+    first, second = study.get_trials()
+    assert trial.number == first.number and first.state == optuna.trial.TrialState.RUNNING
+    assert second.state == optuna.trial.TrialState.FAIL and second.system_attrs[ASK_DUPLICATE] == first.number
+    assert not second.params and not second.user_attrs

@@ -43,6 +43,8 @@ from src.tracking.sqlstore import NewRun
 from src.tracking.sweep_runs import Sweep, current_sweep
 
 log = logging.getLogger(__name__)
+ASK_KEY = "ddqn_stability:ask"  # a trial's system attr: the key of the ask that made it (``KeyedAskStorage``)
+ASK_DUPLICATE = "ddqn_stability:duplicate_of"  # a trial a retried create made twice: the number of the one kept
 
 
 def distribution(sweep: Any) -> optuna.distributions.BaseDistribution:
@@ -142,7 +144,7 @@ class OptunaStudySweeper:
             with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                 requeue = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=s.retries)
-                storage = self.heartbeats = optuna.storages.RDBStorage(
+                storage = self.heartbeats = KeyedAskStorage(
                     self.storage,
                     heartbeat_interval=s.heartbeat_interval,
                     grace_period=s.grace_period,
@@ -191,7 +193,8 @@ class OptunaStudySweeper:
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     warnings.filterwarnings("ignore", message="Heartbeat of storage")  # _Heartbeats beats for ask
                     retry(optuna.storages.fail_stale_trials, study)  # a dead worker's trials: failed, queued again
-                    trials = [_ask(study, space) for _ in range(min(s.trials_per_batch, s.n_trials - asked))]
+                    asking = range(min(s.trials_per_batch, s.n_trials - asked))
+                    trials = [_ask(study, space, self.heartbeats) for _ in asking]
                 self.stale.end_runs(tracker, s.grace_period)
                 asked += len(trials)
                 with _Heartbeats(self.heartbeats, trials, s.heartbeat_interval):
@@ -448,10 +451,22 @@ class OptunaStudySweeper:
                 log.info("no %s plot: %s", filename, error)
 
 
-def _ask(study: optuna.Study, space: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Trial:
+def _ask(
+    study: optuna.Study,
+    space: dict[str, optuna.distributions.BaseDistribution],
+    storage: "KeyedAskStorage | None",
+) -> optuna.Trial:
     """``study.ask(space)`` in steps that each wait out a database restart (``retry``): the trial, then each param
-    (a suggestion asked again returns the stored value), so that a restart midway leaves no trial half made."""
-    trial = retry(study.ask)
+    (a suggestion asked again returns the stored value), so that a restart midway leaves no trial half made. On a
+    database, the ask carries a key of its own (``KeyedAskStorage``): asked again after a lost reply, it finds the
+    trial its first attempt made."""
+    if storage is not None:
+        storage.ask_key = uuid.uuid4().hex
+    try:
+        trial = retry(study.ask)
+    finally:
+        if storage is not None:
+            storage.ask_key = None
     for name, d in space.items():
         if isinstance(d, optuna.distributions.FloatDistribution):
             retry(trial.suggest_float, name, d.low, d.high, step=d.step, log=d.log)
@@ -460,6 +475,39 @@ def _ask(study: optuna.Study, space: dict[str, optuna.distributions.BaseDistribu
         else:
             retry(trial.suggest_categorical, name, d.choices)
     return trial
+
+
+class KeyedAskStorage(optuna.storages.RDBStorage):
+    """Optuna's database storage, whose asks make each trial once. While ``ask_key`` is set (by ``_ask``), a new
+    trial is made with the key as a system attr, unless a RUNNING trial already holds it: the ask was retried after
+    the database applied it but its reply was lost. If the create itself was retried (Optuna retries inside it), the
+    key's later trials are failed at once, tagged ``ASK_DUPLICATE``: they hold no params and never ran.
+
+    It overrides ``_create_new_trial``, private: the study's storage (Optuna's ``_CachedStorage``) calls it, not
+    ``create_new_trial``. tests/test_lost_replies.py fails if Optuna stops calling it."""
+
+    ask_key: str | None = None
+
+    def _create_new_trial(
+        self, study_id: int, template_trial: optuna.trial.FrozenTrial | None = None
+    ) -> optuna.trial.FrozenTrial:
+        key = self.ask_key
+        if template_trial is not None or key is None:  # an enqueued trial, or an ask outside ``_ask``
+            return super()._create_new_trial(study_id, template_trial)
+        made = self._made(study_id, key)
+        if not made:
+            running = optuna.trial.TrialState.RUNNING
+            super()._create_new_trial(study_id, optuna.trial.create_trial(state=running, system_attrs={ASK_KEY: key}))
+            made = self._made(study_id, key)
+        first, *twice = made
+        for trial in twice:
+            self.set_trial_system_attr(trial._trial_id, ASK_DUPLICATE, first.number)
+            self.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
+        return first
+
+    def _made(self, study_id: int, key: str) -> list[optuna.trial.FrozenTrial]:
+        running = self.get_all_trials(study_id, states=(optuna.trial.TrialState.RUNNING,))
+        return sorted((t for t in running if t.system_attrs.get(ASK_KEY) == key), key=lambda t: t.number)
 
 
 class _StaleTrials:
