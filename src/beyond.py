@@ -1,7 +1,7 @@
 """``python -m src.beyond [key=value ...]``: regenerate docs/beyond.md (``src.documents.beyond_the_paper``).
 
-The keys are ``conf/beyond.yaml``'s: ``extra`` (overrides added to every grid sweep), ``trials``,
-``random_episodes``, ``out``, ``mlflow.*``.
+The keys are ``conf/beyond.yaml``'s: ``extra`` (overrides added to every grid sweep), ``study_extra`` (to each
+study), ``trials``, ``random_episodes``, ``out``, ``mlflow.*``.
 """
 
 from pathlib import Path
@@ -20,7 +20,7 @@ from src.tracking.connection import tracking_uri
 def app(cfg: DictConfig) -> None:
     out = DOCS if cfg.out is None else Path(cfg.out)
     uri = tracking_uri(cfg.mlflow.tracking_uri)
-    generate(uri, cfg.mlflow.experiment, out, list(cfg.extra), cfg.trials, cfg.random_episodes)
+    generate(uri, cfg.mlflow.experiment, out, list(cfg.extra), list(cfg.study_extra), cfg.trials, cfg.random_episodes)
 
 
 def main() -> None:

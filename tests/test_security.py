@@ -104,12 +104,12 @@ def auth_server(tmp_path):
         yield server.url
 
 
-def _sweep(tmp_path: Path, url: str, name: str, **env: str) -> subprocess.CompletedProcess:
-    """The grid's multirun against ``url`` with only ``env``'s credentials (HOME has no credentials file)."""
+def _sweep(tmp_path: Path, url: str, name: str, grid: list[str] = GRID, **env: str) -> subprocess.CompletedProcess:
+    """The ``grid``'s multirun against ``url`` with only ``env``'s credentials (HOME has no credentials file)."""
     base = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_TRACKING_")}
     home = tmp_path / "home"
     home.mkdir(exist_ok=True)
-    command = [sys.executable, "-m", "src.train", "-m", *GRID, f"hydra.sweep.dir={tmp_path / name}"]
+    command = [sys.executable, "-m", "src.train", "-m", *grid, f"hydra.sweep.dir={tmp_path / name}"]
     return subprocess.run(
         command,
         cwd=ROOT,
@@ -159,11 +159,14 @@ def test_the_auth_server_lets_no_one_in_without_credentials(tmp_path, auth_serve
     assert PASSWORD not in refused.stdout
     assert _runs(url) == []  # nothing was recorded
 
-    done = _sweep(tmp_path, url, "trainer", MLFLOW_TRACKING_USERNAME=USER, MLFLOW_TRACKING_PASSWORD=PASSWORD)
+    # 2 setups x 2 seeds: the server checks the password on every request (a slow hash by design)
+    small = ["replay.capacity=50,100", "agent.batch_size=10", "seed=range(2)", "train.episodes=4"]
+    credentials = {"MLFLOW_TRACKING_USERNAME": USER, "MLFLOW_TRACKING_PASSWORD": PASSWORD}
+    done = _sweep(tmp_path, url, "trainer", small, **credentials)
     assert done.returncode == 0, done.stdout[-3000:]
     runs = _runs(url)
     kinds = Counter((_tag(r, "run_kind"), r["info"]["status"]) for r in runs)
-    assert kinds == {("job", "FINISHED"): 12, ("setup", "FINISHED"): 4, ("sweep", "FINISHED"): 1}
+    assert kinds == {("job", "FINISHED"): 4, ("setup", "FINISHED"): 2, ("sweep", "FINISHED"): 1}
     assert {_tag(r, "mlflow.user") for r in runs} <= {USER, os.environ.get("USER", USER)}
     recorded = json.dumps(runs)  # names, params, tags, metrics of every run
     files = [p for p in tmp_path.rglob("*") if p.is_file() and p.suffix in {".yaml", ".log", ".md", ".csv", ".json"}]

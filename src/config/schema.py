@@ -191,6 +191,7 @@ class ReproduceConfig(DocumentConfig):
 class BeyondConfig(ReproduceConfig):
     """``python -m src.beyond`` (``conf/beyond.yaml``)."""
 
+    study_extra: list[str] = field(default_factory=list)
     trials: int = MISSING
     random_episodes: int = MISSING
 

@@ -84,11 +84,11 @@ def sweep_tables(
     return table, jobs, span
 
 
-def command_line(module: str, extra: list[str]) -> str:
-    """The command that generated a document, as a user types it (Hydra's ``extra=[...]`` list quoted for a
-    shell)."""
-    listed = ",".join(f"'{override}'" for override in extra)
-    return f"python -m {module}" + (f' "extra=[{listed}]"' if extra else "")
+def command_line(module: str, **lists: list[str]) -> str:
+    """The command that generated a document, as a user types it: each non-empty list of overrides as Hydra's
+    ``name=[...]``, quoted for a shell."""
+    listed = {name: ",".join(f"'{override}'" for override in overrides) for name, overrides in lists.items()}
+    return " ".join([f"python -m {module}", *(f'"{name}=[{text}]"' for name, text in listed.items() if text)])
 
 
 def completed_trials(storage: str, study: str) -> int:
