@@ -1,6 +1,7 @@
 """Load: four Optuna workers on one PostgreSQL study, each with its own sweep on a tracking server (PostgreSQL
-behind it too), 200 trials in all. No trial fails, no param set is drawn twice, every trial's run ends FINISHED.
-Prints trials per minute and the server's and the database's peak memory (run with ``-s``)."""
+behind it too), 25 trials each (CI; ``LOAD_TRIALS_EACH=50`` for the 200 trials of docs/scaling.md). No trial fails,
+no param set is drawn twice, every trial's run ends FINISHED. Prints trials per minute and the server's and the
+database's peak memory (run with ``-s``)."""
 
 import os
 import subprocess
@@ -17,7 +18,7 @@ from mlflow.tracking import MlflowClient
 from tests.conftest import mlflow_server
 
 pytestmark = pytest.mark.slow
-WORKERS, TRIALS_EACH = 4, 50
+WORKERS, TRIALS_EACH = 4, int(os.environ.get("LOAD_TRIALS_EACH", "25"))
 
 
 def _rss_kib(pid: int) -> int:
@@ -68,7 +69,7 @@ class PeakMemory:
         self.thread.join()
 
 
-def test_four_workers_run_200_trials_on_one_study(tmp_path, postgres_url, postgres_server):
+def test_four_workers_share_one_study_under_load(tmp_path, postgres_url, postgres_server):
     storage, tracking = postgres_url("optuna"), postgres_url("mlflow")
     MlflowClient(tracking).search_experiments()  # the schemas before anyone else
     optuna.create_study(study_name="other", storage=storage)

@@ -3,6 +3,8 @@ comparisons of any factor; and (slow) the report on real Stable-Baselines3 outpu
 
 from __future__ import annotations
 
+import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -217,9 +219,11 @@ def _grid(points: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndar
     return {run: v[np.searchsorted(s, grid, side="right") - 1] for run, (s, v) in points.items()}
 
 
-def _check_report(folder: Path, curves: dict[str, np.ndarray], setup_of: dict[str, str], r_max: float) -> None:
-    """The report's per-run s_conv (runs.csv) and per-setup s_exp (setups.csv) against src.metrics on ``curves``
-    (run -> the curve the source files give, aligned as documented)."""
+def _check_report(
+    folder: Path, curves: dict[str, np.ndarray], setup_of: dict[str, str], r_max: float, factor: str = "lr"
+) -> None:
+    """The report's per-run s_conv (runs.csv) and per-setup s_exp (setups.csv, its ``factor`` column) against
+    src.metrics on ``curves`` (run -> the curve the source files give, aligned as documented)."""
     runs = pd.read_csv(folder / "runs.csv")
     assert runs["skipped"].isna().all() if "skipped" in runs else True
     by_run = {Path(str(r)).as_posix(): row for r, row in runs.set_index("run_id").iterrows()}
@@ -229,9 +233,10 @@ def _check_report(folder: Path, curves: dict[str, np.ndarray], setup_of: dict[st
     setups = pd.read_csv(folder / "setups.csv")
     for level, group in pd.Series(setup_of).groupby(pd.Series(setup_of)):
         expected = metrics.experiment_stability(np.stack([curves[r] for r in group.index]), 0, r_max)
-        assert setups.loc[setups["lr"].astype(str) == level, "experiment_stability"].item() == pytest.approx(expected)
+        chosen = setups[factor].astype(str) == level
+        assert setups.loc[chosen, "experiment_stability"].item() == pytest.approx(expected)
     text = (folder / "report.md").read_text()
-    assert "## Comparisons of every factor" in text and (folder / "factor_lr.png").exists()
+    assert "## Comparisons of every factor" in text and (folder / f"factor_{factor}.png").exists()
 
 
 @pytest.mark.slow
@@ -419,6 +424,69 @@ def test_zoo_logs_take_the_seed_from_args_yml_and_merge_the_envs(tmp_path, monke
     assert parents == {
         s.info.run_id for s in client.search_runs([experiment], f"tags.`{Tag.PARENT}` = '{first.info.run_id}'")
     }
+
+
+def _zoo_monitor_curve(folder: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A Zoo run's curve read straight from its files: every env's Monitor episodes in time order (each file's
+    ``t`` after its header's ``t_start``), at the environment steps done by each episode's end, and their returns."""
+    episodes = []
+    for file in sorted(folder.glob("*.monitor.csv")):
+        header = json.loads(file.read_text().splitlines()[0].removeprefix("#"))
+        table = pd.read_csv(file, skiprows=1)
+        episodes.append(table.assign(t=table["t"] + header["t_start"]))
+    merged = pd.concat(episodes).sort_values("t", kind="stable")
+    return merged["l"].cumsum().to_numpy(float), merged["r"].to_numpy(float)
+
+
+@pytest.mark.slow
+def test_the_report_on_real_rl_zoo_logs(tmp_path, monkeypatch):
+    """rl-zoo3 trains DQN and PPO on CartPole-v1 for 3,000 steps, seeds 7 then 3, so each algo's EXPID 1 holds
+    seed 7. ``python -m src.report source.kind=zoo source.path=logs`` gives each run the seed of its args.yml,
+    compares the algos, equals src.metrics on the Monitor files run by run (s_conv) and algo by algo (s_exp), and
+    run again imports nothing twice. The evaluations read as the npz holds them."""
+    pytest.importorskip("rl_zoo3")
+    logs = tmp_path / "logs"
+
+    def zoo(algo: str, seed: int) -> subprocess.Popen:
+        command = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", "CartPole-v1", "--seed", str(seed),
+                   "-n", "3000", "-f", str(logs), "--eval-freq", "1000", "--eval-episodes", "2", "--n-eval-envs", "1",
+                   "--device", "cpu"]  # fmt: skip
+        return subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    for seed in (7, 3):  # one run per algo at a time: each algo's runs take EXPIDs 1, 2 in this order
+        started = [zoo(algo, seed) for algo in ("dqn", "ppo")]
+        outputs = [z.communicate(timeout=600)[0] for z in started]
+        assert [z.returncode for z in started] == [0, 0], [o[-2000:] for o in outputs]
+    folders = {f"{algo}/CartPole-v1_{expid}": logs / algo / f"CartPole-v1_{expid}" for algo in ("dqn", "ppo")
+               for expid in (1, 2)}  # fmt: skip
+    assert sorted(p.relative_to(logs).as_posix() for p in logs.glob("*/*") if p.is_dir()) == sorted(folders)
+    curves = read(SourceSpec("zoo", path=[str(logs)]))
+    first = curves.table.drop_duplicates("run").set_index("run")
+    assert {run: int(first.at[run, "seed"]) for run in folders} == {
+        "dqn/CartPole-v1_1": 7, "dqn/CartPole-v1_2": 3, "ppo/CartPole-v1_1": 7, "ppo/CartPole-v1_2": 3,
+    }  # fmt: skip
+    assert {run: first.at[run, "algo"] for run in folders} == {run: run.split("/")[0] for run in folders}
+    evaluations = read(SourceSpec("zoo", path=[str(logs)], metric="eval")).table
+    for run, folder in folders.items():
+        with np.load(folder / "evaluations.npz") as npz:
+            points = evaluations[evaluations["run"] == run]
+            assert list(points["step"]) == list(npz["timesteps"])
+            assert list(points["return"]) == pytest.approx(list(npz["results"].mean(axis=1)))
+    store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    for out in ("first", "again"):  # the command a user types, twice
+        argv = ["src.report", "source.kind=zoo", f"source.path={logs}", store, f"out={tmp_path / out}"]
+        monkeypatch.setattr(sys, "argv", argv)
+        report_command.main()
+    folder = tmp_path / "again" / "report"
+    points = {run: _zoo_monitor_curve(f) for run, f in folders.items()}
+    _check_report(folder, _grid(points), {run: run.split("/")[0] for run in folders}, 500.0, factor="algo")
+    assert "### algo" in (folder / "report.md").read_text()
+    client = MlflowClient(store.split("=", 1)[1])
+    imported = client.search_runs([client.get_experiment_by_name("ddqn-stability").experiment_id],
+                                  runs_filter(RunKind.IMPORTED))  # fmt: skip
+    assert sorted((r.data.params["algo"], r.data.params["seed"]) for r in imported) == [
+        ("dqn", "3"), ("dqn", "7"), ("ppo", "3"), ("ppo", "7"),
+    ]  # fmt: skip
 
 
 def test_zoo_evaluations_are_a_second_curve_and_bad_zoo_folders_say_what_is_wrong(tmp_path):
