@@ -238,7 +238,7 @@ def report_foreign(
     opened = tracker.open(
         [
             NewRun(
-                run_name({k: first.at[s, k] for k in curves.settings})[:250] or "all",
+                run_name(curves.naming(first.loc[s]))[:250] or "all",
                 base_tags(RunKind.SETUP, setup=s) | {Tag.PARENT: report_id},
                 {k: str(first.at[s, k]) for k in curves.settings},
             )

@@ -8,9 +8,11 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
 
+from src.tracking.run_schema import Tag
 from tests.conftest import free_port, serving
 from tests.test_optuna import study_command
 from tests.test_sweep import multirun
@@ -151,4 +153,52 @@ def test_optuna_dashboard_shows_the_study(tmp_path, tracking_uri, browser):
         body = page.inner_text("body")
         assert "stability (id=1)" in body and "Hyperparameter Importance" in body and "agent.lr" in body
         screenshot(page, "optuna_dashboard_study")
+        page.close()
+
+
+def test_mlflow_ui_shows_a_foreign_report_with_its_setups_and_seeds(tmp_path, tracking_uri, browser, monkeypatch):
+    """``python -m src.report`` on SB3 Monitor folders (2 learning rates x 3 seeds) imports the runs and makes a
+    report run: in MLflow's UI it is the one top-level row, its setups beneath it, and a setup's seeds beneath that."""
+    from src import report as report_command
+    from tests.test_sources import _write_monitor
+
+    rng = np.random.default_rng(0)
+    for lr in ("0.001", "0.0001"):
+        for seed in range(3):
+            _write_monitor(tmp_path / "runs" / f"lr={lr}" / f"seed{seed}", [20] * 30, list(rng.uniform(10, 50, 30)))
+    argv = ["src.report", "source.kind=monitor", f"source.path={tmp_path / 'runs'}", f"out={tmp_path / 'out'}",
+            "source.pattern='lr=(?P<lr>[^/]+)/seed(?P<seed>\\d+)$'", f"mlflow.tracking_uri={tracking_uri}"]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", argv)
+    report_command.main()
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    runs = client.search_runs([experiment], max_results=1000)
+    names = [r.info.run_name for r in runs]
+    (report,) = [r for r in runs if r.data.tags["run_kind"] == "report"]
+    children = {r.info.run_id: r for r in runs if r.data.tags.get(Tag.PARENT) == report.info.run_id}
+    setups = sorted(r.info.run_name for r in children.values())
+    assert len(runs) == 1 + 2 + 6 and len(setups) == 2
+    assert [name.split("-")[0] for name in setups] == ["lr=0.0001", "lr=0.001"]  # the factor first: the UI cuts
+    (setup,) = [r for r in children.values() if r.info.run_name == setups[0]]
+    seeds = sorted(
+        (r for r in runs if r.data.tags.get(Tag.PARENT) == setup.info.run_id), key=lambda r: int(r.data.params["seed"])
+    )
+    assert [r.data.params["seed"] for r in seeds] == ["0", "1", "2"]
+    assert [r.info.run_name.split("-")[:2] for r in seeds] == [[setups[0].split("-")[0], f"s{k}"] for k in range(3)]
+    port = free_port()
+    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1",
+               "--port", str(port)]  # fmt: skip
+    with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.goto(f"http://127.0.0.1:{port}/#/experiments/{experiment}/runs?workflowType=machine_learning")
+        page.get_by_text(report.info.run_name, exact=True).wait_for(timeout=60_000)
+        assert listed(page, names) == [report.info.run_name]  # the imported runs are all nested
+        expand(page, report.info.run_name)
+        page.get_by_text(setups[-1], exact=True).wait_for(timeout=30_000)
+        assert sorted(listed(page, names)[1:]) == setups
+        expand(page, setups[0])
+        page.get_by_text(seeds[-1].info.run_name, exact=True).wait_for(timeout=30_000)
+        shown = listed(page, names)
+        assert sorted(shown[shown.index(setups[0]) + 1 :][:3]) == sorted(r.info.run_name for r in seeds)
+        screenshot(page, "mlflow_foreign_report")
         page.close()

@@ -63,6 +63,15 @@ class Curves:
     def settings(self) -> list[str]:
         return [c for c in self.table.columns if c not in CORE]
 
+    def naming(self, values: Mapping[str, object], seed: object = None) -> dict[str, object]:
+        """A run's or a setup's settings (``values``) and ``seed`` in the order it is named by them: the settings
+        that differ between runs, the seed, then the rest, so that names MLflow's UI cuts short
+        (``lr=0.001-s2-id=CartPole-v1``) still tell runs apart."""
+        runs = self.table.drop_duplicates("run")
+        varied = [k for k in self.settings if runs[k].nunique() > 1]
+        named = {k: values[k] for k in varied} | ({} if seed is None else {"seed": seed})
+        return named | {k: values[k] for k in self.settings if k not in varied}
+
 
 def curve_table(runs: Sequence[RunCurve], where: str) -> pd.DataFrame:
     """The curve table of ``runs`` (read from ``where``, for the messages); every run has the same settings."""

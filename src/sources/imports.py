@@ -38,7 +38,7 @@ def import_runs(tracker: Tracker, curves: Curves, parents: Mapping[str, str] | N
     opened = tracker.open(
         [
             NewRun(
-                run_name({k: run[k] for k in settings} | {"seed": run["seed"]})[:250],
+                run_name(curves.naming(run, run["seed"]))[:250],
                 base_tags(
                     RunKind.IMPORTED,
                     seed=str(run["seed"]),
