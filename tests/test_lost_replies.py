@@ -1,12 +1,14 @@
 """A store call whose reply is lost after the store applied it is retried: the retry must find the first call's
 result, not fail on it or apply it twice."""
 
+import warnings
 from types import SimpleNamespace
 
 import optuna
 import pytest
 
 from hydra_plugins.ddqn_stability._optuna import ASK_DUPLICATE, ASK_KEY, KeyedAskStorage, OptunaStudySweeper, _ask
+from tests.conftest import until
 
 
 def _sweeper() -> OptunaStudySweeper:
@@ -104,3 +106,24 @@ def test_a_create_that_made_its_trial_twice_keeps_the_first_and_fails_the_other(
     assert trial.number == first.number and first.state == optuna.trial.TrialState.RUNNING
     assert second.state == optuna.trial.TrialState.FAIL and second.system_attrs[ASK_DUPLICATE] == first.number
     assert not second.params and not second.user_attrs
+
+
+def test_a_trial_whose_worker_died_while_asking_goes_stale_and_is_retried(tmp_path):
+    """The worker was killed after the ask made its trial and before its batch's heartbeats began: the trial beat
+    once as it was made, so Optuna's stale check fails it once the grace period has passed, and queues it again."""
+    with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        retry_stale = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)
+        storage = KeyedAskStorage(f"sqlite:///{tmp_path / 'study.db'}", heartbeat_interval=1, grace_period=1,
+                                  heartbeat_stale_trial_callback=retry_stale)  # fmt: skip
+        study = optuna.create_study(storage=storage)
+        orphan = _ask(study, {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}, storage)  # then no beat
+
+        def failed() -> bool:
+            optuna.storages.fail_stale_trials(study)
+            return study.get_trials(deepcopy=False)[0].state == optuna.trial.TrialState.FAIL
+
+        assert until(failed, "the orphan goes stale", seconds=30)
+    (dead, queued) = study.get_trials()
+    assert dead.number == orphan.number and queued.state == optuna.trial.TrialState.WAITING
+    assert queued.params == dead.params

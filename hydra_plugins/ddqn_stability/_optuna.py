@@ -481,7 +481,9 @@ class KeyedAskStorage(optuna.storages.RDBStorage):
     """Optuna's database storage, whose asks make each trial once. While ``ask_key`` is set (by ``_ask``), a new
     trial is made with the key as a system attr, unless a RUNNING trial already holds it: the ask was retried after
     the database applied it but its reply was lost. If the create itself was retried (Optuna retries inside it), the
-    key's later trials are failed at once, tagged ``ASK_DUPLICATE``: they hold no params and never ran.
+    key's later trials are failed at once, tagged ``ASK_DUPLICATE``: they hold no params and never ran. A trial's
+    first heartbeat is recorded as it is made, so that a worker killed while it asks leaves trials that go stale
+    (Optuna fails and retries them) instead of RUNNING ones that no check ever ends.
 
     It overrides ``_create_new_trial``, private: the study's storage (Optuna's ``_CachedStorage``) calls it, not
     ``create_new_trial``. tests/test_lost_replies.py fails if Optuna stops calling it."""
@@ -503,6 +505,8 @@ class KeyedAskStorage(optuna.storages.RDBStorage):
         for trial in twice:
             self.set_trial_system_attr(trial._trial_id, ASK_DUPLICATE, first.number)
             self.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
+        if self.get_heartbeat_interval() is not None:
+            self.record_heartbeat(first._trial_id)  # a worker killed before its batch beats: this one goes stale
         return first
 
     def _made(self, study_id: int, key: str) -> list[optuna.trial.FrozenTrial]:
