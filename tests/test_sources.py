@@ -16,6 +16,7 @@ from mlflow.tracking import MlflowClient
 from src import report as report_command
 from src.analysis import metrics
 from src.analysis.aligned import align, bounds
+from src.analysis.figures import CurveAxis, learning_curves
 from src.sources.curves import Curves, RunCurve, SourceError, curve_table, match_folder
 from src.sources.imports import import_runs
 from src.sources.read import SourceSpec, read
@@ -44,6 +45,20 @@ def test_align_on_steps_reads_each_run_on_a_common_grid():
     aligned = align(_curves(runs), "steps", points=3)
     assert [list(c) for c in aligned.jobs["returns"]] == [[1, 2, 3], [5, 6, 7]]
     assert "common grid of 3 points" in aligned.note
+    assert list(aligned.x.steps) == [15, 25, 35] and aligned.x.label == _curves(runs).step
+    assert align(_curves(runs)).x.steps is None  # episodes
+
+
+def test_the_learning_curves_lie_on_the_axis_the_curves_were_aligned_on(tmp_path, monkeypatch):
+    import matplotlib.axes
+
+    drawn = []
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", lambda ax, x, y, **kw: drawn.append(list(x)))
+    monkeypatch.setattr(matplotlib.axes.Axes, "set", lambda ax, **kw: drawn.append(kw["xlabel"]))
+    curves = np.array([[1.0, 2.0, 3.0], [3.0, 2.0, 1.0]])
+    learning_curves(curves, [0, 1], tmp_path / "a.png", CurveAxis("environment steps", np.array([15.0, 25.0, 35.0])))
+    learning_curves(curves, [0, 1], tmp_path / "b.png")
+    assert drawn == [[15.0, 25.0, 35.0]] * 2 + ["environment steps"] + [[1, 2, 3]] * 2 + ["episode"]
 
 
 def test_a_run_without_the_metric_is_listed_and_skipped():

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from src.analysis import metrics
+from src.analysis.figures import EPISODES, CurveAxis
 from src.analysis.replication import Reliability
 from src.analysis.report_files import write_outputs
 from src.analysis.tables import analyze
@@ -44,6 +45,7 @@ class Aligned:
     jobs: pd.DataFrame  # run_id, setup, seed, params, returns, source_path
     skipped: pd.DataFrame  # run, setup, seed, points, last_step, reason
     note: str  # what was done, for the report
+    x: CurveAxis = EPISODES  # where the curves' points lie: episodes, or the common grid of steps
 
 
 def _points(curves: Curves, axis: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -87,6 +89,7 @@ def align(curves: Curves, axis: str = "episodes", points: int | None = None, min
     if axis == "episodes":
         n = min(size[run][0] for run in kept)
         curve = {run: found[run][1][:n] for run in kept}
+        x = EPISODES
         counts = sorted({size[run][0] for run in kept})
         note = (
             f"Curves: {curves.metric}, each run's first {n} points in step order (runs have {counts[0]} to "
@@ -103,6 +106,7 @@ def align(curves: Curves, axis: str = "episodes", points: int | None = None, min
         n = points or max(inside, 2)
         grid = np.linspace(start, end, n)
         curve = {r: found[r][1][np.searchsorted(found[r][0], grid, side="right") - 1] for r in kept}
+        x = CurveAxis(curves.step, grid)
         note = (
             f"Curves: {curves.metric} on a common grid of {n} points of {curves.step}, evenly spaced from {start:g} "
             f"(the latest first step of the kept runs) to {end:g} (the earliest last step); a run's value at a grid "
@@ -134,7 +138,7 @@ def align(curves: Curves, axis: str = "episodes", points: int | None = None, min
         ],
         columns=["run", "setup", "seed", "points", "last_step", "reason"],
     )
-    return Aligned(jobs, skipped, note)
+    return Aligned(jobs, skipped, note, x)
 
 
 def left_out_by_level(curves: Curves, skipped: pd.DataFrame) -> list[str]:
@@ -219,5 +223,5 @@ def report_curves(
         notes.append(f"{len(aligned.skipped)} runs left out, listed in runs.csv (column skipped): {listed}{more}.")
         notes += [f"Biased comparison: {text}." for text in left_out_by_level(curves, aligned.skipped)]
     table = analyze(jobs, r_min, r_max)
-    found, _ = write_outputs(table, jobs, folder, r_min, r_max, notes, aligned.skipped, margins=margins)
+    found, _ = write_outputs(table, jobs, folder, r_min, r_max, notes, aligned.skipped, margins=margins, x=aligned.x)
     return found, table

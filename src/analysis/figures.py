@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -89,14 +90,25 @@ def learnings_vs_instability(table, path: Path) -> Path:
     return path
 
 
-def learning_curves(curves: np.ndarray, seeds: list[int], path: Path) -> Path:
-    """Figures 1-2: the learning curves of one setup's seeds."""
+@dataclass(frozen=True)
+class CurveAxis:
+    """Where a curve's points lie: at ``steps`` (None: episodes 1, 2, ...), named ``label``."""
+
+    label: str = "episode"
+    steps: np.ndarray | None = None
+
+
+EPISODES = CurveAxis()
+
+
+def learning_curves(curves: np.ndarray, seeds: list[int], path: Path, x: CurveAxis = EPISODES) -> Path:
+    """Figures 1-2: the learning curves of one setup's seeds, on the axis ``x``."""
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    episodes = np.arange(1, curves.shape[1] + 1)
+    at = np.arange(1, curves.shape[1] + 1) if x.steps is None else x.steps
     labelled = len(seeds) <= 12  # more seeds than that: a legend would hide the curves
     for seed, curve in zip(seeds, curves, strict=True):
-        ax.plot(episodes, curve, lw=1 if labelled else 0.6, alpha=1 if labelled else 0.4, label=f"seed {seed}")
-    ax.set(xlabel="episode", ylabel="return", title=None if labelled else f"{len(seeds)} seeds")
+        ax.plot(at, curve, lw=1 if labelled else 0.6, alpha=1 if labelled else 0.4, label=f"seed {seed}")
+    ax.set(xlabel=x.label, ylabel="return", title=None if labelled else f"{len(seeds)} seeds")
     if labelled:
         ax.legend(fontsize=6, ncol=2)
     fig.tight_layout()
@@ -166,10 +178,10 @@ def factor_levels(factor: str, levels: pd.DataFrame, path: Path) -> Path:
     return path
 
 
-def paper_figures(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path) -> None:
+def paper_figures(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, x: CurveAxis = EPISODES) -> None:
     """The paper's figures where the sweep has their grid points: 5 and 7 (stability vs minibatch at capacity
     ``PAPER_CAPACITY``), 6 and 8 (vs capacity at each of ``PAPER_MINIBATCHES``), 9, and 1-2 (the learning curves of
-    the paper's preferred setup, ``PREFERRED_SETUP``, or else of the first setup)."""
+    the paper's preferred setup, ``PREFERRED_SETUP``, or else of the first setup, on the axis ``x``)."""
     if all(key in table for key in NAMED_ALWAYS):
         table = table.assign(capacity=table[NAMED_ALWAYS[0]].astype(int), batch=table[NAMED_ALWAYS[1]].astype(int))
         for name, mean_column in [
@@ -193,4 +205,4 @@ def paper_figures(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path) -> None
     learnings_vs_instability(table, folder / "learnings_vs_instability.png")
     setup = (preferred if len(preferred) else table).iloc[0]["setup"]
     seeds = jobs[jobs["setup"] == setup].sort_values("seed")
-    learning_curves(np.stack(seeds["returns"].to_list()), seeds["seed"].to_list(), folder / "learning_curves.png")
+    learning_curves(np.stack(seeds["returns"].to_list()), seeds["seed"].to_list(), folder / "learning_curves.png", x)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from src.analysis.figures import factor_levels, paper_figures, replication_curves
+from src.analysis.figures import EPISODES, CurveAxis, factor_levels, paper_figures, replication_curves
 from src.analysis.markdown import divergence_note, markdown_report
 from src.analysis.parallel import parallel_map
 from src.analysis.replication import Reliability
@@ -30,15 +30,16 @@ def write_outputs(
     skipped: pd.DataFrame | None = None,
     plan: Plan | None = None,
     margins: Mapping[str, float] = MARGINS,
+    x: CurveAxis = EPISODES,
 ) -> tuple[list[Reliability], list[Decision]]:
     """setups.csv (tidy: the params that vary, and the metrics), runs.csv (each run's own metrics, and the runs
     ``skipped`` with the reason), verdicts.csv (every verdict with its replication probability and the seeds it
     needs), report.md (CIs and the verdicts, after the ``notes``), figures, drawn in parallel (power.png: each
     verdict's predicted replication by seeds; factor_<param>.png: each varied param's levels); the diverged runs are
     left out of the setups' metrics and the figures but their count and rate, and count at the worst value in the
-    verdicts (``Panel.from_jobs``). With a ``plan`` (``seeds=auto``), the seeds at which
-    each verdict was decided, or that it is open, in both; ``margins``: each metric's equivalence margin. Returns the
-    verdicts and the sequential decisions."""
+    verdicts (``Panel.from_jobs``). With a ``plan`` (``seeds=auto``), the seeds at which each verdict was decided,
+    or that it is open, in both; ``margins``: each metric's equivalence margin; ``x``: where the curves' points lie
+    (the learning curves' axis). Returns the verdicts and the sequential decisions."""
     folder.mkdir(parents=True, exist_ok=True)
     params = list(jobs["params"].iloc[0])
     constant = [c for c in params if c not in NAMED_ALWAYS and table[c].nunique() == 1 and len(table) > 1]
@@ -60,7 +61,7 @@ def write_outputs(
     if notes:
         text = text.replace("\n\n", "\n\n" + "\n\n".join(notes) + "\n\n", 1)
     (folder / "report.md").write_text(text)
-    figures = [functools.partial(paper_figures, table, healthy, folder)]
+    figures = [functools.partial(paper_figures, table, healthy, folder, x)]
     if found:
         curves = {r.verdict.key: r.curve for r in found if len(r.curve)}
         primary = {key for key in curves if not key.startswith(FACTOR_PREFIX)}
