@@ -556,3 +556,20 @@ def test_cleanrl_runs_get_their_seed_from_cleanrls_folder_name(tmp_path, monkeyp
     report_command.main()
     runs = pd.read_csv(tmp_path / "report" / "runs.csv")
     assert sorted(runs["seed"]) == [1, 1, 2, 2] and "### exp_name" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_a_factors_named_levels_label_its_axis(tmp_path, monkeypatch):
+    """Levels that are not numbers (algos) are evenly spaced and named on the axis; numbers stay on a number axis."""
+    from matplotlib import pyplot
+
+    from src.analysis.figures import factor_levels
+
+    shown = []
+    monkeypatch.setattr(pyplot, "close", lambda fig: shown.append(fig))
+    row = {"metric": "s_conv", "mean": 0.5, "low": 0.4, "high": 0.6}
+    for names in (["DDQN (this project)", "SB3 DQN (RL Zoo)"], ["10", "50"]):
+        levels = pd.DataFrame([row | {"level": n, "best": k == 0} for k, n in enumerate(names)])
+        factor_levels("algo", levels, tmp_path / "levels.png")
+    named, numeric = (fig.axes[0] for fig in shown)
+    assert [t.get_text() for t in named.get_xticklabels()] == ["DDQN (this project)", "SB3 DQN (RL Zoo)"]
+    assert numeric.get_xlim()[0] < 10 < 50 < numeric.get_xlim()[1]  # at their values

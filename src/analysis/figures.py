@@ -159,17 +159,19 @@ def factor_levels(factor: str, levels: pd.DataFrame, path: Path) -> Path:
     fig, axes = plt.subplots(1, len(metrics), figsize=(4 * len(metrics), 3.3), squeeze=False)
     for ax, metric in zip(axes[0], metrics, strict=True):
         data = levels[levels["metric"] == metric]
+        names = None
         try:
             x = data["level"].astype(float).to_numpy()
             log = x.min() > 0 and x.max() / x.min() > 20
         except ValueError:
-            x, log = np.arange(len(data), dtype=float), False
-            ax.set_xticks(x, data["level"], rotation=30, fontsize=7)
+            x, log, names = np.arange(len(data), dtype=float), False, list(data["level"])
         error = np.vstack([data["mean"] - data["low"], data["high"] - data["mean"]]).clip(min=0)
         ax.errorbar(x, data["mean"], yerr=np.nan_to_num(error), color="tab:blue", marker="o", ms=4, capsize=3, lw=1)
         best = data["best"].to_numpy(dtype=bool)
         ax.plot(x[best], data["mean"].to_numpy()[best], "o", ms=9, mfc="none", color="tab:red", label="most stable")
         ax.set(xlabel=factor, ylabel=metric, xscale="log" if log else "linear")
+        if names is not None:  # after the scale, which would reset them
+            ax.set_xticks(x, names, rotation=30, fontsize=7)
         ax.legend(fontsize=7)
     fig.suptitle("mean over the level's seeds (each seed's mean over the level's setups), 95 % t CI", fontsize=9)
     fig.tight_layout()
