@@ -232,13 +232,14 @@ def mlflow_server(
 
 @pytest.fixture
 def two_nodes(monkeypatch: pytest.MonkeyPatch) -> Iterator:
-    """A real two-node Ray cluster on 127.0.0.1 (``ray.cluster_utils.Cluster``), one CPU each."""
+    """A real two-node Ray cluster on 127.0.0.1 (``ray.cluster_utils.Cluster``), one CPU each; no dashboard (its
+    processes took CPU from the tests beside it)."""
     ray = pytest.importorskip("ray")
     from ray.cluster_utils import Cluster
 
     monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # Ray on 127.0.0.1 only
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
-    cluster.add_node(num_cpus=1)
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
+    cluster.add_node(num_cpus=1, include_dashboard=False)
     cluster.wait_for_nodes()
     yield cluster
     ray.shutdown()

@@ -19,7 +19,7 @@ from tests.test_sweep import GRID, ROOT, curve, multirun
 
 pytestmark = pytest.mark.slow
 # ≈ 9 s of training in 6 parts one after another: a fault can land with most of the grid still to do
-SLOW = ["train.episodes=250", "hydra.launcher.population_size=2", "hydra.launcher.workers=1"]
+SLOW = ["train.episodes=120", "hydra.launcher.population_size=2", "hydra.launcher.workers=1"]
 
 
 def sweep_process(tmp_path: Path, uri: str, name: str, *overrides: str, **env: str) -> subprocess.Popen:

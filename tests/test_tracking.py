@@ -1,12 +1,14 @@
 """The run lifecycle: interrupts held during store calls, the state machine, and the bulk writes to MLflow's
 SQL store, which must read back through MLflow's public API exactly as MLflow's own client writes."""
 
+import errno
 import math
 import os
 import signal
 import threading
 import time
 import uuid
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -205,3 +207,22 @@ def test_bulk_run_ids_sort_by_creation():
     for run_id in first[:3] + second:
         parsed = uuid.UUID(hex=run_id)
         assert len(run_id) == 32 and parsed.version == 7 and parsed.variant == uuid.RFC_4122
+
+
+@pytest.mark.parametrize("free, named", [(1000, True), (10 * 2**30, False)])
+def test_torch_writers_runtime_error_on_a_full_disk_names_the_folder(tmp_path, monkeypatch, free, named):
+    """torch.save's zip writer raises RuntimeError, not OSError, when the disk fills: read as a full disk where the
+    folder's filesystem has no room left, and raised as it is otherwise."""
+    from src.tracking import runs
+
+    monkeypatch.setattr(runs.shutil, "disk_usage", lambda path: SimpleNamespace(free=free))
+    error = RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 1600 vs 1488")
+    with pytest.raises(OSError if named else RuntimeError) as raised:
+        with runs._artifact_writes((tmp_path / "gone" / "artifacts").as_uri()):
+            raise error
+    if named:
+        assert raised.value.errno == errno.ENOSPC and f"no space left for the run's artifacts in {tmp_path}" in str(
+            raised.value
+        )
+    else:
+        assert raised.value is error

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import shutil
 import tempfile
 import time
 from collections import Counter
@@ -42,21 +43,39 @@ METRICS_PER_CALL = 1000  # MLflow's limit for one log_batch
 CLIENT_THREADS = 8
 
 
+FULL_BELOW = 2**20  # bytes: a filesystem with less free is full (a write failed on it)
+
+
 @contextmanager
 def _artifact_writes(uri: str) -> Iterator[None]:
     """Writes into a run's artifact folder on this host; a full disk names where, and the run (still open) then
-    ends FAILED with the error, never FINISHED."""
+    ends FAILED with the error, never FINISHED. torch.save's writer reports a full disk as a RuntimeError (``file
+    write failed``, ``unexpected pos``): one raised while the folder's filesystem is full is read as one too."""
+    folder = unquote(urlsplit(uri).path)
     try:
         yield
-    except OSError as error:
-        if error.errno not in (errno.ENOSPC, errno.EDQUOT):
+    except (OSError, RuntimeError) as error:
+        if isinstance(error, OSError):
+            if error.errno not in (errno.ENOSPC, errno.EDQUOT):
+                raise
+            where = error.filename2 or error.filename or folder  # where it was writing to
+        elif _free_bytes(folder) < FULL_BELOW:
+            where = folder
+        else:
             raise
-        where = error.filename2 or error.filename or unquote(urlsplit(uri).path)  # where it was writing to
         raise OSError(
-            error.errno,
+            errno.ENOSPC,
             f"no space left for the run's artifacts in {where}: free space there (or point the store elsewhere), "
             "then run the same command again (it resumes: the runs FINISHED so far are kept)",
         ) from error
+
+
+def _free_bytes(folder: str) -> int:
+    """The free bytes of the filesystem that holds ``folder`` (or its nearest existing parent)."""
+    path = Path(folder)
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return shutil.disk_usage(path).free
 
 
 def now_ms() -> int:
