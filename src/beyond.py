@@ -13,13 +13,13 @@ from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.documents.beyond_the_paper import generate
 from src.documents.common import DOCS
-from src.tracking.connection import tracking_uri
+from src.tracking.connection import store_uri
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="beyond")
 def app(cfg: DictConfig) -> None:
     out = DOCS if cfg.out is None else Path(cfg.out)
-    uri = tracking_uri(cfg.mlflow.tracking_uri)
+    uri = store_uri(cfg.mlflow)
     generate(uri, cfg.mlflow.experiment, out, list(cfg.extra), list(cfg.study_extra), cfg.trials, cfg.random_episodes)
 
 

@@ -27,7 +27,7 @@ from src.agents import load_agent
 from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.engine.envs import quiet_versions
-from src.tracking.connection import tracking_uri, ui_link
+from src.tracking.connection import store_uri, ui_link
 from src.tracking.provenance import base_tags
 from src.tracking.run_schema import RunKind, Tag
 from src.tracking.runs import Record, Tracker, now_ms, summary_metrics
@@ -93,7 +93,7 @@ def evaluate(cfg: DictConfig) -> Evaluation:
     cannot be loaded or the episodes cannot be played."""
     if cfg.episodes < 1 or cfg.video_episodes < 0:
         raise ValueError(f"episodes must be >= 1 and video_episodes >= 0, got {cfg.episodes}, {cfg.video_episodes}")
-    uri = tracking_uri(cfg.mlflow.tracking_uri)
+    uri = store_uri(cfg.mlflow)
     probe = MlflowClient(uri)
     job = probe.get_run(cfg.run_id)
     experiment = probe.get_experiment(job.info.experiment_id).name

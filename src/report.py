@@ -26,7 +26,7 @@ from src.config.location import CONFIG_PATH
 from src.sources.curves import SourceError
 from src.sources.read import SourceSpec, read
 from src.sweep import report, report_foreign
-from src.tracking.connection import client_for, tracking_uri
+from src.tracking.connection import client_for, store_uri
 from src.tracking.runs import Tracker
 from src.tracking.sweep_runs import find_sweep
 
@@ -37,7 +37,7 @@ def report_source(cfg: DictConfig) -> Path:
     """Read, align and bound the source's curves (raising SourceError before anything is written), then write the
     report as MLflow runs (``src.sweep.report_foreign``: importing file sources' runs unless
     ``source.import_runs=false``) and files; its folder."""
-    uri, source = tracking_uri(cfg.mlflow.tracking_uri), cfg.source
+    uri, source = store_uri(cfg.mlflow), cfg.source
     spec = SourceSpec(
         source.kind,
         path=[source.path] if isinstance(source.path, str) else list(source.path),
@@ -74,7 +74,7 @@ def report_source(cfg: DictConfig) -> Path:
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="report")
 def app(cfg: DictConfig) -> None:
     if cfg.source.kind is None:
-        tracker = Tracker(tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment)
+        tracker = Tracker(store_uri(cfg.mlflow), cfg.mlflow.experiment)
         sweep = find_sweep(tracker, cfg.sweep_id)
         with tracker.ending_open_runs():
             report(tracker, sweep, str(cfg.out), margins=cfg.margins)

@@ -12,13 +12,13 @@ from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.documents.common import DOCS
 from src.documents.reproduction import generate
-from src.tracking.connection import tracking_uri
+from src.tracking.connection import store_uri
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="reproduce")
 def app(cfg: DictConfig) -> None:
     out = DOCS if cfg.out is None else Path(cfg.out)
-    generate(tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment, out, list(cfg.extra))
+    generate(store_uri(cfg.mlflow), cfg.mlflow.experiment, out, list(cfg.extra))
 
 
 def main() -> None:

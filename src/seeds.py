@@ -13,13 +13,13 @@ from src.cli import run_command
 from src.config.location import CONFIG_PATH
 from src.documents.common import DOCS
 from src.documents.seeds_needed import generate
-from src.tracking.connection import tracking_uri
+from src.tracking.connection import store_uri
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="seeds")
 def app(cfg: DictConfig) -> None:
     out = DOCS if cfg.out is None else Path(cfg.out)
-    uri = tracking_uri(cfg.mlflow.tracking_uri)
+    uri = store_uri(cfg.mlflow)
     generate(
         uri, cfg.mlflow.experiment, out, list(cfg.extra), cfg.seeds, cfg.set_size, list(cfg.sweeps), cfg.study, cfg.auto
     )

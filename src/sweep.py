@@ -27,7 +27,7 @@ from src.execution.batch import JobOutcome
 from src.execution.garbage_collector import objects_set_aside
 from src.sources.curves import Curves
 from src.sources.imports import import_runs
-from src.tracking.connection import search_all, tracking_uri, ui_link
+from src.tracking.connection import search_all, store_uri, ui_link
 from src.tracking.credentials import redact
 from src.tracking.provenance import base_tags
 from src.tracking.retries import server_lost
@@ -58,7 +58,7 @@ class SweepCallback(Callback):
         # exit ends KILLED (the sweep run too, from the moment it exists).
         signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
         atexit.register(self._close, None)
-        self.tracker = tracker = Tracker(tracking_uri(config.mlflow.tracking_uri), config.mlflow.experiment)
+        self.tracker = tracker = Tracker(store_uri(config.mlflow), config.mlflow.experiment)
         sweep_id = sweep_id_of(config)
         # A sweep run still RUNNING belongs to another live process of the same command: never share it; unless
         # that process is gone (SIGKILLed, or it gave up on an unreachable tracking server): its runs end FAILED.

@@ -93,16 +93,17 @@ COMMANDS = {"train": [], "evaluate": ["run_id=abc"], "report": [], "reproduce": 
 
 @pytest.mark.parametrize("command", COMMANDS)
 def test_every_command_names_the_store_with_the_same_keys(command):
-    """``mlflow.tracking_uri`` and ``mlflow.experiment`` (the mlflow group) mean the same in every command, and
-    the commands that only read or write their own outputs leave Hydra's folders out."""
-    store = ["mlflow.tracking_uri=sqlite:////tmp/elsewhere.db", "mlflow.experiment=mine"]
+    """``mlflow.tracking_uri``, ``mlflow.experiment`` and ``mlflow.server_patience`` (the mlflow group) mean the same
+    in every command, and the commands that only read or write their own outputs leave Hydra's folders out."""
+    store = ["mlflow.tracking_uri=sqlite:////tmp/elsewhere.db", "mlflow.experiment=mine", "mlflow.server_patience=9"]
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose(command, [*COMMANDS[command], *store], return_hydra_config=True)
         with pytest.raises(ConfigCompositionException):  # a key of no command is refused, not ignored
             compose(command, [*COMMANDS[command], "mlflow.tracking=x"])
     assert cfg.mlflow.tracking_uri == "sqlite:////tmp/elsewhere.db" and cfg.mlflow.experiment == "mine"
+    assert cfg.mlflow.server_patience == 9
     if command != "train":
-        assert set(cfg.mlflow) == {"tracking_uri", "experiment"}  # no key of train's logging
+        assert set(cfg.mlflow) == {"tracking_uri", "experiment", "server_patience"}  # no key of train's logging
         assert cfg.hydra.run.dir == "." and cfg.hydra.output_subdir is None
         assert "file" not in cfg.hydra.job_logging.handlers
 

@@ -124,7 +124,9 @@ def test_a_server_down_beyond_the_patience_stops_the_sweep_and_a_rerun_resumes(t
     server = mlflow_server(tmp_path, port=port)
     server.start()
     try:
-        sweep, seen = sweep_process(tmp_path, server.url, "sweep", *SLOW, DDQN_STABILITY_SERVER_PATIENCE="5"), []
+        # the key (its default source, the environment variable, is tested in test_cli); the rerun below waits the
+        # default 300 s and still resumes the same sweep: the patience is not part of its identity
+        sweep, seen = sweep_process(tmp_path, server.url, "sweep", *SLOW, "mlflow.server_patience=5"), []
         wait_for_finished_jobs(server.url, 2, sweep)
         server.stop()
         stopped = time.monotonic()

@@ -226,3 +226,35 @@ def test_torch_writers_runtime_error_on_a_full_disk_names_the_folder(tmp_path, m
         )
     else:
         assert raised.value is error
+
+
+def test_the_patience_is_a_config_key_whose_default_is_the_environment_variable(monkeypatch):
+    """``mlflow.server_patience`` (default ``$DDQN_STABILITY_SERVER_PATIENCE``, else 300) is how long a call waits
+    for an unreachable store; the message names the key. A rerun that only waits longer resumes the same sweep."""
+    from omegaconf import OmegaConf
+
+    from src.tracking import retries
+    from src.tracking.connection import store_uri
+    from src.tracking.sweep_runs import sweep_id_of
+
+    monkeypatch.setattr(retries, "_patience", [])
+    monkeypatch.setattr(retries, "_given_up", threading.Event())
+    monkeypatch.setenv(retries.PATIENCE, "7")
+    assert retries.patience() == 7
+    store = OmegaConf.create({"tracking_uri": "sqlite:////tmp/x.db", "server_patience": 0})
+    assert store_uri(store) == "sqlite:////tmp/x.db" and retries.patience() == 0
+
+    def refused():
+        raise ConnectionError("Connection refused")
+
+    with pytest.raises(retries.TrackingUnreachable, match=r"patience: mlflow.server_patience=0\)"):
+        retries.retry(refused)
+    with pytest.raises(ValueError, match="at least 0"):
+        retries.set_patience(-1)
+
+    def command(*overrides: str) -> object:
+        return OmegaConf.create({"hydra": {"overrides": {"task": list(overrides)}, "sweeper": {}},
+                                 "mlflow": {"experiment": "e"}})  # fmt: skip
+
+    assert sweep_id_of(command("seed=1", "mlflow.server_patience=900")) == sweep_id_of(command("seed=1"))
+    assert sweep_id_of(command("seed=2")) != sweep_id_of(command("seed=1"))

@@ -34,7 +34,7 @@ from src.analysis.study import (
     top_trials,
 )
 from src.execution.progress import Progress
-from src.tracking.connection import search_all, tracking_uri
+from src.tracking.connection import search_all, store_uri
 from src.tracking.provenance import base_tags
 from src.tracking.retries import retry
 from src.tracking.run_schema import RunKind, Tag, runs_filter
@@ -180,7 +180,7 @@ class OptunaStudySweeper:
         fixed = [o for o in overrides if not o.is_sweep_override()]
         space = {key: d for key, d in space.items() if key not in {o.key_or_group for o in fixed}}
         arguments = self.arguments = [o.input_line for o in fixed]
-        tracker = Tracker(tracking_uri(self.config.mlflow.tracking_uri), self.config.mlflow.experiment)
+        tracker = Tracker(store_uri(self.config.mlflow), self.config.mlflow.experiment)
         sweep = current_sweep(tracker.experiment_id)
         offset = self._seed_offset(tracker, sweep)
         study = self._study(offset, space)

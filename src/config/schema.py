@@ -84,6 +84,7 @@ class MlflowStore:
 
     tracking_uri: Optional[str] = None  # noqa: UP045
     experiment: str = MISSING
+    server_patience: float = MISSING  # s to wait for an unreachable store, then stop
 
 
 @dataclass

@@ -23,7 +23,7 @@ from src.engine.loop import check_network, engine_identity, resolve_engine
 from src.engine.spec import ENGINES, ENV_BACKENDS, MLP, AgentSpec, SharedSpec
 from src.execution.batch import SetupJobs
 from src.execution.split import balanced_split, population_cost
-from src.tracking.connection import tracking_uri
+from src.tracking.connection import store_uri
 from src.tracking.run_schema import flatten, setup_of
 
 log = logging.getLogger(__name__)
@@ -152,7 +152,7 @@ def plan_jobs(setups: Sequence[SetupJobs]) -> list[Job]:
             problems.append(str(error) if alone else f"job {setup.indices[0]}: {error}")
             continue
         trial = cfg.mlflow.get("parent_run_id")
-        store = (tracking_uri(cfg.mlflow.tracking_uri), cfg.mlflow.experiment)
+        store = (store_uri(cfg.mlflow), cfg.mlflow.experiment)
         params = job_params(resolved)
         key = setup_of(params)
         for index, seed, overrides in zip(setup.indices, setup.seeds, setup.overrides, strict=True):

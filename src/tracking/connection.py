@@ -5,13 +5,14 @@ from __future__ import annotations
 import os
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import mlflow
 from mlflow.tracking import MlflowClient
 
 from src.tracking import sqlstore
 from src.tracking.credentials import access_error, is_server, redact, refuse_url_credentials
-from src.tracking.retries import retry
+from src.tracking.retries import retry, set_patience
 from src.tracking.run_schema import EXPERIMENT_TAGS
 
 
@@ -20,6 +21,13 @@ def tracking_uri(configured: str | None = None) -> str:
     if configured:
         return configured
     return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path.cwd() / 'mlruns' / 'mlflow.db'}"
+
+
+def store_uri(store: Any) -> str:
+    """The tracking URI of a command's ``mlflow`` config (``tracking_uri``), whose ``server_patience`` becomes this
+    process's patience for an unreachable store (``src.tracking.retries``)."""
+    set_patience(float(store.server_patience))
+    return tracking_uri(store.tracking_uri)
 
 
 @cache

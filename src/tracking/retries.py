@@ -18,13 +18,27 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 
-PATIENCE = "DDQN_STABILITY_SERVER_PATIENCE"  # s to wait for an unreachable tracking server (default 300)
+PATIENCE = "DDQN_STABILITY_SERVER_PATIENCE"  # the default of the key mlflow.server_patience (s; else 300)
 # What MLflow's REST client (once its own retries are spent) and psycopg raise for a server down or restarting.
 _UNREACHABLE = re.compile(
     r"Max retries exceeded|Connection (refused|aborted)|Read timed out|error code 50[234]|connection failed"
     r"|server closed the connection|terminating connection|the database system is (starting|shutting|in recovery)"
 )
 _given_up = threading.Event()  # this process gave up on the server: later calls fail at once
+_patience: list[float] = []  # mlflow.server_patience, once a command's config set it (set_patience)
+
+
+def set_patience(seconds: float) -> None:
+    """This process's patience for an unreachable store: the command's ``mlflow.server_patience``."""
+    if seconds < 0:
+        raise ValueError(f"mlflow.server_patience must be at least 0 s, got {seconds}")
+    _patience[:] = [float(seconds)]
+
+
+def patience() -> float:
+    """The seconds a call waits for an unreachable store: ``mlflow.server_patience``, else
+    ``$DDQN_STABILITY_SERVER_PATIENCE``, else 300."""
+    return _patience[0] if _patience else float(os.environ.get(PATIENCE, "300"))
 
 
 class TrackingUnreachable(ConnectionError):
@@ -43,7 +57,7 @@ def unreachable(error: BaseException | None) -> bool:
 def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     """Call a store method with interrupts held, retrying while another process holds the sqlite write lock, and
     waiting (interruptible, with a message every 30 s) while the tracking server is unreachable, for up to
-    ``$DDQN_STABILITY_SERVER_PATIENCE`` s; then ``TrackingUnreachable``. The caller's results wait meanwhile."""
+    ``patience()`` s; then ``TrackingUnreachable``. The caller's results wait meanwhile."""
     started = None
     while True:
         try:
@@ -52,22 +66,22 @@ def retry(call: Callable[..., T], *args: Any, **kwargs: Any) -> T:
         except Exception as error:
             if not unreachable(error):
                 raise
-            patience = float(os.environ.get(PATIENCE, "300"))
+            waited = patience()
             now = time.monotonic()
             started = now if started is None else started
             what = "the tracking server" if "API request to" in str(error) else "the database"
-            if _given_up.is_set() or now - started >= patience:
+            if _given_up.is_set() or now - started >= waited:
                 _given_up.set()
                 raise TrackingUnreachable(
-                    f"{what} stayed unreachable for {now - started:.0f} s (patience: {PATIENCE}="
-                    f"{patience:.0f}); stopping. Run the same command again once it is back: it resumes the sweep, "
+                    f"{what} stayed unreachable for {now - started:.0f} s (patience: mlflow.server_patience="
+                    f"{waited:.0f}); stopping. Run the same command again once it is back: it resumes the sweep, "
                     f"keeping the jobs recorded FINISHED (last error: {redact(str(error))[:300]})"
                 ) from None
             if now == started:
-                log.warning("%s is unreachable; waiting up to %.0f s for it (%s)", what, patience, PATIENCE)
+                log.warning("%s is unreachable; waiting up to %.0f s for it (mlflow.server_patience)", what, waited)
             elif int(now - started) // 30 > int(now - started - 2) // 30:
-                log.warning("still waiting for %s (%.0f of %.0f s)", what, now - started, patience)
-            time.sleep(min(2.0, max(0.0, started + patience - now)))
+                log.warning("still waiting for %s (%.0f of %.0f s)", what, now - started, waited)
+            time.sleep(min(2.0, max(0.0, started + waited - now)))
             continue
         if started is not None:
             log.warning("the store answers again after %.0f s: carrying on", time.monotonic() - started)

@@ -119,11 +119,16 @@ def current_sweep(experiment_id: str) -> Sweep | None:
     return sweep if sweep.experiment_id == experiment_id else None
 
 
+NOT_IDENTITY = ("mlflow.server_patience=",)  # overrides of how to reach the store, not of what runs: a rerun that
+# waits longer for the server resumes the same sweep
+
+
 def sweep_id_of(config: DictConfig) -> str:
-    """The command's identity: its overrides and the sweeper's parameters."""
+    """The command's identity: its overrides (but ``NOT_IDENTITY``) and the sweeper's parameters."""
     params = config.hydra.sweeper.get("params")
+    overrides = [o for o in config.hydra.overrides.task if not o.lstrip("+~").startswith(NOT_IDENTITY)]
     identity = {
-        "overrides": sorted(config.hydra.overrides.task),
+        "overrides": sorted(overrides),
         "params": OmegaConf.to_container(params, resolve=True) if params is not None else {},
         "experiment": config.mlflow.experiment,
     }
