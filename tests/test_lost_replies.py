@@ -127,3 +127,58 @@ def test_a_trial_whose_worker_died_while_asking_goes_stale_and_is_retried(tmp_pa
     (dead, queued) = study.get_trials()
     assert dead.number == orphan.number and queued.state == optuna.trial.TrialState.WAITING
     assert queued.params == dead.params
+
+
+def _lose_first_reply(monkeypatch: pytest.MonkeyPatch, owner: object, name: str) -> list[str]:
+    """``owner.name`` applies its first call, then raises what psycopg (or the REST client) raises on a lost reply."""
+    call, calls = getattr(owner, name), []
+
+    def lossy(*args, **kwargs):
+        calls.append(name)
+        result = call(*args, **kwargs)
+        if len(calls) == 1:
+            raise ConnectionError("server closed the connection unexpectedly")
+        return result
+
+    monkeypatch.setattr(owner, name, lossy)
+    return calls
+
+
+@pytest.mark.parametrize("bulk", [True, False], ids=["database", "client"])
+def test_runs_created_again_after_a_lost_reply_exist_once(tmp_path, monkeypatch, bulk):
+    """The store made the runs, then the reply was lost. On a database (one transaction) the retry finds the ids it
+    fixed before the first call; through the client (a tracking server) each run's key tag finds it."""
+    from mlflow.tracking import MlflowClient
+
+    from src.tracking import sqlstore
+    from src.tracking.run_schema import Tag
+    from src.tracking.runs import Tracker
+    from src.tracking.sqlstore import NewRun
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    tracker = Tracker(uri, "lost")
+    tracker.bulk = bulk  # through the client: the calls a tracking server gets
+    if bulk:
+        calls = _lose_first_reply(monkeypatch, sqlstore, "create_runs")
+    else:
+        calls = _lose_first_reply(monkeypatch, tracker.client, "create_run")
+    runs = [NewRun(f"run{k}", {Tag.KIND: "job"}, {"seed": str(k)}) for k in range(3)]
+    ids = tracker.open(runs)
+    assert len(calls) == (2 if bulk else 3)  # the first call's reply was lost; the retry found its runs
+    stored = MlflowClient(uri).search_runs([tracker.experiment_id])
+    assert sorted(r.info.run_id for r in stored) == sorted(ids) and len(stored) == 3
+    assert sorted(r.data.params["seed"] for r in stored) == ["0", "1", "2"]
+    assert all((Tag.CREATE_KEY in r.data.tags) != bulk for r in stored)
+
+
+def test_runs_of_ids_another_process_made_are_refused_not_taken(tmp_path):
+    from src.tracking import sqlstore
+    from src.tracking.run_schema import Tag
+    from src.tracking.runs import Tracker
+    from src.tracking.sqlstore import NewRun
+
+    tracker = Tracker(f"sqlite:///{tmp_path / 'mlflow.db'}", "ids")
+    run = NewRun("run", {Tag.KIND: "job"}, {})
+    (made,) = tracker.open([run])
+    with pytest.raises(sqlstore.RunExists):
+        Tracker(f"sqlite:///{tmp_path / 'mlflow.db'}", "ids").open([run], ids=[made])

@@ -117,8 +117,9 @@ def test_bulk_writes_read_back_as_mlflows_own(request, tracking_uri, nan_at, sto
     record = curves_record(nan_at)
     bulk.finish({a: record})
     plain.finish({b: record})
-    view = run_view(bulk.client, a)
-    assert view == run_view(plain.client, b)
+    view, through_client = run_view(bulk.client, a), run_view(plain.client, b)
+    assert through_client["tags"].pop(Tag.CREATE_KEY)  # the client's create carries its key (a lost reply)
+    assert view == through_client
     assert view["history"]["mean_max_q"] == [(1, record.logged_at, 0.5), (3, record.logged_at, 2.0)]
     assert view["history"]["epsilon"] == [] and "epsilon" not in view["metrics"]
     assert view["metrics"]["grad_steps"] == 2.0 and view["artifacts_logged"] == {"config.yaml"}

@@ -42,6 +42,7 @@ class Tag(StrEnum):
     CONFIRM_SEEDS = "confirm_seeds"  # the fresh seeds of a confirmation, first-last
     DRIVER = "driver"  # host/pid/start of the process that runs a sweep (its rerun ends what a dead one left)
     END_REASON = "end_reason"  # why another process ended this run (its own died: Tracker.end_abandoned)
+    CREATE_KEY = "create_key"  # on a tracking server, the key of the call that made the run: retried, it finds it
     PARENT = "mlflow.parentRunId"
     RUN_NAME = "mlflow.runName"
     GIT_COMMIT = "mlflow.source.git.commit"

@@ -16,6 +16,7 @@ import logging
 import shutil
 import tempfile
 import time
+import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -26,7 +27,7 @@ from urllib.parse import unquote, urlsplit
 
 import mlflow
 import numpy as np
-from mlflow.entities import Metric, Param, RunStatus, RunTag
+from mlflow.entities import Metric, Param, RunInfo, RunStatus, RunTag, ViewType
 from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 from mlflow.utils.file_utils import local_file_uri_to_path
 
@@ -135,7 +136,7 @@ class Tracker:
             siblings[run.tags.get(Tag.PARENT)] += 1
         with interrupts_held():
             if self.bulk:
-                created = retry(sqlstore.create_runs, self.client, self.experiment_id, runs, starts, ids)
+                created = retry(self._create_bulk, runs, starts, ids)
                 self.open_runs |= dict(created)
                 self.fresh |= {run_id for run_id, _ in created}
                 return [run_id for run_id, _ in created]
@@ -160,9 +161,42 @@ class Tracker:
             self.pool = ThreadPoolExecutor(CLIENT_THREADS, thread_name_prefix="mlflow-client")
         return self.pool
 
+    def _create_bulk(self, runs: Sequence[NewRun], starts: Sequence[int], ids: Sequence[str] | None) -> list:
+        """``sqlstore.create_runs`` made once, however often it is called: ids made here are fixed before the first
+        call, so a call whose transaction the database applied but whose reply was lost finds, when called again,
+        the runs it made (``RunExists`` on ids no other process holds). Ids given by the caller exist only if
+        another process made them: ``RunExists``."""
+        fixed = list(ids) if ids is not None else sqlstore.time_ordered_ids(len(runs))
+        calls = []
+
+        def create() -> list[tuple[str, str]]:
+            calls.append(1)
+            try:
+                return sqlstore.create_runs(self.client, self.experiment_id, runs, starts, fixed)
+            except sqlstore.RunExists:
+                if ids is not None or len(calls) == 1:
+                    raise
+                return sqlstore.artifact_uris(self.client, fixed)
+
+        return retry(create)
+
     def _create(self, run: NewRun, start_time: int) -> tuple[str, str]:
-        create = self.client.create_run
-        info = retry(create, self.experiment_id, start_time=start_time, tags=dict(run.tags), run_name=run.name).info
+        """``create_run`` and its params, made once: the run carries a key of its own (``Tag.CREATE_KEY``), so a
+        create retried after the server made the run but its reply was lost finds that run."""
+        key = uuid.uuid4().hex
+        tags = dict(run.tags) | {Tag.CREATE_KEY: key}
+        calls = []
+
+        def create() -> RunInfo:
+            if calls:
+                held = f"tags.`{Tag.CREATE_KEY}` = '{key}'"
+                found = self.client.search_runs([self.experiment_id], held, ViewType.ALL, max_results=1)
+                if found:
+                    return found[0].info
+            calls.append(1)
+            return self.client.create_run(self.experiment_id, start_time=start_time, tags=tags, run_name=run.name).info
+
+        info = retry(create)
         params = [Param(k, v) for k, v in run.params.items()]
         for start in range(0, len(params), 100):
             retry(self.client.log_batch, info.run_id, params=params[start : start + 100])

@@ -152,6 +152,22 @@ def create_runs(
     return list(zip(ids, uris, strict=True))
 
 
+def artifact_uris(client: MlflowClient, ids: Sequence[str]) -> list[tuple[str, str]]:
+    """(id, artifact URI) of each of the runs ``ids``, which exist, in the order given."""
+    engine = sql_engine(client)
+    assert engine is not None
+    runs, found = SqlRun.__table__, {}
+    with engine.connect() as connection:
+        for start in range(0, len(ids), 500):
+            chunk = list(ids[start : start + 500])
+            query = sqlalchemy.select(runs.c.run_uuid, runs.c.artifact_uri).where(runs.c.run_uuid.in_(chunk))
+            found |= dict(connection.execute(query).all())
+    missing = [i for i in ids if i not in found]
+    if missing:
+        raise RunExists(f"only some of the runs exist: {missing[:5]} do not")
+    return [(i, found[i]) for i in ids]
+
+
 def curve_points(values: np.ndarray) -> list[tuple[int, float]]:
     """A curve's logged points: (step, value) of its finite elements, element i at step i + 1."""
     steps = np.flatnonzero(np.isfinite(values))
