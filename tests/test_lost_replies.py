@@ -4,6 +4,7 @@ result, not fail on it or apply it twice."""
 import warnings
 from types import SimpleNamespace
 
+import numpy as np
 import optuna
 import pytest
 
@@ -182,3 +183,26 @@ def test_runs_of_ids_another_process_made_are_refused_not_taken(tmp_path):
     (made,) = tracker.open([run])
     with pytest.raises(sqlstore.RunExists):
         Tracker(f"sqlite:///{tmp_path / 'mlflow.db'}", "ids").open([run], ids=[made])
+
+
+def test_runs_ended_again_after_a_lost_reply_hold_their_metrics_once(tmp_path, monkeypatch):
+    """The database applied the transaction that logs the curves and ends the runs, then the reply was lost: the
+    retry finds them ended at the same time with the same status, and adds no metric row."""
+    from mlflow.tracking import MlflowClient
+
+    from src.tracking import sqlstore
+    from src.tracking.run_schema import Tag
+    from src.tracking.runs import Record, Tracker
+    from src.tracking.sqlstore import NewRun
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    tracker = Tracker(uri, "lost")
+    ids = tracker.open([NewRun(f"run{k}", {Tag.KIND: "job"}, {}) for k in range(2)])
+    calls = _lose_first_reply(monkeypatch, sqlstore, "finish_runs")
+    curve = np.array([1.0, 2.0, 3.0])
+    tracker.finish({i: Record(curves={"episode_return": curve}, logged_at=5) for i in ids})
+    assert len(calls) == 2
+    client = MlflowClient(uri)
+    for run_id in ids:
+        assert [m.value for m in client.get_metric_history(run_id, "episode_return")] == [1.0, 2.0, 3.0]
+        assert client.get_run(run_id).info.status == "FINISHED"

@@ -182,7 +182,8 @@ def finish_runs(
 ) -> None:
     """For each (run id, metrics, curves, curves' timestamp, tags) of runs created by ``create_runs`` that logged
     no metric yet: log the curves (``Record``), the metrics and the tags, and end the run with ``status``, all in
-    one transaction (``log_batch``, ``set_terminated``)."""
+    one transaction (``log_batch``, ``set_terminated``). Called again after that transaction was applied but its
+    reply lost (``retry``), it finds every run ended at ``end_time`` with ``status`` and adds nothing."""
     engine = sql_engine(client)
     assert engine is not None
     store = store_of(client)
@@ -202,11 +203,30 @@ def finish_runs(
                 latest[run_id, metric.key] = row
         tags += [(key, value, run_id) for key, value in run_tags.items()]
     run_ids = [run_id for run_id, *_ in records]
-    with engine.begin() as connection:
-        _insert(connection, SqlMetric, metric_rows)
-        _insert(connection, SqlLatestMetric, list(latest.values()))
-        _insert(connection, SqlTag, tags)
-        _end(connection, run_ids, status, end_time)
+    try:
+        with engine.begin() as connection:
+            _insert(connection, SqlMetric, metric_rows)
+            _insert(connection, SqlLatestMetric, list(latest.values()))
+            _insert(connection, SqlTag, tags)
+            _end(connection, run_ids, status, end_time)
+    except sqlalchemy.exc.IntegrityError:  # its rows are there: applied before, or not this call's runs
+        if not _ended(engine, run_ids, status, end_time):
+            raise
+
+
+def _ended(engine: sqlalchemy.Engine, run_ids: list[str], status: int, end_time: int) -> bool:
+    """Whether every run of ``run_ids`` ended with ``status`` at ``end_time``."""
+    table, ended = SqlRun.__table__, 0
+    with engine.connect() as connection:
+        for start in range(0, len(run_ids), 500):
+            chunk = run_ids[start : start + 500]
+            query = sqlalchemy.select(sqlalchemy.func.count()).where(
+                table.c.run_uuid.in_(chunk),
+                table.c.status == RunStatus.to_string(status),
+                table.c.end_time == end_time,
+            )
+            ended += connection.execute(query).scalar_one()
+    return ended == len(run_ids)
 
 
 METRIC_COLUMNS = ("key", "value", "timestamp", "step", "is_nan", "run_uuid")
