@@ -18,18 +18,18 @@ def _sweeper() -> OptunaStudySweeper:
     )
 
 
-def _losing_the_first_reply(study: optuna.Study, monkeypatch: pytest.MonkeyPatch) -> list[str]:
-    """Make the study's first tell apply, then raise what psycopg raises when the server restarts mid-reply."""
-    calls, tell = [], study.tell
+def _lose_first_reply(monkeypatch: pytest.MonkeyPatch, owner: object, name: str) -> list[str]:
+    """``owner.name`` applies its first call, then raises what psycopg (or the REST client) raises on a lost reply."""
+    call, calls = getattr(owner, name), []
 
     def lossy(*args, **kwargs):
-        calls.append("tell")
-        result = tell(*args, **kwargs)
+        calls.append(name)
+        result = call(*args, **kwargs)
         if len(calls) == 1:
             raise ConnectionError("server closed the connection unexpectedly")
         return result
 
-    monkeypatch.setattr(study, "tell", lossy)
+    monkeypatch.setattr(owner, name, lossy)
     return calls
 
 
@@ -37,7 +37,7 @@ def _losing_the_first_reply(study: optuna.Study, monkeypatch: pytest.MonkeyPatch
 def test_a_tell_retried_after_its_reply_was_lost_stores_the_outcome_once(tmp_path, monkeypatch, state):
     study = optuna.create_study(storage=f"sqlite:///{tmp_path / 'study.db'}", directions=["maximize", "minimize"])
     trial = study.ask()
-    calls = _losing_the_first_reply(study, monkeypatch)
+    calls = _lose_first_reply(monkeypatch, study, "tell")
     values = [0.5, 0.25] if state is None else None
     assert _sweeper()._tell(study, trial, values, state=state)
     (stored,) = study.get_trials()
@@ -128,21 +128,6 @@ def test_a_trial_whose_worker_died_while_asking_goes_stale_and_is_retried(tmp_pa
     (dead, queued) = study.get_trials()
     assert dead.number == orphan.number and queued.state == optuna.trial.TrialState.WAITING
     assert queued.params == dead.params
-
-
-def _lose_first_reply(monkeypatch: pytest.MonkeyPatch, owner: object, name: str) -> list[str]:
-    """``owner.name`` applies its first call, then raises what psycopg (or the REST client) raises on a lost reply."""
-    call, calls = getattr(owner, name), []
-
-    def lossy(*args, **kwargs):
-        calls.append(name)
-        result = call(*args, **kwargs)
-        if len(calls) == 1:
-            raise ConnectionError("server closed the connection unexpectedly")
-        return result
-
-    monkeypatch.setattr(owner, name, lossy)
-    return calls
 
 
 @pytest.mark.parametrize("bulk", [True, False], ids=["database", "client"])
