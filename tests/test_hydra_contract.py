@@ -96,7 +96,11 @@ def test_a_checkout_reads_the_configs_of_its_top_level_conf(tmp_path, entry):
     ("module", "line", "expected"),
     [
         ("src.report", "ddqn-stability-report curves.r", ["curves.r_max=", "curves.r_min="]),
-        ("src.reproduce", "ddqn-stability-reproduce mlflow.", ["mlflow.experiment=", "mlflow.tracking_uri="]),
+        (
+            "src.reproduce",
+            "ddqn-stability-reproduce mlflow.",
+            ["mlflow.experiment=", "mlflow.server_patience=", "mlflow.tracking_uri="],
+        ),
         ("src.beyond", "ddqn-stability-beyond tr", ["trials="]),
     ],
 )
