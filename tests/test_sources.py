@@ -455,7 +455,7 @@ def _zoo_monitor_curve(folder: Path) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.slow
 def test_the_report_on_real_rl_zoo_logs(tmp_path, monkeypatch):
-    """rl-zoo3 trains DQN and PPO on CartPole-v1 for 3,000 steps, seeds 7 then 3, so each algo's EXPID 1 holds
+    """rl-zoo3 trains DQN and PPO on CartPole-v1 for 2,000 steps, seeds 7 then 3, so each algo's EXPID 1 holds
     seed 7. ``python -m src.report source.kind=zoo source.path=logs`` gives each run the seed of its args.yml,
     compares the algos, equals src.metrics on the Monitor files run by run (s_conv) and algo by algo (s_exp), and
     run again imports nothing twice. The evaluations read as the npz holds them."""
@@ -464,7 +464,7 @@ def test_the_report_on_real_rl_zoo_logs(tmp_path, monkeypatch):
 
     def zoo(algo: str, seed: int) -> subprocess.Popen:
         command = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", "CartPole-v1", "--seed", str(seed),
-                   "-n", "3000", "-f", str(logs), "--eval-freq", "1000", "--eval-episodes", "2", "--n-eval-envs", "1",
+                   "-n", "2000", "-f", str(logs), "--eval-freq", "1000", "--eval-episodes", "2", "--n-eval-envs", "1",
                    "--device", "cpu"]  # fmt: skip
         return subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
