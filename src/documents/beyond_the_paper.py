@@ -257,9 +257,8 @@ def generate(
     uri: str, experiment: str, out: Path, extra: list[str], study_extra: list[str], trials: int, random_episodes: int
 ) -> Path:
     """Run the grids (``extra`` added to each) into ``experiment`` and the two ``trials``-trial studies
-    (``study_extra`` added to each) into
-    ``experiment``-study of the store ``uri``, read them back and write ``out/beyond.md`` with its figures in
-    ``out/beyond/``; the document's path."""
+    (``study_extra`` added to each) into ``experiment``-study of the store ``uri``, read them back and write
+    ``out/beyond.md`` with its figures in ``out/beyond/``; the document's path."""
     start = time.perf_counter()
     base = ["experiment=paper_grid", f"mlflow.experiment={experiment}"]
     walls = {name: run_train(uri, [*base, *overrides, *extra]) for name, (_, overrides) in SWEEPS.items()}

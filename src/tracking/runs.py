@@ -136,7 +136,7 @@ class Tracker:
             siblings[run.tags.get(Tag.PARENT)] += 1
         with interrupts_held():
             if self.bulk:
-                created = retry(self._create_bulk, runs, starts, ids)
+                created = self._create_bulk(runs, starts, ids)
                 self.open_runs |= dict(created)
                 self.fresh |= {run_id for run_id, _ in created}
                 return [run_id for run_id, _ in created]
@@ -161,20 +161,23 @@ class Tracker:
             self.pool = ThreadPoolExecutor(CLIENT_THREADS, thread_name_prefix="mlflow-client")
         return self.pool
 
-    def _create_bulk(self, runs: Sequence[NewRun], starts: Sequence[int], ids: Sequence[str] | None) -> list:
+    def _create_bulk(
+        self, runs: Sequence[NewRun], starts: Sequence[int], ids: Sequence[str] | None
+    ) -> list[tuple[str, str]]:
         """``sqlstore.create_runs`` made once, however often it is called: ids made here are fixed before the first
         call, so a call whose transaction the database applied but whose reply was lost finds, when called again,
         the runs it made (``RunExists`` on ids no other process holds). Ids given by the caller exist only if
         another process made them: ``RunExists``."""
         fixed = list(ids) if ids is not None else sqlstore.time_ordered_ids(len(runs))
-        calls = []
+        retried = False
 
         def create() -> list[tuple[str, str]]:
-            calls.append(1)
+            nonlocal retried
+            first, retried = not retried, True
             try:
                 return sqlstore.create_runs(self.client, self.experiment_id, runs, starts, fixed)
             except sqlstore.RunExists:
-                if ids is not None or len(calls) == 1:
+                if ids is not None or first:
                     raise
                 return sqlstore.artifact_uris(self.client, fixed)
 
@@ -185,15 +188,16 @@ class Tracker:
         create retried after the server made the run but its reply was lost finds that run."""
         key = uuid.uuid4().hex
         tags = dict(run.tags) | {Tag.CREATE_KEY: key}
-        calls = []
+        retried = False
 
         def create() -> RunInfo:
-            if calls:
+            nonlocal retried
+            if retried:
                 held = f"tags.`{Tag.CREATE_KEY}` = '{key}'"
                 found = self.client.search_runs([self.experiment_id], held, ViewType.ALL, max_results=1)
                 if found:
                     return found[0].info
-            calls.append(1)
+            retried = True
             return self.client.create_run(self.experiment_id, start_time=start_time, tags=tags, run_name=run.name).info
 
         info = retry(create)
