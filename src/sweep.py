@@ -34,7 +34,7 @@ from src.tracking.retries import server_lost
 from src.tracking.run_schema import NAMED_ALWAYS, RunKind, Tag, run_name, runs_filter
 from src.tracking.runs import Record, Tracker, summary_metrics
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep_runs import Sweep, driver_gone, driver_identity, sweep_id_of
+from src.tracking.sweep_runs import Lease, Sweep, end_dead_drivers, sweep_id_of
 
 if TYPE_CHECKING:
     from src.analysis.replication import Reliability
@@ -52,6 +52,7 @@ class SweepCallback(Callback):
         self.tracker: Tracker | None = None
         self.outcomes: dict[str, JobOutcome] = {}
         self.created = False  # the sweep run is this command's new one, not a resumed one
+        self.lease: Lease | None = None
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         # `kill` (SIGTERM) unwinds like Ctrl-C, so runs end KILLED rather than RUNNING; and whatever is open at
@@ -60,37 +61,30 @@ class SweepCallback(Callback):
         atexit.register(self._close, None)
         self.tracker = tracker = Tracker(store_uri(config.mlflow), config.mlflow.experiment)
         sweep_id = sweep_id_of(config)
+        sweeps = runs_filter(RunKind.SWEEP, sweep_id)
         # A sweep run still RUNNING belongs to another live process of the same command: never share it; unless
-        # that process is gone (SIGKILLed, or it gave up on an unreachable tracking server): its runs end FAILED.
-        ended = []
-        for r in search_all(tracker.client, tracker.experiment_id, runs_filter(RunKind.SWEEP, sweep_id)):
-            driver = r.data.tags.get(Tag.DRIVER, "")
-            if r.info.status == "RUNNING" and config.mlflow.resume and driver_gone(driver):
-                reason = f"its driver {driver} exited without ending it (killed, or the tracking server was down)"
-                left = tracker.end_abandoned([r.info.run_id], reason)
-                log.warning("sweep %s: %d runs its exited driver left RUNNING ended FAILED", sweep_id, len(left))
-            elif r.info.status == "RUNNING":
-                continue
-            ended.append(r)
+        # that process is gone (SIGKILLed, or it gave up on an unreachable tracking server; on another host, its
+        # lease lapsed): its runs end FAILED.
+        if config.mlflow.resume and (left := end_dead_drivers(tracker, sweeps)):
+            log.warning("sweep %s: %d runs its exited driver left RUNNING ended FAILED", sweep_id, len(left))
+        ended = [r for r in search_all(tracker.client, tracker.experiment_id, sweeps) if r.info.status != "RUNNING"]
         if config.mlflow.resume and ended:
             run_id = max(ended, key=lambda r: r.info.start_time).info.run_id
             tracker.reopen(run_id)
-            tracker.set_tags(run_id, {Tag.DRIVER: driver_identity()})
             log.info("resuming sweep %s (MLflow run %s)", sweep_id, run_id)
         else:
             if not config.mlflow.resume:  # a fresh replicate: its own identity, so that no job is skipped
                 sweep_id = f"{sweep_id}-{uuid.uuid4().hex[:8]}"
             overrides = " ".join(config.hydra.overrides.task)
             tags = base_tags(
-                RunKind.SWEEP,
-                sweep_id=sweep_id,
-                overrides=overrides,
-                sweep_dir=str(config.hydra.sweep.dir),
-                driver=driver_identity(),
+                RunKind.SWEEP, sweep_id=sweep_id, overrides=overrides, sweep_dir=str(config.hydra.sweep.dir)
             )
+            tags |= Lease.held(config.mlflow.lease_seconds)
             (run_id,) = tracker.open([NewRun(f"sweep-{sweep_id}", tags, {})])
             self.created = True
             log.info("sweep %s (MLflow run %s)", sweep_id, run_id)
+        self.lease = Lease(tracker, run_id, config.mlflow.lease_seconds)
+        self.lease.start()
         self.sweep = Sweep(tracker.uri, tracker.experiment_id, sweep_id, run_id)
         self.sweep.install()
 
@@ -123,6 +117,8 @@ class SweepCallback(Callback):
         """End the sweep run: FINISHED with ``record``, or (None, at exit after an interrupt or an error)
         KILLED; a new sweep run that no job or trial run joined (an invalid config stopped the multirun before
         any) is deleted, so that nothing is tracked for it."""
+        if self.lease is not None:
+            self.lease.stop()
         if self.tracker is None or server_lost():  # the rerun ends what is left RUNNING there
             return
         if record is None and self.created and self.sweep is not None and not self._joined():

@@ -2,6 +2,8 @@
 the workers; bad jobs are refused together, before anything runs."""
 
 import multiprocessing
+import os
+import signal
 from unittest.mock import patch
 
 import numpy as np
@@ -76,6 +78,23 @@ def test_a_failing_worker_stops_the_run_with_its_traceback():
     with pytest.raises(RuntimeError, match="cannot train this population"):
         run(LocalBackend(2), [good, bad])
     assert multiprocessing.active_children() == []
+
+
+def test_a_worker_killed_mid_part_stops_the_run_with_what_it_was_sent():
+    """A worker dies without a word (SIGKILL, the OOM killer): the run raises instead of waiting for it for good,
+    after handing over every result that had arrived; no worker is left behind."""
+    short = Part(SharedSpec(episodes=20), [AgentSpec()], [0])
+    long = Part(SharedSpec(episodes=2000), [AgentSpec(seed=s) for s in range(20)], list(range(1, 21)))
+    received: list[int] = []
+
+    def kill_the_workers(arrived):  # the short part's result is in: the long one is still training
+        received.extend(k for k, _ in arrived)
+        for child in multiprocessing.active_children():
+            os.kill(child.pid, signal.SIGKILL)
+
+    with pytest.raises(RuntimeError, match="a worker process died: killed by SIGKILL"):
+        LocalBackend(2).run([long, short], kill_the_workers, lambda part: None)
+    assert received == [0] and multiprocessing.active_children() == []
 
 
 def test_an_interrupted_driver_leaves_no_worker_behind():

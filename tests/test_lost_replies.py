@@ -1,14 +1,21 @@
 """A store call whose reply is lost after the store applied it is retried: the retry must find the first call's
 result, not fail on it or apply it twice."""
 
+import http.client
+import http.server
+import threading
+import urllib.parse
 import warnings
+from collections import Counter
+from collections.abc import Callable
 from types import SimpleNamespace
 
 import numpy as np
 import optuna
 import pytest
 
-from hydra_plugins.ddqn_stability._optuna import ASK_DUPLICATE, ASK_KEY, KeyedAskStorage, OptunaStudySweeper, _ask
+from hydra_plugins.ddqn_stability._optuna import OptunaStudySweeper, _ask
+from hydra_plugins.ddqn_stability._study_storage import ASK_DUPLICATE, ASK_KEY, RETRIED, StudyStorage
 from tests.conftest import until
 
 
@@ -35,15 +42,58 @@ def _lose_first_reply(monkeypatch: pytest.MonkeyPatch, owner: object, name: str)
 
 @pytest.mark.parametrize("state", [None, optuna.trial.TrialState.FAIL, optuna.trial.TrialState.PRUNED])
 def test_a_tell_retried_after_its_reply_was_lost_stores_the_outcome_once(tmp_path, monkeypatch, state):
-    study = optuna.create_study(storage=f"sqlite:///{tmp_path / 'study.db'}", directions=["maximize", "minimize"])
+    storage = StudyStorage(f"sqlite:///{tmp_path / 'study.db'}")
+    study = optuna.create_study(storage=storage, directions=["maximize", "minimize"])
     trial = study.ask()
-    calls = _lose_first_reply(monkeypatch, study, "tell")
+    calls = _lose_first_reply(monkeypatch, optuna.storages.RDBStorage, "set_trial_state_values")
     values = [0.5, 0.25] if state is None else None
     assert _sweeper()._tell(study, trial, values, state=state)
     (stored,) = study.get_trials()
     assert len(calls) == 2  # retried, and the retry found the first tell's outcome
     assert stored.state == (state or optuna.trial.TrialState.COMPLETE)
     assert stored.values == values
+
+
+def test_every_call_a_study_makes_on_its_storage_is_retried():
+    """A study calls its storage through Optuna's ``_CachedStorage``, which calls private methods of the backend;
+    Optuna's stale-trial check calls it directly. If Optuna calls a method not retried here, this fails."""
+    import inspect
+    import re
+
+    from optuna.storages import _cached_storage, _heartbeat
+
+    called = set(re.findall(r"self\._backend\.(\w+)\(", inspect.getsource(_cached_storage)))
+    called |= set(re.findall(r"storage\.(\w+)\(", inspect.getsource(_heartbeat.fail_stale_trials)))
+    handled = {*RETRIED, "_create_new_trial", "_set_trial_param", "get_heartbeat_interval",
+               "get_heartbeat_stale_trial_callback"}  # fmt: skip
+    assert {"_create_new_trial", "_get_trials", "_set_trial_param"} <= called
+    assert called <= handled, called - handled
+
+
+def test_a_study_waits_out_a_database_restart_in_any_call(tmp_path, monkeypatch):
+    """The database drops its connections (a restart) as the study reads its best trial, a call outside any ask or
+    tell: the read waits and returns, instead of ending the worker."""
+    study, _ = _keyed_study(tmp_path)
+    study.tell(study.ask(), 0.5)
+    best, calls = optuna.storages.RDBStorage._get_best_trial_id, []
+
+    def restarting(self, study_id, direction):
+        calls.append(study_id)
+        if len(calls) == 1:
+            raise ConnectionError("terminating connection due to administrator command")
+        return best(self, study_id, direction)
+
+    monkeypatch.setattr(optuna.storages.RDBStorage, "_get_best_trial_id", restarting)
+    assert study.best_value == 0.5 and len(calls) == 2
+
+
+def test_a_param_set_again_after_a_lost_reply_is_stored_once(tmp_path, monkeypatch):
+    study, storage = _keyed_study(tmp_path)
+    calls = _lose_first_reply(monkeypatch, optuna.storages.RDBStorage, "_set_trial_param")
+    trial = _ask(study, {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}, storage)
+    assert len(calls) == 1  # the retry found the param stored and set nothing
+    (stored,) = study.get_trials()
+    assert stored.params == trial.params and set(stored.params) == {"x"}
 
 
 def test_a_trial_failed_as_stale_meanwhile_keeps_its_fail_and_the_tell_reports_it(tmp_path):
@@ -64,8 +114,8 @@ def test_a_trial_that_holds_another_outcome_is_an_error(tmp_path):
         _sweeper()._tell(study, trial, [1.0])
 
 
-def _keyed_study(tmp_path) -> tuple[optuna.Study, KeyedAskStorage]:
-    storage = KeyedAskStorage(f"sqlite:///{tmp_path / 'study.db'}")
+def _keyed_study(tmp_path) -> tuple[optuna.Study, StudyStorage]:
+    storage = StudyStorage(f"sqlite:///{tmp_path / 'study.db'}")
     return optuna.create_study(storage=storage), storage
 
 
@@ -115,8 +165,8 @@ def test_a_trial_whose_worker_died_while_asking_goes_stale_and_is_retried(tmp_pa
     with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         retry_stale = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)
-        storage = KeyedAskStorage(f"sqlite:///{tmp_path / 'study.db'}", heartbeat_interval=1, grace_period=1,
-                                  heartbeat_stale_trial_callback=retry_stale)  # fmt: skip
+        storage = StudyStorage(f"sqlite:///{tmp_path / 'study.db'}", heartbeat_interval=1, grace_period=1,
+                               heartbeat_stale_trial_callback=retry_stale)  # fmt: skip
         study = optuna.create_study(storage=storage)
         orphan = _ask(study, {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}, storage)  # then no beat
 
@@ -191,3 +241,88 @@ def test_runs_ended_again_after_a_lost_reply_hold_their_metrics_once(tmp_path, m
     for run_id in ids:
         assert [m.value for m in client.get_metric_history(run_id, "episode_return")] == [1.0, 2.0, 3.0]
         assert client.get_run(run_id).info.status == "FINISHED"
+
+
+class DroppingProxy:
+    """A loopback HTTP proxy to ``upstream``: it forwards each request and passes the reply back, except the first
+    reply to a request that ``drops(path, body)`` picks, each kind once: that one the upstream server applies, and
+    then the proxy closes the client's connection without an answer (a reply lost on the way back)."""
+
+    def __init__(self, upstream: str, drops: dict[str, Callable[[str, bytes], bool]]) -> None:
+        self.upstream = urllib.parse.urlsplit(upstream)
+        self.drops, self.dropped = drops, list[str]()
+        self.lock = threading.Lock()
+        proxy = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def forward(self) -> None:
+                proxy.forward(self)
+
+            do_GET = do_POST = do_PUT = do_PATCH = do_DELETE = forward
+
+            def log_message(self, *args: object) -> None:  # quiet
+                pass
+
+        self.server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    def forward(self, handler: http.server.BaseHTTPRequestHandler) -> None:
+        body = handler.rfile.read(int(handler.headers.get("Content-Length") or 0))
+        upstream = http.client.HTTPConnection(self.upstream.hostname, self.upstream.port, timeout=120)
+        headers = {k: v for k, v in handler.headers.items() if k.lower() not in ("host", "connection")}
+        upstream.request(handler.command, handler.path, body, headers)
+        reply = upstream.getresponse()
+        content = reply.read()
+        upstream.close()
+        path = urllib.parse.urlsplit(handler.path).path
+        with self.lock:
+            drop = next((k for k, picks in self.drops.items() if k not in self.dropped and picks(path, body)), None)
+            if drop is not None:
+                self.dropped.append(drop)
+        if drop is not None:  # applied upstream; the client never hears of it
+            handler.close_connection = True
+            return
+        handler.send_response(reply.status)
+        for key, value in reply.getheaders():
+            if key.lower() not in ("transfer-encoding", "connection", "content-length", "server", "date"):
+                handler.send_header(key, value)
+        handler.send_header("Content-Length", str(len(content)))
+        handler.end_headers()
+        handler.wfile.write(content)
+
+    def __enter__(self) -> "DroppingProxy":
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+@pytest.mark.slow
+def test_a_sweep_whose_replies_are_dropped_on_the_wire_records_each_run_and_row_once(tmp_path):
+    """A grid through a proxy to a tracking server that drops the reply to the first run create and to the first
+    metric batch (after the server applied them): the sweep carries on, and the store holds each run once and each
+    curve's rows once."""
+    from mlflow.tracking import MlflowClient
+
+    from tests.conftest import mlflow_server
+    from tests.test_sweep import multirun
+
+    drops = {
+        "create": lambda path, body: path.endswith("/runs/create"),
+        "metrics": lambda path, body: path.endswith("/runs/log-batch") and b"episode_return" in body,
+    }
+    with mlflow_server(tmp_path) as server, DroppingProxy(server.url, drops) as proxy:
+        output = multirun(tmp_path, proxy.url)
+        assert sorted(proxy.dropped) == ["create", "metrics"], output[-3000:]
+        client = MlflowClient(server.url)  # straight to the server
+        runs = client.search_runs([client.get_experiment_by_name("ddqn-stability").experiment_id], max_results=100)
+        kinds = Counter((r.data.tags["run_kind"], r.info.status) for r in runs)
+        assert kinds == {("sweep", "FINISHED"): 1, ("setup", "FINISHED"): 4, ("job", "FINISHED"): 12}, kinds
+        for run in (r for r in runs if r.data.tags["run_kind"] == "job"):
+            history = client.get_metric_history(run.info.run_id, "episode_return")
+            assert sorted(m.step for m in history) == [1, 2, 3, 4], run.info.run_name  # episodes 1-4, once each

@@ -23,6 +23,7 @@ from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
 
 from hydra_plugins.ddqn_stability import _confirm
+from hydra_plugins.ddqn_stability._study_storage import StudyStorage
 from src.analysis.study import (
     METRIC,
     PruningPlan,
@@ -40,11 +41,9 @@ from src.tracking.retries import retry
 from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Record, Tracker, summary_metrics
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep_runs import Sweep, current_sweep
+from src.tracking.sweep_runs import Sweep, current_sweep, end_dead_drivers
 
 log = logging.getLogger(__name__)
-ASK_KEY = "ddqn_stability:ask"  # a trial's system attr: the key of the ask that made it (``KeyedAskStorage``)
-ASK_DUPLICATE = "ddqn_stability:duplicate_of"  # a trial a retried create made twice: the number of the one kept
 
 
 def distribution(sweep: Any) -> optuna.distributions.BaseDistribution:
@@ -139,12 +138,12 @@ class OptunaStudySweeper:
         died is failed once its heartbeat is ``grace_period`` s old, and retried (``RetryFailedTrialCallback``)."""
         s = self.settings
         storage: Any = self.storage
-        self.heartbeats: optuna.storages.RDBStorage | None = None
+        self.database: StudyStorage | None = None  # a database storage: heartbeats, and calls that wait out restarts
         if "://" in self.storage and not self.storage.startswith(("redis", "file")):
             with warnings.catch_warnings():  # heartbeats are experimental in Optuna 5
                 warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                 requeue = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=s.retries)
-                storage = self.heartbeats = KeyedAskStorage(
+                storage = self.database = StudyStorage(
                     self.storage,
                     heartbeat_interval=s.heartbeat_interval,
                     grace_period=s.grace_period,
@@ -192,12 +191,12 @@ class OptunaStudySweeper:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     warnings.filterwarnings("ignore", message="Heartbeat of storage")  # _Heartbeats beats for ask
-                    retry(optuna.storages.fail_stale_trials, study)  # a dead worker's trials: failed, queued again
+                    optuna.storages.fail_stale_trials(study)  # a dead worker's trials: failed, queued again
                     asking = range(min(s.trials_per_batch, s.n_trials - asked))
-                    trials = [_ask(study, space, self.heartbeats) for _ in asking]
-                self.stale.end_runs(tracker, s.grace_period)
+                    trials = [_ask(study, space, self.database) for _ in asking]
+                self.stale.end_runs(tracker, s.grace_period, s.study_name)
                 asked += len(trials)
-                with _Heartbeats(self.heartbeats, trials, s.heartbeat_interval):
+                with _Heartbeats(self.database, trials, s.heartbeat_interval):
                     job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
                 counts = {"complete": self.completed, "pruned": self.pruned, "failed": self.failed}
                 progress.update(len(trials), counts | self._best(study))
@@ -233,7 +232,7 @@ class OptunaStudySweeper:
     def _run_batch(self, study, trials, arguments, tracker: Tracker, sweep: Sweep | None, job_idx: int) -> int:
         runs = tracker.open([self._trial_run(sweep, t) for t in trials])
         for trial, run_id in zip(trials, runs, strict=True):
-            retry(trial.set_user_attr, "mlflow_run_id", run_id)
+            trial.set_user_attr("mlflow_run_id", run_id)
         jobs = {
             t.number: [
                 [
@@ -315,10 +314,10 @@ class OptunaStudySweeper:
         told = {"worker": self.worker, "seeds": seeds, "arguments": self.arguments}
         state = optuna.trial.TrialState.COMPLETE if state is None else state
         try:
-            retry(trial.set_user_attr, _confirm.TOLD, told)  # waits out a database restart, as the tell does
-            retry(study.tell, trial, values, state=state)
+            trial.set_user_attr(_confirm.TOLD, told)
+            study.tell(trial, values, state=state)
         except (ValueError, optuna.exceptions.UpdateFinishedTrialError) as error:  # ended by this tell, or another
-            (stored,) = [t for t in retry(study.get_trials, deepcopy=False) if t.number == trial.number]
+            (stored,) = [t for t in study.get_trials(deepcopy=False) if t.number == trial.number]
             if stored.state == optuna.trial.TrialState.FAIL and state != stored.state:
                 return False
             ours = stored.state == state and (values is None or stored.values == list(values))
@@ -454,64 +453,26 @@ class OptunaStudySweeper:
 def _ask(
     study: optuna.Study,
     space: dict[str, optuna.distributions.BaseDistribution],
-    storage: "KeyedAskStorage | None",
+    storage: "StudyStorage | None",
 ) -> optuna.Trial:
-    """``study.ask(space)`` in steps that each wait out a database restart (``retry``): the trial, then each param
-    (a suggestion asked again returns the stored value), so that a restart midway leaves no trial half made. On a
-    database, the ask carries a key of its own (``KeyedAskStorage``): asked again after a lost reply, it finds the
-    trial its first attempt made."""
+    """``study.ask(space)``, made once on a database: the ask carries a key of its own (``StudyStorage``), so that
+    asked again after a lost reply it finds the trial its first attempt made. Each step (the trial, then each param)
+    waits out a database restart, so that a restart midway leaves no trial half made."""
     if storage is not None:
         storage.ask_key = uuid.uuid4().hex
     try:
-        trial = retry(study.ask)
+        trial = study.ask()
     finally:
         if storage is not None:
             storage.ask_key = None
     for name, d in space.items():
         if isinstance(d, optuna.distributions.FloatDistribution):
-            retry(trial.suggest_float, name, d.low, d.high, step=d.step, log=d.log)
+            trial.suggest_float(name, d.low, d.high, step=d.step, log=d.log)
         elif isinstance(d, optuna.distributions.IntDistribution):
-            retry(trial.suggest_int, name, d.low, d.high, step=d.step, log=d.log)
+            trial.suggest_int(name, d.low, d.high, step=d.step, log=d.log)
         else:
-            retry(trial.suggest_categorical, name, d.choices)
+            trial.suggest_categorical(name, d.choices)
     return trial
-
-
-class KeyedAskStorage(optuna.storages.RDBStorage):
-    """Optuna's database storage, whose asks make each trial once. While ``ask_key`` is set (by ``_ask``), a new
-    trial is made with the key as a system attr, unless a RUNNING trial already holds it: the ask was retried after
-    the database applied it but its reply was lost. If the create itself was retried (Optuna retries inside it), the
-    key's later trials are failed at once, tagged ``ASK_DUPLICATE``: they hold no params and never ran. A trial's
-    first heartbeat is recorded as it is made, so that a worker killed while it asks leaves trials that go stale
-    (Optuna fails and retries them) instead of RUNNING ones that no check ever ends.
-
-    It overrides ``_create_new_trial``, private: the study's storage (Optuna's ``_CachedStorage``) calls it, not
-    ``create_new_trial``. tests/test_lost_replies.py fails if Optuna stops calling it."""
-
-    ask_key: str | None = None
-
-    def _create_new_trial(
-        self, study_id: int, template_trial: optuna.trial.FrozenTrial | None = None
-    ) -> optuna.trial.FrozenTrial:
-        key = self.ask_key
-        if template_trial is not None or key is None:  # an enqueued trial, or an ask outside ``_ask``
-            return super()._create_new_trial(study_id, template_trial)
-        made = self._made(study_id, key)
-        if not made:
-            running = optuna.trial.TrialState.RUNNING
-            super()._create_new_trial(study_id, optuna.trial.create_trial(state=running, system_attrs={ASK_KEY: key}))
-            made = self._made(study_id, key)
-        first, *twice = made
-        for trial in twice:
-            self.set_trial_system_attr(trial._trial_id, ASK_DUPLICATE, first.number)
-            self.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
-        if self.get_heartbeat_interval() is not None:
-            self.record_heartbeat(first._trial_id)  # a worker killed before its batch beats: this one goes stale
-        return first
-
-    def _made(self, study_id: int, key: str) -> list[optuna.trial.FrozenTrial]:
-        running = self.get_all_trials(study_id, states=(optuna.trial.TrialState.RUNNING,))
-        return sorted((t for t in running if t.system_attrs.get(ASK_KEY) == key), key=lambda t: t.number)
 
 
 class _StaleTrials:
@@ -530,16 +491,22 @@ class _StaleTrials:
 
         return note
 
-    def end_runs(self, tracker: Tracker, grace_period: int) -> None:
+    def end_runs(self, tracker: Tracker, grace_period: int, study_name: str) -> None:
+        """End the runs of the trials found stale, and the sweep runs (with all they left RUNNING) of the study's
+        workers that died, found by their lease (``end_dead_drivers``): one killed before it opened its trials' runs
+        too."""
         found, self.found = self.found, []
         for trial in found:
             run_id = trial.user_attrs.get("mlflow_run_id")
             if run_id is None:  # its worker died before it opened the trial's run
                 continue
-            parent = tracker.client.get_run(run_id).data.tags.get(Tag.PARENT)
+            parent = retry(tracker.client.get_run, run_id).data.tags.get(Tag.PARENT)
             reason = f"trial {trial.number}: no heartbeat from its worker for {grace_period} s (it died); retried"
             ended = tracker.end_abandoned([run_id, *([parent] if parent else [])], reason)
             log.warning("trial %d's worker died: %d runs it left RUNNING ended FAILED", trial.number, len(ended))
+        left = end_dead_drivers(tracker, runs_filter(RunKind.SWEEP, study_name=study_name))
+        if left:
+            log.warning("a worker of study %s died: %d runs it left RUNNING ended FAILED", study_name, len(left))
 
 
 class _Heartbeats:
@@ -556,7 +523,7 @@ class _Heartbeats:
             return
         while True:
             for trial in self.trials:
-                retry(self.storage.record_heartbeat, trial._trial_id)  # waits out a database restart
+                self.storage.record_heartbeat(trial._trial_id)
             if self.stop.wait(self.interval):
                 return
 

@@ -98,6 +98,9 @@ class MlflowConfig(MlflowStore):
     # a multirun resumes the sweep run of the same command (finished jobs are skipped); false: a fresh replicate,
     # a new sweep run that trains every job again
     resume: bool = True
+    # a sweep run's lease (s): its driver renews it every third of this, and a rerun on any host ends a RUNNING
+    # sweep run whose lease has lapsed (its driver died)
+    lease_seconds: float = 60.0
 
 
 @dataclass

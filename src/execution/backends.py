@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import ctypes
 import multiprocessing
+import multiprocessing.connection
 import signal
 import sys
 import traceback
 from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from typing import Protocol
 
 from src.engine.spec import AgentResult
@@ -50,44 +53,63 @@ class LocalBackend:
                 execute(part, lambda key, result: receive([(key, result)]))
             return
         context = multiprocessing.get_context(self.start_method)
-        queue = context.SimpleQueue()
-        waiting, processes = list(parts), []
+        waiting, workers = list(parts), dict[Connection, BaseProcess]()
 
         def launch() -> Part:
             part = waiting.pop(0)
-            process = context.Process(target=_work, args=(part, queue), daemon=True)
+            reader, writer = context.Pipe(duplex=False)
+            process = context.Process(target=_work, args=(part, writer), daemon=True)
             process.start()
-            processes.append(process)
+            writer.close()  # the worker holds the only writer: however it ends, its pipe then ends too
+            workers[reader] = process
             return part
 
         try:  # every worker busy before the driver's work for their jobs' starts (results are read after it)
             for part in [launch() for _ in range(min(self.workers, len(waiting)))]:
                 starting(part)
-            running = len(processes)
-            while running:
-                arrived = [queue.get()]
-                while len(arrived) < MOST_PER_DELIVERY and not queue.empty():
-                    arrived.append(queue.get())
-                results = [(key, result) for kind, key, result in arrived if kind == "result"]
-                if results:
-                    receive(results)
-                for kind, *payload in arrived:
-                    if kind == "error":
-                        raise RuntimeError(f"a worker process failed:\n{payload[0]}")
-                    if kind == "done":
-                        running -= 1
-                        if waiting:
-                            starting(launch())
-                            running += 1
+            while workers:
+                arrived, done, failure = [], [], None
+                for reader in multiprocessing.connection.wait(list(workers)):
+                    while len(arrived) < MOST_PER_DELIVERY and reader.poll():
+                        try:
+                            kind, key, result = reader.recv()
+                        except EOFError:  # its pipe ended before "done": the worker died (a SIGKILL, the OOM killer)
+                            failure = f"a worker process died: {_ended(workers[reader])}"
+                            break
+                        if kind == "error":
+                            failure = f"a worker process failed:\n{key}"
+                            break
+                        if kind == "done":
+                            done.append(reader)
+                            break
+                        arrived.append((key, result))
+                if arrived:  # what arrived before a failure is received all the same
+                    receive(arrived)
+                if failure is not None:
+                    raise RuntimeError(failure)
+                for reader in done:
+                    reader.close()
+                    workers.pop(reader).join()
+                    if waiting:
+                        starting(launch())
         finally:
-            for process in processes:
+            for process in workers.values():
                 if process.is_alive():
                     process.terminate()
-            for process in processes:
+            for process in workers.values():
                 process.join(timeout=10)
                 if process.is_alive():
                     process.kill()
                     process.join()
+
+
+def _ended(process: BaseProcess) -> str:
+    """How a worker process ended, e.g. "killed by SIGKILL"."""
+    process.join()
+    code = process.exitcode
+    if code is not None and code < 0:
+        return f"killed by {signal.Signals(-code).name}"
+    return f"exit code {code}"
 
 
 def _die_with_the_driver() -> None:
@@ -97,13 +119,13 @@ def _die_with_the_driver() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
-def _work(part: Part, queue) -> None:
+def _work(part: Part, pipe: Connection) -> None:
     """A worker process: execute the part, send each result, then "done" (or the error)."""
     _die_with_the_driver()
     try:
-        execute(part, lambda key, result: queue.put(("result", key, result)))
-        queue.put(("done", None, None))
+        execute(part, lambda key, result: pipe.send(("result", key, result)))
+        pipe.send(("done", None, None))
     except KeyboardInterrupt:  # told to stop: nobody reads any more
         pass
     except BaseException:  # noqa: BLE001  reported to the driver
-        queue.put(("error", traceback.format_exc(), None))
+        pipe.send(("error", traceback.format_exc(), None))

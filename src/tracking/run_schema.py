@@ -41,6 +41,7 @@ class Tag(StrEnum):
     CONFIRM_ID = "confirm_id"  # a confirmation's identity: study, trial, its config and the fresh seeds (a hash)
     CONFIRM_SEEDS = "confirm_seeds"  # the fresh seeds of a confirmation, first-last
     DRIVER = "driver"  # host/pid/start of the process that runs a sweep (its rerun ends what a dead one left)
+    LEASE = "lease_until"  # until when (epoch s) a sweep run's driver holds it; it renews this while it lives
     END_REASON = "end_reason"  # why another process ended this run (its own died: Tracker.end_abandoned)
     CREATE_KEY = "create_key"  # on a tracking server, the key of the call that made the run: retried, it finds it
     PARENT = "mlflow.parentRunId"

@@ -299,22 +299,25 @@ class Tracker:
             self.open_runs.pop(run_id, None)
 
     def end_abandoned(self, run_ids: Sequence[str], reason: str) -> list[str]:
-        """End FAILED, tagged ``end_reason``, runs that a dead process left RUNNING (a SIGKILLed Optuna worker's
-        trial and sweep runs), with their RUNNING descendants; ended runs and this tracker's own open runs are
-        left alone. The ids ended, in the order they ended (parents first)."""
-        ended: list[str] = []
+        """End FAILED, tagged ``end_reason``, runs that a dead process left RUNNING (a SIGKILLed driver's sweep run, an
+        Optuna worker's trial and sweep runs), with their RUNNING descendants; ended runs and this tracker's own open
+        runs are left alone. Descendants end before their parents, so that a cleanup killed midway leaves its roots
+        RUNNING, and the next one finds the rest through them. The ids ended, in the order they ended."""
+        found: list[str] = []
         todo = list(run_ids)
         while todo:
             run = retry(self.client.get_run, todo.pop(0))
             run_id = run.info.run_id
-            if run.info.status != "RUNNING" or run_id in self.open_runs or run_id in ended:
+            if run.info.status != "RUNNING" or run_id in self.open_runs or run_id in found:
                 continue
+            found.append(run_id)
             children = f"tags.`{Tag.PARENT}` = '{run_id}' and attributes.status = 'RUNNING'"
             todo += [child.info.run_id for child in search_all(self.client, self.experiment_id, children)]
+        ended = found[::-1]  # breadth first, reversed: every run after its descendants
+        for run_id in ended:
             with interrupts_held():
                 retry(self.client.set_tag, run_id, Tag.END_REASON, redact(reason))
                 retry(self.client.set_terminated, run_id, RunStatus.to_string(RunStatus.FAILED))
-            ended.append(run_id)
         return ended
 
     def end_open_runs(self, error: BaseException | None) -> None:

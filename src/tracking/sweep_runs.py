@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import socket
+import threading
+import time
 import uuid
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
@@ -28,6 +31,7 @@ from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Tracker
 from src.tracking.sqlstore import NewRun, RunExists, finished_runs_by_tag, metric_curves, sql_engine
 
+log = logging.getLogger(__name__)
 ENV = "DDQN_STABILITY_SWEEP"
 SUMMARY = ("convergence_stability", "learnings", "mean_return")
 
@@ -119,8 +123,9 @@ def current_sweep(experiment_id: str) -> Sweep | None:
     return sweep if sweep.experiment_id == experiment_id else None
 
 
-NOT_IDENTITY = ("mlflow.server_patience=",)  # overrides of how to reach the store, not of what runs: a rerun that
-# waits longer for the server resumes the same sweep
+# Overrides of how to reach the store and hold runs, not of what runs: a rerun that waits longer for the server
+# resumes the same sweep.
+NOT_IDENTITY = ("mlflow.server_patience=", "mlflow.lease_seconds=")
 
 
 def sweep_id_of(config: DictConfig) -> str:
@@ -148,11 +153,60 @@ def driver_identity() -> str:
     return f"{socket.gethostname()}/{os.getpid()}/{_started(os.getpid())}"
 
 
-def driver_gone(identity: str) -> bool:
-    """Whether the process a ``driver`` tag names is known to have exited: it ran on this host and its pid is
-    gone or now another process's. A driver on another host (or on a host without /proc) may still run."""
-    host, _, rest = identity.partition("/")
+def driver_gone(tags: Mapping[str, str]) -> bool:
+    """Whether the driver of a sweep run with these tags is known to have exited. On this host: its pid is gone or
+    now another process's. On another host: its lease (``lease_until``) has lapsed; this takes the hosts' clocks to
+    agree within the lease. A run without a lease, on another host or one without /proc, may still have a driver."""
+    host, _, rest = tags.get(Tag.DRIVER, "").partition("/")
     pid, _, started = rest.partition("/")
-    if host != socket.gethostname() or not pid.isdigit() or started == "None":
-        return False
-    return _started(int(pid)) != started
+    if host == socket.gethostname() and pid.isdigit() and started != "None":
+        return _started(int(pid)) != started
+    lease = tags.get(Tag.LEASE)
+    return lease is not None and float(lease) < time.time()
+
+
+def end_dead_drivers(tracker: Tracker, sweeps_filter: str) -> list[str]:
+    """End FAILED (``end_reason``) the RUNNING sweep runs matching ``sweeps_filter`` whose driver exited, with every
+    run they left RUNNING (``Tracker.end_abandoned``); the ids ended."""
+    ended = []
+    for run in search_all(tracker.client, tracker.experiment_id, f"{sweeps_filter} and attributes.status = 'RUNNING'"):
+        if run.info.run_id not in tracker.open_runs and driver_gone(run.data.tags):
+            driver = run.data.tags.get(Tag.DRIVER, "")
+            reason = f"its driver {driver} exited without ending it (killed, or the tracking server was down)"
+            ended += tracker.end_abandoned([run.info.run_id], reason)
+    return ended
+
+
+class Lease:
+    """A driver's hold on its sweep run: from ``start`` to ``stop``, a thread renews the run's ``lease_until`` tag every
+    third of ``seconds``. A rerun on another host tells a dead driver from a live one by it (``driver_gone``)."""
+
+    def __init__(self, tracker: Tracker, run_id: str, seconds: float) -> None:
+        if seconds <= 0:
+            raise ValueError(f"mlflow.lease_seconds must be positive, got {seconds}")
+        self.tracker, self.run_id, self.seconds = tracker, run_id, seconds
+        self.stop_event = threading.Event()
+        self.thread = threading.Thread(target=self._renew, daemon=True)
+
+    @staticmethod
+    def held(seconds: float) -> dict[str, str]:
+        """The tags that hold a run for ``seconds`` from now: this driver's identity and the lease's end."""
+        return {Tag.DRIVER: driver_identity(), Tag.LEASE: f"{time.time() + seconds:.3f}"}
+
+    def start(self) -> None:
+        """Hold the run from now: its tags now, then renewed in the background until ``stop``."""
+        self.tracker.set_tags(self.run_id, self.held(self.seconds))
+        self.thread.start()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        if self.thread.is_alive():
+            self.thread.join()
+
+    def _renew(self) -> None:
+        while not self.stop_event.wait(self.seconds / 3):
+            try:
+                self.tracker.set_tags(self.run_id, self.held(self.seconds))
+            except Exception as error:  # the store gone for longer than the patience: the command stops anyway
+                log.warning("the lease of sweep run %s was not renewed (%s)", self.run_id, error)
+                return
