@@ -95,8 +95,14 @@ class SweepCallback(Callback):
                 self.outcomes[outcome.run_id] = outcome
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        with objects_set_aside():  # the jobs' configs, alive till the end, stay out of the collector's passes
-            self._report(config)
+        try:
+            with objects_set_aside():  # the jobs' configs, alive till the end, stay out of the collector's passes
+                self._report(config)
+        except Exception as error:  # Hydra would make it a warning, and the command would exit 0
+            log.error("the sweep's report failed (%s: %s); its sweep run ended FAILED. Run the same command again: "
+                      "a grid resumes its sweep and reports it", type(error).__name__, error)  # fmt: skip
+            self._close(None)
+            raise SystemExit(1) from error
         self._close(Record())
 
     def _report(self, config: DictConfig) -> None:

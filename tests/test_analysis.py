@@ -1,6 +1,8 @@
 """Chan et al.'s metrics and the statistics, against hand-computed values; the report on curves from a CSV."""
 
+import multiprocessing
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -250,6 +252,29 @@ def test_setups_analyzed_in_worker_processes_are_those_analyzed_here(monkeypatch
     pd.testing.assert_frame_equal(parallel, analyze(jobs, 0, 200), check_exact=True)
     assert list(parallel["setup"]) == [f"s{s}" for s in range(20)]
     assert tables.parallel_map(abs, list(range(-40, 0))) == list(range(40, 0, -1))
+
+
+def _dies_on_three(item: int) -> int:
+    if item == 3:
+        os.kill(os.getpid(), signal.SIGKILL)  # what the OOM killer does
+    return item
+
+
+def test_a_report_worker_that_dies_raises_instead_of_waiting_for_good(monkeypatch):
+    """The pool raises and ends its other workers, with the sweep's SIGTERM handler in place as in a sweep's
+    report (its workers reset it: a terminated worker that turned SIGTERM into KeyboardInterrupt between two items
+    went on waiting for the next one, and the pool's shutdown waited for it for good)."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    from src.sweep import _raise_keyboard_interrupt
+
+    previous = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
+    try:
+        with pytest.raises(BrokenProcessPool):
+            parallel.parallel_map(_dies_on_three, list(range(8)), per_worker=1)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert multiprocessing.active_children() == []
 
 
 def test_the_reports_workers_exit_on_their_own(monkeypatch):

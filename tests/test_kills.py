@@ -49,37 +49,72 @@ def children(pid: int) -> list[int]:
 
 @dataclass
 class Killer:
-    """Seeded random kills: at a random moment of a process's life, SIGKILL a random one of what is there to kill
-    (the driver; a training worker, if one runs then; the tracking server, if there is one, which then starts
-    again). What it did, per kill, is kept for the test's report."""
+    """Seeded random kills: at a random moment of a process's life, a random one of what is there to kill: the
+    driver (SIGKILL); a training worker, if one runs then (SIGKILL); the tracking server, if there is one (SIGKILL,
+    then started again); the database, if it is PostgreSQL (a fast restart, its connections cut). Then what each
+    must give: a dead worker makes the driver exit by itself (never hang); through a server or database that comes
+    back, the driver carries on and finishes. What it did is kept for the test's report."""
 
     rng: random.Random
     span: float  # seconds an undisturbed run takes: kills land uniformly within it
     server: Server | None = None
+    restart_database: Callable[[], None] | None = None
     done: list[tuple[str, float, bool]] = field(default_factory=list)  # (victim, at s, the process had ended)
+    recovery: float = 0.0  # seconds the final rerun took
 
-    def strike(self, process: subprocess.Popen) -> str:
+    def summary(self, configuration: str) -> str:
+        """What the test measured, for docs/scaling.md."""
+        landed = Counter(victim for victim, _, ended in self.done if not ended)
+        return (
+            f"{configuration}: {len(self.done)} kills, {sum(landed.values())} landed ({dict(landed)}), "
+            f"{len(self.done)} reruns then the final one in {self.recovery:.1f} s (undisturbed {self.span:.1f} s)"
+        )
+
+    def strike(self, process: subprocess.Popen) -> None:
+        """Kill something at a random moment, then wait for the process to end (bounded) and check how it did."""
         at = self.rng.uniform(0.05, 1.0) * self.span
-        victims = ["driver", "worker", *(["server"] if self.server else [])]
+        victims = [
+            "driver",
+            "worker",
+            *(["server"] if self.server else []),
+            *(["database"] if self.restart_database else []),
+        ]
         victim = self.rng.choice(victims)
         try:
             process.wait(timeout=at)  # the process ending first is an event too: then nothing is killed
             self.done.append((victim, at, True))
-            return "none"
+            output = finish(process)
+            assert process.returncode == 0, f"undisturbed after {self.done}:\n{output[-3000:]}"
+            return
         except subprocess.TimeoutExpired:
             pass
         workers = children(process.pid)
-        if victim == "worker" and workers:
+        while victim == "worker" and not workers:  # start-up, or between parts: at the next worker's start
+            try:
+                process.wait(timeout=0.05)
+                self.done.append((victim, at, True))
+                output = finish(process)
+                assert process.returncode == 0, f"undisturbed after {self.done}:\n{output[-3000:]}"
+                return
+            except subprocess.TimeoutExpired:
+                workers = children(process.pid)
+        self.done.append((victim, at, False))
+        if victim == "driver":
+            os.kill(process.pid, signal.SIGKILL)
+        elif victim == "worker":
             os.kill(self.rng.choice(workers), signal.SIGKILL)
         elif victim == "server":
             assert self.server is not None
             self.server.stop(first=signal.SIGKILL)
             self.server.start()
         else:
-            victim = "driver"
-            os.kill(process.pid, signal.SIGKILL)
-        self.done.append((victim, at, False))
-        return victim
+            assert self.restart_database is not None
+            self.restart_database()
+        output = finish(process, seconds=240)  # a driver that hangs is killed here, and fails below
+        if victim == "worker":  # e.g. "a worker process died: killed by SIGKILL"; the jobs not recorded end FAILED
+            assert process.returncode not in (0, -signal.SIGKILL), f"{self.done}:\n{output[-3000:]}"
+        elif victim in ("server", "database"):  # it waited for the store and carried on
+            assert process.returncode == 0, f"{self.done}:\n{output[-3000:]}"
 
 
 @dataclass(frozen=True)
@@ -123,11 +158,11 @@ def assert_exact(uri: str, folder: Path, reference: Reference, kills: list) -> N
 def run_with_kills(start: Callable[[], subprocess.Popen], killer: Killer) -> str:
     """``KILLS`` times: start the command and strike; then the final rerun, which must succeed."""
     for _ in range(KILLS):
-        process = start()
-        killer.strike(process)
-        finish(process)
+        killer.strike(start())
+    began = time.monotonic()
     process = start()
     output = finish(process)
+    killer.recovery = time.monotonic() - began
     assert process.returncode == 0, f"kills {killer.done}:\n{output[-3000:]}"
     return output
 
@@ -137,17 +172,17 @@ def test_a_grid_on_sqlite_killed_at_random_equals_the_undisturbed_grid(tmp_path,
     MlflowClient(uri).search_experiments()  # create the store first (MLflow's migrations race)
     killer = Killer(random.Random("grid-sqlite"), reference.seconds)
     run_with_kills(lambda: sweep_process(tmp_path, uri, "grid", *GRID_SLOW), killer)
-    print("grid on sqlite:", killer.done)
+    print(killer.summary("grid on sqlite"))
     assert_exact(uri, tmp_path / "grid", reference, killer.done)
 
 
 def test_a_grid_on_a_server_and_postgres_killed_at_random_equals_the_undisturbed_grid(
-    tmp_path, reference, postgres_url
+    tmp_path, reference, postgres_url, postgres_server
 ):
     with mlflow_server(tmp_path, backend=postgres_url("mlflow")) as server:
-        killer = Killer(random.Random("grid-server"), reference.seconds, server)
+        killer = Killer(random.Random("grid-server"), reference.seconds, server, postgres_server.restart)
         run_with_kills(lambda: sweep_process(tmp_path, server.url, "grid", *GRID_SLOW), killer)
-        print("grid on a server and PostgreSQL:", killer.done)
+        print(killer.summary("grid on a server and PostgreSQL"))
         assert_exact(server.url, tmp_path / "grid", reference, killer.done)
 
 
@@ -178,13 +213,14 @@ def run_study_with_kills(tmp_path: Path, storage: str, uri: str, killer: Killer)
     for n in range(KILLS):
         k = n % 2
         killer.strike(workers[k])
-        finish(workers[k])
         ended_well += workers[k].returncode == 0
         workers[k] = start[k]()  # the rerun
+    began = time.monotonic()
     for process in workers.values():
         output = finish(process)
         assert process.returncode == 0, f"kills {killer.done}:\n{output[-3000:]}"
         ended_well += 1
+    killer.recovery = time.monotonic() - began
     assert_study_exact(storage, uri, 2 * ended_well, killer.done)
 
 
@@ -206,13 +242,15 @@ def test_a_study_on_sqlite_killed_at_random_counts_every_trial_once(tmp_path, st
     optuna.create_study(study_name="other", storage=storage)
     killer = Killer(random.Random("study-sqlite"), study_seconds)
     run_study_with_kills(tmp_path, storage, uri, killer)
-    print("study on sqlite:", killer.done)
+    print(killer.summary("study on sqlite"))
 
 
-def test_a_study_on_postgres_killed_at_random_counts_every_trial_once(tmp_path, study_seconds, postgres_url):
+def test_a_study_on_postgres_killed_at_random_counts_every_trial_once(
+    tmp_path, study_seconds, postgres_url, postgres_server
+):
     storage = postgres_url("optuna")
     optuna.create_study(study_name="other", storage=storage)
     with mlflow_server(tmp_path, backend=postgres_url("mlflow")) as server:
-        killer = Killer(random.Random("study-postgres"), study_seconds, server)
+        killer = Killer(random.Random("study-postgres"), study_seconds, server, postgres_server.restart)
         run_study_with_kills(tmp_path, storage, server.url, killer)
-        print("study on PostgreSQL and a server:", killer.done)
+        print(killer.summary("study on PostgreSQL and a server"))

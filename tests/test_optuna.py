@@ -198,10 +198,10 @@ def study_process(tmp_path: Path, uri: str, name: str, *overrides: str) -> subpr
                             start_new_session=True)  # fmt: skip
 
 
-def finish(process: subprocess.Popen) -> str:
-    """The process's output once it has ended; its whole session is killed if it runs too long."""
+def finish(process: subprocess.Popen, seconds: float = 600) -> str:
+    """The process's output once it has ended; its whole session is killed if it runs longer than ``seconds``."""
     try:
-        return process.communicate(timeout=600)[0]
+        return process.communicate(timeout=seconds)[0]
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)

@@ -2,22 +2,20 @@
 
 from __future__ import annotations
 
-import ctypes
 import multiprocessing
 import multiprocessing.connection
 import signal
-import sys
 import traceback
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from typing import Protocol
 
+from src.analysis.parallel import die_with_the_parent
 from src.engine.spec import AgentResult
 from src.execution.execute import Part, execute
 
 START_METHODS = ("fork", "spawn", "forkserver")
-PR_SET_PDEATHSIG = 1  # prctl(2)
 MOST_PER_DELIVERY = 64
 Receive = Callable[[list[tuple[int, AgentResult]]], None]  # results (key, result) that have arrived
 Starting = Callable[[Part], None]  # called in this process as the part starts, before any of its results arrives
@@ -112,16 +110,9 @@ def _ended(process: BaseProcess) -> str:
     return f"exit code {code}"
 
 
-def _die_with_the_driver() -> None:
-    """Linux: the kernel kills this worker if the driver dies (SIGKILL leaves it no time to stop its workers,
-    which would train on, then block on the full pipe nobody reads)."""
-    if sys.platform.startswith("linux"):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-
-
 def _work(part: Part, pipe: Connection) -> None:
     """A worker process: execute the part, send each result, then "done" (or the error)."""
-    _die_with_the_driver()
+    die_with_the_parent()  # a SIGKILLed driver leaves no worker training on, then blocking on a full pipe
     try:
         execute(part, lambda key, result: pipe.send(("result", key, result)))
         pipe.send(("done", None, None))
