@@ -107,13 +107,17 @@ def test_a_lease_is_renewed_while_held_and_refuses_a_bad_length(tracking_uri):
         Lease(tracker, run_id, seconds=0)
 
 
+def test_a_driver_elsewhere_that_holds_its_lease_keeps_its_runs(tracking_uri):
+    _tree(tracking_uri, {Tag.DRIVER: "elsewhere/1/2", Tag.LEASE: str(time.time() + 600)})
+    assert end_dead_drivers(Tracker(tracking_uri, "ddqn-stability"), f"tags.{Tag.KIND} = 'sweep'") == []
+    assert _statuses(tracking_uri) == Counter(RUNNING=9)
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("lease", ["lapsed", "held"])
-def test_a_dead_driver_on_another_host_leaves_no_run_running_after_the_rerun(tmp_path, tracking_uri, lease):
+def test_a_dead_driver_on_another_host_leaves_no_run_running_after_the_rerun(tmp_path, tracking_uri):
     """A driver is SIGKILLed mid-grid; its sweep run is then made to look as if it ran on another host (a driver
-    tag of another host: its pid cannot be checked here). With its lease lapsed, the rerun ends everything it left
-    RUNNING and resumes the sweep: every job FINISHED once, no run RUNNING. With its lease still held, the rerun
-    takes it for a live driver: it leaves that sweep run alone and opens its own."""
+    tag of another host: its pid cannot be checked here), its lease lapsed. The rerun ends everything it left
+    RUNNING and resumes the sweep: every job FINISHED once, no run RUNNING."""
     slow = ["train.episodes=120", "hydra.launcher.population_size=2", "hydra.launcher.workers=1"]
     MlflowClient(tracking_uri).search_experiments()  # create the store first (MLflow's migrations race)
     process = sweep_process(tmp_path, tracking_uri, "killed", *slow)
@@ -129,16 +133,13 @@ def test_a_dead_driver_on_another_host_leaves_no_run_running_after_the_rerun(tmp
     (dead,) = runs_by_kind(tracking_uri)["sweep"]
     assert dead.info.status == "RUNNING"
     client.set_tag(dead.info.run_id, Tag.DRIVER, "another-host/4242/99")
-    client.set_tag(dead.info.run_id, Tag.LEASE, str(time.time() + (-1 if lease == "lapsed" else 600)))
+    client.set_tag(dead.info.run_id, Tag.LEASE, str(time.time() - 1))
 
     multirun(tmp_path, tracking_uri, *slow, name="again")
     kinds = runs_by_kind(tracking_uri)
     jobs = Counter(r.data.tags[Tag.CONFIG_HASH] for r in kinds["job"] if r.info.status == "FINISHED")
     assert len(jobs) == 12 and set(jobs.values()) == {1}
-    statuses = {r.info.run_id: r.info.status for runs in kinds.values() for r in runs}
-    if lease == "lapsed":
-        assert "RUNNING" not in statuses.values(), Counter(statuses.values())
-        assert [r.info.status for r in kinds["sweep"]] == ["FINISHED"]  # the dead driver's sweep run, resumed
-        assert client.get_run(dead.info.run_id).data.tags[Tag.END_REASON].startswith("its driver another-host/4242")
-    else:
-        assert statuses[dead.info.run_id] == "RUNNING" and len(kinds["sweep"]) == 2  # a live driver's: not shared
+    statuses = Counter(r.info.status for runs in kinds.values() for r in runs)
+    assert statuses["RUNNING"] == 0, statuses
+    assert [r.info.status for r in kinds["sweep"]] == ["FINISHED"]  # the dead driver's sweep run, resumed
+    assert client.get_run(dead.info.run_id).data.tags[Tag.END_REASON].startswith("its driver another-host/4242")
