@@ -110,7 +110,10 @@ class Killer:
         else:
             assert self.restart_database is not None
             self.restart_database()
-        output = finish(process, seconds=240)  # a driver that hangs is killed here, and fails below
+        try:
+            output = finish(process, seconds=240)
+        except subprocess.TimeoutExpired:  # finish has killed it
+            pytest.fail(f"the driver hung for 240 s after the {victim} was killed; kills {self.done}")
         if victim == "worker":  # e.g. "a worker process died: killed by SIGKILL"; the jobs not recorded end FAILED
             assert process.returncode not in (0, -signal.SIGKILL), f"{self.done}:\n{output[-3000:]}"
         elif victim in ("server", "database"):  # it waited for the store and carried on

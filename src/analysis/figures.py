@@ -101,14 +101,15 @@ class CurveAxis:
 EPISODES = CurveAxis()
 
 
-def learning_curves(curves: np.ndarray, seeds: list[int], path: Path, x: CurveAxis = EPISODES) -> Path:
-    """Figures 1-2: the learning curves of one setup's seeds, on the axis ``x``."""
+def learning_curves(curves: np.ndarray, seeds: list[int], path: Path, x: CurveAxis = EPISODES, setup: str = "") -> Path:
+    """Figures 1-2: the learning curves of one setup's seeds, on the axis ``x``; ``setup`` names it in the title."""
     fig, ax = plt.subplots(figsize=(6, 3.5))
     at = np.arange(1, curves.shape[1] + 1) if x.steps is None else x.steps
     labelled = len(seeds) <= 12  # more seeds than that: a legend would hide the curves
     for seed, curve in zip(seeds, curves, strict=True):
         ax.plot(at, curve, lw=1 if labelled else 0.6, alpha=1 if labelled else 0.4, label=f"seed {seed}")
-    ax.set(xlabel=x.label, ylabel="return", title=None if labelled else f"{len(seeds)} seeds")
+    ax.set(xlabel=x.label, ylabel="return")
+    ax.set_title(f"{setup}: {len(seeds)} seeds" if setup else f"{len(seeds)} seeds", fontsize=9)
     if labelled:
         ax.legend(fontsize=6, ncol=2)
     fig.tight_layout()
@@ -207,4 +208,8 @@ def paper_figures(table: pd.DataFrame, jobs: pd.DataFrame, folder: Path, x: Curv
     learnings_vs_instability(table, folder / "learnings_vs_instability.png")
     setup = (preferred if len(preferred) else table).iloc[0]["setup"]
     seeds = jobs[jobs["setup"] == setup].sort_values("seed")
-    learning_curves(np.stack(seeds["returns"].to_list()), seeds["seed"].to_list(), folder / "learning_curves.png", x)
+    params = seeds.iloc[0]["params"]
+    varied = [k for k in params if jobs["params"].map(lambda p, k=k: p.get(k)).nunique() > 1]  # what names the setup
+    title = ", ".join(f"{k}={params[k]}" for k in varied) or "the sweep's one setup"
+    returns = np.stack(seeds["returns"].to_list())
+    learning_curves(returns, seeds["seed"].to_list(), folder / "learning_curves.png", x, title)
