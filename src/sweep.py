@@ -54,6 +54,11 @@ class SweepCallback(Callback):
         self.created = False  # the sweep run is this command's new one, not a resumed one
         self.lease: Lease | None = None
 
+    def __getstate__(self) -> dict[str, Any]:
+        """A copy in another process (joblib's workers get the callbacks with each job) holds no lease: the driver's
+        own renews it."""
+        return self.__dict__ | {"lease": None}
+
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         # `kill` (SIGTERM) unwinds like Ctrl-C, so runs end KILLED rather than RUNNING; and whatever is open at
         # exit ends KILLED (the sweep run too, from the moment it exists).

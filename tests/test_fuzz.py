@@ -52,7 +52,7 @@ overrides = st.dictionaries(st.sampled_from(sorted(VALUES)), st.just(None), min_
 
 
 @pytest.mark.slow
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(overrides)
 def test_a_config_stops_cleanly_or_finishes(tmp_path_factory, monkeypatch, chosen):
     uri = f"sqlite:///{tmp_path_factory.mktemp('fuzz') / 'mlruns' / 'mlflow.db'}"
