@@ -5,6 +5,7 @@ import os
 import shutil
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import tempfile
@@ -13,6 +14,7 @@ import urllib.parse
 import urllib.request
 import uuid
 from collections.abc import Callable, Iterator
+from contextlib import closing
 from pathlib import Path
 from typing import NamedTuple
 
@@ -35,6 +37,23 @@ TINY = ["train.episodes=3", "replay.capacity=50"]
 POSTGRES_PASSWORD = "s3cret-pw"
 
 
+PHASES = pytest.StashKey[dict]()
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Each phase's report kept on its test item, for fixtures that act on a failure (``failed``)."""
+    report = yield
+    item.stash.setdefault(PHASES, {})[report.when] = report
+    return report
+
+
+def failed(item: pytest.Item) -> bool:
+    """Whether ``item``'s test body failed (for use in a fixture's teardown)."""
+    call = item.stash.get(PHASES, {}).get("call")
+    return call is not None and call.failed
+
+
 class RangedCartPole(CartPoleEnv):
     """CartPole that states its per-step reward range, as some third-party envs still do."""
 
@@ -46,10 +65,36 @@ gym.register(id="TestRanged-v0", entry_point=RangedCartPole, max_episode_steps=2
 gym.register(id="TestBoundless-v0", entry_point=CartPoleEnv, max_episode_steps=20)
 
 
+@pytest.fixture(scope="session")
+def store_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An empty MLflow sqlite store, its schema made once per test process: MLflow's migrations take 1-2 s a store."""
+    path = tmp_path_factory.mktemp("store-template") / "mlflow.db"
+    MlflowClient(f"sqlite:///{path}").search_experiments()
+    return path
+
+
+def fresh_store(template: Path, path: Path) -> str:
+    """A copy of the empty store ``template`` at ``path``; its URI."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(template, path)
+    return f"sqlite:///{path}"
+
+
+def nothing_tracked(uri: str) -> bool:
+    """Whether the sqlite store holds no run and no experiment but MLflow's Default (or does not exist)."""
+    path = Path(uri.removeprefix("sqlite:///"))
+    if not path.exists():
+        return True
+    with closing(sqlite3.connect(path)) as db:
+        counts = "SELECT (SELECT COUNT(*) FROM runs), (SELECT COUNT(*) FROM experiments)"
+        runs, experiments = db.execute(counts).fetchone()
+    return runs == 0 and experiments <= 1
+
+
 @pytest.fixture
-def tracking_uri(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
+def tracking_uri(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, store_template: Path) -> str:
     """A fresh sqlite store; MLFLOW_TRACKING_URI points at it so nothing reaches the user's mlruns/."""
-    uri = f"sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    uri = fresh_store(store_template, tmp_path / "mlruns" / "mlflow.db")
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     return uri
 

@@ -13,7 +13,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from src.tracking.run_schema import Tag
-from tests.conftest import free_port, serving
+from tests.conftest import failed, free_port, serving
 from tests.test_optuna import study_command
 from tests.test_sweep import multirun
 
@@ -30,6 +30,18 @@ def browser():
         browser = p.chromium.launch(executable_path=chromium, headless=True, args=["--no-sandbox"])
         yield browser
         browser.close()
+
+
+@pytest.fixture
+def page(browser, request):
+    """A fresh browser page. If the test fails, what it showed: a screenshot in ``test-output/failed-*.png`` and
+    the page's address and text in the test's output (CI's log shows them)."""
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    yield page
+    if failed(request.node):
+        screenshot(page, f"failed-{request.node.name}")
+        print(f"the page at failure: {page.url}\n{page.inner_text('body')[:3000]}")
+    page.close()
 
 
 def screenshot(page, name: str) -> None:
@@ -52,7 +64,7 @@ def listed(page, names: list[str]) -> list[str]:
     return [named[index] for index in sorted(named)]
 
 
-def test_mlflow_ui_shows_the_sweep_its_setups_their_seeds_and_charts(tmp_path, tracking_uri, browser):
+def test_mlflow_ui_shows_the_sweep_its_setups_their_seeds_and_charts(tmp_path, tracking_uri, page):
     out = multirun(tmp_path, tracking_uri, "train.episodes=20")
     link = re.search(r"then (http://127\.0\.0\.1:5000/\S+)", out).group(1)  # the sweep's closing line gives it
     port = free_port()
@@ -63,9 +75,8 @@ def test_mlflow_ui_shows_the_sweep_its_setups_their_seeds_and_charts(tmp_path, t
     assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"
     (sweep,) = client.search_runs([experiment.experiment_id], "tags.run_kind = 'sweep'")
     with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):
-        page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(link.replace(":5000/", f":{port}/"))
-        page.get_by_text(sweep.info.run_name, exact=True).wait_for(timeout=60_000)
+        page.get_by_text(sweep.info.run_name, exact=True).wait_for(timeout=120_000)  # the first screen, on a busy CI
         body = page.inner_text("body")
         assert "/runs" in page.url and "Model registry" in body and "first trace" not in body  # model training
         names = [r.info.run_name for r in client.search_runs([experiment.experiment_id])]
@@ -91,13 +102,12 @@ def test_mlflow_ui_shows_the_sweep_its_setups_their_seeds_and_charts(tmp_path, t
         charts.nth(4).wait_for(timeout=60_000)  # they draw one by one: episode_return ... grad_steps, temperature
         assert page.locator(".js-plotly-plot .scatterlayer path").count() > 0  # a drawn curve, not an empty frame
         screenshot(page, "mlflow_job_metrics")
-        page.close()
 
 
 SHOWN = "p => [...document.querySelectorAll('[role=row][row-index]')].filter(r => r.innerText.includes(p)).length"
 
 
-def test_mlflow_ui_lists_the_sweep_first_and_its_setups_in_grid_order_at_100_seeds(tmp_path, tracking_uri, browser):
+def test_mlflow_ui_lists_the_sweep_first_and_its_setups_in_grid_order_at_100_seeds(tmp_path, tracking_uri, page):
     """MLflow's runs table loads the newest runs first, 100 at a time: 400 job runs must not bury their parents.
     The first screen is the sweep run alone; expanded, its setups in grid order; a setup expanded, its seeds as
     they load (each "Load more" brings the next 100 runs). The seconds until a setup's 100 seeds show are printed."""
@@ -112,12 +122,11 @@ def test_mlflow_ui_lists_the_sweep_first_and_its_setups_in_grid_order_at_100_see
     assert len(names) == 1 + 4 + 400
     setups = ["cap50-b10", "cap50-b50", "cap100-b10", "cap100-b50"]
     with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):
-        page = browser.new_page(viewport={"width": 1400, "height": 900})
         start = time.perf_counter()
         page.goto(
             f"http://127.0.0.1:{port}/#/experiments/{experiment.experiment_id}/runs?workflowType=machine_learning"
         )
-        page.get_by_text(sweep.info.run_name, exact=True).wait_for(timeout=60_000)
+        page.get_by_text(sweep.info.run_name, exact=True).wait_for(timeout=120_000)  # the first screen, on a busy CI
         assert listed(page, names) == [sweep.info.run_name]  # no setup or job run on top: all nested
         expand(page, sweep.info.run_name)
         page.get_by_text(setups[-1], exact=True).wait_for(timeout=30_000)
@@ -135,16 +144,14 @@ def test_mlflow_ui_lists_the_sweep_first_and_its_setups_in_grid_order_at_100_see
             page.wait_for_function(f"p => ({SHOWN})(p) > {count}", arg=prefix, timeout=60_000)
         assert listed(page, names) == [sweep.info.run_name, setups[0], *seeds, *setups[1:]]
         print(f"a setup's 100 seeds shown {time.perf_counter() - start:.1f} s after the page was opened")
-        page.close()
 
 
-def test_optuna_dashboard_shows_the_study(tmp_path, tracking_uri, browser):
+def test_optuna_dashboard_shows_the_study(tmp_path, tracking_uri, page):
     pytest.importorskip("optuna_dashboard")
     study_command(tmp_path, tracking_uri)
     port, storage = free_port(), f"sqlite:///{tmp_path / 'optuna.db'}"
     command = [shutil.which("optuna-dashboard"), storage, "--host", "127.0.0.1", "--port", str(port)]
     with serving(command, f"http://127.0.0.1:{port}/api/studies", tmp_path):
-        page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(f"http://127.0.0.1:{port}/dashboard")
         page.get_by_text("1. stability", exact=True).click()
         page.locator(".js-plotly-plot .scatterlayer path").first.wait_for(timeout=60_000)  # the history, drawn
@@ -153,10 +160,9 @@ def test_optuna_dashboard_shows_the_study(tmp_path, tracking_uri, browser):
         body = page.inner_text("body")
         assert "stability (id=1)" in body and "Hyperparameter Importance" in body and "agent.lr" in body
         screenshot(page, "optuna_dashboard_study")
-        page.close()
 
 
-def test_mlflow_ui_shows_a_foreign_report_with_its_setups_and_seeds(tmp_path, tracking_uri, browser, monkeypatch):
+def test_mlflow_ui_shows_a_foreign_report_with_its_setups_and_seeds(tmp_path, tracking_uri, page, monkeypatch):
     """``python -m src.report`` on SB3 Monitor folders (2 learning rates x 3 seeds) imports the runs and makes a
     report run: in MLflow's UI it is the one top-level row, its setups beneath it, and a setup's seeds beneath that."""
     from src import report as report_command
@@ -189,7 +195,6 @@ def test_mlflow_ui_shows_a_foreign_report_with_its_setups_and_seeds(tmp_path, tr
     command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1",
                "--port", str(port)]  # fmt: skip
     with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):
-        page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(f"http://127.0.0.1:{port}/#/experiments/{experiment}/runs?workflowType=machine_learning")
         page.get_by_text(report.info.run_name, exact=True).wait_for(timeout=60_000)
         assert listed(page, names) == [report.info.run_name]  # the imported runs are all nested
@@ -201,4 +206,3 @@ def test_mlflow_ui_shows_a_foreign_report_with_its_setups_and_seeds(tmp_path, tr
         shown = listed(page, names)
         assert sorted(shown[shown.index(setups[0]) + 1 :][:3]) == sorted(r.info.run_name for r in seeds)
         screenshot(page, "mlflow_foreign_report")
-        page.close()

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import time
 import warnings
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -32,7 +31,7 @@ from src.engine.loop import train_population
 from src.engine.native import kernel_random_bits
 from src.engine.spec import AgentSpec, SharedSpec
 from src.train import train
-from tests.conftest import TINY
+from tests.conftest import TINY, nothing_tracked
 
 BACKENDS = {"gymnasium": GymnasiumEnvs, "envpool": EnvPoolEnvs}
 SETTABLE = ("CartPole-v1", "MountainCar-v0", "Acrobot-v1")
@@ -156,12 +155,11 @@ def test_auto_is_cartpoles_own_path_else_envpool_where_it_has_the_env():
 
 
 def test_an_env_backend_that_cannot_run_stops_before_any_run(make_cfg, tracking_uri):
-    store = Path(tracking_uri.removeprefix("sqlite:///"))
     with pytest.raises(ConfigError, match=r"env.backend must be 'auto' or 'gymnasium' or 'envpool', got 'jax'"):
         train(make_cfg(*TINY, "env.backend=jax"))
     with pytest.raises(ConfigError, match=r"env.backend: EnvPool has no TestRanged-v0; use env.backend=gymnasium"):
         train(make_cfg(*TINY, "env.id=TestRanged-v0", "env.backend=envpool"))
-    assert not store.exists()
+    assert nothing_tracked(tracking_uri)
     run = train(make_cfg(*TINY, "env.id=TestRanged-v0"))  # auto: gymnasium, named in the params
     assert MlflowClient(tracking_uri).get_run(run.run_id).data.params["env.backend"] == "gymnasium"
 

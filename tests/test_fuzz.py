@@ -1,8 +1,6 @@
 """A fuzz test over the public keys and some bad values: every config either stops with a message and leaves no
 run behind, or trains to a FINISHED run. Never a FAILED or RUNNING one."""
 
-from pathlib import Path
-
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
@@ -13,7 +11,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from src.config import ConfigError
 from src.train import train
-from tests.conftest import CONF
+from tests.conftest import CONF, fresh_store, nothing_tracked
 
 VALUES = {
     "seed": ["0", "7", "-1", "2**70", "x"],
@@ -54,8 +52,8 @@ overrides = st.dictionaries(st.sampled_from(sorted(VALUES)), st.just(None), min_
 @pytest.mark.slow
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(overrides)
-def test_a_config_stops_cleanly_or_finishes(tmp_path_factory, monkeypatch, chosen):
-    uri = f"sqlite:///{tmp_path_factory.mktemp('fuzz') / 'mlruns' / 'mlflow.db'}"
+def test_a_config_stops_cleanly_or_finishes(tmp_path_factory, monkeypatch, store_template, chosen):
+    uri = fresh_store(store_template, tmp_path_factory.mktemp("fuzz") / "mlruns" / "mlflow.db")
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     groups = [f"{k}={v}" for k, v in chosen.items() if k in GROUPS]  # groups first
     keys = [f"{k}={v}" for k, v in chosen.items() if k not in GROUPS]
@@ -68,7 +66,7 @@ def test_a_config_stops_cleanly_or_finishes(tmp_path_factory, monkeypatch, chose
         outcome = train(cfg)
     except ConfigError as error:
         assert str(error).startswith("invalid config") or "job" in str(error)
-        assert not Path(uri.removeprefix("sqlite:///")).exists(), "a run was tracked for an invalid config"
+        assert nothing_tracked(uri), "a run was tracked for an invalid config"
         return
     client = MlflowClient(uri)
     (run,) = client.search_runs([client.get_experiment_by_name("ddqn-stability").experiment_id])
@@ -79,4 +77,4 @@ def test_a_config_stops_cleanly_or_finishes(tmp_path_factory, monkeypatch, chose
 def test_a_non_finite_learning_rate_stops(make_cfg, tracking_uri, value):
     with pytest.raises(ConfigError, match="agent.lr"):
         train(make_cfg(f"agent.lr={value}"))
-    assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+    assert nothing_tracked(tracking_uri)

@@ -5,6 +5,8 @@ import errno
 import math
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -17,6 +19,8 @@ from mlflow.tracking import MlflowClient
 
 from src.tracking.connection import open_experiment
 from src.tracking.interrupts import interrupts_held
+from src.tracking.provenance import PROJECT_ROOT as ROOT
+from src.tracking.provenance import contexts_not_here
 from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Record, Tracker
 from src.tracking.sqlstore import NewRun, metric_curves, time_ordered_ids
@@ -259,3 +263,30 @@ def test_the_patience_is_a_config_key_whose_default_is_the_environment_variable(
 
     assert sweep_id_of(command("seed=1", "mlflow.server_patience=900")) == sweep_id_of(command("seed=1"))
     assert sweep_id_of(command("seed=2")) != sweep_id_of(command("seed=1"))
+
+
+def test_a_runs_standard_tags_are_mlflows_own_without_loading_ipython():
+    """``system_tags`` skips MLflow's notebook and Databricks contexts outside them: the tags are those MLflow's
+    full ``resolve_tags`` gives, and IPython stays unloaded (a fresh process: pytest's may have loaded it). This fails
+    if MLflow renames those contexts or adds one that imports IPython."""
+    script = (
+        "import sys\n"
+        "from mlflow.tracking.context.registry import resolve_tags\n"
+        "from src.tracking.provenance import system_tags\n"
+        "ours = {k: v for k, v in system_tags().items() if k != 'mlflow.source.git.commit'}\n"
+        "loaded = 'IPython' in sys.modules\n"
+        "theirs = {k: v for k, v in resolve_tags().items() if k != 'mlflow.source.git.commit'}\n"
+        "assert not loaded, 'IPython was loaded'\n"
+        "assert ours == theirs, (ours, theirs)\n"
+        "assert 'IPython' in sys.modules  # MLflow's own check loads it: the skipping is what saves it\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_in_a_notebook_no_run_context_is_skipped(monkeypatch):
+    monkeypatch.setitem(sys.modules, "IPython", sys.modules.get("IPython", SimpleNamespace()))
+    assert contexts_not_here() == []
+    monkeypatch.delitem(sys.modules, "IPython")
+    monkeypatch.setenv("DATABRICKS_RUNTIME_VERSION", "15.4")
+    assert contexts_not_here() == []

@@ -22,7 +22,7 @@ from src.engine.loop import engine_source
 from src.execution.job_runs import job_names
 from src.tracking import connection
 from src.train import train
-from tests.conftest import TINY, free_port, serving
+from tests.conftest import TINY, free_port, nothing_tracked, serving
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,7 +121,7 @@ def only_experiment_id(client):
 def test_bad_config_stops_before_anything(make_cfg, tracking_uri, override, key):
     with pytest.raises(ConfigError, match=re.escape(key)):
         train(make_cfg(*override.split()))
-    assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+    assert nothing_tracked(tracking_uri)
 
 
 @pytest.mark.parametrize(
@@ -139,7 +139,7 @@ def test_a_value_of_the_wrong_type_stops_when_composed(make_cfg, tracking_uri, o
     with pytest.raises(ConfigCompositionException, match=re.escape(message)) as error:
         make_cfg(override)
     assert "Value" in str(error.value.__cause__) or "Key" in str(error.value.__cause__) or "not" in str(error.value)
-    assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+    assert nothing_tracked(tracking_uri)
 
 
 def test_an_env_without_a_preset_takes_the_bounds_it_defines_or_stops(make_cfg, tracking_uri):
@@ -148,7 +148,7 @@ def test_an_env_without_a_preset_takes_the_bounds_it_defines_or_stops(make_cfg, 
     the command line are kept."""
     with pytest.raises(ConfigError, match=r"set env.r_min and env.r_max"):
         train(make_cfg(*TINY, "env.id=TestBoundless-v0"))
-    assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+    assert nothing_tracked(tracking_uri)
     ranged, client = train(make_cfg(*TINY, "env.id=TestRanged-v0")), MlflowClient(tracking_uri)
     params = client.get_run(ranged.run_id).data.params
     assert (params["env.r_min"], params["env.r_max"], params["env.max_episode_steps"]) == ("-20.0", "40.0", "null")
@@ -160,7 +160,7 @@ def test_minibatch_larger_than_memory_without_replacement(make_cfg, tracking_uri
     cfg = make_cfg("replay.with_replacement=false", "replay.capacity=50", "agent.batch_size=150")
     with pytest.raises(ConfigError, match=r"agent.batch_size must be <= replay.capacity \(50\)"):
         train(cfg)
-    assert not Path(tracking_uri.removeprefix("sqlite:///")).exists()
+    assert nothing_tracked(tracking_uri)
     # with replacement, the paper's full cross grid has this cell
     train(make_cfg(*TINY, "agent.batch_size=150"))
 
