@@ -56,10 +56,14 @@ def report_source(cfg: DictConfig) -> Path:
     aligned = align(curves, cfg.curves.axis or curves.axis, cfg.curves.points, min_fraction)
     biased = left_out_by_level(curves, aligned.skipped)
     if biased and cfg.curves.min_fraction is None:
+        remedy = (
+            "align on curves.axis=steps where the runs trained for a number of steps, or set"
+            if aligned.x.steps is None
+            else "give the runs the same budget, or set"
+        )
         raise SourceError(
-            f"runs left out for being short bias a comparison ({'; '.join(biased)}): align on "
-            "curves.axis=steps where the runs trained for a number of steps, or set curves.min_fraction (0 keeps "
-            "every run of at least 2 points) to report anyway, with the bias stated"
+            f"runs left out for being short bias a comparison ({'; '.join(biased)}): {remedy} curves.min_fraction "
+            "(0 keeps every run of at least 2 points) to report anyway, with the bias stated"
         )
     found_bounds = bounds(curves, cfg.curves.r_min, cfg.curves.r_max, cfg.curves.env_id)
     folder = Path(cfg.out) / "report"

@@ -367,6 +367,39 @@ def test_monitor_runs_that_learn_are_kept_by_default_and_a_biased_cut_is_refused
     assert "Biased comparison: lr: all 3 runs left out are at lr=0.001" in text
 
 
+def test_runs_of_different_budgets_say_what_was_cut_and_a_short_one_keeps_its_settings(tmp_path, monkeypatch):
+    """Monitor runs on steps: two lr 1e-3 runs trained 3,000 steps, one 2,400, one lr 1e-4 run only 1,000 (left out
+    as too short, at one level). The stop names the one run and a remedy that fits the steps axis; reported anyway,
+    the note names the run that sets the common length and how much of the others is cut, and runs.csv keeps the
+    left-out run's lr."""
+    for seed, steps in ((0, 3000), (1, 3000), (2, 2400)):
+        _write_monitor(tmp_path / "runs" / "lr=0.001" / f"seed{seed}", [200] * (steps // 200), [150.0] * (steps // 200))
+    for seed, steps in ((0, 3000), (1, 3000), (2, 1000)):
+        _write_monitor(tmp_path / "runs" / "lr=0.0001" / f"seed{seed}", [20] * (steps // 20), [20.0] * (steps // 20))
+    store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
+    source = ["source.kind=monitor", f"source.path={tmp_path / 'runs'}", "source.import_runs=false", store]
+    source.append("source.pattern='lr=(?P<lr>[^/]+)/seed(?P<seed>\\d+)$'")
+
+    def report(out: str, *overrides: str) -> Path:
+        monkeypatch.setattr(sys, "argv", ["src.report", *source, *overrides, f"out={tmp_path / out}"])
+        report_command.main()
+        return tmp_path / out / "report"
+
+    with pytest.raises(SystemExit) as stopped:
+        report("default")
+    said = str(stopped.value)
+    assert "lr: the 1 run left out is at lr=0.0001" in said and "give the runs the same budget" in said
+    assert "curves.axis=steps" not in said  # they are on steps already
+    folder = report("anyway", "curves.min_fraction=0.5")
+    text = (folder / "report.md").read_text()
+    assert "Runs differ in length (2400 to 3000 environment steps logged): the common length is set by" in text
+    assert "1 run left out, listed in runs.csv" in text
+    assert "lr=0.001/seed2" in text and "so 4 of the 5 kept runs are cut, the longest by 20% of its 3000" in text
+    runs = pd.read_csv(folder / "runs.csv")
+    (left_out,) = runs[runs["skipped"].notna()].itertuples()
+    assert left_out.seed == 2 and left_out.lr == 0.0001
+
+
 def _write_zoo_run(folder: Path, args: dict, config: dict, episodes: list[list[tuple[float, int, float]]]) -> None:
     """A Zoo run folder as rl-zoo3 2.9 writes it: ``N.monitor.csv`` per env (r, l, t rows), and ``ENV/args.yml`` and
     ``ENV/config.yml`` dumped by PyYAML from OrderedDicts (the Zoo's ``_save_config``)."""

@@ -43,7 +43,7 @@ class Aligned:
     """The kept runs' curves, of equal length, and the runs left out."""
 
     jobs: pd.DataFrame  # run_id, setup, seed, params, returns, source_path
-    skipped: pd.DataFrame  # run, setup, seed, points, last_step, reason
+    skipped: pd.DataFrame  # run, setup, seed, points, last_step, reason, and the curves' settings
     note: str  # what was done, for the report
     x: CurveAxis = EPISODES  # where the curves' points lie: episodes, or the common grid of steps
 
@@ -93,7 +93,7 @@ def align(curves: Curves, axis: str = "episodes", points: int | None = None, min
         counts = sorted({size[run][0] for run in kept})
         note = (
             f"Curves: {curves.metric}, each run's first {n} points in step order (runs have {counts[0]} to "
-            f"{counts[-1]} points; axis episodes)."
+            f"{counts[-1]} points; axis episodes).{_cut({run: size[run][0] for run in kept}, 'points')}"
         )
     else:
         start, end = max(found[r][0][0] for r in kept), min(found[r][0][-1] for r in kept)
@@ -111,6 +111,7 @@ def align(curves: Curves, axis: str = "episodes", points: int | None = None, min
             f"Curves: {curves.metric} on a common grid of {n} points of {curves.step}, evenly spaced from {start:g} "
             f"(the latest first step of the kept runs) to {end:g} (the earliest last step); a run's value at a grid "
             "step is its latest value logged at or before it (axis steps). Eqs. 5 and 8 count grid points."
+            + _cut({run: found[run][0][-1] for run in kept}, f"{curves.step} logged")
         )
     first = curves.table.drop_duplicates("run").set_index("run")
     settings = curves.settings
@@ -133,12 +134,28 @@ def align(curves: Curves, axis: str = "episodes", points: int | None = None, min
                 "points": size[run][0],
                 "last_step": size[run][1],
                 "reason": reason,
+                **{k: first.at[run, k] for k in settings},
             }
             for run, reason in reasons.items()
         ],
-        columns=["run", "setup", "seed", "points", "last_step", "reason"],
+        columns=["run", "setup", "seed", "points", "last_step", "reason", *settings],
     )
     return Aligned(jobs, skipped, note, x)
+
+
+def _cut(lengths: dict[str, float], unit: str) -> str:
+    """Where the kept runs' lengths differ (different budgets), which run sets the common length and how much of
+    the others is cut: " Runs differ in length: ..."; else ""."""
+    shortest, longest = min(lengths.values()), max(lengths.values())
+    if shortest == longest:
+        return ""
+    ends = [run for run, length in lengths.items() if length == shortest]
+    cut = sum(length > shortest for length in lengths.values())
+    return (
+        f" Runs differ in length ({shortest:g} to {longest:g} {unit}): the common length is set by "
+        f"{', '.join(ends[:3])}{' and others' if len(ends) > 3 else ''}, so {cut} of the {len(lengths)} kept runs "
+        f"are cut, the longest by {1 - shortest / longest:.0%} of its {longest:g}."
+    )
 
 
 def left_out_by_level(curves: Curves, skipped: pd.DataFrame) -> list[str]:
@@ -155,10 +172,11 @@ def left_out_by_level(curves: Curves, skipped: pd.DataFrame) -> list[str]:
             continue
         lost = levels.loc[skipped["run"]].value_counts()
         if len(lost) == 1:
-            level = lost.index[0]
+            level, count = lost.index[0], int(lost.iloc[0])
+            which = "the 1 run left out is" if count == 1 else f"all {count} runs left out are"
             found.append(
-                f"{setting}: all {int(lost.iloc[0])} runs left out are at {setting}={level} (of its "
-                f"{int((levels == level).sum())} runs), so its comparisons see that level's longer runs only"
+                f"{setting}: {which} at {setting}={level} (of its {int((levels == level).sum())} runs), so its "
+                "comparisons see that level's longer runs only"
             )
     return found
 
@@ -220,7 +238,8 @@ def report_curves(
     if len(aligned.skipped):
         listed = "; ".join(f"{row.run} ({row.reason})" for row in aligned.skipped.head(10).itertuples())
         more = f"; and {len(aligned.skipped) - 10} more" if len(aligned.skipped) > 10 else ""
-        notes.append(f"{len(aligned.skipped)} runs left out, listed in runs.csv (column skipped): {listed}{more}.")
+        runs = "1 run" if len(aligned.skipped) == 1 else f"{len(aligned.skipped)} runs"
+        notes.append(f"{runs} left out, listed in runs.csv (column skipped): {listed}{more}.")
         notes += [f"Biased comparison: {text}." for text in left_out_by_level(curves, aligned.skipped)]
     table = analyze(jobs, r_min, r_max)
     found, _ = write_outputs(table, jobs, folder, r_min, r_max, notes, aligned.skipped, margins=margins, x=aligned.x)

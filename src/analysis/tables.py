@@ -103,6 +103,9 @@ def assess(
     return reliability(Panel.from_jobs(jobs, r_min, r_max), verdicts, seed=seed)
 
 
+SKIPPED_COLUMNS = ("run", "setup", "seed", "points", "last_step", "reason")
+
+
 def run_table(
     jobs: pd.DataFrame, params: list[str], r_min: float, r_max: float, skipped: pd.DataFrame | None
 ) -> pd.DataFrame:
@@ -121,7 +124,8 @@ def run_table(
     ]
     runs = pd.DataFrame(rows)
     if skipped is not None and len(skipped):
-        runs = pd.concat([runs, skipped.rename(columns={"run": "run_id", "reason": "skipped"})], ignore_index=True)
+        left_out = skipped[[c for c in skipped.columns if c in {*SKIPPED_COLUMNS, *params}]]
+        runs = pd.concat([runs, left_out.rename(columns={"run": "run_id", "reason": "skipped"})], ignore_index=True)
     return runs
 
 
