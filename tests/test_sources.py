@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -338,14 +339,9 @@ def _write_monitor(folder: Path, lengths: list[int], returns: list[float]) -> No
     (folder / "monitor.csv").write_text('#{"t_start": 0.0, "env_id": "CartPole-v1"}\nr,l,t\n' + rows)
 
 
-def test_monitor_runs_that_learn_are_kept_by_default_and_a_biased_cut_is_refused(tmp_path, monkeypatch):
-    """Runs trained for 2,000 steps: the learners (lr 1e-3) finish 10 long episodes, the others 100 short ones. On
-    episodes the learners would be left out as too short, all at one level: the defaults align on steps and keep
-    them; an episodes axis stops with the bias named, unless min_fraction is set, which reports it."""
-    rng = np.random.default_rng(0)
-    for seed in range(3):
-        _write_monitor(tmp_path / "runs" / "lr=0.001" / f"seed{seed}", [200] * 10, list(rng.uniform(150, 200, 10)))
-        _write_monitor(tmp_path / "runs" / "lr=0.0001" / f"seed{seed}", [20] * 100, list(rng.uniform(15, 25, 100)))
+def _monitor_report(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Callable[..., Path]:
+    """``python -m src.report`` on the Monitor folders ``tmp_path/runs/lr=LR/seedN``: report(out, *overrides) runs
+    it into ``tmp_path/out``; the report folder."""
     store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
     source = ["source.kind=monitor", f"source.path={tmp_path / 'runs'}", "source.import_runs=false", store]
     source.append("source.pattern='lr=(?P<lr>[^/]+)/seed(?P<seed>\\d+)$'")
@@ -355,6 +351,18 @@ def test_monitor_runs_that_learn_are_kept_by_default_and_a_biased_cut_is_refused
         report_command.main()
         return tmp_path / out / "report"
 
+    return report
+
+
+def test_monitor_runs_that_learn_are_kept_by_default_and_a_biased_cut_is_refused(tmp_path, monkeypatch):
+    """Runs trained for 2,000 steps: the learners (lr 1e-3) finish 10 long episodes, the others 100 short ones. On
+    episodes the learners would be left out as too short, all at one level: the defaults align on steps and keep
+    them; an episodes axis stops with the bias named, unless min_fraction is set, which reports it."""
+    rng = np.random.default_rng(0)
+    for seed in range(3):
+        _write_monitor(tmp_path / "runs" / "lr=0.001" / f"seed{seed}", [200] * 10, list(rng.uniform(150, 200, 10)))
+        _write_monitor(tmp_path / "runs" / "lr=0.0001" / f"seed{seed}", [20] * 100, list(rng.uniform(15, 25, 100)))
+    report = _monitor_report(tmp_path, monkeypatch)
     runs = pd.read_csv(report("default") / "runs.csv")
     assert len(runs) == 6 and ("skipped" not in runs or runs["skipped"].isna().all())
     with pytest.raises(SystemExit) as stopped:
@@ -376,15 +384,7 @@ def test_runs_of_different_budgets_say_what_was_cut_and_a_short_one_keeps_its_se
         _write_monitor(tmp_path / "runs" / "lr=0.001" / f"seed{seed}", [200] * (steps // 200), [150.0] * (steps // 200))
     for seed, steps in ((0, 3000), (1, 3000), (2, 1000)):
         _write_monitor(tmp_path / "runs" / "lr=0.0001" / f"seed{seed}", [20] * (steps // 20), [20.0] * (steps // 20))
-    store = f"mlflow.tracking_uri=sqlite:///{tmp_path / 'mlruns' / 'mlflow.db'}"
-    source = ["source.kind=monitor", f"source.path={tmp_path / 'runs'}", "source.import_runs=false", store]
-    source.append("source.pattern='lr=(?P<lr>[^/]+)/seed(?P<seed>\\d+)$'")
-
-    def report(out: str, *overrides: str) -> Path:
-        monkeypatch.setattr(sys, "argv", ["src.report", *source, *overrides, f"out={tmp_path / out}"])
-        report_command.main()
-        return tmp_path / out / "report"
-
+    report = _monitor_report(tmp_path, monkeypatch)
     with pytest.raises(SystemExit) as stopped:
         report("default")
     said = str(stopped.value)
