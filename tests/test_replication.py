@@ -347,6 +347,50 @@ def test_the_seeds_document_checks_the_coverage_of_each_sets_cis():
             assert f"| {factor}: each level − the most stable, {label} (95 % CIs) | 2 | " in text
 
 
+@given(st.integers(2, 30).flatmap(lambda m: st.tuples(st.just(m), st.integers(1, m))), st.integers(0, 2**32 - 1))
+def test_subset_counts_draw_each_seed_at_most_once(m_and_size, seed):
+    from src.documents.seeds_needed import subset_counts
+
+    m, size = m_and_size
+    counts = subset_counts(m, size, 20, np.random.default_rng(seed))
+    assert counts.shape == (20, m) and set(np.unique(counts)) <= {0.0, 1.0} and (counts.sum(axis=1) == size).all()
+
+
+def test_a_draw_of_ones_and_zeros_gives_the_verdicts_of_its_seeds_alone():
+    """The calibration's truth evaluates random sets of seeds as draws of the whole panel (counts 1 and 0): each
+    verdict, estimate and p equals the verdict on a panel of those seeds alone."""
+    from src.documents.seeds_needed import subset_counts
+
+    jobs = _grid(1.0, 9, np.random.default_rng(6))
+    full = Panel.from_jobs(jobs, 0.0, 200.0)
+    counts = subset_counts(9, 5, 4, np.random.default_rng(0))
+    drawn = {v.key: v for v in paper_claims(full, counts)}
+    for row, chosen in enumerate(counts):
+        alone = Panel.from_jobs(jobs[jobs["seed"].isin(full.seeds[chosen > 0])], 0.0, 200.0)
+        for v in paper_claims(alone, alone.observed()):
+            assert drawn[v.key].outcome[row] == v.outcome[0], v.key
+            assert drawn[v.key].estimate[row] == pytest.approx(v.estimate[0], rel=1e-9, abs=1e-12), v.key
+            assert drawn[v.key].p[row] == pytest.approx(v.p[0], rel=1e-6, abs=1e-12), v.key
+
+
+def test_the_seeds_document_checks_the_calibration_of_the_predictions():
+    """A grid whose effect every set of 4 seeds finds: each set predicts a replication near 1, and the truth (random
+    sets of 4 of the 12 seeds) is near 1 too; the table has a row per decided verdict."""
+    from src.documents.seeds_needed import calibration_section
+
+    jobs = _grid(3.0, 12, np.random.default_rng(4))
+    lines = calibration_section("50", jobs, 4, subsets=50)
+    text = "\n".join(lines)
+    assert text.startswith("### 50 episodes: are the predictions from 4 seeds calibrated?")
+    rows = [line for line in lines if line.startswith("| claim")]
+    assert rows and all(" of 3 | " in row for row in rows)
+    for row in rows:
+        mean, true, gap = (float(cell.split()[0]) for cell in row.strip("|").split("|")[2:5])
+        assert 0 <= mean <= 1 and 0 <= true <= 1 and gap == pytest.approx(mean - true, abs=0.011)
+    decided = sum(abs(float(row.strip("|").split("|")[4])) <= 0.1 for row in rows)
+    assert f"Within ±0.1: {decided} of {len(rows)} verdicts." in text
+
+
 @pytest.mark.parametrize(
     ("seed_sd", "margin", "alpha", "power", "seeds"),  # statsmodels 0.15's TTestPower().solve_power, rounded up
     [

@@ -20,7 +20,7 @@ from scipy import stats
 
 from src.analysis.markdown import replication_cell, seeds_text
 from src.analysis.panel import Panel
-from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, reliability
+from src.analysis.replication import SEEDS_GRID, TARGETS, Reliability, outcomes, reliability
 from src.analysis.sequential import Plan, decide_jobs, sequential_section
 from src.analysis.verdicts import (
     CLAIM_1,
@@ -52,6 +52,8 @@ from src.tracking.provenance import PROJECT_ROOT
 from src.tracking.run_schema import RunKind, runs_filter
 
 HEADLINES = (CLAIM_1, CLAIM_2)
+SUBSETS = 400  # random sets of a set's size of all the seeds: the true replication probability of each verdict
+CALIBRATED = 0.1  # a verdict's predictions are calibrated where their mean is within this of the truth
 AUTO = ["seeds=auto"]  # the grid at 50 episodes with seeds added until decided (conf/seeds/auto.yaml)
 
 
@@ -115,6 +117,54 @@ def grid_section(name: str, jobs: pd.DataFrame, size: int) -> tuple[list[str], d
         summary.setdefault(key, {"outcome": "n/a", "agree": 0, "sets": len(sets[size])})
         summary[key] |= {"first": r.outcome, "needed": {t: r.needed[t] for t in TARGETS}}
     return [*lines, ""], summary
+
+
+def subset_counts(m: int, size: int, subsets: int, rng: np.random.Generator) -> np.ndarray:
+    """(subsets, m) draws of ``size`` of the m seeds without replacement, as counts of ones and zeros."""
+    counts = np.zeros((subsets, m))
+    for row in counts:
+        row[rng.choice(m, size, replace=False)] = 1.0
+    return counts
+
+
+def calibration_section(name: str, jobs: pd.DataFrame, size: int, subsets: int = SUBSETS) -> list[str]:
+    """Whether the predicted replication from ``size`` seeds is calibrated. Each disjoint set of ``size`` seeds
+    that decides a verdict predicts P(the same verdict from ``size`` new seeds); the truth is that verdict's share
+    among ``subsets`` random sets of ``size`` of all the seeds (all the seeds standing in for the population).
+    A verdict's predictions are calibrated where their mean over the sets is within ±``CALIBRATED`` of the truth."""
+    full = Panel.from_jobs(jobs, 0.0, 200.0)
+    (truth,) = outcomes(full, paper_claims, [subset_counts(full.n_seeds, size, subsets, np.random.default_rng(0))])
+    sets = seed_sets(jobs, size)
+    found: dict[str, list[tuple[float, float]]] = {}
+    for k, jobs_of_set in enumerate(sets):
+        for r in reliability(Panel.from_jobs(jobs_of_set, 0.0, 200.0), paper_claims, seeds_grid=(size,), seed=k):
+            if not (r.verdict.descriptive or r.no_evidence):
+                found.setdefault(r.verdict.key, []).append(
+                    (r.replication, float(np.mean(truth[r.verdict.key] == r.outcome)))
+                )
+    lines = [
+        f"### {name} episodes: are the predictions from {size} seeds calibrated?",
+        "",
+        f"Each of the {len(sets)} disjoint sets of {size} seeds that decides a verdict (rejects, or finds it "
+        f"equivalent) predicts the probability that {size} new seeds give the same verdict. The truth: that "
+        f"verdict's share among {subsets} random sets of {size} of the {full.n_seeds} seeds (standard error at most "
+        f"{0.5 / np.sqrt(subsets):.3f}). A prediction is calibrated where, over the sets, its mean meets the truth's.",
+        "",
+        f"| verdict | sets deciding it | predicted P(same) at {size}: mean (range) | true P(same) at {size} | "
+        "predicted − true |",
+        "|---|---|---|---|---|",
+    ]
+    agree = 0
+    for key, pairs in found.items():
+        predicted, true = np.array(pairs).T
+        gap = predicted.mean() - true.mean()
+        agree += abs(gap) <= CALIBRATED
+        lines.append(
+            f"| {key} | {len(pairs)} of {len(sets)} | {predicted.mean():.2f} ({predicted.min():.2f}–"
+            f"{predicted.max():.2f}) | {true.mean():.2f} | {gap:+.2f} |"
+        )
+    lines += ["", f"Within ±{CALIBRATED:g}: {agree} of {len(found)} verdicts.", ""]
+    return lines
 
 
 def coverage_section(name: str, jobs: pd.DataFrame, size: int) -> list[str]:
@@ -335,7 +385,8 @@ def generate(
     sections, summaries = [], {}
     for name in [n for n in sweeps if n.startswith("DDQN")]:
         text, summaries[name.split()[1]] = grid_section(name.split()[1], jobs[name], size)
-        sections += [*text, *coverage_section(name.split()[1], jobs[name], size)]
+        calibration = calibration_section(name.split()[1], jobs[name], size)
+        sections += [*text, *calibration, *coverage_section(name.split()[1], jobs[name], size)]
     dqn: dict[str, dict] = {}
     if {"DDQN 300", "DQN 300"} <= set(jobs):
         text, dqn = dqn_section(jobs["DDQN 300"], jobs["DQN 300"], seeds, size)
