@@ -157,7 +157,7 @@ def calibration_section(name: str, jobs: pd.DataFrame, size: int, subsets: int =
     agree = 0
     for key, pairs in found.items():
         predicted, true = np.array(pairs).T
-        gap = predicted.mean() - true.mean()
+        gap = round(predicted.mean() - true.mean(), 2) + 0.0  # + 0.0: no "-0.00"
         agree += abs(gap) <= CALIBRATED
         lines.append(
             f"| {key} | {len(pairs)} of {len(sets)} | {predicted.mean():.2f} ({predicted.min():.2f}–"
