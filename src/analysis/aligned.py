@@ -28,7 +28,7 @@ from src.analysis import metrics
 from src.analysis.figures import EPISODES, CurveAxis
 from src.analysis.replication import Reliability
 from src.analysis.report_files import write_outputs
-from src.analysis.tables import analyze
+from src.analysis.tables import SKIPPED_COLUMNS, analyze
 from src.analysis.verdicts import MARGINS
 from src.config.check import env_presets
 from src.engine.envs import return_bounds
@@ -138,7 +138,7 @@ def align(curves: Curves, axis: str = "episodes", points: int | None = None, min
             }
             for run, reason in reasons.items()
         ],
-        columns=["run", "setup", "seed", "points", "last_step", "reason", *settings],
+        columns=[*SKIPPED_COLUMNS, *settings],
     )
     return Aligned(jobs, skipped, note, x)
 

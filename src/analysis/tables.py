@@ -103,7 +103,7 @@ def assess(
     return reliability(Panel.from_jobs(jobs, r_min, r_max), verdicts, seed=seed)
 
 
-SKIPPED_COLUMNS = ("run", "setup", "seed", "points", "last_step", "reason")
+SKIPPED_COLUMNS = ("run", "setup", "seed", "points", "last_step", "reason")  # a left-out run's row, then its settings
 
 
 def run_table(

@@ -52,7 +52,7 @@ from src.tracking.provenance import PROJECT_ROOT
 from src.tracking.run_schema import RunKind, runs_filter
 
 HEADLINES = (CLAIM_1, CLAIM_2)
-SUBSETS = 400  # random sets of a set's size of all the seeds: the true replication probability of each verdict
+SUBSETS = 400  # random sets of the seeds that give each verdict's true replication probability (calibration)
 CALIBRATED = 0.1  # a verdict's predictions are calibrated where their mean is within this of the truth
 AUTO = ["seeds=auto"]  # the grid at 50 episodes with seeds added until decided (conf/seeds/auto.yaml)
 
