@@ -13,6 +13,7 @@ from mlflow.tracking import MlflowClient
 
 from hydra_plugins.ddqn_stability.seeds_sweeper import SeedsSweeper
 from src.analysis.sequential import Plan, plan_of
+from src.tracking.run_schema import slug
 from tests.conftest import CONF
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,7 +75,7 @@ def test_seeds_auto_batches_share_one_sweep_resume_and_run_on_ray(tmp_path):
     assert sorted({int(r.data.params["seed"]) for r in jobs}) == list(range(3 * looks))
 
     verdicts = pd.read_csv(tmp_path / "auto" / "report" / "verdicts.csv")
-    assert {"sequential", "decided_at_seeds", "sequential_method"} <= set(verdicts.columns)
+    assert {"sequential", "decided_at_seeds", "sequential_method", "stagewise_p", "median_unbiased"} <= set(verdicts)
     decided = verdicts.dropna(subset=["decided_at_seeds"])
     assert set(decided["decided_at_seeds"]) <= {3, 6, 9} and (decided["sequential"] != "open").all()
     assert (verdicts.loc[verdicts["decided_at_seeds"].isna(), "sequential"].dropna() == "open").all()
@@ -86,6 +87,11 @@ def test_seeds_auto_batches_share_one_sweep_resume_and_run_on_ray(tmp_path):
         assert "open at the cap (9 seeds)" in text
     metrics = sweep.data.metrics
     assert any(k.startswith(("decided_at_seeds/", "open/")) for k in metrics)
+    parts = verdicts.dropna(subset=["median_unbiased"])  # the parts with a test (df >= 1), claims have none
+    assert len(parts) and parts["stagewise_p"].between(0, 1).all()
+    for _, row in parts.iterrows():
+        assert metrics[f"median_unbiased/{slug(row['verdict'])}"] == pytest.approx(row["median_unbiased"])
+        assert metrics[f"stagewise_p/{slug(row['verdict'])}"] == pytest.approx(row["stagewise_p"])
 
     again = run(tmp_path, uri)  # a rerun: the same looks, nothing trained again, the same decisions
     assert again.count("0 to train") == looks and "agents training" not in again

@@ -4,6 +4,8 @@ decisions on hand-made panels, and their error rates by simulation, futility sto
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from scipy import stats
 
 from src.analysis.panel import Panel
@@ -12,6 +14,7 @@ from src.analysis.sequential import (
     OPEN,
     Decision,
     Plan,
+    after_stopping,
     boundaries,
     claim_looks,
     decide,
@@ -20,6 +23,8 @@ from src.analysis.sequential import (
     nominal_levels,
     repeated_bounds,
     spent,
+    stagewise_at,
+    stagewise_tail,
 )
 from src.analysis.verdicts import BATCH, CAPACITY, CLAIM_1, paper_claims
 
@@ -69,6 +74,77 @@ def test_one_sided_boundaries_spend_their_alpha_on_one_side():
     )
     with pytest.raises(ValueError, match="1 or 2 sides"):
         boundaries(0.05, (1.0,), "pocock", sides=3)
+
+
+def test_the_stagewise_p_at_a_boundary_is_the_alpha_spent_by_that_look():
+    fractions = Plan().fractions
+    for spending in ("pocock", "obrien_fleming"):
+        c = boundaries(0.025, fractions, spending, sides=1)
+        for look in (0, 3, 9):
+            assert stagewise_tail(0.025, fractions, spending, look, c[look]) == pytest.approx(
+                spent(0.025, np.array(fractions), spending)[look], rel=1e-6
+            )
+
+
+def test_the_stagewise_tail_of_two_looks_by_the_bivariate_normal():
+    # looks at t = 1/2, 1: Z_1, Z_2 jointly normal with correlation sqrt(1/2), means drift sqrt(t); stopped at the
+    # second look with z: P(Z_1 >= c_1) + P(Z_1 < c_1, Z_2 >= z)
+    fractions, rho = (0.5, 1.0), np.sqrt(0.5)
+    c1 = boundaries(0.025, fractions, "pocock", sides=1)[0]
+    for drift, z in ((0.0, 1.2), (0.0, 2.5), (2.0, 1.2), (-1.0, 0.3)):
+        a, b = c1 - drift * np.sqrt(0.5), z - drift
+        both_below = stats.multivariate_normal([0, 0], [[1, rho], [rho, 1]]).cdf([a, b])
+        hand = stats.norm.sf(a) + stats.norm.cdf(a) - both_below
+        assert stagewise_tail(0.025, fractions, "pocock", 1, z, drift) == pytest.approx(hand, abs=1e-6)
+
+
+def test_after_stopping_at_the_first_look_is_the_fixed_sample_test():
+    p, median = after_stopping(0.5, 0.2, 9, 0, Plan(), 0.025)
+    assert p == pytest.approx(stats.t.sf(2.5, 9)) and median == pytest.approx(0.5)
+    assert np.isnan(after_stopping(0.5, 0.2, 0, 3, Plan(), 0.025)).all()  # no df, no test
+    # later looks: a p above the fixed one (earlier looks spent some alpha), an effect drawn towards 0
+    p, median = after_stopping(0.5, 0.2, 9, 5, Plan(), 0.025)
+    assert stats.t.sf(2.5, 9) < p < 0.05 and 0.4 < median < 0.5
+    assert stagewise_at(median, 0.5, 0.2, 9, 5, Plan(), 0.025) == pytest.approx(0.5)
+
+
+@given(
+    look=st.integers(0, 9),
+    estimate=st.floats(-1.0, 2.0),
+    step=st.floats(0.01, 1.0),
+    df=st.integers(2, 99),
+    spending=st.sampled_from(["pocock", "obrien_fleming", "bonferroni"]),
+)
+def test_a_larger_estimate_has_a_smaller_stagewise_p_and_a_larger_median_unbiased_effect(
+    look, estimate, step, df, spending
+):
+    plan = Plan(spending=spending)
+    p, median = after_stopping(estimate, 0.2, df, look, plan, 0.025)
+    p_more, median_more = after_stopping(estimate + step, 0.2, df, look, plan, 0.025)
+    assert 0 <= p_more <= p <= 1 and median_more > median
+
+
+@pytest.mark.parametrize("spending", ["pocock", "obrien_fleming"])
+def test_after_stopping_the_p_is_uniform_and_the_estimate_median_unbiased(spending):
+    # Brownian motion with drift d at the plan's looks, stopped where the one-sided boundary is crossed, else at
+    # the cap: the stage-wise tail at the true d is uniform (at d = 0 it is the p-value), so P(median-unbiased
+    # effect >= d) = P(tail <= 1/2) = 1/2; the naive estimate is biased away from 0 once early stops are common
+    plan, replicates = Plan(spending=spending), 20000
+    t, c = np.array(plan.fractions), np.array(boundaries(0.025, plan.fractions, spending, sides=1))
+    rng = np.random.default_rng(3)
+    for drift in (0.0, 2.0, 3.5):
+        steps = np.diff(t, prepend=0.0)
+        z_path = np.cumsum(rng.standard_normal((replicates, len(t))) * np.sqrt(steps) + drift * steps, 1) / np.sqrt(t)
+        crossed = z_path >= c
+        look = np.where(crossed.any(1), crossed.argmax(1), len(t) - 1)
+        z = z_path[np.arange(replicates), look]
+        tail = np.empty(replicates)
+        for k in np.unique(look):
+            tail[look == k] = stagewise_tail(0.025, plan.fractions, spending, k, z[look == k], drift)
+        for u in (0.025, 0.1, 0.5, 0.9):
+            assert np.mean(tail <= u) == pytest.approx(u, abs=4 * np.sqrt(u * (1 - u) / replicates))
+        if drift == 3.5:
+            assert np.mean(z / np.sqrt(t[look]) > drift) > 0.55  # the naive estimate: not median-unbiased
 
 
 def test_plan_checks_its_keys():
@@ -211,7 +287,7 @@ def test_the_report_columns_and_section():
     decisions = [
         Decision(CLAIM_1, "supported", 20, 0.1, np.nan, np.nan, "its parts"),
         Decision(CLAIM_2, OPEN, None, -0.01, np.nan, np.nan, "its parts"),
-        Decision(key, "10 more stable", 30, 0.02, 0.01, 0.03, "A"),
+        Decision(key, "10 more stable", 30, 0.02, 0.01, 0.03, "A", 0.01, 0.004, 0.0185),
         Decision(waiting, OPEN, None, 0.004, -0.001, 0.012, "A", 0.01),
     ]
     out = sequential_columns(table, decisions)
@@ -224,7 +300,8 @@ def test_the_report_columns_and_section():
     assert f"| {CLAIM_2} | open at the cap (40 seeds): 1 part open, none against | – |" in text
     reason = "its bounds contain 0 (no effect shown) and reach beyond ±0.01 (no equivalence)"
     assert f"| {waiting} | open at the cap (40 seeds): {reason} | – | 0.0040 | [-0.0010, 0.0120] |" in text
-    assert f"| {key} | 10 more stable | 30 | 0.0200 | [0.0100, 0.0300] |" in text
+    assert f"| {key} | 10 more stable | 30 | 0.0200 | [0.0100, 0.0300] | 0.0185 | 0.004 |" in text
+    assert list(out["median_unbiased"].isna()) == [True, True, False, True] and out["stagewise_p"][2] == 0.004
     assert "the cap of 40 seeds was reached" in text
     assert "open at 30 seeds" in "\n".join(sequential_section(decisions, Plan(batch=10, cap=40), 30))
 
@@ -249,3 +326,16 @@ def test_the_seeds_auto_document_replays_orders_against_the_full_verdicts():
     simulated = "\n".join(simulation_section(np.random.default_rng(0), replicates=4000))
     worst = [line for line in simulated.splitlines() if line.startswith("| false claim, least favourable")]
     assert len(worst) == 3 and all(float(line.split(" | ")[2]) <= 0.025 + 3 * 0.0025 for line in worst)
+    # after stopping: the median-unbiased estimate removes the naive one's bias where the claim's own looks stop
+    from src.documents.seeds_auto import after_replay_section, after_simulation_section
+
+    after = "\n".join(after_simulation_section(np.random.default_rng(1), replicates=2000)).splitlines()
+    at_margin = [line.split(" | ") for line in after if line.startswith("| true claim, least favourable")]
+    assert len(at_margin) == 3
+    for cells in at_margin:
+        naive, median = (float(cells[k].rstrip("%")) / 100 for k in (2, 3))
+        assert naive > 0.55 and abs(median - 0.5) < 0.05
+    nulls = [line.split(" | ") for line in after if line.startswith("| no effect anywhere")]
+    assert len(nulls) == 3 and all(float(cells[4]) <= 0.025 + 3 * 0.0035 for cells in nulls)
+    replayed = "\n".join(after_replay_section("50", panel, orders))
+    assert f"| {key} |" in replayed and f"| {CLAIM_2} |" not in replayed  # parts only

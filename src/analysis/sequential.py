@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, stats
+from scipy import optimize, special, stats
 
 from src.analysis.panel import Panel
 from src.analysis.verdicts import CLAIM_1, CLAIM_2, EQUIVALENT, MARGINS, paper_claims
@@ -115,32 +115,106 @@ def _continuation(z: float, t: float, sides: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=256)
+def _design(alpha: float, fractions: tuple[float, ...], spending: str, sides: int) -> tuple[tuple[float, ...], tuple]:
+    """A group-sequential test's z boundaries (``boundaries``) and, at each look, the grid x of S_k's continuation
+    region with S_k's null density there times the quadrature weights (no exit at any look up to k)."""
+    t = np.asarray(fractions, dtype=np.float64)
+    if len(t) == 0 or np.any(np.diff(t) <= 0) or t[0] <= 0 or not math.isclose(t[-1], 1.0):
+        raise ValueError(f"information fractions must increase to 1, got {fractions}")
+    if sides not in (1, 2):
+        raise ValueError(f"a boundary has 1 or 2 sides, got {sides}")
+    increments = None if spending == "bonferroni" else np.diff(spent(alpha, t, spending), prepend=0.0)
+    c: list[float] = []
+    paths: list[tuple[np.ndarray, np.ndarray]] = []
+    for k in range(len(t)):
+        if increments is None:
+            z = float(stats.norm.isf(alpha / (sides * len(t))))
+        elif k == 0:
+            z = float(stats.norm.isf(increments[0] / sides))
+        else:
+            gap = (t[k], *paths[-1], np.sqrt(t[k] - t[k - 1]), increments[k], sides)
+            z = optimize.brentq(_exit_gap, 1e-6, 40.0, args=gap, xtol=1e-10)
+        y = _continuation(z, t[k], sides)
+        if k == 0:
+            f = stats.norm.pdf(y, scale=np.sqrt(t[0]))
+        else:
+            (x, f), sigma = paths[-1], np.sqrt(t[k] - t[k - 1])
+            f = (stats.norm.pdf((y[:, None] - x[None, :]) / sigma) / sigma) @ f
+        c.append(float(z))
+        paths.append((y, f * _simpson(GRID) * (y[1] - y[0])))
+    return tuple(c), tuple(paths)
+
+
 def boundaries(alpha: float, fractions: tuple[float, ...], spending: str, sides: int = 2) -> tuple[float, ...]:
     """z boundaries c_1..c_K of a group-sequential test at information fractions ``fractions`` (increasing, the
     last 1): P(Z_j < c_j for j < k, Z_k >= c_k) = spent(t_k) - spent(t_{k-1}) under the null (two-sided: |Z_j|),
     where Z_k = S_k / sqrt(t_k) and S is Brownian motion (independent increments: the canonical joint
     distribution). Bonferroni: c_k = z_{alpha / sides K}. Computed by numerical integration over the continuation
     region (Armitage, McPherson and Rowe 1969; Jennison and Turnbull 2000, ch. 19), Simpson's rule."""
-    t = np.asarray(fractions, dtype=np.float64)
-    if len(t) == 0 or np.any(np.diff(t) <= 0) or t[0] <= 0 or not math.isclose(t[-1], 1.0):
-        raise ValueError(f"information fractions must increase to 1, got {fractions}")
-    if sides not in (1, 2):
-        raise ValueError(f"a boundary has 1 or 2 sides, got {sides}")
-    if spending == "bonferroni":
-        return (float(stats.norm.isf(alpha / (sides * len(t)))),) * len(t)
-    increments = np.diff(spent(alpha, t, spending), prepend=0.0)
-    c = [float(stats.norm.isf(increments[0] / sides))]
-    x = _continuation(c[0], t[0], sides)
-    f = stats.norm.pdf(x, scale=np.sqrt(t[0])) * _simpson(GRID) * (x[1] - x[0])  # density x quadrature weight
-    for k in range(1, len(t)):
-        sigma = np.sqrt(t[k] - t[k - 1])
-        gap = (t[k], x, f, sigma, increments[k], sides)
-        z = optimize.brentq(_exit_gap, 1e-6, 40.0, args=gap, xtol=1e-10)
-        c.append(float(z))
-        y = _continuation(z, t[k], sides)
-        f = (stats.norm.pdf((y[:, None] - x[None, :]) / sigma) / sigma) @ f * _simpson(GRID) * (y[1] - y[0])
-        x = y
-    return tuple(c)
+    return _design(alpha, tuple(fractions), spending, sides)[0]
+
+
+def stagewise_tail(alpha: float, fractions: tuple[float, ...], spending: str, look: int, z, drift=0.0):
+    """P_drift((K, Z_K) >= (look, z)) in the stage-wise ordering of the one-sided test (``boundaries``, sides=1)
+    stopped at ``look`` (0-based) with Z = ``z``: an exit at an earlier look, or no exit before ``look`` and
+    Z_look >= z (Jennison and Turnbull 2000, 8.4). S has drift ``drift`` per unit information fraction
+    (E Z_k = drift sqrt t_k); the null densities are reweighted by the likelihood ratio exp(drift S - drift^2 t / 2).
+    The looks after ``look`` do not enter, and neither does any other stop (non-binding). ``z`` and ``drift``
+    broadcast; a float for scalars."""
+    c, paths = _design(alpha, tuple(fractions), spending, 1)
+    t = fractions
+    z, drift = np.asarray(z, dtype=np.float64), np.asarray(drift, dtype=np.float64)
+
+    def beyond(j: int, bound: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """P_d(no exit before look j, S_j >= bound)."""
+        if j == 0:
+            return special.ndtr((d * t[0] - bound) / np.sqrt(t[0]))
+        x, f = (a[(slice(None), *([None] * np.ndim(bound * d)))] for a in paths[j - 1])
+        step = t[j] - t[j - 1]
+        weight = f * np.exp(d * x - d**2 * t[j - 1] / 2)
+        return np.sum(weight * special.ndtr((x + d * step - bound) / np.sqrt(step)), axis=0)
+
+    exits = sum((beyond(j, np.asarray(c[j] * np.sqrt(t[j])), drift) for j in range(look)), np.zeros(drift.shape))
+    total = exits + beyond(look, z * np.sqrt(t[look]), drift)
+    return float(total) if total.ndim == 0 else total
+
+
+def _standardized(estimate, se, df) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Whether each look's statistic has a test (df >= 1, se > 0), its t statistic on the z scale (z = Phi^-1 of
+    its t distribution's cdf, as the boundaries' nominal levels take it), and the effect per unit of z: se x t / z."""
+    estimate, se, df = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (estimate, se, df)))
+    valid = (df >= 1) & (se > 0) & np.isfinite(estimate)
+    df, se = np.where(valid, df, 1.0), np.where(valid, se, 1.0)
+    ratio = np.where(valid, estimate, 0.0) / se
+    z = stats.norm.isf(stats.t.sf(ratio, df))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = se * np.where(np.abs(z) > 1e-9, ratio / z, stats.norm.pdf(0) / stats.t.pdf(0, df))
+    return valid, z, scale
+
+
+def stagewise_at(effect, estimate, se, df, look: int, plan: Plan, alpha: float) -> np.ndarray:
+    """P_effect(an outcome at or beyond the observed one) in the stage-wise ordering (``stagewise_tail``) of an
+    effect's one-sided test at ``alpha`` that it is above 0 (``repeated_bounds``' lower bound), the looks stopped at
+    ``look`` (0-based) with this estimate, standard error and df (``_standardized``): an effect is a drift of
+    effect / (scale sqrt t_look). At effect 0 this is the stage-wise p-value. Arrays broadcast; NaN below 1 df."""
+    valid, z, scale = _standardized(estimate, se, df)
+    drift = np.asarray(effect) / (scale * np.sqrt(plan.fractions[look]))
+    return np.where(valid, stagewise_tail(alpha, plan.fractions, plan.spending, look, z, drift), np.nan)
+
+
+def after_stopping(estimate: float, se: float, df: float, look: int, plan: Plan, alpha: float) -> tuple[float, float]:
+    """Inference on one effect after the looks stopped at ``look`` (0-based), for its one-sided test at ``alpha``
+    that it is above 0: the stage-wise ordering p-value, and the median-unbiased estimate, the effect under which
+    the observation is the ordering's median (``stagewise_at`` = 0.5; Jennison and Turnbull 2000, 8.4-8.5). At
+    the first look they are the fixed-sample one-sided p and the estimate. (NaN, NaN) below 1 df."""
+    valid, z, scale = (float(a) for a in _standardized(estimate, se, df))
+    if not valid:
+        return math.nan, math.nan
+    design = (alpha, plan.fractions, plan.spending, look, z)
+    t = plan.fractions[look]
+    naive, reach = z / np.sqrt(t), 12 / np.sqrt(t)  # E Z_look = z at the naive drift; the median is a few SDs away
+    drift = optimize.brentq(lambda d: stagewise_tail(*design, d) - 0.5, naive - reach, naive + reach)
+    return stagewise_tail(*design), float(drift * np.sqrt(t) * scale)
 
 
 def nominal_levels(alpha: float, fractions: Sequence[float], spending: str, sides: int = 2) -> np.ndarray:
@@ -151,7 +225,8 @@ def nominal_levels(alpha: float, fractions: Sequence[float], spending: str, side
 @dataclass(frozen=True)
 class Decision:
     """A verdict of the sequential looks: its outcome once decided (else OPEN), the seeds it took, and its effect
-    with the repeated confidence bounds at that look (at the last look while open)."""
+    with the repeated confidence bounds at that look (at the last look while open); after stopping, its stage-wise
+    p-value and median-unbiased effect (``after_stopping``; a claim has its parts' largest p and no effect)."""
 
     key: str
     outcome: str
@@ -161,6 +236,8 @@ class Decision:
     high: float
     method: str
     margin: float = math.nan  # a part's equivalence margin
+    p: float = math.nan  # stage-wise one-sided p, in the direction of the outcome (against: below 0; else above)
+    median_unbiased: float = math.nan
 
     @property
     def decided(self) -> bool:
@@ -230,40 +307,64 @@ def claim_looks(
 
 
 def sequential_table(
-    panel: Panel, plan: Plan, orders: np.ndarray, margins: Mapping[str, float] = MARGINS
+    panel: Panel, plan: Plan, orders: np.ndarray, margins: Mapping[str, float] = MARGINS, after: bool = True
 ) -> pd.DataFrame:
     """``seeds=auto`` replayed on each order of the panel's seeds (R, m): one row per order and claim or part,
-    with its outcome, the seeds at its decision (0 while open), its estimate and repeated bounds there (at the last
-    look while open), a part's margin, and the seeds at which the sweep stops (both claims decided, or every look
-    made). A part decided after the sweep stopped stays open: its claim no longer needed it."""
+    with its outcome, the seeds at its decision (0 while open), a part's estimate and repeated bounds there (at the
+    look where the sweep stopped while open), its margin, and the seeds at which the sweep stops (both claims
+    decided, or every look made). A part decided after the sweep stopped stays open: its claim no longer needed
+    it. With ``after``, each part's inference after stopping (``after_stopping``) at that look: ``p_stagewise``
+    and ``median_unbiased``, of its test against 0 in the direction of its outcome (against: below 0; else above
+    0); a claim's p is its parts' largest (the intersection-union test's)."""
     looks = min(orders.shape[1], plan.cap) // plan.batch
     columns = ["order", "key", "outcome", "seeds", "estimate", "low", "high", "margin", "stopped"]
+    columns += ["p_stagewise", "median_unbiased"] if after else []
     if looks == 0:
         return pd.DataFrame(columns=columns)
     found = paper_claims(panel, look_counts(orders, plan, looks), dict(margins))
-    rows: list[pd.DataFrame] = []
-    claim_at = []
+    claims = []
     for claim, (prefix, more, less) in CLAIMS.items():
         parts = [v for v in found if v.key.startswith(prefix) and v.se is not None]
-        if not parts:
-            continue
-        arrays = [(v.estimate.reshape(-1, looks), v.se.reshape(-1, looks), v.df.reshape(-1, looks)) for v in parts]
-        code, first, outcome, at = claim_looks([(*a, v.margin) for a, v in zip(arrays, parts, strict=True)], plan)
-        bounds = [repeated_bounds(*a, plan, plan.alpha / 2, plan.alpha / 2 / len(parts)) for a in arrays]
+        if parts:
+            arrays = [(v.estimate.reshape(-1, looks), v.se.reshape(-1, looks), v.df.reshape(-1, looks)) for v in parts]
+            decided = claim_looks([(*a, v.margin) for a, v in zip(arrays, parts, strict=True)], plan)
+            claims.append((claim, (more, less), parts, arrays, decided))
+    at = [decided[3] for *_, decided in claims]
+    stop = np.where(np.min(at, axis=0) >= 0, np.max(at, axis=0), looks - 1)
+    rows: list[pd.DataFrame] = []
+    for claim, (more, less), parts, arrays, (code, first, outcome, claim_at) in claims:
+        code = np.where((first >= 0) & (first <= stop), code, 0)  # decided after the stop: never seen
+        look = np.where(code > 0, first, stop)
         labels = np.array([OPEN, more, less, EQUIVALENT])
-        estimates = [_at(a[0], look) for a, look in zip(arrays, first, strict=True)]
-        claim_at.append(at)
+        part_rows = []
+        for v, c, k, (estimate, se, df) in zip(parts, code, look, arrays, strict=True):
+            low, high = repeated_bounds(estimate, se, df, plan, plan.alpha / 2, plan.alpha / 2 / len(parts))
+            part = _rows(v.key, labels[c], np.where(c > 0, k, -1), plan.batch, _at(estimate, k), _at(low, k),
+                         _at(high, k)).assign(margin=v.margin)  # fmt: skip
+            if after:
+                inferred = [
+                    _after(e, s, d, j, plan, len(parts), against=o == 2)
+                    for e, s, d, j, o in zip(_at(estimate, k), _at(se, k), _at(df, k), k, c, strict=True)
+                ]
+                part[["p_stagewise", "median_unbiased"]] = np.array(inferred, dtype=np.float64).reshape(-1, 2)
+            part_rows.append(part)
         claim_outcome = np.array([OPEN, "supported", "not supported"])[outcome]
-        rows.append(_rows(claim, claim_outcome, at, plan.batch, np.min(estimates, 0)))
-        for v, c, look, estimate, (low, high) in zip(parts, code, first, estimates, bounds, strict=True):
-            part = _rows(v.key, labels[c], look, plan.batch, estimate, _at(low, look), _at(high, look))
-            rows.append(part.assign(margin=v.margin))
-    stop = np.where(np.min(claim_at, axis=0) >= 0, np.max(claim_at, axis=0), looks - 1)
+        head = _rows(claim, claim_outcome, claim_at, plan.batch, np.min([r["estimate"] for r in part_rows], 0))
+        if after:
+            head = head.assign(p_stagewise=np.max([r["p_stagewise"] for r in part_rows], 0), median_unbiased=np.nan)
+        rows += [head, *part_rows]
     table = pd.concat(rows, ignore_index=True)
     table["stopped"] = np.tile((stop + 1) * plan.batch, len(rows))
-    late = table["seeds"] > table["stopped"]  # decided after the sweep had stopped: never seen
-    table.loc[late, ["outcome", "seeds"]] = [OPEN, 0]
-    return table[columns]
+    return table.reindex(columns=columns)
+
+
+def _after(estimate: float, se: float, df: float, look: int, plan: Plan, parts: int, against: bool):
+    """``after_stopping`` of a part, in the direction of its outcome: a part decided against is the test of the
+    effect below 0 at the upper bounds' level (alpha / 2 / parts), mirrored; any other is the test above 0."""
+    if against:
+        p, median = after_stopping(-estimate, se, df, look, plan, plan.alpha / 2 / parts)
+        return p, -median
+    return after_stopping(estimate, se, df, look, plan, plan.alpha / 2)
 
 
 def _rows(key: str, outcome: np.ndarray, look: np.ndarray, batch: int, estimate, low=np.nan, high=np.nan):
@@ -284,7 +385,18 @@ def decide(panel: Panel, plan: Plan, margins: Mapping[str, float] = MARGINS) -> 
     ``2 batch`` ... seeds, up to the cap; an incomplete last batch waits): each claim, then its parts."""
     table = sequential_table(panel, plan, np.arange(panel.n_seeds)[None, :], margins)
     return [
-        Decision(r.key, r.outcome, int(r.seeds) or None, r.estimate, r.low, r.high, method(plan), r.margin)
+        Decision(
+            r.key,
+            r.outcome,
+            int(r.seeds) or None,
+            r.estimate,
+            r.low,
+            r.high,
+            method(plan),
+            r.margin,
+            r.p_stagewise,
+            r.median_unbiased,
+        )  # fmt: skip
         for r in table.itertuples()
     ]
 
@@ -311,7 +423,8 @@ def plan_of(sweeper: Mapping[str, Any]) -> Plan | None:
 
 def sequential_columns(table: pd.DataFrame, decisions: Sequence[Decision]) -> pd.DataFrame:
     """verdicts.csv with the sequential decisions beside the verdicts of the same key: ``sequential`` (the outcome,
-    or open), ``decided_at_seeds``, ``method``."""
+    or open), ``decided_at_seeds``, ``sequential_method``, and the inference after stopping: ``stagewise_p``,
+    ``median_unbiased``."""
     if not decisions:
         return table
     by_key = {d.key: d for d in decisions}
@@ -323,6 +436,8 @@ def sequential_columns(table: pd.DataFrame, decisions: Sequence[Decision]) -> pd
         sequential=[d.outcome if d else None for d in found],
         decided_at_seeds=pd.array([d.seeds if d else None for d in found], dtype="Int64"),
         sequential_method=[d.method if d else None for d in found],
+        stagewise_p=[d.p if d else None for d in found],
+        median_unbiased=[d.median_unbiased if d else None for d in found],
     )
 
 
@@ -350,13 +465,24 @@ def sequential_section(decisions: Sequence[Decision], plan: Plan, seeds: int) ->
         f"docs/seeds_auto.md). {seeds} seeds ran; the sweep stopped because {stopped}. A part that its claim no "
         "longer needed stays open.",
         "",
-        "| verdict | decided | at seeds | effect at the decision | repeated bounds |",
-        "|---|---|---|---|---|",
+        "After stopping, each part's effect at its decision (at the stop while open) is biased away from 0, since "
+        "a look stops where an estimate happens to be large. The *median-unbiased* effect corrects it, and the "
+        "*stage-wise p* is the one-sided p-value of the part's test in the direction of its outcome (against: "
+        "below 0; else above 0), a claim's being its parts' largest. Both order the outcomes by the look that "
+        "stopped, then by the statistic (Jennison and Turnbull 2000, 8.4-8.5), and equal the fixed-sample ones "
+        "at the first look. The verdicts above treat the seeds that ran as if their number had been fixed in "
+        "advance: they corroborate these and do not replace them.",
+        "",
+        "| verdict | decided | at seeds | effect at the decision | repeated bounds | median-unbiased effect | "
+        "stage-wise p |",
+        "|---|---|---|---|---|---|---|",
     ]
     for d in decisions:
         outcome = d.outcome if d.decided else open_text + _open_reason(d, decisions)
         bounds = f"[{d.low:.4f}, {d.high:.4f}]" if np.isfinite([d.low, d.high]).all() else "–"
-        lines.append(f"| {d.key} | {outcome} | {d.seeds or '–'} | {d.estimate:.4f} | {bounds} |")
+        median = f"{d.median_unbiased:.4f}" if np.isfinite(d.median_unbiased) else "–"
+        p = f"{d.p:.2g}" if np.isfinite(d.p) else "–"
+        lines.append(f"| {d.key} | {outcome} | {d.seeds or '–'} | {d.estimate:.4f} | {bounds} | {median} | {p} |")
     return [*lines, ""]
 
 

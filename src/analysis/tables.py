@@ -191,7 +191,8 @@ def diverged_left_out(
 def sweep_metrics(found: list[Reliability], decisions: Sequence[Decision] = ()) -> dict[str, float]:
     """The sweep run's metrics: each verdict's replication probability and the seeds it needs (MLflow keys), or for
     a test without evidence the seeds to find its margin (``seeds_to_find_margin_<power>/``); with ``seeds=auto``,
-    the seeds at which each verdict was decided (``decided_at_seeds/``), or 1 under ``open/``."""
+    the seeds at which each verdict was decided (``decided_at_seeds/``), or 1 under ``open/``, and its inference
+    after stopping (``stagewise_p/``, ``median_unbiased/``)."""
     values = {}
     for r in found:
         key = slug(r.verdict.key)
@@ -203,4 +204,6 @@ def sweep_metrics(found: list[Reliability], decisions: Sequence[Decision] = ()) 
                 values[f"{kind}_{target:g}/{key}"] = float(n)
     for d in decisions:
         values[f"decided_at_seeds/{slug(d.key)}" if d.decided else f"open/{slug(d.key)}"] = float(d.seeds or 1)
+        after = {"stagewise_p": d.p, "median_unbiased": d.median_unbiased}
+        values.update({f"{name}/{slug(d.key)}": float(v) for name, v in after.items() if np.isfinite(v)})
     return values

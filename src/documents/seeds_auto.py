@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from src.analysis.panel import Panel
-from src.analysis.sequential import CLAIMS, OPEN, SPENDINGS, Plan, claim_looks, sequential_table
+from src.analysis.sequential import CLAIMS, OPEN, SPENDINGS, Plan, claim_looks, sequential_table, stagewise_at
 from src.analysis.verdicts import MARGINS, NO_EVIDENCE, paper_claims
 from src.documents.common import SWEEPS, command_line, provenance, run_train, sweep_tables, write_document
 from src.tracking.connection import open_experiment
@@ -74,7 +74,7 @@ def replay_section(name: str, panel: Panel, orders: np.ndarray) -> list[str]:
         "|---|---|---|---|---|---|---|---|",
     ]
     for spending in SPENDINGS:
-        table = sequential_table(panel, Plan(spending=spending), orders)
+        table = sequential_table(panel, Plan(spending=spending), orders, after=False)
         stops = table.groupby("order")["stopped"].first()
         stop = f"{stops.mean():.1f}, {stops.quantile(0.9):.0f}"
         for key, rows in table.groupby("key", sort=False):
@@ -90,7 +90,8 @@ def replay_section(name: str, panel: Panel, orders: np.ndarray) -> list[str]:
 
 
 def _world(effects: list[float], plan: Plan, margin: float, rng: np.random.Generator, replicates: int) -> tuple:
-    """A claim of len(effects) parts, each the mean of per-seed N(effect, 1) scores, looked at the plan's looks."""
+    """A claim of len(effects) parts, each the mean of per-seed N(effect, 1) scores, looked at the plan's looks:
+    each part's (estimate, se, df, margin) at every look, and ``claim_looks`` on them."""
     looks = np.arange(1, plan.looks + 1) * plan.batch
     parts = []
     for effect in effects:
@@ -99,7 +100,7 @@ def _world(effects: list[float], plan: Plan, margin: float, rng: np.random.Gener
         mean = total / looks
         se = np.sqrt((squares - looks * mean**2) / (looks - 1) / looks)
         parts.append((mean, se, np.broadcast_to(looks - 1.0, mean.shape), margin))
-    return claim_looks(parts, plan)
+    return parts, claim_looks(parts, plan)
 
 
 WORLDS = {  # name -> (the parts' effects in units of a seed's SD, the outcome that is wrong there)
@@ -128,13 +129,82 @@ def simulation_section(rng: np.random.Generator, replicates: int = SIMULATED) ->
     for world, (effects, wrong) in WORLDS.items():
         for spending in SPENDINGS:
             plan = Plan(spending=spending)
-            _, _, claim, at = _world(effects, plan, 0.5, rng, replicates)
+            _, (_, _, claim, at) = _world(effects, plan, 0.5, rng, replicates)
             seeds = np.where(at >= 0, (at + 1) * plan.batch, plan.cap)
             lines.append(
                 f"| {world} | {spending.replace('_', '-')} | {np.mean(claim == wrong):.4f} | "
                 f"{np.mean(claim == 1):.3f} | {np.mean(claim == 2):.3f} | {np.mean(claim == 0):.3f} | "
                 f"{seeds.mean():.1f} |"
             )
+    return [*lines, ""]
+
+
+def _above(effect: float, part: tuple, code: np.ndarray, look: np.ndarray, plan: Plan, parts: int):
+    """Whether each replicate's median-unbiased estimate of a simulated part lies above its true ``effect``, and its
+    stage-wise p (``sequential._after``'s directions: a part decided against mirrored, at alpha / 2 / parts): the
+    median-unbiased estimate is above the effect where the stage-wise tail at the effect is below 1/2."""
+    rows = np.arange(len(look))
+    estimate, se, df = (a[rows, look] for a in part[:3])
+    above, p = np.zeros(len(look), dtype=bool), np.zeros(len(look))
+    for k in np.unique(look):
+        for against in (False, True):
+            m = (look == k) & ((code == 2) == against)
+            sign, alpha = (-1, plan.alpha / 2 / parts) if against else (1, plan.alpha / 2)
+            tail = stagewise_at(sign * effect, sign * estimate[m], se[m], df[m], k, plan, alpha)
+            above[m] = tail > 0.5 if against else tail < 0.5
+            p[m] = stagewise_at(0.0, sign * estimate[m], se[m], df[m], k, plan, alpha)
+    return above, p
+
+
+def after_simulation_section(rng: np.random.Generator, replicates: int = SIMULATED) -> list[str]:
+    """The estimates after stopping in the simulated worlds (default plan): how often the naive and the
+    median-unbiased estimates lie above the true effect, and the stage-wise p of a part without effect."""
+    plan = Plan()
+    lines = [
+        "In the simulated worlds above (Pocock, the default), each part's estimate where its claim stopped (at its "
+        "own decision if earlier). *Above*: the share of replicates whose estimate is above the true effect; a "
+        "median-unbiased estimate has 50 %. *p ≤ 0.025*: the share of replicates whose stage-wise p (in favour) is "
+        "at most 0.025, which for a part without effect is its error rate.",
+        "",
+        "| world | part's effect | naive estimate: above | median-unbiased: above | stage-wise p ≤ 0.025 | "
+        "seeds: mean |",
+        "|---|---|---|---|---|---|",
+    ]
+    for world, (effects, _) in WORLDS.items():
+        parts, (code, first, _, at) = _world(effects, plan, 0.5, rng, replicates)
+        stop = np.where(at >= 0, at, plan.looks - 1)
+        for h, effect in enumerate(effects):
+            seen = np.where((first[h] >= 0) & (first[h] <= stop), code[h], 0)
+            look = np.where(seen > 0, first[h], stop)
+            naive = parts[h][0][np.arange(replicates), look]
+            above, p = _above(effect, parts[h], seen, look, plan, len(effects))
+            lines.append(
+                f"| {world} | {effect:g} | {np.mean(naive > effect):.1%} | {np.mean(above):.1%} | "
+                f"{np.mean((p <= 0.025) & (seen != 2)):.4f} | {np.mean((look + 1) * plan.batch):.1f} |"
+            )
+    return [*lines, ""]
+
+
+def after_replay_section(name: str, panel: Panel, orders: np.ndarray) -> list[str]:
+    """One grid, the default plan replayed on the orders: each part's naive and median-unbiased estimates where the
+    replay stopped, against its estimate on all the panel's seeds."""
+    full = {v.key: float(v.estimate[0]) for v in paper_claims(panel, panel.observed())}
+    table = sequential_table(panel, Plan(), orders)
+    lines = [
+        f"**{name} episodes.** Each part's estimate where the replay of `seeds=auto` (Pocock) stopped, beside its "
+        f"estimate on all {panel.n_seeds} seeds: the median over the {len(orders)} orders of the difference, and "
+        f"the share of orders above the {panel.n_seeds}-seed estimate.",
+        "",
+        f"| part | on {panel.n_seeds} seeds | naive: median difference, above | median-unbiased: median difference, "
+        "above | stage-wise p: median |",
+        "|---|---|---|---|---|",
+    ]
+    for key, rows in table[~table["key"].isin(CLAIMS)].groupby("key", sort=False):
+        naive, median = rows["estimate"] - full[key], rows["median_unbiased"] - full[key]
+        lines.append(
+            f"| {key} | {full[key]:.4f} | {naive.median():+.4f}, {np.mean(naive > 0):.0%} | "
+            f"{median.median():+.4f}, {np.mean(median > 0):.0%} | {rows['p_stagewise'].median():.2g} |"
+        )
     return [*lines, ""]
 
 
@@ -148,13 +218,15 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], orders: int
         run_train(uri, [*base, *task])
     client, experiment_id = open_experiment(uri, experiment)
     rng = np.random.default_rng(seed)
-    sections = []
+    sections, after = [], []
     for name, task in tasks.items():
         _, jobs, _ = sweep_tables(client, experiment_id, task, experiment)
         panel = Panel.from_jobs(jobs, 0.0, 200.0)
         permutations = np.stack([rng.permutation(panel.n_seeds) for _ in range(orders)])
         sections += replay_section(name.split()[1], panel, permutations)
+        after += after_replay_section(name.split()[1], panel, permutations)
     simulated = simulation_section(rng)
+    after_simulated = after_simulation_section(rng)
     margins = ", ".join(f"{k} {v:g}" for k, v in MARGINS.items())
     doc = [
         "# `seeds=auto`: add seeds until the paper's claims are decided",
@@ -239,14 +311,39 @@ def generate(uri: str, experiment: str, out: Path, extra: list[str], orders: int
         "quantile of the boundary's nominal level on its degrees of freedom, the usual approximation (Jennison and "
         "Turnbull, ch. 11). Claim 1's ω² difference is not a mean, and its jackknife standard error makes the "
         "bound approximate too: the simulation below checks means.",
-        "- **Inference after stopping.** The estimate at the decision is the naive one (biased away from 0 when a "
-        "look stops early, most at the first looks); the report's fixed-sample p-values, CIs and replication "
-        "probabilities on a `seeds=auto` sweep treat its number of seeds as fixed in advance, so they corroborate "
-        "and do not replace the repeated bounds.",
+        "- **Inference after stopping, exactly.** The stage-wise p and the median-unbiased estimate (below) order "
+        "the outcomes by the part's own boundary only: the other stops (equivalence, against, another part or "
+        "claim deciding) are taken as non-binding. Where those stops end the looks, the estimate keeps some bias; "
+        "the simulation below measures it.",
         "- **What the command did here**: [seeds.md](seeds.md#seeds-added-until-decided-seedsauto-at-50-episodes) "
         "runs `python -m src.train experiment=paper_grid seeds=auto` and gives its decisions.",
         "",
         *simulated,
+        "## Inference after stopping",
+        "",
+        "Once the looks stop, the estimate at the decision is biased away from 0: a look stops where an estimate "
+        "happens to be large, most at the first looks. The report gives each part two more numbers "
+        "(`src.analysis.sequential.after_stopping`; Jennison and Turnbull 2000, 8.4-8.5), beside its repeated "
+        "bounds:",
+        "",
+        "- the **stage-wise p**: the one-sided p-value in the direction of the outcome (against: below 0; else "
+        "above 0). Outcomes are ordered by the look that stopped them, earlier being more extreme, then by the "
+        "statistic at that look; the p is the chance under no effect of an outcome at least as extreme. It "
+        "depends only on the looks made, not on those planned after them;",
+        "- the **median-unbiased estimate**: the effect under which the observed outcome is the median of that "
+        "ordering;",
+        "- a claim's p is its parts' largest (the intersection-union test's); a claim has no estimate.",
+        "",
+        "At the first look both are the fixed-sample one-sided p and the estimate. The boundary is the part's own "
+        "one-sided one (the lower bound's, at α / 2; for a part decided against, the upper bound's at α / 2 / H, "
+        "mirrored), with the statistic on the z scale as the bounds take it. `tests/test_sequential.py` checks "
+        "the tail against the bivariate normal at two looks, and by simulation that with known variance the "
+        "stage-wise p is uniform and the estimate median-unbiased. The report's own verdicts table on a "
+        "`seeds=auto` sweep recomputes every verdict on all the seeds that ran, as if their number had been fixed "
+        "in advance: it corroborates these and does not replace them.",
+        "",
+        *after_simulated,
+        *after,
         f"## Seeds used: `seeds=auto` replayed on {orders} orders of the 100-seed grids",
         "",
         "Each order is a random permutation of the grid's 100 seeds; the replay takes the first 10, 20, ... of them "
