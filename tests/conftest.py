@@ -28,6 +28,10 @@ from omegaconf import DictConfig
 
 import src.config  # noqa: F401 (registers the structured-config schema the configs' defaults lists name)
 
+# One OpenMP thread in every test process and the processes the tests start (before torch is imported): CI runs
+# three test processes on two cores, and two torch processes with a thread per core each spin-wait for each other
+# (two concurrent rl-zoo3 runs took 5x their CPU time). The engine sets one thread itself (src/engine/torch_engine.py).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 # No time limit per example: a busy CI machine must not fail a property test on its clock.
 settings.register_profile("no_deadline", deadline=None)
 settings.load_profile("no_deadline")
@@ -260,6 +264,9 @@ class Server:
 
 
 serving = Server  # ``with serving(command, health_url, cwd):`` a server for the block
+# MLflow 3's servers start GenAI job runners (huey consumers, each a process that imports MLflow) unless told not to;
+# these tests use none
+NO_JOB_RUNNERS = {"MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
 
 
 def mlflow_server(
@@ -271,8 +278,16 @@ def mlflow_server(
     command = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", backend,
                "--artifacts-destination", (tmp_path / "server-artifacts").as_uri(), "--host", "127.0.0.1",
                "--port", str(port), "--workers", "1", *options]  # fmt: skip
-    env = {**(env or os.environ), "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    env = {**(env or os.environ), **NO_JOB_RUNNERS}
     return Server(command, f"http://127.0.0.1:{port}/health", tmp_path, env)
+
+
+def mlflow_ui(tmp_path: Path, tracking_uri: str, program: tuple[str, ...] = (sys.executable, "-m", "mlflow")) -> Server:
+    """``mlflow ui`` (``program``: the README's ``mlflow`` command, or by default this Python's) on 127.0.0.1 for the
+    store ``tracking_uri`` (not started; ``Server.url`` is where it serves); job runners off, as ``mlflow_server``."""
+    port = free_port()
+    command = [*program, "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1", "--port", str(port)]
+    return Server(command, f"http://127.0.0.1:{port}/health", tmp_path, {**os.environ, **NO_JOB_RUNNERS})
 
 
 @pytest.fixture

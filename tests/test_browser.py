@@ -13,7 +13,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from src.tracking.run_schema import Tag
-from tests.conftest import failed, free_port, serving
+from tests.conftest import failed, free_port, mlflow_ui, serving
 from tests.test_optuna import study_command
 from tests.test_sweep import multirun
 
@@ -67,15 +67,12 @@ def listed(page, names: list[str]) -> list[str]:
 def test_mlflow_ui_shows_the_sweep_its_setups_their_seeds_and_charts(tmp_path, tracking_uri, page):
     out = multirun(tmp_path, tracking_uri, "train.episodes=20")
     link = re.search(r"then (http://127\.0\.0\.1:5000/\S+)", out).group(1)  # the sweep's closing line gives it
-    port = free_port()
-    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1",
-               "--port", str(port)]  # fmt: skip
     client = MlflowClient(tracking_uri)
     experiment = client.get_experiment_by_name("ddqn-stability")
     assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"
     (sweep,) = client.search_runs([experiment.experiment_id], "tags.run_kind = 'sweep'")
-    with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):
-        page.goto(link.replace(":5000/", f":{port}/"))
+    with mlflow_ui(tmp_path, tracking_uri) as ui:
+        page.goto(link.replace("http://127.0.0.1:5000", ui.url))
         page.get_by_text(sweep.info.run_name, exact=True).wait_for(timeout=120_000)  # the first screen, on a busy CI
         body = page.inner_text("body")
         assert "/runs" in page.url and "Model registry" in body and "first trace" not in body  # model training
@@ -112,20 +109,15 @@ def test_mlflow_ui_lists_the_sweep_first_and_its_setups_in_grid_order_at_100_see
     The first screen is the sweep run alone; expanded, its setups in grid order; a setup expanded, its seeds as
     they load (each "Load more" brings the next 100 runs). The seconds until a setup's 100 seeds show are printed."""
     multirun(tmp_path, tracking_uri, "train.episodes=3", "seed=range(100)", "mlflow.log_curve_png=false")
-    port = free_port()
-    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1",
-               "--port", str(port)]  # fmt: skip
     client = MlflowClient(tracking_uri)
     experiment = client.get_experiment_by_name("ddqn-stability")
     (sweep,) = client.search_runs([experiment.experiment_id], "tags.run_kind = 'sweep'")
     names = [r.info.run_name for r in client.search_runs([experiment.experiment_id], max_results=1000)]
     assert len(names) == 1 + 4 + 400
     setups = ["cap50-b10", "cap50-b50", "cap100-b10", "cap100-b50"]
-    with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):
+    with mlflow_ui(tmp_path, tracking_uri) as ui:
         start = time.perf_counter()
-        page.goto(
-            f"http://127.0.0.1:{port}/#/experiments/{experiment.experiment_id}/runs?workflowType=machine_learning"
-        )
+        page.goto(f"{ui.url}/#/experiments/{experiment.experiment_id}/runs?workflowType=machine_learning")
         page.get_by_text(sweep.info.run_name, exact=True).wait_for(timeout=120_000)  # the first screen, on a busy CI
         assert listed(page, names) == [sweep.info.run_name]  # no setup or job run on top: all nested
         expand(page, sweep.info.run_name)
@@ -191,11 +183,8 @@ def test_mlflow_ui_shows_a_foreign_report_with_its_setups_and_seeds(tmp_path, tr
     )
     assert [r.data.params["seed"] for r in seeds] == ["0", "1", "2"]
     assert [r.info.run_name.split("-")[:2] for r in seeds] == [[setups[0].split("-")[0], f"s{k}"] for k in range(3)]
-    port = free_port()
-    command = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1",
-               "--port", str(port)]  # fmt: skip
-    with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):
-        page.goto(f"http://127.0.0.1:{port}/#/experiments/{experiment}/runs?workflowType=machine_learning")
+    with mlflow_ui(tmp_path, tracking_uri) as ui:
+        page.goto(f"{ui.url}/#/experiments/{experiment}/runs?workflowType=machine_learning")
         page.get_by_text(report.info.run_name, exact=True).wait_for(timeout=60_000)
         assert listed(page, names) == [report.info.run_name]  # the imported runs are all nested
         expand(page, report.info.run_name)

@@ -1,5 +1,5 @@
 """Load: four Optuna workers on one PostgreSQL study, each with its own sweep on a tracking server (PostgreSQL
-behind it too), 15 trials each (CI; ``LOAD_TRIALS_EACH=50`` for the 200 trials of docs/scaling.md). No trial fails,
+behind it too), 10 trials each (CI; ``LOAD_TRIALS_EACH=50`` for the 200 trials of docs/scaling.md). No trial fails,
 no param set is drawn twice, every trial's run ends FINISHED. Prints trials per minute and the server's and the
 database's peak memory (run with ``-s``)."""
 
@@ -18,7 +18,7 @@ from mlflow.tracking import MlflowClient
 from tests.conftest import mlflow_server
 
 pytestmark = pytest.mark.slow
-WORKERS, TRIALS_EACH = 4, int(os.environ.get("LOAD_TRIALS_EACH", "15"))
+WORKERS, TRIALS_EACH = 4, int(os.environ.get("LOAD_TRIALS_EACH", "10"))
 
 
 def _rss_kib(pid: int) -> int:

@@ -22,7 +22,7 @@ from src.engine.loop import engine_source
 from src.execution.job_runs import job_names
 from src.tracking import connection
 from src.train import train
-from tests.conftest import TINY, free_port, nothing_tracked, serving
+from tests.conftest import TINY, mlflow_ui, nothing_tracked
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -268,11 +268,9 @@ def test_tracking_uri_precedence(monkeypatch):
 def test_mlflow_ui_shows_the_run(make_cfg, tracking_uri, tmp_path):
     """The README's `mlflow ui --backend-store-uri sqlite:///...` serves the run."""
     train(make_cfg(*TINY))
-    port = free_port()
-    command = ["mlflow", "ui", "--backend-store-uri", tracking_uri, "--host", "127.0.0.1", "--port", str(port)]
-    with serving(command, f"http://127.0.0.1:{port}/health", tmp_path):  # the UI and its workers stop after
+    with mlflow_ui(tmp_path, tracking_uri, program=("mlflow",)) as ui:  # the UI and its workers stop after
         request = urllib.request.Request(
-            f"http://127.0.0.1:{port}/api/2.0/mlflow/runs/search",
+            f"{ui.url}/api/2.0/mlflow/runs/search",
             data=json.dumps({"experiment_ids": ["1"]}).encode(),
             headers={"Content-Type": "application/json"},
         )

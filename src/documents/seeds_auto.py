@@ -193,7 +193,10 @@ def after_replay_section(name: str, panel: Panel, orders: np.ndarray) -> list[st
     lines = [
         f"**{name} episodes.** Each part's estimate where the replay of `seeds=auto` (Pocock) stopped, beside its "
         f"estimate on all {panel.n_seeds} seeds: the median over the {len(orders)} orders of the difference, and "
-        f"the share of orders above the {panel.n_seeds}-seed estimate.",
+        f"the share of orders above the {panel.n_seeds}-seed estimate. A part decided at the first look has the "
+        "two estimates equal (that look is a fixed-sample test): a difference from the "
+        f"{panel.n_seeds}-seed estimate there is the statistic's own bias at few seeds, which no stopping rule "
+        "corrects.",
         "",
         f"| part | on {panel.n_seeds} seeds | naive: median difference, above | median-unbiased: median difference, "
         "above | stage-wise p: median |",
