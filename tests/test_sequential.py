@@ -106,6 +106,13 @@ def test_after_stopping_at_the_first_look_is_the_fixed_sample_test():
     p, median = after_stopping(0.5, 0.2, 9, 5, Plan(), 0.025)
     assert stats.t.sf(2.5, 9) < p < 0.05 and 0.4 < median < 0.5
     assert stagewise_at(median, 0.5, 0.2, 9, 5, Plan(), 0.025) == pytest.approx(0.5)
+    # a t statistic far in a tail (a tiny se): finite, with the first look's p of the t distribution's far tail
+    p, median = after_stopping(1.0, 1e-6, 9, 0, Plan(), 0.025)
+    assert p == pytest.approx(stats.t.sf(1e6, 9)) and median == pytest.approx(1.0)
+    for estimate in (1.0, -1.0):
+        for look in (4, 9):
+            p, median = after_stopping(estimate, 1e-6, 9, look, Plan(), 0.025)
+            assert 0 <= p <= 1 and np.isfinite(median) and np.sign(median) == estimate
 
 
 @given(

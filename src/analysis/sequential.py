@@ -171,7 +171,8 @@ def stagewise_tail(alpha: float, fractions: tuple[float, ...], spending: str, lo
             return special.ndtr((d * t[0] - bound) / np.sqrt(t[0]))
         x, f = (a[(slice(None), *([None] * np.ndim(bound * d)))] for a in paths[j - 1])
         step = t[j] - t[j - 1]
-        weight = f * np.exp(d * x - d**2 * t[j - 1] / 2)
+        with np.errstate(divide="ignore"):  # in logs: a far drift's factor overflows where the density underflows
+            weight = np.exp(np.log(f) + d * x - d**2 * t[j - 1] / 2)
         return np.sum(weight * special.ndtr((x + d * step - bound) / np.sqrt(step)), axis=0)
 
     exits = sum((beyond(j, np.asarray(c[j] * np.sqrt(t[j])), drift) for j in range(look)), np.zeros(drift.shape))
@@ -181,14 +182,16 @@ def stagewise_tail(alpha: float, fractions: tuple[float, ...], spending: str, lo
 
 def _standardized(estimate, se, df) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Whether each look's statistic has a test (df >= 1, se > 0), its t statistic on the z scale (z = Phi^-1 of
-    its t distribution's cdf, as the boundaries' nominal levels take it), and the effect per unit of z: se x t / z."""
+    its t distribution's cdf, as the boundaries' nominal levels take it; in logs, so that a far tail stays finite),
+    and the effect per unit of z: estimate / z (se x t / z)."""
     estimate, se, df = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (estimate, se, df)))
     valid = (df >= 1) & (se > 0) & np.isfinite(estimate)
     df, se = np.where(valid, df, 1.0), np.where(valid, se, 1.0)
-    ratio = np.where(valid, estimate, 0.0) / se
-    z = stats.norm.isf(stats.t.sf(ratio, df))
+    estimate = np.where(valid, estimate, 0.0)
+    ratio = np.clip(estimate / se, -1e15, 1e15)
+    z = np.where(ratio > 0, -special.ndtri_exp(stats.t.logsf(ratio, df)), special.ndtri_exp(stats.t.logcdf(ratio, df)))
     with np.errstate(invalid="ignore", divide="ignore"):
-        scale = se * np.where(np.abs(z) > 1e-9, ratio / z, stats.norm.pdf(0) / stats.t.pdf(0, df))
+        scale = np.where(np.abs(z) > 1e-9, estimate / z, se * stats.norm.pdf(0) / stats.t.pdf(0, df))
     return valid, z, scale
 
 
@@ -212,8 +215,12 @@ def after_stopping(estimate: float, se: float, df: float, look: int, plan: Plan,
         return math.nan, math.nan
     design = (alpha, plan.fractions, plan.spending, look, z)
     t = plan.fractions[look]
-    naive, reach = z / np.sqrt(t), 12 / np.sqrt(t)  # E Z_look = z at the naive drift; the median is a few SDs away
-    drift = optimize.brentq(lambda d: stagewise_tail(*design, d) - 0.5, naive - reach, naive + reach)
+    # E Z_look = z at the naive drift. The median lies a few SDs (1 / sqrt t) from it, or, for a statistic that
+    # stayed below the earlier boundaries and then jumped, where half the paths would have exited before: between
+    # the naive drift and 0, give or take the reach.
+    naive, reach = z / np.sqrt(t), 12 / np.sqrt(t)
+    low, high = min(naive, 0.0) - reach, max(naive, 0.0) + reach
+    drift = optimize.brentq(lambda d: stagewise_tail(*design, d) - 0.5, low, high)
     return stagewise_tail(*design), float(drift * np.sqrt(t) * scale)
 
 
