@@ -365,13 +365,18 @@ def sequential_table(
     return table.reindex(columns=columns)
 
 
+def outcome_test(plan: Plan, parts: int, against: bool) -> tuple[int, float]:
+    """The one-sided test a part's inference after stopping takes, in the direction of its outcome, as (sign, alpha):
+    a part decided against is the test of its effect below 0 at the upper bounds' level (alpha / 2 / parts), that
+    is of the mirrored effect above 0; any other is the test above 0 at the lower bound's (alpha / 2)."""
+    return (-1, plan.alpha / 2 / parts) if against else (1, plan.alpha / 2)
+
+
 def _after(estimate: float, se: float, df: float, look: int, plan: Plan, parts: int, against: bool):
-    """``after_stopping`` of a part, in the direction of its outcome: a part decided against is the test of the
-    effect below 0 at the upper bounds' level (alpha / 2 / parts), mirrored; any other is the test above 0."""
-    if against:
-        p, median = after_stopping(-estimate, se, df, look, plan, plan.alpha / 2 / parts)
-        return p, -median
-    return after_stopping(estimate, se, df, look, plan, plan.alpha / 2)
+    """``after_stopping`` of a part, in the direction of its outcome (``outcome_test``)."""
+    sign, alpha = outcome_test(plan, parts, against)
+    p, median = after_stopping(sign * estimate, se, df, look, plan, alpha)
+    return p, sign * median
 
 
 def _rows(key: str, outcome: np.ndarray, look: np.ndarray, batch: int, estimate, low=np.nan, high=np.nan):

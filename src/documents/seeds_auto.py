@@ -17,7 +17,16 @@ import numpy as np
 import pandas as pd
 
 from src.analysis.panel import Panel
-from src.analysis.sequential import CLAIMS, OPEN, SPENDINGS, Plan, claim_looks, sequential_table, stagewise_at
+from src.analysis.sequential import (
+    CLAIMS,
+    OPEN,
+    SPENDINGS,
+    Plan,
+    claim_looks,
+    outcome_test,
+    sequential_table,
+    stagewise_at,
+)
 from src.analysis.verdicts import MARGINS, NO_EVIDENCE, paper_claims
 from src.documents.common import SWEEPS, command_line, provenance, run_train, sweep_tables, write_document
 from src.tracking.connection import open_experiment
@@ -141,15 +150,15 @@ def simulation_section(rng: np.random.Generator, replicates: int = SIMULATED) ->
 
 def _above(effect: float, part: tuple, code: np.ndarray, look: np.ndarray, plan: Plan, parts: int):
     """Whether each replicate's median-unbiased estimate of a simulated part lies above its true ``effect``, and its
-    stage-wise p (``sequential._after``'s directions: a part decided against mirrored, at alpha / 2 / parts): the
-    median-unbiased estimate is above the effect where the stage-wise tail at the effect is below 1/2."""
+    stage-wise p, in the direction of its outcome (``outcome_test``): the median-unbiased estimate is above the
+    effect where the stage-wise tail at the effect is below 1/2 (above 1/2 for a mirrored effect)."""
     rows = np.arange(len(look))
     estimate, se, df = (a[rows, look] for a in part[:3])
     above, p = np.zeros(len(look), dtype=bool), np.zeros(len(look))
     for k in np.unique(look):
         for against in (False, True):
             m = (look == k) & ((code == 2) == against)
-            sign, alpha = (-1, plan.alpha / 2 / parts) if against else (1, plan.alpha / 2)
+            sign, alpha = outcome_test(plan, parts, against)
             tail = stagewise_at(sign * effect, sign * estimate[m], se[m], df[m], k, plan, alpha)
             above[m] = tail > 0.5 if against else tail < 0.5
             p[m] = stagewise_at(0.0, sign * estimate[m], se[m], df[m], k, plan, alpha)
