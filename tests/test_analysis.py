@@ -112,6 +112,8 @@ def test_jackknife_avoids_duplicate_pairs():
     estimate, low, high = stats.experiment_stability_ci(curves, 0, 200)
     assert estimate == pytest.approx(metrics.experiment_stability(curves, 0, 200))
     assert low < estimate < high
+    direct = stats.jackknife_ci(curves, lambda c: metrics.experiment_stability(c, 0, 200))
+    np.testing.assert_allclose((estimate, low, high), direct, rtol=1e-12)
     # a naive bootstrap over seeds pairs seeds with their copies (distance 0) and is biased upwards
     naive = [metrics.experiment_stability(curves[rng.integers(0, 6, 6)], 0, 200) for _ in range(300)]
     assert np.mean(naive) > estimate

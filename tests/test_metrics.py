@@ -21,6 +21,7 @@ from src.analysis.metrics import (
     diverged_episode,
     drawdown_risk,
     experiment_stability,
+    experiment_stability_leave_one_out,
     learnings,
     lowpass_filter,
     max_drawdown,
@@ -120,6 +121,19 @@ def test_pairs_are_eq_9_for_each_pair_in_combinations_order(curves):
     d_max = curves.shape[1] * 200
     by_pair = [1 - np.abs(curves[k] - curves[j]).sum() / d_max for k, j in combinations(range(len(curves)), 2)]
     np.testing.assert_allclose(pairwise_experiment_stability(curves, 0, 200), by_pair, atol=1e-12)
+
+
+def test_leave_one_out_by_hand():
+    runs = [[0, 10], [10, 10], [5, 0]]  # pairs (0,1) 0.5, (0,2) 0.25, (1,2) 0.25: without run k, the other pair
+    np.testing.assert_allclose(experiment_stability_leave_one_out(runs, 0, 10), [0.25, 0.25, 0.5])
+    with pytest.raises(ValueError, match="at least 3 runs"):
+        experiment_stability_leave_one_out(runs[:2], 0, 10)
+
+
+@given(st.integers(3, 7).flatmap(lambda m: arrays(np.float64, (m, 4), elements=st.floats(0, 200))))
+def test_leave_one_out_is_eqs_7_9_without_each_run(curves):
+    direct = [experiment_stability(np.delete(curves, k, axis=0), 0, 200) for k in range(len(curves))]
+    np.testing.assert_allclose(experiment_stability_leave_one_out(curves, 0, 200), direct, atol=1e-12)
 
 
 def test_diverged_episode_by_hand():

@@ -11,7 +11,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.distance import pdist
+from scipy.spatial.distance import pdist, squareform
 
 
 def _check_bounds(r_min: float, r_max: float) -> None:
@@ -146,6 +146,16 @@ def experiment_stability(curves: ArrayLike, r_min: float, r_max: float) -> float
     return float(pairwise_experiment_stability(curves, r_min, r_max).mean())
 
 
+def experiment_stability_leave_one_out(curves: ArrayLike, r_min: float, r_max: float) -> NDArray[np.float64]:
+    """Eqs. 7-9 on the runs but run k, for each k (m >= 3 runs): the mean over the pairs without k, from one
+    pass over the pairs (the sum of all pairs less k's row, over C(m - 1, 2)), not m passes."""
+    square = squareform(pairwise_experiment_stability(curves, r_min, r_max))  # the diagonal 0
+    m = len(square)
+    if m < 3:
+        raise ValueError(f"experiment stability without one run needs at least 3 runs, got {m}")
+    return (square.sum() / 2 - square.sum(axis=1)) / ((m - 1) * (m - 2) / 2)
+
+
 # Reliability metrics of Chan et al., "Measuring the Reliability of Reinforcement Learning
 # Algorithms" (ICLR 2020), ported from google-research/rl-reliability-metrics
 # (rl_reliability_metrics/metrics/metric_utils.py and metrics_online.py) for per-episode curves:
@@ -220,6 +230,30 @@ def iqr(values: ArrayLike, axis: int | None = None) -> NDArray[np.float64]:
     directly: scipy's wrapper costs about 1 ms a call, which the report pays thousands of times)."""
     high, low = np.percentile(values, [75, 25], axis=axis)
     return high - low
+
+
+def iqr_leave_one_out(values: ArrayLike) -> NDArray[np.float64]:
+    """``iqr(values without row k, axis=0)`` for each row k (at least 3 rows), from one sort: the linear
+    percentile of the m - 1 values left lies between two of the m sorted ones, which ones set by whether k's
+    rank is below, at or above them."""
+    array = np.asarray(values, dtype=np.float64)
+    m = len(array)
+    if m < 3:
+        raise ValueError(f"an IQR without one row needs at least 3 rows, got {m}")
+    order = np.argsort(array, axis=0, kind="stable")
+    ranks = np.empty_like(order)
+    np.put_along_axis(ranks, order, np.arange(m).reshape(-1, *(1,) * (array.ndim - 1)), axis=0)
+    ordered = np.take_along_axis(array, order, axis=0)
+    found = []
+    for q in (75, 25):
+        position = q / 100 * (m - 2)  # in the m - 1 values left
+        i = int(position)  # at most m - 3
+        fraction = position - i
+        # the left-out rank above i + 1, at i + 1, or at most i: the values at i and i + 1 of those left
+        low = np.where(ranks > i, ordered[i], ordered[i + 1])
+        high = np.where(ranks > i + 1, ordered[i + 1], ordered[i + 2])
+        found.append(low + fraction * (high - low))
+    return found[0] - found[1]
 
 
 def _divisors(array: NDArray[np.float64], baseline: Baseline) -> NDArray[np.float64]:
@@ -353,6 +387,12 @@ def dispersion_across_runs(
     smoothed = array if low_pass is None else lowpass_filter(array, low_pass)
     divisor = np.median(_divisors(array, baseline))
     return _divide(iqr(smoothed, axis=0), divisor)
+
+
+def dispersion_across_runs_leave_one_out(curves: ArrayLike, r_min: float, r_max: float) -> NDArray[np.float64]:
+    """``dispersion_across_runs(...).mean()`` (no filter, no baseline) of the runs but run k, for each k: the
+    jackknife's values from one sort (``iqr_leave_one_out``)."""
+    return iqr_leave_one_out(_as_curves(curves, 2, r_min, r_max)).mean(axis=-1)
 
 
 def _across_runs(

@@ -8,7 +8,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import stats
 
-from src.analysis.metrics import experiment_stability
+from src.analysis.metrics import experiment_stability, experiment_stability_leave_one_out
 
 
 def t_interval(values: ArrayLike, confidence: float = 0.95) -> tuple[float, float]:
@@ -31,15 +31,23 @@ def jackknife_ci(
 
     The leave-one-seed-out values use each seed at most once, so statistics of pairs or of the
     spread across runs are not distorted by duplicates as a resample with replacement would be.
-    Standard error sqrt((m - 1) / m * sum (theta_i - mean)^2), Student's t quantile; needs 3 seeds.
+    Needs 3 seeds.
     """
     array = np.asarray(curves, dtype=np.float64)
-    m = len(array)
-    if m < 3:
-        raise ValueError(f"a jackknife CI needs at least 3 seeds, got {m}")
-    estimate = float(statistic(array))
-    leave_one_out = np.array([statistic(np.delete(array, k, axis=0)) for k in range(m)])
-    se = np.sqrt((m - 1) / m * ((leave_one_out - leave_one_out.mean()) ** 2).sum())
+    if len(array) < 3:
+        raise ValueError(f"a jackknife CI needs at least 3 seeds, got {len(array)}")
+    leave_one_out = np.array([statistic(np.delete(array, k, axis=0)) for k in range(len(array))])
+    return jackknife_interval(float(statistic(array)), leave_one_out, confidence)
+
+
+def jackknife_interval(
+    estimate: float, leave_one_out: ArrayLike, confidence: float = 0.95
+) -> tuple[float, float, float]:
+    """(estimate, low, high) from the m leave-one-seed-out values: standard error
+    sqrt((m - 1) / m * sum (theta_i - mean)^2), Student's t quantile with m - 1 degrees of freedom."""
+    theta = np.asarray(leave_one_out, dtype=np.float64)
+    m = len(theta)
+    se = np.sqrt((m - 1) / m * ((theta - theta.mean()) ** 2).sum())
     half = stats.t.ppf(0.5 + confidence / 2, m - 1) * se
     return estimate, estimate - half, estimate + half
 
@@ -48,9 +56,13 @@ def experiment_stability_ci(curves: ArrayLike, r_min: float, r_max: float, confi
     """Jackknife CI of experiment stability (eqs. 7-9) over seeds: (estimate, low, high).
 
     Resampling seeds with replacement would pair a seed with its own copy at distance 0 and
-    inflate the statistic; the jackknife only ever pairs distinct seeds.
+    inflate the statistic; the jackknife only ever pairs distinct seeds. Its leave-one-out values come from one
+    pass over the pairs (``metrics.experiment_stability_leave_one_out``).
     """
-    return jackknife_ci(curves, lambda c: experiment_stability(c, r_min, r_max), confidence)
+    if len(curves) < 3:
+        raise ValueError(f"a jackknife CI needs at least 3 seeds, got {len(curves)}")
+    leave_one_out = experiment_stability_leave_one_out(curves, r_min, r_max)
+    return jackknife_interval(experiment_stability(curves, r_min, r_max), leave_one_out, confidence)
 
 
 def benjamini_yekutieli(p_values: ArrayLike, q: float) -> tuple[np.ndarray, np.ndarray]:

@@ -57,18 +57,22 @@ def setup_metrics(curves: np.ndarray, r_min: float, r_max: float) -> dict[str, f
         if len(values) >= 2 and np.all(np.isfinite(values)):
             out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.t_interval(values)
     out["convergence_stability_iqm"] = metrics.iqm(per_seed["convergence_stability"])
-    across_runs = {  # statistics of all runs together: jackknife CIs over seeds
-        "experiment_stability": lambda c: metrics.experiment_stability(c, r_min, r_max),
-        "dispersion_across_runs": lambda c: float(metrics.dispersion_across_runs(c, r_min, r_max).mean()),
-        "risk_across_runs": lambda c: metrics.risk_across_runs(c, r_min, r_max, last=min(5, n)),
-    }
-    if len(curves) >= 2:
+    if len(curves) >= 2:  # statistics of all runs together, with jackknife CIs over seeds
         pairs = metrics.pairwise_experiment_stability(curves, r_min, r_max)
-        out["experiment_stability_std"] = float(pairs.std())
-        out |= {name: float(statistic(curves)) for name, statistic in across_runs.items()}
+        out["experiment_stability_std"], out["experiment_stability"] = float(pairs.std()), float(pairs.mean())
+        out["dispersion_across_runs"] = float(metrics.dispersion_across_runs(curves, r_min, r_max).mean())
+        out["risk_across_runs"] = metrics.risk_across_runs(curves, r_min, r_max, last=min(5, n))
     if len(curves) >= 3:
-        for name, statistic in across_runs.items():
-            _, out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.jackknife_ci(curves, statistic)
+        leave_one_out = {
+            "experiment_stability": metrics.experiment_stability_leave_one_out(curves, r_min, r_max),
+            "dispersion_across_runs": metrics.dispersion_across_runs_leave_one_out(curves, r_min, r_max),
+            "risk_across_runs": [
+                metrics.risk_across_runs(np.delete(curves, k, axis=0), r_min, r_max, last=min(5, n))
+                for k in range(len(curves))
+            ],
+        }
+        for name, values in leave_one_out.items():
+            _, out[f"{name}_ci_low"], out[f"{name}_ci_high"] = stats.jackknife_interval(out[name], values)
     return {k: v for k, v in out.items() if np.isfinite(v)}
 
 
