@@ -16,12 +16,15 @@ from src.analysis.metrics import (
     cvar,
     cvar_across_runs,
     dispersion_across_runs,
+    dispersion_across_runs_leave_one_out,
     dispersion_across_time,
     dispersion_across_time_windows,
     diverged_episode,
     drawdown_risk,
     experiment_stability,
     experiment_stability_leave_one_out,
+    iqr,
+    iqr_leave_one_out,
     learnings,
     lowpass_filter,
     max_drawdown,
@@ -134,6 +137,24 @@ def test_leave_one_out_by_hand():
 def test_leave_one_out_is_eqs_7_9_without_each_run(curves):
     direct = [experiment_stability(np.delete(curves, k, axis=0), 0, 200) for k in range(len(curves))]
     np.testing.assert_allclose(experiment_stability_leave_one_out(curves, 0, 200), direct, atol=1e-12)
+
+
+def test_iqr_leave_one_out_by_hand():
+    # three values left: the quartiles halfway between neighbours. Without 0: [1, 2, 10] -> 6 - 1.5; without 1:
+    # [0, 2, 10] -> 6 - 1; without 2: [0, 1, 10] -> 5.5 - 0.5; without 10: [0, 1, 2] -> 1.5 - 0.5
+    values = np.array([[0.0], [1.0], [2.0], [10.0]])
+    np.testing.assert_allclose(iqr_leave_one_out(values)[:, 0], [4.5, 5.0, 5.0, 1.0])
+    with pytest.raises(ValueError, match="at least 3 rows"):
+        iqr_leave_one_out(values[:2])
+
+
+@given(st.integers(3, 9).flatmap(lambda m: arrays(np.float64, (m, 3), elements=st.integers(0, 4).map(float))))
+def test_iqr_leave_one_out_is_the_iqr_without_each_row(values):
+    """Ties included (values from 5 levels): leaving out any of tied values leaves the same sorted rest."""
+    direct = [iqr(np.delete(values, k, axis=0), axis=0) for k in range(len(values))]
+    np.testing.assert_allclose(iqr_leave_one_out(values), direct, atol=1e-12)
+    by_run = [dispersion_across_runs(np.delete(values, k, axis=0), 0, 4).mean() for k in range(len(values))]
+    np.testing.assert_allclose(dispersion_across_runs_leave_one_out(values, 0, 4), by_run, atol=1e-12)
 
 
 def test_diverged_episode_by_hand():
