@@ -288,3 +288,17 @@ def test_the_reports_workers_exit_on_their_own(monkeypatch):
     monkeypatch.setattr(multiprocessing.context.ForkProcess, "terminate", lambda process: terminated.append(process))
     assert parallel.parallel_map(abs, list(range(-40, 0))) == list(range(40, 0, -1))
     assert terminated == []
+
+
+def test_the_reports_workers_inherit_the_function_unpickled():
+    """What the function binds (a 1,000-seed panel of 608 MB) reaches the workers through the fork: a function that
+    cannot be pickled runs there, and a map inside a mapped function finds its own."""
+    offset = np.arange(3)
+    shifted = parallel.parallel_map(lambda x: int(x + offset.sum()), list(range(4)), per_worker=1)
+    assert shifted == [3, 4, 5, 6]
+    assert parallel._TASK is None
+
+    def nested(x: int) -> list[int]:
+        return parallel.parallel_map(lambda y: x * y, [1, 2], per_worker=1)
+
+    assert parallel.parallel_map(nested, [1, 2], per_worker=1) == [[1, 2], [2, 4]]

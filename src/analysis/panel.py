@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -50,6 +50,7 @@ class Panel:
     values: dict[str, np.ndarray]
     pairwise: np.ndarray
     diverged: np.ndarray | None = None
+    _last_pair_sums: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_jobs(cls, jobs: pd.DataFrame, r_min: float, r_max: float, diverged: str = "worst") -> Panel:
@@ -101,28 +102,41 @@ class Panel:
         """The sweep itself as a draw: counts (1, m) of ones."""
         return np.ones((1, self.n_seeds))
 
+    def pair_sums(self, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, S, m) twice: for each draw, setup and run k, the sum over the other drawn runs l of the pair's
+        eqs. 7-9 value weighted c_l, and of c_l alone (the pairs present). One matrix product per setup (BLAS); a
+        setup with every run has its weights without one (all but k's). Every s_exp statistic of a draw reads
+        these, so the last draw's are kept."""
+        if self._last_pair_sums is not None and self._last_pair_sums[0] is counts:
+            return self._last_pair_sums[1]
+        S, m = self.pairwise.shape[:2]
+        total, pairs = np.empty((len(counts), S, m)), np.empty((len(counts), S, m))
+        everyone = counts.sum(axis=1, keepdims=True)
+        for s, matrix in enumerate(self.pairwise):
+            present = ~np.isnan(matrix)
+            total[:, s] = counts @ np.where(present, matrix, 0.0)
+            full = present.sum() == m * (m - 1) and not present.diagonal().any()
+            pairs[:, s] = everyone - counts if full else counts @ present
+        object.__setattr__(self, "_last_pair_sums", (counts, (total, pairs)))
+        return total, pairs
+
     def experiment_stability(self, counts: np.ndarray) -> np.ndarray:
         """(B, S): eqs. 7-9 on each draw, the mean over pairs of drawn runs from distinct original seeds.
 
         A seed drawn twice is never paired with its own copy (that pair, at distance 0, would inflate the
         statistic); with counts c, the pairs of distinct seeds weigh c_k c_l.
         """
-        present = ~np.isnan(self.pairwise)  # (S, m, m)
-        total = _quadratic(counts, np.where(present, self.pairwise, 0.0))
-        pairs = _quadratic(counts, present.astype(np.float64))
+        total, pairs = (np.einsum("bsk,bk->bs", sums, counts) for sums in self.pair_sums(counts))
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(pairs > 0, total / pairs, np.nan)
 
     def experiment_stability_leave_one_out(self, counts: np.ndarray) -> np.ndarray:
         """(B, m, S): eqs. 7-9 on each draw with one copy of seed k left out (NaN where the draw lacks k). With
         c' = c - e_k and a zero diagonal, c'^T M c' = c^T M c - 2 (M c)_k, so every k costs what the draw does."""
-        present = ~np.isnan(self.pairwise)
-        sums = []
-        for matrix in (np.where(present, self.pairwise, 0.0), present.astype(np.float64)):
-            weighted = np.einsum("skl,bl->bks", matrix, counts, optimize=True)  # (B, m, S): (M c)_k per setup
-            total = np.einsum("bks,bk->bs", weighted, counts)
-            sums.append(total[:, None, :] - 2 * weighted)
-        total, pairs = sums
+        total, pairs = (
+            np.einsum("bsk,bk->bs", sums, counts)[:, None, :] - 2 * sums.transpose(0, 2, 1)
+            for sums in self.pair_sums(counts)
+        )
         with np.errstate(invalid="ignore", divide="ignore"):
             found = np.where(pairs > 0, total / pairs, np.nan)
         return np.where(counts[:, :, None] > 0, found, np.nan)
@@ -132,10 +146,7 @@ class Panel:
         seeds (weights c_l). On the observed sweep with every run present, a setup's mean over its runs is its
         experiment stability. The shares of one setup are not independent (each pair counts twice): their mean
         is a U-statistic of degree 2, whose standard error the tests take from ``u_statistic_scale``."""
-        present = ~np.isnan(self.pairwise)
-        p = np.where(present, self.pairwise, 0.0)
-        total = np.einsum("skl,bl->bsk", p, counts, optimize=True)
-        pairs = np.einsum("skl,bl->bsk", present.astype(np.float64), counts, optimize=True)
+        total, pairs = self.pair_sums(counts)
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.where(pairs > 0, total / pairs, np.nan)
 
@@ -148,12 +159,6 @@ def u_statistic_scale(n: np.ndarray | float) -> np.ndarray:
     n = np.asarray(n, dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > 2, 2 * (n - 1) / (n - 2), np.nan)
-
-
-def _quadratic(counts: np.ndarray, matrices: np.ndarray) -> np.ndarray:
-    """(B, S): c_b^T M_s c_b for counts (B, m) and matrices (S, m, m), as one matrix product (BLAS)."""
-    weighted = np.tensordot(counts, matrices, axes=([1], [1]))  # (B, S, m): sum_k c_bk M_skl
-    return np.einsum("bsl,bl->bs", weighted, counts)
 
 
 def moments(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

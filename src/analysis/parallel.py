@@ -31,15 +31,30 @@ def _worker_starts() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+_TASK: Callable | None = None  # the running map's function: its forked workers inherit it, unpickled
+
+
+def _call_task(item: T) -> R:
+    assert _TASK is not None
+    return _TASK(item)
+
+
 def parallel_map(function: Callable[[T], R], items: list[T], per_worker: int = 8) -> list[R]:
     """``[function(item) for item in items]``, in forked worker processes, one per CPU, where there are at least
-    ``per_worker`` items per worker (a sweep's report, after its training, has the CPUs to itself). A worker that
-    dies (the OOM killer) raises ``BrokenProcessPool`` here, where ``multiprocessing.Pool`` would wait for good."""
+    ``per_worker`` items per worker (a sweep's report, after its training, has the CPUs to itself). The workers
+    inherit ``function`` (and what it binds, such as a 1,000-seed panel) through the fork, so only the items and
+    results are pickled. A worker that dies (the OOM killer) raises ``BrokenProcessPool`` here, where
+    ``multiprocessing.Pool`` would wait for good."""
+    global _TASK
     workers = min(len(os.sched_getaffinity(0)), len(items) // per_worker)
     if workers < 2:
         return [function(item) for item in items]
     fork = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(workers, mp_context=fork, initializer=_worker_starts) as pool:
-        # its exit waits for the workers to exit on their own (terminating them would print the KeyboardInterrupt
-        # of the SIGTERM handler that a worker forked from a sweep has, src.sweep)
-        return list(pool.map(function, items, chunksize=max(1, len(items) // (4 * workers))))
+    outer, _TASK = _TASK, function
+    try:
+        with ProcessPoolExecutor(workers, mp_context=fork, initializer=_worker_starts) as pool:
+            # its exit waits for the workers to exit on their own (terminating them would print the
+            # KeyboardInterrupt of the SIGTERM handler that a worker forked from a sweep has, src.sweep)
+            return list(pool.map(_call_task, items, chunksize=max(1, len(items) // (4 * workers))))
+    finally:
+        _TASK = outer
