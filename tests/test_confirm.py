@@ -10,8 +10,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats as scipy_stats
 
-from hydra_plugins.ddqn_stability._confirm import Confirmed, confirms, trial_score, winner
-from src.analysis.study import fresh_seeds, objective_ci, seeds_objective, top_trials
+from hydra_plugins.ddqn_stability._confirm import Confirmed, comparison_line, confirms, trial_score, winner
+from src.analysis.sequential import Plan, paired_decision
+from src.analysis.study import (
+    fresh_seeds,
+    objective_ci,
+    objective_margin,
+    seed_scores,
+    seeds_objective,
+    top_trials,
+)
 
 # 10 episodes in [0, 10]: the end windows are one episode, so stable gain = max(0, (R_n - R_1) / 10) x s_conv
 RISE = np.array([0.0] * 9 + [10.0])  # never decreases: s_conv 1, stable gain 1
@@ -130,14 +138,56 @@ def test_a_trials_score_is_its_value_or_the_mean_of_its_values():
     assert trial_score(optuna.trial.create_trial(values=[0.2, 0.4, 0.9])) == pytest.approx(0.5)
 
 
-@pytest.mark.parametrize(("key", "value", "message"), [("top_k", 0, "top_k must be at least 1"),
-                                                        ("seeds", 2, "seeds must be at least 3")])  # fmt: skip
-def test_bad_confirm_settings_fail_when_the_sweeper_is_made(tmp_path, key, value, message):
-    from hydra_plugins.ddqn_stability._optuna import OptunaStudySweeper
-    from hydra_plugins.ddqn_stability.optuna_sweeper import ConfirmConf, OptunaSweeperConf
+AUTO = {"seeds": "auto", "top_k": 2}
 
-    confirm = ConfirmConf(enabled=True, **{key: value})
+
+@pytest.mark.parametrize(
+    ("confirm", "sweeper", "message"),
+    [
+        ({"top_k": 0}, {}, "top_k must be at least 1"),
+        ({"seeds": 2}, {}, "seeds must be at least 3"),
+        ({"seeds": "many"}, {}, "seeds must be a number or auto"),
+        ({"seeds": "auto", "top_k": 1}, {}, "top_k must be >= 2"),
+        (AUTO, {"weights": {"experiment_stability": 1.0}}, "without experiment_stability"),
+        (AUTO, {"mode": "multi"}, "needs mode=scalar"),
+        (AUTO | {"auto": {"batch": 3, "cap": 10}}, {}, "confirm.auto: batch must be >= 2 and divide cap"),
+        (AUTO | {"auto": {"batch": 2, "cap": 10}}, {}, "batch must be at least 3"),
+        (AUTO | {"auto": {"margin": 0.0}}, {}, "margin must be > 0"),
+        (AUTO, {"weights": {"learnings": 1.0}}, "no default margin for"),
+    ],
+)
+def test_bad_confirm_settings_fail_when_the_sweeper_is_made(tmp_path, confirm, sweeper, message):
+    from hydra_plugins.ddqn_stability._optuna import OptunaStudySweeper
+    from hydra_plugins.ddqn_stability.optuna_sweeper import AutoConfirmConf, ConfirmConf, OptunaSweeperConf
+
+    def conf(enabled: bool) -> OptunaSweeperConf:
+        auto = AutoConfirmConf(**confirm.get("auto", {}))
+        made = ConfirmConf(enabled=enabled, **{k: v for k, v in confirm.items() if k != "auto"}, auto=auto)
+        return OptunaSweeperConf(storage=f"sqlite:///{tmp_path / 'optuna.db'}", confirm=made, **sweeper)
+
     with pytest.raises(ValueError, match=message):
-        OptunaStudySweeper(OptunaSweeperConf(storage=f"sqlite:///{tmp_path / 'optuna.db'}", confirm=confirm))
+        OptunaStudySweeper(conf(enabled=True))
     assert not list(tmp_path.iterdir())  # no storage made
-    OptunaStudySweeper(OptunaSweeperConf(confirm=ConfirmConf(enabled=False, **{key: value})))  # off: not checked
+    OptunaStudySweeper(conf(enabled=False))  # off: not checked
+
+
+def test_seed_scores_are_each_seeds_objective_with_diverged_seeds_at_zero():
+    scores = seed_scores([RISE, HALF, FLAT], [False, False, True], 0.0, 10.0, {"stable_gain": 1.0})
+    np.testing.assert_allclose(scores, [1.0, 0.5, 0.0])
+    assert seed_scores([RISE, HALF], [False, False], 0.0, 10.0, {"experiment_stability": 1.0}) is None
+
+
+def test_the_objectives_margin_weighs_its_metrics_margins():
+    margins = {"stable_gain": 0.05, "convergence_stability": 0.01}
+    assert objective_margin({"stable_gain": 1.0}, margins) == pytest.approx(0.05)
+    assert objective_margin({"stable_gain": 3.0, "convergence_stability": 1.0}, margins) == pytest.approx(0.04)
+    with pytest.raises(ValueError, match="no default margin for \\['learnings'\\]"):
+        objective_margin({"learnings": 1.0}, margins)
+
+
+def test_the_comparison_in_words():
+    decided = paired_decision("x", np.linspace(0.9, 1.1, 5), Plan(batch=5, cap=20), 0.05)
+    line = comparison_line(decided, 5)
+    assert line.startswith("winner - runner-up on the fresh seeds +1.0000 [") and "pocock" in line
+    assert line.endswith("the study's winner is better at 5 fresh seeds")
+    assert comparison_line(None, 5).endswith("not compared (a job failed)")

@@ -18,7 +18,7 @@ from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
 from src.analysis.jobs import job_table
-from src.analysis.study import seeds_objective
+from src.analysis.study import seed_scores, seeds_objective
 from tests.conftest import CONF, until
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -135,6 +135,49 @@ def test_confirmation_trains_the_top_trials_again_on_fresh_seeds_and_resumes(tmp
     assert after == before and "(2 read back from finished runs)" in out  # the rerun trains and adds nothing
     again = tmp_path / "again" / "optuna" / "conf" / "experiment" / "stability_best.yaml"
     assert f"Confirmed winner: trial {confirmed} " in again.read_text()
+
+
+def test_sequential_confirmation_adds_fresh_seeds_until_the_comparison_settles_and_resumes(tmp_path, tracking_uri):
+    auto = ["hydra.sweeper.confirm.top_k=2", "hydra.sweeper.confirm.seeds=auto", "hydra.sweeper.confirm.auto.batch=3",
+            "hydra.sweeper.confirm.auto.cap=9", "train.episodes=10"]  # fmt: skip
+    out = study_command(tmp_path, tracking_uri, *auto, "hydra.sweeper.confirm.auto.margin=1e-9", confirm=True)
+    table = pd.read_csv(tmp_path / "study" / "optuna" / "confirmation.csv").sort_values("study_rank")
+    (outcome,) = set(table["comparison"])
+    used = int(table["fresh_seeds"].iloc[0].split("-")[1]) - 1  # fresh seeds from 2 (the study's are 0-1)
+    assert set(table["fresh_seeds"]) == {f"2-{used + 1}"} and used in (3, 6, 9)
+    assert out.count("confirm.seeds=auto, look ") == used // 3  # a look per batch, and none after the decision
+    assert used == (9 if outcome == "open" else table["comparison_seeds"].iloc[0])
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability").experiment_id
+    scores = []
+    for row in table.itertuples():
+        run = client.get_run(row.run_id)
+        assert run.info.status == "FINISHED" and run.data.tags["comparison"] == outcome
+        jobs = client.search_runs([experiment], f"tags.mlflow.parentRunId = '{row.run_id}'")
+        jobs = sorted(jobs, key=lambda j: int(j.data.tags["seed"]))
+        assert [int(j.data.tags["seed"]) for j in jobs] == list(range(2, used + 2))
+        curves = [np.array([x.value for x in client.get_metric_history(j.info.run_id, "episode_return")]) for j in jobs]
+        diverged = [bool(j.data.metrics["diverged_at_episode"]) for j in jobs]
+        scores.append(seed_scores(curves, diverged, 0.0, 200.0, {"stable_gain": 1.0}))
+        assert run.data.metrics["comparison_difference"] == pytest.approx(table["comparison_difference"].iloc[0])
+    assert table["comparison_difference"].iloc[0] == pytest.approx(np.mean(scores[0] - scores[1]))  # paired by seed
+    best = (tmp_path / "study" / "optuna" / "conf" / "experiment" / "stability_best.yaml").read_text()
+    assert "# Sequential (confirm.seeds=auto): winner - runner-up on the fresh seeds " in best
+    assert f"at {used} fresh seeds." in best
+
+    before = {r.info.run_id for r in client.search_runs([experiment], "tags.run_kind != 'sweep'", max_results=1000)}
+    again = study_command(tmp_path, tracking_uri, *auto, "hydra.sweeper.confirm.auto.margin=1e-9",
+                          "hydra.sweeper.n_trials=0", name="again", confirm=True)  # fmt: skip
+    after = {r.info.run_id for r in client.search_runs([experiment], "tags.run_kind != 'sweep'", max_results=1000)}
+    assert after == before and "(2 read back from finished runs)" in again  # nothing trained again
+    assert pd.read_csv(tmp_path / "again" / "optuna" / "confirmation.csv")["comparison"].tolist() == [outcome] * 2
+
+    # a margin no difference of scores in [0, 1] can pass: equivalent at the first look
+    wide = study_command(tmp_path, tracking_uri, *auto, "hydra.sweeper.confirm.auto.margin=10",
+                         "hydra.sweeper.n_trials=0", name="wide", confirm=True)  # fmt: skip
+    assert "no difference larger than 10 at 3 fresh seeds" in wide
+    table = pd.read_csv(tmp_path / "wide" / "optuna" / "confirmation.csv")
+    assert set(table["comparison"]) == {"equivalent"} and set(table["fresh_seeds"]) == {"2-4"}
 
 
 def test_multi_objective_pareto_front(tmp_path, tracking_uri):

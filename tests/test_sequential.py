@@ -21,6 +21,7 @@ from src.analysis.sequential import (
     finished,
     look_counts,
     nominal_levels,
+    paired_decision,
     repeated_bounds,
     spent,
     stagewise_at,
@@ -346,3 +347,36 @@ def test_the_seeds_auto_document_replays_orders_against_the_full_verdicts():
     assert len(nulls) == 3 and all(float(cells[4]) <= 0.025 + 3 * 0.0035 for cells in nulls)
     replayed = "\n".join(after_replay_section("50", panel, orders))
     assert f"| {key} |" in replayed and f"| {CLAIM_2} |" not in replayed  # parts only
+
+
+def test_a_paired_decision_by_hand():
+    """At its deciding look the difference is the seeds' mean, its bounds the t quantile of the look's nominal
+    level times the paired t-test's standard error; a clear effect decides at the first look, either way."""
+    plan = Plan(batch=5, cap=20)
+    rng = np.random.default_rng(3)
+    d = rng.normal(1.0, 0.2, 20)
+    found = paired_decision("x", d, plan, margin=0.1)
+    q = stats.t.isf(nominal_levels(0.025, plan.fractions, "pocock", sides=1)[0], 4)
+    se = d[:5].std(ddof=1) / np.sqrt(5)
+    assert (found.outcome, found.seeds) == ("more", 5)
+    assert (found.estimate, found.low, found.high) == pytest.approx((d[:5].mean(), d[:5].mean() - q * se,
+                                                                    d[:5].mean() + q * se))  # fmt: skip
+    assert found.median_unbiased == pytest.approx(found.estimate)  # at the first look: the fixed-sample estimate
+    assert found.p == pytest.approx(stats.ttest_1samp(d[:5], 0.0, alternative="greater").pvalue, rel=1e-6)
+    assert paired_decision("x", -d, plan, 0.1).outcome == "less"
+    near = rng.normal(0.0, 0.01, 20)
+    assert paired_decision("x", near, plan, margin=0.5).outcome == "equivalent"
+    noise = rng.normal(0.0, 1.0, 13)
+    still = paired_decision("x", noise, plan, margin=1e-6)  # 2 looks: the last 3 seeds wait for their batch
+    assert still.outcome == OPEN and still.seeds is None and still.estimate == pytest.approx(noise[:10].mean())
+    with pytest.raises(ValueError, match="first batch of 5 seeds"):
+        paired_decision("x", d[:4], plan, 0.1)
+
+
+def test_a_paired_decision_keeps_its_error_over_the_looks():
+    """No difference: "more" or "less" at most alpha of the time over 10 looks (300 seeded replicates: within 3
+    Monte-Carlo SE), where a fixed-sample test at every look would err about 4 times as often."""
+    plan, rng = Plan(batch=5, cap=50, alpha=0.05), np.random.default_rng(4)
+    wrong = np.mean([paired_decision("x", rng.normal(0, 1, 50), plan, 0.0).outcome in ("more", "less")
+                     for _ in range(300)])  # fmt: skip
+    assert wrong <= 0.05 + 3 * np.sqrt(0.05 * 0.95 / 300)

@@ -24,15 +24,14 @@ from omegaconf import DictConfig, OmegaConf
 
 from hydra_plugins.ddqn_stability import _confirm
 from hydra_plugins.ddqn_stability._study_storage import StudyStorage
+from src.analysis.sequential import Decision
 from src.analysis.study import (
     METRIC,
     PruningPlan,
-    fresh_seeds,
     from_target,
     healthy_metrics,
     make_pruner,
     scalar_objective,
-    top_trials,
 )
 from src.execution.progress import Progress
 from src.tracking.connection import search_all, store_uri
@@ -122,8 +121,7 @@ class OptunaStudySweeper:
         self.arguments: list[str] = []  # the overrides every trial of this command has
         self.worker = uuid.uuid4().hex  # tells this worker's trials apart (``_confirm.confirms``)
         if settings.confirm.enabled:  # bad values fail here, before any run exists
-            top_trials({}, settings.confirm.top_k)
-            fresh_seeds((), settings.confirm.seeds)
+            _confirm.check(settings)
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         from hydra.core.plugins import Plugins
@@ -200,10 +198,11 @@ class OptunaStudySweeper:
                     job_idx = self._run_batch(study, trials, arguments, tracker, sweep, job_idx)
                 counts = {"complete": self.completed, "pruned": self.pruned, "failed": self.failed}
                 progress.update(len(trials), counts | self._best(study))
-            confirmed = None
+            confirmed, comparison = None, None
             if s.confirm.enabled:
-                confirmed = _confirm.Confirmation(self, tracker, sweep).run(study, arguments, job_idx)
-        self._summarize(study, tracker, sweep, confirmed)
+                confirmation = _confirm.Confirmation(self, tracker, sweep)
+                confirmed, comparison = confirmation.run(study, arguments, job_idx), confirmation.comparison
+        self._summarize(study, tracker, sweep, confirmed, comparison)
         if self.completed == 0 and self.failed > 0:
             raise RuntimeError(
                 f"every trial of this worker failed ({self.failed} of study {s.study_name!r}); see the log above"
@@ -358,10 +357,16 @@ class OptunaStudySweeper:
         return summary_metrics(dict(zip(names, values, strict=True)) | metrics_of_setup)
 
     def _summarize(
-        self, study: optuna.Study, tracker: Tracker, sweep: Sweep | None, confirmed: list[_confirm.Confirmed] | None
+        self,
+        study: optuna.Study,
+        tracker: Tracker,
+        sweep: Sweep | None,
+        confirmed: list[_confirm.Confirmed] | None,
+        comparison: Decision | None = None,
     ) -> None:
         """Best params as a reusable experiment config (the confirmed winner's, after a confirmation), the
-        confirmation table, the Pareto front, and Optuna's plots."""
+        confirmation table (with ``confirm.seeds=auto``, the ``comparison`` of the winner against the runner-up),
+        the Pareto front, and Optuna's plots."""
         folder = Path(str(self.config.hydra.sweep.dir)) / "optuna"
         (folder / "conf" / "experiment").mkdir(parents=True, exist_ok=True)
         complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
@@ -376,8 +381,11 @@ class OptunaStudySweeper:
         chosen = max(best, key=lambda t: sum(t.values))
         lines = [f"Best trial {chosen.number} of Optuna study {study.study_name!r}, values {list(chosen.values)}."]
         if confirmed:
-            _confirm.write_table(confirmed, folder / "confirmation.csv")
+            _confirm.write_table(confirmed, folder / "confirmation.csv", comparison)
             lines = self._confirmation_lines(study, chosen, confirmed)
+            if comparison is not None:
+                line = _confirm.comparison_line(comparison, len(confirmed[0].seeds))
+                lines.insert(-1, f"Sequential (confirm.seeds=auto): {line}.")
             confirmed_best = _confirm.winner(confirmed)
             chosen = chosen if confirmed_best is None else study.trials[confirmed_best.trial]
         nested: dict = {}
@@ -406,7 +414,7 @@ class OptunaStudySweeper:
         lines = [
             f"Optuna study {study.study_name!r}: its top {len(confirmed)} trials trained again on {len(seeds)} fresh "
             f"seeds ({seeds[0]}-{seeds[-1]}, none of the study's); {top} there with its 95 % CI over those seeds",
-            "(a bootstrap; a jackknife where it weights experiment stability: src.analysis.study.objective_ci):",
+            "(Student's t; a jackknife where it weights experiment stability: src.analysis.study.objective_ci):",
             *(
                 f"  trial {r.trial}: study {r.study_value:.4f} (rank {r.study_rank}), fresh seeds {r.fresh_value:.4f} "
                 f"[{r.fresh_ci_low:.4f}, {r.fresh_ci_high:.4f}]"

@@ -37,12 +37,25 @@ PRUNERS = {
 
 
 @dataclass
+class AutoConfirmConf:
+    """``confirm.seeds=auto``: fresh seeds in batches until the winner against the runner-up is settled."""
+
+    batch: int = 10  # fresh seeds added to every confirmed trial at each look
+    cap: int = 100  # the fresh seeds at most
+    alpha: float = 0.05  # the comparison's error, both directions together
+    spending: str = "pocock"  # pocock, obrien_fleming or bonferroni (src.analysis.sequential)
+    margin: float | None = None  # null: the objective's metrics' margins, weighted (src.analysis.verdicts.MARGINS)
+
+
+@dataclass
 class ConfirmConf:
     """After the study, its top trials trained again on fresh seeds (docs/optuna_confirm.md)."""
 
     enabled: bool = False  # on in hparams_search=stability
     top_k: int = 3  # the study's best trials to confirm
-    seeds: int = 30  # fresh seeds, each confirmed trial trains them all: those after the largest any trial trained
+    # fresh seeds, each confirmed trial trains them all: those after the largest any trial trained; or auto
+    seeds: Any = 30
+    auto: AutoConfirmConf = field(default_factory=AutoConfirmConf)
 
 
 @dataclass

@@ -386,10 +386,35 @@ def _rows(key: str, outcome: np.ndarray, look: np.ndarray, batch: int, estimate,
                          "estimate": estimate, "low": low, "high": high})  # fmt: skip
 
 
-def method(plan: Plan) -> str:
-    return (
-        f"repeated confidence bounds ({plan.spending.replace('_', '-')} spending), the claims at alpha {plan.alpha:g}"
-    )
+def method(plan: Plan, what: str = "the claims") -> str:
+    return f"repeated confidence bounds ({plan.spending.replace('_', '-')} spending), {what} at alpha {plan.alpha:g}"
+
+
+def paired_decision(key: str, differences: Sequence[float], plan: Plan, margin: float) -> Decision:
+    """One paired comparison decided by the plan's looks at its seeds in order (``differences``: each seed's
+    difference; look k has the first ``seeds_at(k)``; an incomplete last batch waits): the mean difference over
+    the seeds so far with the paired t-test's standard error (the seed as the unit), decided as a claim of one part
+    (``claim_looks``): "more" once its lower bound at one-sided alpha / 2 is above 0, "less" once its upper bound
+    at alpha / 2 is below 0, "equivalent" once both lie within (-margin, margin); else open. Its estimate and
+    repeated bounds, stage-wise p and median-unbiased estimate are those of the look that decided it (the last
+    while open)."""
+    d = np.asarray(differences, dtype=np.float64)
+    looks = min(len(d), plan.cap) // plan.batch
+    if looks == 0:
+        raise ValueError(f"a paired decision needs a first batch of {plan.batch} seeds, got {len(d)}")
+    n = np.array([plan.seeds_at(k) for k in range(1, looks + 1)])
+    estimate = np.array([d[:k].mean() for k in n])[None, :]
+    se = np.array([d[:k].std(ddof=1) / math.sqrt(k) for k in n])[None, :]
+    df = (n - 1.0)[None, :]
+    code, first, _, _ = claim_looks([(estimate, se, df, margin)], plan)
+    c = int(code[0, 0])
+    look = int(first[0, 0]) if c > 0 else looks - 1
+    low, high = repeated_bounds(estimate, se, df, plan, plan.alpha / 2, plan.alpha / 2)
+    p, median = _after(estimate[0, look], se[0, look], df[0, look], look, plan, 1, against=c == 2)
+    seeds = plan.seeds_at(look + 1) if c > 0 else None
+    what = "the comparison"
+    return Decision(key, PART_CODES[c], seeds, float(estimate[0, look]), float(low[0, look]), float(high[0, look]),
+                    method(plan, what), margin, p, median)  # fmt: skip
 
 
 def decide(panel: Panel, plan: Plan, margins: Mapping[str, float] = MARGINS) -> list[Decision]:

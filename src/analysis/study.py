@@ -70,6 +70,34 @@ def seeds_objective(
     return math.nan if healthy is None else healthy[0] * scalar_objective(healthy[1], weights)
 
 
+def seed_scores(
+    curves: Sequence[np.ndarray], diverged: Sequence[bool], r_min: float, r_max: float, weights: dict[str, float]
+) -> np.ndarray | None:
+    """Each seed's own score, the objective of that seed alone (0 for a seed that diverged), whose mean is the
+    objective when every weighted metric is a mean over seeds; None when one is a statistic of all seeds together
+    (experiment stability): it has no per-seed score."""
+    pairs = zip(curves, diverged, strict=True)
+    scores = np.array([0.0 if d else seeds_objective([c], [d], r_min, r_max, weights) for c, d in pairs])
+    return scores if np.isfinite(scores).all() else None
+
+
+def has_seed_scores(weights: Mapping[str, float]) -> bool:
+    """Whether an objective of these weights has a score per seed (``seed_scores``): no weight on a statistic of
+    all seeds together."""
+    return weights.get("experiment_stability", 0) == 0
+
+
+def objective_margin(weights: Mapping[str, float], margins: Mapping[str, float]) -> float:
+    """The equivalence margin of a weighted objective: its metrics' margins weighted as the objective weighs them."""
+    missing = [name for name, w in weights.items() if w and name not in margins]
+    if missing:
+        raise ValueError(
+            f"hydra.sweeper.confirm.margin: no default margin for {missing}; set it (a difference in the objective "
+            "smaller than this counts as none)"
+        )
+    return sum(w * margins[name] for name, w in weights.items() if w) / sum(weights.values())
+
+
 def objective_ci(
     curves: Sequence[np.ndarray],
     diverged: Sequence[bool],
@@ -92,9 +120,8 @@ def objective_ci(
     value = seeds_objective(curves, diverged, r_min, r_max, weights)
     if all(diverged):  # no objective, as for a trial whose seeds all diverged
         return value, math.nan, math.nan
-    pairs = zip(curves, diverged, strict=True)
-    scores = [0.0 if d else seeds_objective([c], [d], r_min, r_max, weights) for c, d in pairs]
-    if all(math.isfinite(s) for s in scores):
+    scores = seed_scores(curves, diverged, r_min, r_max, weights)
+    if scores is not None:
         return value, *stats.t_interval(scores, confidence=confidence)
 
     def statistic(seeds: np.ndarray) -> float:  # the seeds' indices (as floats: jackknife_ci casts)

@@ -40,6 +40,7 @@ class Tag(StrEnum):
     STUDY_STORAGE = "study_storage"  # redacted of any password
     CONFIRM_ID = "confirm_id"  # a confirmation's identity: study, trial, its config and the fresh seeds (a hash)
     CONFIRM_SEEDS = "confirm_seeds"  # the fresh seeds of a confirmation, first-last
+    COMPARISON = "comparison"  # confirm.seeds=auto: the winner against the runner-up, its outcome
     DRIVER = "driver"  # host/pid/start of the process that runs a sweep (its rerun ends what a dead one left)
     LEASE = "lease_until"  # until when (epoch s) a sweep run's driver holds it; it renews this while it lives
     END_REASON = "end_reason"  # why another process ended this run (its own died: Tracker.end_abandoned)
