@@ -161,6 +161,13 @@ def comparison_values(d: Decision) -> dict[str, float]:
     return {COMPARISON + k: v for k, v in values.items()}
 
 
+def seeds_of(job_returns: list) -> tuple[list, list[bool], float, float]:
+    """A confirmed trial's completed jobs as its seeds' curves, which of them diverged, and the return bounds."""
+    cfg, outcomes = job_returns[0].cfg, [r.return_value for r in job_returns]
+    diverged = [bool(o.summary.get("diverged_at_episode")) for o in outcomes]
+    return [o.episode_return for o in outcomes], diverged, cfg.env.r_min, cfg.env.r_max
+
+
 class Confirmation:
     """The confirmation stage of one worker's study (``OptunaStudySweeper``). With ``confirm.seeds=auto`` the
     fresh seeds come in batches until the study's winner against its runner-up is decided or equivalent
@@ -197,8 +204,10 @@ class Confirmation:
             design = {"plan": asdict(self.plan), "margin": self.margin(), "compared": [t.number for t in top[:2]]}
         ids = {t.number: confirm_id(study, self.sweeper.storage, t, seeds, design) for t in top}
         done = self._finished(list(ids.values()))
-        todo = [] if self.plan is not None and all(i in done for i in ids.values()) else top
-        todo = [t for t in todo if ids[t.number] not in done] if self.plan is None else todo
+        if self.plan is None:  # each trial on its own
+            todo = [t for t in top if ids[t.number] not in done]
+        else:  # the comparison pairs the trials' seeds: all read back, or all trained
+            todo = [] if all(i in done for i in ids.values()) else top
         log.info(
             "confirming trials %s of study %s on %s fresh seeds from %d (%d read back from finished runs)",
             [t.number for t in top], study.study_name, len(seeds) if self.plan is None else f"up to {len(seeds)}",
@@ -287,10 +296,7 @@ class Confirmation:
                 failed.append(run_id)
                 value = low = high = float("nan")
             else:
-                cfg, results = mine[0].cfg, [r.return_value for r in mine]
-                curves = [r.episode_return for r in results]
-                diverged = [bool(r.summary.get("diverged_at_episode")) for r in results]
-                value, low, high = objective_ci(curves, diverged, cfg.env.r_min, cfg.env.r_max, weights)
+                value, low, high = objective_ci(*seeds_of(mine), weights)
             out[t.number] = Confirmed(
                 t.number, rank[t.number], trial_score(t), seeds, value, low, high, run_id, reused=False
             )
@@ -336,14 +342,10 @@ class Confirmation:
             if any(r.status != JobStatus.COMPLETED for r in mine):
                 log.warning("confirm.seeds=auto: a job of trial %d failed; the comparison stops", trial.number)
                 return None
-            cfg, results = mine[0].cfg, [r.return_value for r in mine]
-            diverged = [bool(r.summary.get("diverged_at_episode")) for r in results]
-            curves = [r.episode_return for r in results]
-            found = seed_scores(curves, diverged, cfg.env.r_min, cfg.env.r_max, self._weights())
+            found = seed_scores(*seeds_of(mine), self._weights())
             assert found is not None  # has_seed_scores, checked when the sweeper was made
             scores.append(found)
-        key = f"trial {winner.number} - trial {runner_up.number}"
-        return replace(paired_decision(key, scores[0] - scores[1], self.plan, self.margin()), key=COMPARED)
+        return paired_decision(COMPARED, scores[0] - scores[1], self.plan, self.margin())
 
     def _comparison_metrics(self) -> dict[str, float]:
         if self.comparison is None:
