@@ -1,7 +1,7 @@
 """``SweepCallback`` (a Hydra callback, on by default): a multirun is one MLflow sweep run with a report at the end.
 
 It opens the sweep run at the start of a multirun (or reopens it: the same command resumes its
-sweep), lets every job find it through the environment, collects each job's outcome from its
+sweep), which the sweeper and the launcher hand to the driver (``sweep_of``), collects each job's outcome from its
 ``JobReturn`` and at the end writes the setup report from them (from the job runs in MLflow when
 the jobs ended in other processes, as joblib's do), then ends the sweep run. ``report`` writes a sweep's report:
 its setup runs' metrics, the sweep run's verdict metrics and the report's files as the sweep run's artifacts.
@@ -10,11 +10,14 @@ its setup runs' metrics, the sweep run's verdict metrics and the report's files 
 from __future__ import annotations
 
 import atexit
+import json
 import logging
+import os
 import signal
 import time
 import uuid
 from collections.abc import Callable, Mapping
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,10 +40,13 @@ from src.tracking.sqlstore import NewRun
 from src.tracking.sweep_runs import Lease, Sweep, end_dead_drivers, sweep_id_of
 
 if TYPE_CHECKING:
+    from hydra._internal.callbacks import Callbacks
+
     from src.analysis.replication import Reliability
     from src.analysis.sequential import Plan
 
 log = logging.getLogger(__name__)
+JOB_SWEEP = "DDQN_STABILITY_SWEEP"  # the sweep of a job that one of Hydra's own launchers runs alone (``job_sweep``)
 
 
 class SweepCallback(Callback):
@@ -49,6 +55,7 @@ class SweepCallback(Callback):
     def __init__(self, margins: Mapping[str, float] | None = None) -> None:
         self.margins = margins  # each metric's equivalence margin in the report (hydra.callbacks.sweep.margins)
         self.sweep: Sweep | None = None
+        self.sweep_text = ""  # the sweep as JSON, for job_sweep
         self.tracker: Tracker | None = None
         self.outcomes: dict[str, JobOutcome] = {}
         self.created = False  # the sweep run is this command's new one, not a resumed one
@@ -91,9 +98,14 @@ class SweepCallback(Callback):
         self.lease = Lease(tracker, run_id, config.mlflow.lease_seconds)
         self.lease.start()
         self.sweep = Sweep(tracker.uri, tracker.experiment_id, sweep_id, run_id)
-        self.sweep.install()
+        self.sweep_text = json.dumps(asdict(self.sweep))
+
+    def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
+        if self.sweep is not None:  # for ``job_sweep``, in the job's process, while it runs
+            os.environ[JOB_SWEEP] = self.sweep_text
 
     def on_job_end(self, config: DictConfig, job_return: JobReturn, **kwargs: Any) -> None:
+        os.environ.pop(JOB_SWEEP, None)
         if job_return.status == JobStatus.COMPLETED and isinstance(job_return.return_value, JobOutcome):
             outcome = job_return.return_value
             if not outcome.pruned:
@@ -138,7 +150,6 @@ class SweepCallback(Callback):
             self.tracker.end_open_runs(None)
         elif self.sweep is not None:
             self.tracker.finish({self.sweep.run_id: record})
-        Sweep.remove()
         self.sweep = None
 
     def _finished_jobs(self) -> bool:
@@ -154,6 +165,19 @@ class SweepCallback(Callback):
             [self.tracker.experiment_id], f"tags.{Tag.SWEEP_ID} = '{self.sweep.sweep_id}'", max_results=2
         )
         return any(run.info.run_id != self.sweep.run_id for run in found)
+
+
+def sweep_of(callbacks: Callbacks) -> Sweep | None:
+    """The sweep of a multirun's jobs: the one its sweep callback opened. Hydra hands its callbacks to the sweeper
+    and the launcher (``HydraContext.callbacks``), which pass the sweep to the driver."""
+    return next((c.sweep for c in callbacks.callbacks if isinstance(c, SweepCallback)), None)
+
+
+def job_sweep() -> Sweep | None:
+    """The sweep of a job that one of Hydra's own launchers (basic, joblib) runs alone. They call the task function
+    with the job's config only, so the sweep callback states it in the job's environment while the job runs."""
+    raw = os.environ.get(JOB_SWEEP)
+    return Sweep(**json.loads(raw)) if raw else None
 
 
 def report(

@@ -1,7 +1,7 @@
 """Entry point: ``python -m src.train`` trains Double DQN and tracks it in MLflow.
 
 The Hydra app, thin: one job is ``train(cfg)``; the population launcher hands a whole sweep to the driver's
-batched path (``src.execution.driver.train_jobs``).
+batched path (``src.execution.driver.train_jobs``), and Hydra's own launchers run each job alone, in its sweep.
 """
 
 from __future__ import annotations
@@ -15,19 +15,21 @@ from src.execution.backends import LocalBackend
 from src.execution.batch import JobOutcome, NoHooks, SetupJobs, batched
 from src.execution.driver import train_jobs
 from src.execution.garbage_collector import skip_last_pass
+from src.sweep import job_sweep
+from src.tracking.sweep_runs import Sweep
 
 
-def train(cfg: DictConfig) -> JobOutcome:
-    """Validate, train one agent, log it as one MLflow run; return its outcome."""
+def train(cfg: DictConfig, sweep: Sweep | None = None) -> JobOutcome:
+    """Validate, train one agent, log it as one MLflow run (a job of ``sweep``); return its outcome."""
     hooks = NoHooks()
-    train_jobs([SetupJobs.alone(cfg)], hooks, LocalBackend(workers=1))
+    train_jobs([SetupJobs.alone(cfg)], hooks, LocalBackend(workers=1), sweep=sweep)
     return hooks.values[0]
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="train")
 @batched(train_jobs)
 def run(cfg: DictConfig) -> JobOutcome:
-    outcome = train(cfg)
+    outcome = train(cfg, job_sweep())
     print(" ".join(f"{k}={v:.4f}" for k, v in outcome.summary.items()))
     return outcome
 

@@ -14,20 +14,17 @@ from src.tracking.provenance import base_tags
 from src.tracking.run_schema import RunKind, Tag, runs_filter, setup_of, setup_params
 from src.tracking.runs import Record, Tracker, now_ms
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep_runs import ENV, Sweep
+from src.tracking.sweep_runs import Sweep
 
 GRID = [(capacity, batch) for capacity in (100, 50) for batch in (10, 5)]  # Hydra's order; not sorted
 
 
 @pytest.fixture
-def sweep(tracking_uri, monkeypatch) -> Sweep:
-    """A sweep run, installed as a multirun's sweep callback installs it."""
+def sweep(tracking_uri) -> Sweep:
+    """A sweep run, as a multirun's sweep callback opens it."""
     tracker = Tracker(tracking_uri, "ddqn-stability")
     (run_id,) = tracker.open([NewRun("sweep-s1", base_tags(RunKind.SWEEP, sweep_id="s1"), {})])
-    monkeypatch.setenv(ENV, "")  # restored after the test
-    found = Sweep(tracking_uri, tracker.experiment_id, "s1", run_id)
-    found.install()
-    return found
+    return Sweep(tracking_uri, tracker.experiment_id, "s1", run_id)
 
 
 def grid_cfgs(make_cfg, seeds=range(2)) -> list[SetupJobs]:
@@ -50,7 +47,7 @@ def children(tracker: Tracker, parent: str, kind: RunKind) -> list:
 
 def test_setups_are_children_of_the_sweep_and_parents_of_their_seeds_in_grid_order(make_cfg, sweep, tmp_path):
     tracker = Tracker(sweep.uri, "ddqn-stability")
-    train_jobs(grid_cfgs(make_cfg), NoHooks(), LocalBackend(workers=1))
+    train_jobs(grid_cfgs(make_cfg), NoHooks(), LocalBackend(workers=1), sweep=sweep)
     setups = children(tracker, sweep.run_id, RunKind.SETUP)
     assert [r.info.run_name for r in setups] == ["cap100-b10", "cap100-b5", "cap50-b10", "cap50-b5"]
     assert all(r.info.status == "FINISHED" and r.data.tags[Tag.SWEEP_ID] == "s1" for r in setups)
@@ -63,7 +60,7 @@ def test_setups_are_children_of_the_sweep_and_parents_of_their_seeds_in_grid_ord
 
     # the same grid with a third seed: the finished jobs are skipped, the setup runs reused, and the new seeds join
     again = NoHooks()
-    train_jobs(grid_cfgs(make_cfg, range(3)), again, LocalBackend(workers=1))
+    train_jobs(grid_cfgs(make_cfg, range(3)), again, LocalBackend(workers=1), sweep=sweep)
     assert len(again.values) == 12
     assert [r.info.run_id for r in children(tracker, sweep.run_id, RunKind.SETUP)] == [r.info.run_id for r in setups]
     assert len(tracker.client.search_runs([tracker.experiment_id], runs_filter(RunKind.JOB))) == 12
@@ -91,7 +88,7 @@ def test_a_sweeps_finished_jobs_read_in_one_query_equal_mlflows_search(make_cfg,
     from src.tracking import sweep_runs
 
     tracker = Tracker(sweep.uri, "ddqn-stability")
-    train_jobs(grid_cfgs(make_cfg), NoHooks(), LocalBackend(workers=1))
+    train_jobs(grid_cfgs(make_cfg), NoHooks(), LocalBackend(workers=1), sweep=sweep)
     (killed,) = tracker.open(
         [NewRun("left", {Tag.KIND: RunKind.JOB, Tag.SWEEP_ID: sweep.sweep_id, Tag.CONFIG_HASH: "x"}, {})]
     )
@@ -111,10 +108,10 @@ def test_an_interrupted_batch_kills_its_setup_runs_and_a_rerun_reopens_them(make
 
     with monkeypatch.context() as patched, pytest.raises(KeyboardInterrupt):
         patched.setattr(LocalBackend, "run", interrupted)
-        train_jobs(grid_cfgs(make_cfg), NoHooks(), LocalBackend(workers=1))
+        train_jobs(grid_cfgs(make_cfg), NoHooks(), LocalBackend(workers=1), sweep=sweep)
     setups = children(tracker, sweep.run_id, RunKind.SETUP)
     assert len(setups) == 4 and {r.info.status for r in setups} == {"KILLED"}
-    train_jobs(grid_cfgs(make_cfg), NoHooks(), LocalBackend(workers=1))
+    train_jobs(grid_cfgs(make_cfg), NoHooks(), LocalBackend(workers=1), sweep=sweep)
     after = children(tracker, sweep.run_id, RunKind.SETUP)
     assert [r.info.run_id for r in after] == [r.info.run_id for r in setups]
     assert {r.info.status for r in after} == {"FINISHED"}
@@ -180,7 +177,7 @@ def test_an_old_store_reports_and_resumes_into_its_setup_runs(make_cfg, sweep, t
     assert {r.info.run_id for r in filled} == old_setups and all(r.data.metrics["n_seeds"] == 2 for r in filled)
 
     hooks = NoHooks()  # the old sweep resumed with a third seed: only it trains, under the old setup runs
-    train_jobs(grid_cfgs(make_cfg, range(3)), hooks, LocalBackend(workers=1))
+    train_jobs(grid_cfgs(make_cfg, range(3)), hooks, LocalBackend(workers=1), sweep=sweep)
     assert {o.run_id for o in hooks.values.values()} >= old_jobs
     assert {r.info.run_id for r in children(tracker, sweep.run_id, RunKind.SETUP)} == old_setups
     for setup in filled:

@@ -231,6 +231,25 @@ def test_pruned_trials_stop_training(tmp_path, tracking_uri):
     assert all(len(client.get_metric_history(r.info.run_id, "episode_return")) < 8 for r in jobs)
 
 
+def test_a_study_on_the_basic_launcher_joins_its_sweep_and_a_pruner_there_fails_before_any_run(tmp_path, tracking_uri):
+    out = study_command(tmp_path, tracking_uri, "hydra/launcher=basic", name="pruned", exit_code=1)
+    assert "hydra.sweeper.pruner stops a trial's seeds while they train" in out
+    assert "hydra/sweeper/pruner=none" in out
+    client = MlflowClient(tracking_uri)
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    assert experiment is None or client.search_runs([experiment.experiment_id]) == []
+    # without a pruner, each job alone (Hydra's run_job) joins the sweep as the population launcher's jobs do
+    study_command(tmp_path, tracking_uri, "hydra/launcher=basic", "hydra/sweeper/pruner=none",
+                  "hydra.sweeper.n_trials=2")  # fmt: skip
+    experiment = client.get_experiment_by_name("ddqn-stability")
+    (sweep,) = client.search_runs([experiment.experiment_id], "tags.run_kind = 'sweep'")
+    trials = client.search_runs([experiment.experiment_id], "tags.run_kind = 'trial'")
+    jobs = client.search_runs([experiment.experiment_id], "tags.run_kind = 'job'")
+    assert len(trials) == 2 and len(jobs) == 4 and sweep.info.status == "FINISHED"
+    assert {r.data.tags["sweep_id"] for r in [*trials, *jobs]} == {sweep.data.tags["sweep_id"]}
+    assert {r.data.tags["mlflow.parentRunId"] for r in jobs} == {r.info.run_id for r in trials}
+
+
 def study_process(tmp_path: Path, uri: str, name: str, *overrides: str) -> subprocess.Popen:
     command = [
         sys.executable, "-m", "src.train", "-m", "hparams_search=stability", "hydra.sweeper.seeds_per_trial=2",

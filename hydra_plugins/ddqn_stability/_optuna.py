@@ -34,13 +34,14 @@ from src.analysis.study import (
     scalar_objective,
 )
 from src.execution.progress import Progress
+from src.sweep import sweep_of
 from src.tracking.connection import search_all, store_uri
 from src.tracking.provenance import base_tags
 from src.tracking.retries import retry
 from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Record, Tracker, summary_metrics
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep_runs import Sweep, current_sweep, end_dead_drivers
+from src.tracking.sweep_runs import Sweep, end_dead_drivers
 
 log = logging.getLogger(__name__)
 
@@ -130,6 +131,12 @@ class OptunaStudySweeper:
         self.launcher = Plugins.instance().instantiate_launcher(
             hydra_context=hydra_context, task_function=task_function, config=config
         )
+        prunes = self.settings.mode == "scalar" and not str(self.settings.pruner.get("_target_")).endswith("NopPruner")
+        if prunes and not hasattr(self.launcher, "pruning"):
+            raise ValueError(
+                "hydra.sweeper.pruner stops a trial's seeds while they train, which the population launcher does "
+                "(hydra/launcher=population); with another launcher, add hydra/sweeper/pruner=none"
+            )
 
     def _study(self, seed_offset: int, space: dict[str, optuna.distributions.BaseDistribution]) -> optuna.Study:
         """The study, loaded if it exists. On a database storage, trials send heartbeats: a trial whose worker
@@ -178,7 +185,8 @@ class OptunaStudySweeper:
         space = {key: d for key, d in space.items() if key not in {o.key_or_group for o in fixed}}
         arguments = self.arguments = [o.input_line for o in fixed]
         tracker = Tracker(store_uri(self.config.mlflow), self.config.mlflow.experiment)
-        sweep = current_sweep(tracker.experiment_id)
+        sweep = sweep_of(self.hydra_context.callbacks)
+        sweep = sweep if sweep is not None and sweep.experiment_id == tracker.experiment_id else None
         offset = self._seed_offset(tracker, sweep)
         study = self._study(offset, space)
         log.info("study %s: sampler %s, seed offset %d", s.study_name, type(study.sampler).__name__, offset)
@@ -247,14 +255,14 @@ class OptunaStudySweeper:
         results: dict[int, Any] = {}
         s = self.settings
         if s.mode == "scalar" and not isinstance(study.pruner, optuna.pruners.NopPruner):
-            PruningPlan(
+            self.launcher.pruning = PruningPlan(
                 self.storage,
                 s.study_name,
                 _plain(s.pruner),
                 s.prune_every,
                 dict(s.weights),
                 {run_id: t._trial_id for t, run_id in zip(trials, runs, strict=True)},
-            ).install()
+            )
         try:
             returns = self.launcher.launch([j for t in trials for j in jobs[t.number]], initial_job_idx=job_idx)
             k = self.settings.seeds_per_trial
@@ -268,7 +276,7 @@ class OptunaStudySweeper:
                 except Exception as trial_error:
                     results[t.number] = trial_error
         finally:
-            PruningPlan.remove()
+            self.launcher.pruning = None
         for t, run_id in zip(trials, runs, strict=True):
             if _pruned(results[t.number]):
                 self.pruned += 1

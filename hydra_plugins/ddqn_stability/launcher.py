@@ -4,8 +4,9 @@ When the task function offers a batched path (``src.execution.batch``), the laun
 every job at once with a backend and keeps Hydra's per-job contract through hooks: each job
 gets its output dir with the ``.hydra`` configs and ``on_job_start`` as its population part
 starts (in a worker process, whose training depends on nothing these hooks do), and its ``JobReturn`` and
-``on_job_end`` once its run is recorded, all in this process. Any
-other task function runs one job at a time, through Hydra's own ``run_job``.
+``on_job_end`` once its run is recorded, all in this process. The batched path gets the sweep the jobs join
+(from the sweep callback) and, while an Optuna study's trials train, its pruning plan (``pruning``, set by the
+study's sweeper). Any other task function runs one job at a time, through Hydra's own ``run_job``.
 """
 
 import logging
@@ -21,9 +22,11 @@ from omegaconf import DictConfig, open_dict
 
 from hydra_plugins.ddqn_stability._compose import FastSweepComposer, install
 from hydra_plugins.ddqn_stability._jobs import HydraJobs
+from src.analysis.study import PruningPlan
 from src.execution.backends import Backend, LocalBackend
 from src.execution.batch import SetupJobs, batch_of, group_by_setup, interpolates_seed, seed_override
 from src.execution.garbage_collector import objects_set_aside
+from src.sweep import sweep_of
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +71,7 @@ class PopulationLauncher(Launcher):
         self.hydra_context: HydraContext | None = None
         self.task_function: TaskFunction | None = None
         self.composer: FastSweepComposer | None = None
+        self.pruning: PruningPlan | None = None  # the study's plan for the trials of the next launch
 
     def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
         self.config, self.hydra_context, self.task_function = config, hydra_context, task_function
@@ -101,7 +105,8 @@ class PopulationLauncher(Launcher):
             hooks = HydraJobs(
                 self.hydra_context, self.task_function, setups, initial_job_idx, self.composer.override_dirname
             )
-            batch_task(setups, hooks, self.backend, self.population_size)
+            sweep = sweep_of(self.hydra_context.callbacks)
+            batch_task(setups, hooks, self.backend, self.population_size, sweep, self.pruning)
             log.info("%d jobs trained, recorded and ended in %.1fs", len(job_overrides), time.perf_counter() - start)
             return hooks.returns()
 

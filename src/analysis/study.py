@@ -1,18 +1,16 @@
 """Optuna studies: the objective of a trial's seeds, and pruning trials while their seeds train.
 
-The Optuna sweeper puts a ``PruningPlan`` in the environment (so forked and joblib workers
-see it). Where a job belongs to a planned trial (its ``mlflow.parent_run_id`` is the trial's
+The Optuna sweeper hands a ``PruningPlan`` to the population launcher, which passes it to the driver.
+Where a job belongs to a planned trial (its ``mlflow.parent_run_id`` is the trial's
 run), ``TrialMonitor`` reports the trial's intermediate objective each time all of its seeds
 have finished another block of episodes, and stops the seeds of a trial the pruner prunes.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -21,7 +19,6 @@ import optuna
 from src.analysis import metrics, stats
 from src.tracking.retries import retry
 
-ENV = "DDQN_STABILITY_PRUNING"
 # the setup metric (src.analysis.tables.setup_metrics) behind each objective name
 METRIC = {
     "convergence_stability": "convergence_stability_mean",
@@ -171,18 +168,6 @@ class PruningPlan:
     every: int  # episodes per reported block
     weights: dict[str, float]
     trials: dict[str, int] = field(default_factory=dict)  # trial run id -> Optuna trial id
-
-    def install(self) -> None:
-        os.environ[ENV] = json.dumps(asdict(self))
-
-    @staticmethod
-    def remove() -> None:
-        os.environ.pop(ENV, None)
-
-    @staticmethod
-    def current() -> PruningPlan | None:
-        raw = os.environ.get(ENV)
-        return PruningPlan(**json.loads(raw)) if raw else None
 
 
 class TrialMonitor:

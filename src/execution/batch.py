@@ -1,8 +1,9 @@
 """The contract between a launcher and a task function that trains many jobs at once.
 
 A task function offers a batched path with ``@batched(batch_task)``. A launcher that finds one
-(``batch_of``) calls ``batch_task(setups, hooks, backend, population_size)`` instead of the task
-function per job, and keeps Hydra's per-job contract through ``hooks``: ``start(i)`` before job
+(``batch_of``) calls ``batch_task(setups, hooks, backend, population_size, sweep, pruning)`` instead of the
+task function per job (``sweep``: the sweep the jobs join; ``pruning``: an Optuna study's plan to prune its
+trials), and keeps Hydra's per-job contract through ``hooks``: ``start(i)`` before job
 i's agent starts training, ``end(i, value)`` once its run is recorded, with the value the task
 function would have returned for it. Jobs that differ only in their seed come as one ``SetupJobs``:
 one composed config for all of them (``group_by_setup`` finds them from their overrides), so the
@@ -14,7 +15,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from hydra.core.hydra_config import HydraConfig
@@ -22,6 +23,10 @@ from omegaconf import DictConfig
 
 from src.config.containers import plain
 from src.execution.backends import Backend
+
+if TYPE_CHECKING:
+    from src.analysis.study import PruningPlan
+    from src.tracking.sweep_runs import Sweep
 
 
 @dataclass
@@ -108,7 +113,13 @@ class JobHooks(Protocol):
 
 class BatchTask(Protocol):
     def __call__(
-        self, setups: Sequence[SetupJobs], hooks: JobHooks, backend: Backend, population_size: int
+        self,
+        setups: Sequence[SetupJobs],
+        hooks: JobHooks,
+        backend: Backend,
+        population_size: int,
+        sweep: Sweep | None,
+        pruning: PruningPlan | None,
     ) -> None: ...
 
 

@@ -26,7 +26,7 @@ from src.execution.progress import Progress
 from src.tracking.run_schema import Tag
 from src.tracking.runs import Record, Tracker
 from src.tracking.sqlstore import metric_curves
-from src.tracking.sweep_runs import current_sweep
+from src.tracking.sweep_runs import Sweep
 
 log = logging.getLogger(__name__)
 CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")
@@ -74,18 +74,27 @@ def job_record(job: Job, result: AgentResult, summary: dict[str, float]) -> Reco
     return record
 
 
-def train_jobs(setups: Sequence[SetupJobs], hooks: JobHooks, backend: Backend, population_size: int = 0) -> None:
-    """Plan every job (an invalid config stops here, before any run exists); end at once the jobs the current
-    sweep has finished; open the sweep's setup runs of the other jobs (or reopen them), then a run for each of
-    these jobs, a child of its setup's; execute every population's parts on the backend and record each result
-    as it arrives; then end the setup runs (the sweep's report fills in their metrics). On an interrupt or an
-    error, the runs still open end KILLED or FAILED."""
+def train_jobs(
+    setups: Sequence[SetupJobs],
+    hooks: JobHooks,
+    backend: Backend,
+    population_size: int = 0,
+    sweep: Sweep | None = None,
+    pruning: PruningPlan | None = None,
+) -> None:
+    """Plan every job (an invalid config stops here, before any run exists); end at once the jobs ``sweep`` has
+    finished; open the sweep's setup runs of the other jobs (or reopen them), then a run for each of these jobs,
+    a child of its setup's; execute every population's parts on the backend (``pruning``: stopping the seeds of
+    the trials its pruner prunes) and record each result as it arrives; then end the setup runs (the sweep's
+    report fills in their metrics). On an interrupt or an error, the runs still open end KILLED or FAILED.
+    Jobs tracked to another experiment than the sweep's are in no sweep."""
     jobs = plan_jobs(setups)
     trackers = {store: Tracker(*store) for store in dict.fromkeys(job.store for job in jobs)}
+    in_sweep = {t: sweep if sweep and sweep.experiment_id == t.experiment_id else None for t in trackers.values()}
     todo = [
         job
         for store, tracker in trackers.items()
-        for job in _skip_finished([j for j in jobs if j.store == store], tracker, hooks)
+        for job in _skip_finished([j for j in jobs if j.store == store], tracker, in_sweep[tracker], hooks)
     ]
     if not todo:
         return
@@ -100,13 +109,13 @@ def train_jobs(setups: Sequence[SetupJobs], hooks: JobHooks, backend: Backend, p
         for store, tracker in trackers.items():
             stack.enter_context(tracker.ending_open_runs())
             mine = seed_order([job for job in todo if job.store == store])
-            sweep = current_sweep(tracker.experiment_id)
-            setups = sweep.open_setups(tracker, setup_runs(mine, sweep)) if sweep is not None else {}
+            joined = in_sweep[tracker]
+            setups = joined.open_setups(tracker, setup_runs(mine, joined)) if joined is not None else {}
             setups_held[tracker] = [run_id for run_id in setups.values() if run_id in tracker.open_runs]
-            run_ids |= dict(zip((j.index for j in mine), tracker.open(job_runs(mine, sweep, setups)), strict=True))
-            if sweep is not None:  # the sweep run, then its setups in grid order (or trials), above their jobs
+            run_ids |= dict(zip((j.index for j in mine), tracker.open(job_runs(mine, joined, setups)), strict=True))
+            if joined is not None:  # the sweep run, then its setups in grid order (or trials), above their jobs
                 trials = dict.fromkeys(job.trial_run for job in mine if job.trial_run is not None)
-                tracker.list_first([sweep.run_id, *setups.values(), *trials])
+                tracker.list_first([joined.run_id, *setups.values(), *trials])
         opened = time.perf_counter()
 
         def starting(part: Part) -> None:
@@ -141,7 +150,6 @@ def train_jobs(setups: Sequence[SetupJobs], hooks: JobHooks, backend: Backend, p
             progress.update(len(outcomes), {"agents training": training})
             recording += time.perf_counter() - begin
 
-        pruning = PruningPlan.current()
         planned = parts(populations(todo, population_size), backend.workers)
         with progress:
             backend.run([_part(p, pruning) for p in planned], record, starting)
@@ -168,10 +176,9 @@ def _part(jobs: list[Job], pruning: PruningPlan | None) -> Part:
     return Part(jobs[0].shared, [j.agent for j in jobs], [j.index for j in jobs], stop_early)
 
 
-def _skip_finished(jobs: list[Job], tracker: Tracker, hooks: JobHooks) -> list[Job]:
-    """The jobs to train: those without a FINISHED run in the current sweep. A finished one ends at once,
-    with the outcome of its logged run."""
-    sweep = current_sweep(tracker.experiment_id)
+def _skip_finished(jobs: list[Job], tracker: Tracker, sweep: Sweep | None, hooks: JobHooks) -> list[Job]:
+    """The jobs to train: those without a FINISHED run in ``sweep``. A finished one ends at once, with the
+    outcome of its logged run."""
     if sweep is None:
         return jobs
     logged = sweep.finished_jobs(tracker.client)

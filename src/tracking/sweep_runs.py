@@ -2,7 +2,7 @@
 finished jobs.
 
 Running the same command again resumes the same sweep: its finished jobs are not trained again, and its setup
-runs are reused. The sweep reaches every job (joblib's worker processes too) through the environment.
+runs are reused.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import threading
 import time
 import uuid
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +32,6 @@ from src.tracking.runs import Tracker
 from src.tracking.sqlstore import NewRun, RunExists, finished_runs_by_tag, metric_curves, sql_engine
 
 log = logging.getLogger(__name__)
-ENV = "DDQN_STABILITY_SWEEP"
 SUMMARY = ("convergence_stability", "learnings", "mean_return")
 
 
@@ -82,13 +81,6 @@ class Sweep:
                 tracker.reopen(found[key].run_id)
         return {key: found[key].run_id for key in wanted if key in found} | dict(zip(missing, created, strict=True))
 
-    def install(self) -> None:
-        os.environ[ENV] = json.dumps(asdict(self))
-
-    @staticmethod
-    def remove() -> None:
-        os.environ.pop(ENV, None)
-
 
 def finished_job_curves(
     client: MlflowClient, experiment_id: str, sweep_id: str, key: str
@@ -112,15 +104,6 @@ def find_sweep(tracker: Tracker, sweep_id: str | None) -> Sweep:
         raise SystemExit(f"no sweep {sweep_id or ''} in experiment {tracker.experiment_id}")
     run = found[0]
     return Sweep(tracker.uri, tracker.experiment_id, run.data.tags[Tag.SWEEP_ID], run.info.run_id)
-
-
-def current_sweep(experiment_id: str) -> Sweep | None:
-    """The sweep this process's jobs belong to, if any and if it tracks to this experiment."""
-    raw = os.environ.get(ENV)
-    if not raw:
-        return None
-    sweep = Sweep(**json.loads(raw))
-    return sweep if sweep.experiment_id == experiment_id else None
 
 
 # Overrides of how to reach the store and hold runs, not of what runs: a rerun that waits longer for the server
