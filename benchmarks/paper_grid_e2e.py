@@ -104,11 +104,12 @@ def breakdown(log: str, started: float, ended: float) -> dict[str, float]:
     }
 
 
-def measure(ref: str | None, root: Path, seeds: int) -> dict:
-    """One run of the grid with ``seeds`` seeds from ``root``: wall, CPU, driver peak memory, breakdown."""
+def measure(ref: str | None, root: Path, seeds: int, overrides: tuple[str, ...] = ()) -> dict:
+    """One run of the grid with ``seeds`` seeds from ``root`` (and more ``overrides``): wall, CPU, driver peak
+    memory, breakdown."""
     with tempfile.TemporaryDirectory() as folder:
         started = time.time()
-        run = measured_run(root, ["-m", "experiment=paper_grid", f"seed=range({seeds})"], Path(folder))
+        run = measured_run(root, ["-m", "experiment=paper_grid", f"seed=range({seeds})", *overrides], Path(folder))
         ended = time.time()
         checked = check(Path(folder), JOBS_PER_SEED * seeds, 50)
         digest = results_digest(Path(folder))
