@@ -69,9 +69,3 @@ def measured_run(root: Path, arguments: list[str], store: Path) -> Run:
     cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
     peak_kb, driver_cpu = peak.read_text().split()
     return Run(wall, cpu, int(peak_kb) / 1024, float(driver_cpu), out.stdout)
-
-
-def run_train(root: Path, arguments: list[str], store: Path) -> tuple[float, str]:
-    """``python -m src.train ARGUMENTS`` from ``root`` with a fresh MLflow store; its wall time and output."""
-    run = measured_run(root, arguments, store)
-    return run.wall, run.output

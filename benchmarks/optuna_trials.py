@@ -1,6 +1,8 @@
 """Trials per minute of the default Optuna study (``hparams_search=stability``: 20 trials of 10 seeds x 50
 episodes, 10 trials per batch, then its confirmation), wall time including start-up, fresh MLflow store and Optuna
-storage; on this checkout and, with ``--against REF``, on commit REF in the same run.
+storage; on this checkout and, with ``--against REF``, on commit REF in the same run. Also its training time, the
+worker processes' CPU seconds (the command's and its children's, less the driver's own) over the machine's cores,
+and the wall time's ratio to it.
 
     python benchmarks/optuna_trials.py [--against 8eb8f8c] [--trials 20] [--per-batch 10] [--start warm,cold]
         [--repeat 1] [--override KEY=VALUE ...]
@@ -21,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks.checkouts import checkout, run_train  # noqa: E402
+from benchmarks.checkouts import checkout, measured_run  # noqa: E402
 
 
 def main() -> None:
@@ -47,13 +49,17 @@ def main() -> None:
                         os.environ["DDQN_STABILITY_CACHE"] = str(Path(folder) / "kernels")
                         os.environ["PYTHONPYCACHEPREFIX"] = str(Path(folder) / "pycache")
                     try:
-                        wall, _ = run_train(root, arguments, Path(folder))
+                        run = measured_run(root, arguments, Path(folder))
                     finally:
                         os.environ.clear()
                         os.environ.update(saved)
+                training = (run.cpu - run.driver_cpu) / (os.cpu_count() or 1)
                 print(
                     f"{name:<16} start={start} trials={args.trials} trials_per_batch={args.per_batch} "
-                    f"{' '.join(args.override)} wall={wall:.1f}s trials_per_minute={60 * args.trials / wall:.1f}",
+                    f"{' '.join(args.override)} wall={run.wall:.1f}s "
+                    f"trials_per_minute={60 * args.trials / run.wall:.1f} "
+                    f"driver_cpu={run.driver_cpu:.1f}s workers_cpu={run.cpu - run.driver_cpu:.1f}s "
+                    f"training={training:.1f}s wall/training={run.wall / training:.2f}x",
                     flush=True,
                 )
 
