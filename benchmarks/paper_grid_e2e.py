@@ -4,7 +4,7 @@ run, the two alternating; and Hydra's basic launcher on a slice of the grid. Che
 50 per-episode returns and that every job has its output dir.
 
     python benchmarks/paper_grid_e2e.py [--seeds 10,100,1000] [--against REF] [--repeat 2]
-        [--against-max-seeds 100] [--slice-seeds 2]
+        [--against-max-seeds 100] [--slice-seeds 2] [--keep-store DIR]
 
 Prints one line per run: wall time; CPU time of the command and its worker processes, and of the driver alone; the
 driver's peak memory (its own maximum resident set, workers excluded); two digests of its results, curves/analysis
@@ -12,7 +12,7 @@ driver's peak memory (its own maximum resident set, workers excluded); two diges
 breakdown from the command's log lines (start-up: imports, master config, fresh store and sweep run; compose: the
 sweeper's and the launcher's job configs; plan: checks, hashes and finished jobs; open runs; train and record, of
 which the driver's recording and job ends; the report; exit). Then per N the best wall of each checkout, whether
-their results are identical, and how wall time and memory grow with N.
+their results are identical, and how wall time, the driver's CPU per job and memory grow with N.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import re
+import shutil
 import sqlite3
 import sys
 import tempfile
@@ -104,15 +105,18 @@ def breakdown(log: str, started: float, ended: float) -> dict[str, float]:
     }
 
 
-def measure(ref: str | None, root: Path, seeds: int, overrides: tuple[str, ...] = ()) -> dict:
+def measure(ref: str | None, root: Path, seeds: int, overrides: tuple[str, ...] = (), keep: Path | None = None) -> dict:
     """One run of the grid with ``seeds`` seeds from ``root`` (and more ``overrides``): wall, CPU, driver peak
-    memory, breakdown."""
+    memory, breakdown. ``keep``: a folder to move the run's MLflow store (``mlflow.db``) to."""
     with tempfile.TemporaryDirectory() as folder:
         started = time.time()
         run = measured_run(root, ["-m", "experiment=paper_grid", f"seed=range({seeds})", *overrides], Path(folder))
         ended = time.time()
         checked = check(Path(folder), JOBS_PER_SEED * seeds, 50)
         digest = results_digest(Path(folder))
+        if keep is not None:
+            keep.mkdir(parents=True, exist_ok=True)
+            shutil.move(Path(folder) / "mlflow.db", keep / "mlflow.db")
     return {
         "name": ref or "this checkout",
         "seeds": seeds,
@@ -137,6 +141,13 @@ def show(result: dict) -> None:
     )
 
 
+def driver_cpu_per_job(a: dict, b: dict) -> float:
+    """The driver's CPU seconds per job that run ``b`` has beyond run ``a``, without the report's: the report runs
+    in the driver alone, so its wall time is driver CPU (start-up is the same in both, so it cancels)."""
+    report = b["phases"]["report"] - a["phases"]["report"]
+    return (b["driver_cpu"] - a["driver_cpu"] - report) / (JOBS_PER_SEED * (b["seeds"] - a["seeds"]))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", default="10", help="comma-separated numbers of seeds, e.g. 10,100,1000")
@@ -144,6 +155,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1, help="runs of each checkout per N, alternating")
     parser.add_argument("--against-max-seeds", type=int, default=100, help="measure REF only up to this N")
     parser.add_argument("--slice-seeds", type=int, default=2, help="basic launcher on a slice (0: skip)")
+    parser.add_argument("--keep-store", type=Path, help="move the largest N's store to this folder's mlflow.db")
     args = parser.parse_args()
     seeds = [int(n) for n in args.seeds.split(",")]
     results: list[dict] = []
@@ -152,7 +164,8 @@ def main() -> None:
             refs = [args.against] if args.against and n <= args.against_max_seeds else []
             for _ in range(args.repeat):
                 for ref in [*refs, None]:
-                    results.append(measure(ref, baseline if ref else ROOT, n))
+                    keep = args.keep_store if ref is None and n == max(seeds) else None
+                    results.append(measure(ref, baseline if ref else ROOT, n, keep=keep))
                     show(results[-1])
     for n in seeds:
         best = {r["name"]: r for r in sorted(results, key=lambda r: -r["wall"]) if r["seeds"] == n}
@@ -170,6 +183,8 @@ def main() -> None:
         print(
             f"growth {small}->{large} seeds ({large / small:.0f}x jobs): wall {b['wall'] / a['wall']:.2f}x "
             f"({(b['wall'] - a['wall']) / (JOBS_PER_SEED * (large - small)) * 1e3:.2f} ms per extra job), "
+            f"driver CPU {(b['driver_cpu'] - a['driver_cpu']) / (JOBS_PER_SEED * (large - small)) * 1e3:.2f} ms "
+            f"per extra job ({driver_cpu_per_job(a, b) * 1e3:.2f} ms without the report), "
             f"driver peak {b['peak_mb'] / a['peak_mb']:.2f}x "
             f"({(b['peak_mb'] - a['peak_mb']) / (JOBS_PER_SEED * (large - small)) * 1e3:.0f} kB per extra job)"
         )

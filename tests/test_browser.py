@@ -106,8 +106,9 @@ SHOWN = "p => [...document.querySelectorAll('[role=row][row-index]')].filter(r =
 
 def test_mlflow_ui_lists_the_sweep_first_and_its_setups_in_grid_order_at_100_seeds(tmp_path, tracking_uri, page):
     """MLflow's runs table loads the newest runs first, 100 at a time: 400 job runs must not bury their parents.
-    The first screen is the sweep run alone; expanded, its setups in grid order; a setup expanded, its seeds as
-    they load (each "Load more" brings the next 100 runs). The seconds until a setup's 100 seeds show are printed."""
+    The first screen is the sweep run alone; expanded, its setups in grid order; the first setup expanded, its
+    seeds, which load together (each "Load more" brings the next 100 runs: one more holds the 100 seeds after the
+    5 parents). The seconds until a setup's 100 seeds show are printed."""
     multirun(tmp_path, tracking_uri, "train.episodes=3", "seed=range(100)", "mlflow.log_curve_png=false")
     client = MlflowClient(tracking_uri)
     experiment = client.get_experiment_by_name("ddqn-stability")
@@ -128,7 +129,7 @@ def test_mlflow_ui_lists_the_sweep_first_and_its_setups_in_grid_order_at_100_see
         seeds = [f"{setups[0]}-s{seed}" for seed in range(100)]
         page.get_by_text(seeds[0], exact=True).wait_for(timeout=30_000)
         prefix = f"{setups[0]}-s"
-        for _ in range(4):  # 405 runs: the first page and at most 4 more hold them all
+        for _ in range(1):  # the runs after the sweep's: the first setup's seeds, then the next setup's
             count = page.evaluate(SHOWN, prefix)
             if count == len(seeds):
                 break

@@ -192,17 +192,17 @@ def test_an_experiment_made_elsewhere_is_tagged_for_the_ui(tracking_uri):
 
 
 @pytest.mark.parametrize("bulk", [True, False])
-def test_runs_of_one_parent_are_listed_in_the_order_opened(tracking_uri, bulk):
-    """MLflow's runs table lists runs newest first: siblings start a millisecond apart, the first latest."""
+def test_runs_are_listed_in_the_order_opened(tracking_uri, bulk):
+    """MLflow's runs table lists runs newest first, 100 at a time: the runs of one call start a millisecond apart,
+    the first latest, so that one parent's children opened together load together, in order."""
     tracker = Tracker(tracking_uri, "x")
     tracker.bulk = bulk
-    runs = [NewRun(name, {Tag.KIND: RunKind.JOB, Tag.PARENT: parent}, {}) for parent in "pq" for name in "cab"]
+    runs = [NewRun(p + name, {Tag.KIND: RunKind.JOB, Tag.PARENT: p}, {}) for p in "pq" for name in "cab"]
     opened = tracker.open(runs)
-    for parent in "pq":
-        listed = tracker.client.search_runs([tracker.experiment_id], f"tags.`{Tag.PARENT}` = '{parent}'")
-        assert [r.info.run_name for r in listed] == list("cab")
+    listed = tracker.client.search_runs([tracker.experiment_id], order_by=["attributes.start_time DESC"])
+    assert [r.info.run_name for r in listed] == ["pc", "pa", "pb", "qc", "qa", "qb"]
     starts = [tracker.client.get_run(i).info.start_time for i in opened]
-    assert starts[0] == starts[3] and starts[0] - starts[2] == 2  # a millisecond apart within each parent
+    assert [starts[0] - start for start in starts] == list(range(6))
 
 
 def test_bulk_run_ids_sort_by_creation():

@@ -17,7 +17,6 @@ import shutil
 import tempfile
 import time
 import uuid
-from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -123,17 +122,16 @@ class Tracker:
         self.pool: ThreadPoolExecutor | None = None
 
     def open(self, runs: Sequence[NewRun], ids: Sequence[str] | None = None) -> list[str]:
-        """Create ``runs`` RUNNING (one transaction on a database store); their ids, in order. Runs of one parent
-        start a millisecond apart, latest first: MLflow's runs table (newest first) lists them in the order given.
+        """Create ``runs`` RUNNING (one transaction on a database store); their ids, in order. They start a
+        millisecond apart, latest first: MLflow's runs table, which loads the newest runs first, 100 at a time,
+        lists them in the order given (a grid's jobs by setup, then seed: a setup's seeds load together).
         ``ids``: the runs' ids, on a database store (``sqlstore.RunExists`` if one exists; elsewhere MLflow
         picks them)."""
         if not runs:
             return []
         runs = [redacted(run) for run in runs]
-        now, siblings, starts = now_ms(), Counter[str | None](), []
-        for run in runs:
-            starts.append(now - siblings[run.tags.get(Tag.PARENT)])
-            siblings[run.tags.get(Tag.PARENT)] += 1
+        now = now_ms()
+        starts = [now - i for i in range(len(runs))]
         with interrupts_held():
             if self.bulk:
                 created = self._create_bulk(runs, starts, ids)
