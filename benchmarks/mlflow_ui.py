@@ -4,8 +4,9 @@
 
 ``mlflow ui`` on 127.0.0.1 serves the store; the page opens the experiment's runs table. Prints the seconds from
 opening the page until the first screen shows the sweep run (and only it on top), until its setups show when it is
-expanded, and until the first setup's seeds all show when it is expanded (its runs table loads 100 runs per "Load
-more"). Screenshots go to ``test-output/`` (mlflow_ui_sweep.png, mlflow_ui_seeds.png).
+expanded, and until the first setup, expanded, has loaded all its seeds (the runs table loads 100 runs per "Load
+more", at the end of the table) and shows its last seed, with the runs listed below it.
+Screenshots go to ``test-output/`` (mlflow_ui_sweep.png, mlflow_ui_seeds.png).
 """
 
 from __future__ import annotations
@@ -22,7 +23,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from mlflow.tracking import MlflowClient  # noqa: E402
 
 from tests.conftest import mlflow_ui  # noqa: E402
-from tests.test_browser import SHOWN, expand, listed, screenshot  # noqa: E402
+from tests.test_browser import expand, listed, screenshot  # noqa: E402
+
+LOADED = "() => Number((document.body.innerText.match(/([\\d,]+) matching runs/) || ['', '0'])[1].replace(/,/g, ''))"
+
+
+def loaded(page) -> int:
+    """The runs the table has loaded (its footer's "N matching runs")."""
+    return page.evaluate(LOADED)
 
 
 def main() -> None:
@@ -58,19 +66,26 @@ def main() -> None:
         shown_setups = time.perf_counter() - start
         screenshot(page, "mlflow_ui_sweep")
         expand(page, first.info.run_name)
-        prefix = f"{first.info.run_name}-s"
+        prefix, last = f"{first.info.run_name}-s", max(seeds, key=lambda name: int(name.rpartition("-s")[2]))
         page.get_by_text(f"{prefix}0", exact=True).wait_for(timeout=600_000)
-        clicks = 0
-        while (count := page.evaluate(SHOWN, prefix)) < len(seeds) and clicks < 2 * len(seeds) // 100 + 2:
-            page.get_by_role("button", name="Load more").click()  # the next 100 runs
-            page.wait_for_function(f"p => ({SHOWN})(p) > {count}", arg=prefix, timeout=600_000)
+        needed, clicks = len(names) + len(seeds), 0  # the first setup's seeds load after the sweep and its setups
+        while (count := loaded(page)) < needed:
+            viewport = page.locator(".ag-body-viewport")  # the grid renders the rows in view: scroll to its end
+            viewport.evaluate("e => e.scrollTop = e.scrollHeight")
+            page.get_by_role("button", name="Load more").click(timeout=600_000)  # the next 100 runs
+            page.wait_for_function(f"() => ({LOADED})() > {count}", timeout=600_000)
             clicks += 1
+        row = page.locator(".ag-center-cols-container [role=row]").first.evaluate("r => r.offsetHeight")
+        viewport.evaluate(f"e => e.scrollTop = {row} * {len(seeds) - 10}")  # the setup's last seeds, the next setup
+        page.get_by_text(last, exact=True).wait_for(timeout=600_000)
         shown_seeds = time.perf_counter() - start
+        below = listed(page, [last, *names])
         screenshot(page, "mlflow_ui_seeds")
         browser.close()
     print(
         f"first screen: {shown_sweep:.1f}s, listing {on_top} on top; its setups expanded: {shown_setups:.1f}s; "
-        f"{first.info.run_name}'s {count} of {len(seeds)} seeds shown after {clicks} 'Load more': {shown_seeds:.1f}s"
+        f"{first.info.run_name}'s {len(seeds)} seeds loaded after {clicks} 'Load more' ({count} runs), its last, "
+        f"{last}, shown at {shown_seeds:.1f}s, above {', '.join(below[1:4])}, …"
     )
 
 

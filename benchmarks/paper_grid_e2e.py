@@ -11,8 +11,9 @@ driver's peak memory (its own maximum resident set, workers excluded); two diges
 (every job run's metric histories; the setup runs' metrics and the report's setup.csv and report.md); and the
 breakdown from the command's log lines (start-up: imports, master config, fresh store and sweep run; compose: the
 sweeper's and the launcher's job configs; plan: checks, hashes and finished jobs; open runs; train and record, of
-which the driver's recording and job ends; the report; exit). Then per N the best wall of each checkout, whether
-their results are identical, and how wall time, the driver's CPU per job and memory grow with N.
+which the driver's recording and job ends; the driver's CPU from planning to the report; the report; exit). Then
+per N the best wall of each checkout, whether their results are identical, and how wall time, the driver's CPU per
+job and memory grow with N.
 """
 
 from __future__ import annotations
@@ -83,10 +84,12 @@ def breakdown(log: str, started: float, ended: float) -> dict[str, float]:
     sweep = stamp(next(line for line in lines if "] sweep " in line))
     launch = stamp(next(line for line in lines if "Launching" in line))
     done_line = next(line for line in lines if "opening runs" in line)
-    total, opening, training, recording = (
-        float(x)
+    total, opening, training, recording, jobs_cpu = (  # the driver's CPU: not logged by older commits (nan)
+        float(x or "nan")
         for x in re.search(
-            r"in ([\d.]+)s: opening runs ([\d.]+)s, .* ([\d.]+)s \(recording and job ends ([\d.]+)s\)", done_line
+            r"in ([\d.]+)s: opening runs ([\d.]+)s, .* ([\d.]+)s \(recording and job ends ([\d.]+)s\)"
+            r"(?:; the driver's CPU from planning on ([\d.]+)s)?",
+            done_line,
         ).groups()
     )
     report_line = next(line for line in lines if "report of sweep" in line)
@@ -99,6 +102,7 @@ def breakdown(log: str, started: float, ended: float) -> dict[str, float]:
         "open_runs": opening,
         "train_record": training,
         "recording": recording,
+        "driver_jobs_cpu": jobs_cpu,
         "report": report,
         "other": stamp(report_line) - report - done,
         "exit": ended - stamp(report_line),
@@ -141,11 +145,13 @@ def show(result: dict) -> None:
     )
 
 
-def driver_cpu_per_job(a: dict, b: dict) -> float:
-    """The driver's CPU seconds per job that run ``b`` has beyond run ``a``, without the report's: the report runs
-    in the driver alone, so its wall time is driver CPU (start-up is the same in both, so it cancels)."""
-    report = b["phases"]["report"] - a["phases"]["report"]
-    return (b["driver_cpu"] - a["driver_cpu"] - report) / (JOBS_PER_SEED * (b["seeds"] - a["seeds"]))
+def jobs_cpu(run: dict, smaller: dict | None = None) -> float:
+    """The driver's CPU seconds per job from planning to the report (start-up, composing and the report left
+    out), from its log line; with ``smaller``, per job that ``run`` has beyond it."""
+    if smaller is None:
+        return run["phases"]["driver_jobs_cpu"] / (JOBS_PER_SEED * run["seeds"])
+    extra = run["phases"]["driver_jobs_cpu"] - smaller["phases"]["driver_jobs_cpu"]
+    return extra / (JOBS_PER_SEED * (run["seeds"] - smaller["seeds"]))
 
 
 def main() -> None:
@@ -184,7 +190,8 @@ def main() -> None:
             f"growth {small}->{large} seeds ({large / small:.0f}x jobs): wall {b['wall'] / a['wall']:.2f}x "
             f"({(b['wall'] - a['wall']) / (JOBS_PER_SEED * (large - small)) * 1e3:.2f} ms per extra job), "
             f"driver CPU {(b['driver_cpu'] - a['driver_cpu']) / (JOBS_PER_SEED * (large - small)) * 1e3:.2f} ms "
-            f"per extra job ({driver_cpu_per_job(a, b) * 1e3:.2f} ms without the report), "
+            f"per extra job ({jobs_cpu(b, a) * 1e3:.2f} ms from planning to the report; at {large} seeds "
+            f"{jobs_cpu(b) * 1e3:.2f} ms per job), "
             f"driver peak {b['peak_mb'] / a['peak_mb']:.2f}x "
             f"({(b['peak_mb'] - a['peak_mb']) / (JOBS_PER_SEED * (large - small)) * 1e3:.0f} kB per extra job)"
         )

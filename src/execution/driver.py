@@ -88,6 +88,7 @@ def train_jobs(
     the trials its pruner prunes) and record each result as it arrives; then end the setup runs (the sweep's
     report fills in their metrics). On an interrupt or an error, the runs still open end KILLED or FAILED.
     Jobs tracked to another experiment than the sweep's are in no sweep."""
+    driver_cpu = time.process_time()  # this process's CPU, its threads' included; not the workers'
     jobs = plan_jobs(setups)
     trackers = {store: Tracker(*store) for store in dict.fromkeys(job.store for job in jobs)}
     in_sweep = {t: sweep if sweep and sweep.experiment_id == t.experiment_id else None for t in trackers.values()}
@@ -157,13 +158,14 @@ def train_jobs(
             tracker.finish({run_id: Record() for run_id in held})
     log.info(
         "%d jobs in %d parts in %.1fs: opening runs %.1fs, then job starts, training and recording %.1fs "
-        "(recording and job ends %.1fs)",
+        "(recording and job ends %.1fs); the driver's CPU from planning on %.1fs",
         len(todo),
         len(planned),
         time.perf_counter() - start,
         opened - start,
         time.perf_counter() - opened,
         recording,
+        time.process_time() - driver_cpu,
     )
 
 
