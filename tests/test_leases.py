@@ -10,6 +10,7 @@ from collections import Counter
 import pytest
 from mlflow.tracking import MlflowClient
 
+from src.tracking import sqlstore
 from src.tracking.provenance import base_tags
 from src.tracking.run_schema import RunKind, Tag
 from src.tracking.runs import Tracker
@@ -47,26 +48,32 @@ def _statuses(uri: str) -> Counter:
     return Counter(r.info.status for r in _runs(uri))
 
 
-def test_a_killed_cleanup_leaves_its_root_running_and_the_next_one_ends_the_rest(tracking_uri, monkeypatch):
-    """The cleanup of a dead driver's runs is itself killed after 3 runs: the sweep run, ended last, is still
-    RUNNING, so the next cleanup finds the 6 runs left through it and ends them."""
+@pytest.mark.parametrize("bulk", [True, False])
+def test_a_killed_cleanup_leaves_its_root_running_and_the_next_one_ends_the_rest(tracking_uri, monkeypatch, bulk):
+    """The cleanup of a dead driver's runs is itself killed after its first writes (on a database store the 6 job
+    runs, one transaction; through the client 3 runs): the sweep run, ended last, is still RUNNING, so the next
+    cleanup finds the runs left through it and ends them."""
     sweep, _ = _tree(tracking_uri, {Tag.DRIVER: "elsewhere/1/2", Tag.LEASE: "0"})
     cleanup = Tracker(tracking_uri, "ddqn-stability")
-    terminate, ended = cleanup.client.set_terminated, []
+    cleanup.bulk = bulk
+    owner, name = (sqlstore, "end_runs") if bulk else (cleanup.client, "set_terminated")
+    terminate, calls, limit = getattr(owner, name), [], 1 if bulk else 3
 
-    def killed_after_three(run_id, *args, **kwargs):
-        if len(ended) == 3:
+    def killed_after_limit(*args, **kwargs):
+        if len(calls) == limit:
             raise Killed  # the process, stopped mid-cleanup
-        ended.append(run_id)
-        return terminate(run_id, *args, **kwargs)
+        calls.append(args)
+        return terminate(*args, **kwargs)
 
-    monkeypatch.setattr(cleanup.client, "set_terminated", killed_after_three)
+    monkeypatch.setattr(owner, name, killed_after_limit)
     with pytest.raises(Killed):
         end_dead_drivers(cleanup, f"tags.{Tag.KIND} = 'sweep'")
-    assert sweep not in ended and _statuses(tracking_uri) == Counter(RUNNING=6, FAILED=3)
+    left = 3 if bulk else 6
+    assert _statuses(tracking_uri) == Counter(RUNNING=left, FAILED=9 - left)
+    assert {r.info.run_id for r in _runs(tracking_uri) if r.info.status == "RUNNING"} >= {sweep}
     monkeypatch.undo()  # the next process: its client ends runs (the trackers of one store share one client)
     rest = end_dead_drivers(Tracker(tracking_uri, "ddqn-stability"), f"tags.{Tag.KIND} = 'sweep'")
-    assert len(rest) == 6 and rest[-1] == sweep  # the sweep run ended last
+    assert len(rest) == left and rest[-1] == sweep  # the sweep run ended last
     assert _statuses(tracking_uri) == Counter(FAILED=9)
     reasons = {r.data.tags[Tag.END_REASON] for r in _runs(tracking_uri)}
     assert reasons == {"its driver elsewhere/1/2 exited without ending it (killed, or the tracking server was down)"}

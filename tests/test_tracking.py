@@ -14,7 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from mlflow.entities import Metric
+from mlflow.entities import Metric, RunStatus
 from mlflow.tracking import MlflowClient
 
 from src.tracking.connection import open_experiment
@@ -23,7 +23,7 @@ from src.tracking.provenance import PROJECT_ROOT as ROOT
 from src.tracking.provenance import contexts_not_here
 from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Record, Tracker
-from src.tracking.sqlstore import NewRun, metric_curves, time_ordered_ids
+from src.tracking.sqlstore import NewRun, end_runs, metric_curves, running_children, time_ordered_ids
 
 
 def busy(seconds: float) -> None:
@@ -203,6 +203,27 @@ def test_runs_are_listed_in_the_order_opened(tracking_uri, bulk):
     assert [r.info.run_name for r in listed] == ["pc", "pa", "pb", "qc", "qa", "qb"]
     starts = [tracker.client.get_run(i).info.start_time for i in opened]
     assert [starts[0] - start for start in starts] == list(range(6))
+
+
+def test_runs_ended_in_bulk_read_back_as_ended_through_the_client(tracking_uri):
+    """``end_runs`` ends the RUNNING runs given, its tags replacing theirs, as ``set_tag`` and ``set_terminated``
+    would; a finished run is left as it is, and a second call changes nothing. ``running_children`` finds the
+    RUNNING children of the parents given, not their grandchildren."""
+    tracker = Tracker(tracking_uri, "x")
+    (parent,) = tracker.open([NewRun("p", {Tag.KIND: RunKind.SETUP}, {})])
+    a, b, c = tracker.open([NewRun(n, {Tag.KIND: RunKind.JOB, Tag.PARENT: parent}, {}) for n in "abc"])
+    (grandchild,) = tracker.open([NewRun("g", {Tag.KIND: RunKind.JOB, Tag.PARENT: a}, {})])
+    tracker.client.set_tag(a, Tag.END_REASON, "old")
+    tracker.finish({c: Record()})
+    assert sorted(running_children(tracker.client, [parent])) == sorted([a, b])
+    for _ in range(2):
+        end_runs(tracker.client, [a, b, c], RunStatus.FAILED, 1234, {Tag.END_REASON: "new"})
+    runs = {i: tracker.client.get_run(i) for i in (a, b, c, grandchild)}
+    assert [(runs[i].info.status, runs[i].info.end_time) for i in (a, b)] == [("FAILED", 1234)] * 2
+    assert runs[a].data.tags[Tag.END_REASON] == runs[b].data.tags[Tag.END_REASON] == "new"
+    assert runs[c].info.status == "FINISHED" and Tag.END_REASON not in runs[c].data.tags
+    assert runs[grandchild].info.status == "RUNNING"
+    assert running_children(tracker.client, [parent]) == []
 
 
 def test_bulk_run_ids_sort_by_creation():

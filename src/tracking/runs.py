@@ -299,24 +299,36 @@ class Tracker:
     def end_abandoned(self, run_ids: Sequence[str], reason: str) -> list[str]:
         """End FAILED, tagged ``end_reason``, runs that a dead process left RUNNING (a SIGKILLed driver's sweep run, an
         Optuna worker's trial and sweep runs), with their RUNNING descendants; ended runs and this tracker's own open
-        runs are left alone. Descendants end before their parents, so that a cleanup killed midway leaves its roots
-        RUNNING, and the next one finds the rest through them. The ids ended, in the order they ended."""
-        found: list[str] = []
-        todo = list(run_ids)
-        while todo:
-            run = retry(self.client.get_run, todo.pop(0))
-            run_id = run.info.run_id
-            if run.info.status != "RUNNING" or run_id in self.open_runs or run_id in found:
-                continue
-            found.append(run_id)
-            children = f"tags.`{Tag.PARENT}` = '{run_id}' and attributes.status = 'RUNNING'"
-            todo += [child.info.run_id for child in search_all(self.client, self.experiment_id, children)]
-        ended = found[::-1]  # breadth first, reversed: every run after its descendants
-        for run_id in ended:
+        runs are left alone. Descendants end before their parents (one transaction per generation on a database
+        store), so that a cleanup killed midway leaves its roots RUNNING, and the next one finds the rest through
+        them. The ids ended, in the order they ended."""
+        generations: list[list[str]] = []
+        seen: set[str] = set()
+        generation = [i for i in dict.fromkeys(run_ids) if retry(self.client.get_run, i).info.status == "RUNNING"]
+        while generation := [i for i in generation if i not in self.open_runs and i not in seen]:
+            seen.update(generation)
+            generations.append(generation)
+            generation = self._running_children(generation)
+        ended = [run_id for generation in reversed(generations) for run_id in generation]
+        tags = {Tag.END_REASON: redact(reason)}
+        for generation in reversed(generations):
             with interrupts_held():
-                retry(self.client.set_tag, run_id, Tag.END_REASON, redact(reason))
-                retry(self.client.set_terminated, run_id, RunStatus.to_string(RunStatus.FAILED))
+                if self.bulk:
+                    retry(sqlstore.end_runs, self.client, generation, RunStatus.FAILED, now_ms(), tags)
+                    continue
+                for run_id in generation:
+                    retry(self.client.set_tag, run_id, Tag.END_REASON, tags[Tag.END_REASON])
+                    retry(self.client.set_terminated, run_id, RunStatus.to_string(RunStatus.FAILED))
         return ended
+
+    def _running_children(self, parents: Sequence[str]) -> list[str]:
+        if self.bulk:
+            return retry(sqlstore.running_children, self.client, parents)
+        found = []
+        for parent in parents:
+            children = f"tags.`{Tag.PARENT}` = '{parent}' and attributes.status = 'RUNNING'"
+            found += [child.info.run_id for child in search_all(self.client, self.experiment_id, children)]
+        return found
 
     def end_open_runs(self, error: BaseException | None) -> None:
         """End every run still open here: KILLED after an interrupt, FAILED after an error; on a server given up

@@ -260,6 +260,46 @@ def _end(connection: sqlalchemy.Connection, run_ids: list[str], status: int, end
         )
 
 
+def running_children(client: MlflowClient, parent_ids: Sequence[str]) -> list[str]:
+    """The RUNNING runs whose parent (``mlflow.parentRunId``) is one of ``parent_ids``: one Core query per 500
+    parents (``search_runs`` builds every run's params, tags and metrics: minutes for a killed 1,000-seed sweep)."""
+    engine = sql_engine(client)
+    assert engine is not None
+    runs, tag = SqlRun.__table__, SqlTag.__table__
+    parent = (tag.c.run_uuid == runs.c.run_uuid) & (tag.c.key == "mlflow.parentRunId")
+    found: list[str] = []
+    with engine.connect() as connection:
+        for start in range(0, len(parent_ids), 500):  # bound the parameters of one statement
+            chunk = list(parent_ids[start : start + 500])
+            query = sqlalchemy.select(runs.c.run_uuid).join(tag, parent)
+            query = query.where(
+                tag.c.value.in_(chunk),
+                runs.c.status == RunStatus.to_string(RunStatus.RUNNING),
+                runs.c.lifecycle_stage == "active",
+            )
+            found += [run_id for (run_id,) in connection.execute(query)]
+    return found
+
+
+def end_runs(client: MlflowClient, run_ids: Sequence[str], status: int, end_time: int, tags: Mapping[str, str]) -> None:
+    """End those of ``run_ids`` that are RUNNING with ``status`` at ``end_time``, each with ``tags`` (replacing values
+    it holds), in one transaction (``set_tag`` and ``set_terminated`` on each); the others are left as they are."""
+    engine = sql_engine(client)
+    assert engine is not None
+    runs, table = SqlRun.__table__, SqlTag.__table__
+    is_running = runs.c.status == RunStatus.to_string(RunStatus.RUNNING)
+    with engine.begin() as connection:
+        running: list[str] = []
+        for start in range(0, len(run_ids), 500):  # bound the parameters of one statement
+            query = sqlalchemy.select(runs.c.run_uuid).where(runs.c.run_uuid.in_(run_ids[start : start + 500]))
+            running += [run_id for (run_id,) in connection.execute(query.where(is_running))]
+        for start in range(0, len(running), 500):
+            chunk = running[start : start + 500]
+            connection.execute(sqlalchemy.delete(table).where(table.c.run_uuid.in_(chunk), table.c.key.in_(list(tags))))
+        _insert(connection, SqlTag, [(key, value, run_id) for run_id in running for key, value in tags.items()])
+        _end(connection, running, status, end_time)
+
+
 def set_start_times(client: MlflowClient, start_times: Mapping[str, int]) -> None:
     """Set runs' start times, in one transaction (MLflow's API cannot change a run's start time)."""
     engine = sql_engine(client)
