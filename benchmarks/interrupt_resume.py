@@ -6,8 +6,9 @@ its jobs' runs are FINISHED, then the same command again on the same store and s
 
 Prints the first run's wall time until the kill and the jobs FINISHED by then; the rerun's wall time, CPU time,
 driver CPU time and the driver's peak memory, the jobs it found finished and the jobs it trained (from its log),
-and its seconds from its start until it had found them; then the store's check: every job FINISHED exactly once
-(by config hash), with its 50 per-episode returns and its output dir, and the job runs by status.
+its seconds from its start until it had found them, the driver's CPU from planning to the report per job trained,
+and the report's seconds; then the store's check: every job FINISHED exactly once (by config hash), with its 50
+per-episode returns and its output dir, and the job runs by status.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.checkouts import ROOT, measured_run  # noqa: E402
-from benchmarks.paper_grid_e2e import JOBS_PER_SEED, check, stamp  # noqa: E402
+from benchmarks.paper_grid_e2e import JOBS_PER_SEED, breakdown, check, stamp  # noqa: E402
 
 JOB_STATUS = (
     "SELECT r.status, count(*), count(DISTINCT h.value) FROM runs r "
@@ -86,9 +87,13 @@ def main() -> None:
         resumed = [re.search(r"(\d+) jobs already finished, (\d+) to train", line) for line in lines]
         skipped, trained = (sum(int(m[k]) for m in resumed if m) for k in (1, 2))
         training = next(stamp(line) for line in lines if "already finished" in line)
+        phases = breakdown(rerun.output, started, time.time()) if trained else {"driver_jobs_cpu": 0.0, "report": 0.0}
         print(f"rerun: wall={rerun.wall:.1f}s cpu={rerun.cpu:.1f}s driver_cpu={rerun.driver_cpu:.1f}s "
               f"driver_peak={rerun.peak_mb:.0f}MB found finished={skipped} trained={trained} "
-              f"(expected {jobs - finished}); found them {training - started:.1f}s after its start",
+              f"(expected {jobs - finished}); found them {training - started:.1f}s after its start; the driver's "
+              f"CPU from planning to the report {phases['driver_jobs_cpu']:.1f}s "
+              f"({phases['driver_jobs_cpu'] / max(trained, 1) * 1e3:.2f} ms a job trained); "
+              f"report {phases['report']:.1f}s",
               flush=True)  # fmt: skip
         status = job_status(store / "mlflow.db")
         runs, hashes = status["FINISHED"]
