@@ -41,7 +41,7 @@ from src.tracking.retries import retry
 from src.tracking.run_schema import RunKind, Tag, runs_filter
 from src.tracking.runs import Record, Tracker, summary_metrics
 from src.tracking.sqlstore import NewRun
-from src.tracking.sweep_runs import Sweep, end_dead_drivers
+from src.tracking.sweep_runs import Sweep, end_dead_drivers, sweep_in
 
 log = logging.getLogger(__name__)
 
@@ -185,8 +185,7 @@ class OptunaStudySweeper:
         space = {key: d for key, d in space.items() if key not in {o.key_or_group for o in fixed}}
         arguments = self.arguments = [o.input_line for o in fixed]
         tracker = Tracker(store_uri(self.config.mlflow), self.config.mlflow.experiment)
-        sweep = sweep_of(self.hydra_context.callbacks)
-        sweep = sweep if sweep is not None and sweep.experiment_id == tracker.experiment_id else None
+        sweep = sweep_in(sweep_of(self.hydra_context.callbacks), tracker.experiment_id)
         offset = self._seed_offset(tracker, sweep)
         study = self._study(offset, space)
         log.info("study %s: sampler %s, seed offset %d", s.study_name, type(study.sampler).__name__, offset)

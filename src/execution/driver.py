@@ -26,7 +26,7 @@ from src.execution.progress import Progress
 from src.tracking.run_schema import Tag
 from src.tracking.runs import Record, Tracker
 from src.tracking.sqlstore import metric_curves
-from src.tracking.sweep_runs import Sweep
+from src.tracking.sweep_runs import Sweep, sweep_in
 
 log = logging.getLogger(__name__)
 CURVE_METRICS = ("episode_return", "episode_length", "loss", "mean_max_q", "grad_steps")
@@ -91,7 +91,7 @@ def train_jobs(
     driver_cpu = time.process_time()  # this process's CPU, its threads' included; not the workers'
     jobs = plan_jobs(setups)
     trackers = {store: Tracker(*store) for store in dict.fromkeys(job.store for job in jobs)}
-    in_sweep = {t: sweep if sweep and sweep.experiment_id == t.experiment_id else None for t in trackers.values()}
+    in_sweep = {tracker: sweep_in(sweep, tracker.experiment_id) for tracker in trackers.values()}
     todo = [
         job
         for store, tracker in trackers.items()

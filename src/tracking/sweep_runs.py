@@ -82,6 +82,11 @@ class Sweep:
         return {key: found[key].run_id for key in wanted if key in found} | dict(zip(missing, created, strict=True))
 
 
+def sweep_in(sweep: Sweep | None, experiment_id: str) -> Sweep | None:
+    """``sweep`` if it tracks to the experiment, else None: jobs tracked to another experiment join no sweep."""
+    return sweep if sweep is not None and sweep.experiment_id == experiment_id else None
+
+
 def finished_job_curves(
     client: MlflowClient, experiment_id: str, sweep_id: str, key: str
 ) -> list[tuple[str, dict[str, str], np.ndarray, dict[str, float]]]:
