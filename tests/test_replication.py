@@ -181,6 +181,23 @@ def test_the_observed_claim_2_tests_equal_the_reports_tests():
     assert (verdict.low[0], verdict.high[0]) == pytest.approx((interval.low, interval.high))
 
 
+def test_a_draw_with_ties_is_tested_on_the_seeds_it_draws_as_a_new_sweep_of_as_many_seeds():
+    """A predictive draw of 6 seeds from a population of the observed seeds has ties; it stands for a new sweep of
+    6 seeds, so claim 1's jackknife t-test takes 5 degrees of freedom, as claim 2's paired t-tests do, not one
+    per distinct seed. Fewer than 3 distinct seeds still test nothing."""
+    panel = Panel.from_jobs(_grid(1.0, 6, np.random.default_rng(3)), 0.0, 200.0)
+    counts = np.array([[2.0, 2.0, 1.0, 1.0, 0.0, 0.0], [3.0, 3.0, 0.0, 0.0, 0.0, 0.0]])
+    parts = [v for v in claim_1(panel, counts) if v.se is not None]
+    assert {
+        float(df) for v in [*parts, *(v for v in claim_2(panel, counts) if v.se is not None)] for df in v.df[:1]
+    } == {5.0}
+    for v in parts:
+        assert v.p[0] == pytest.approx(2 * scipy_stats.t.sf(abs(v.estimate[0] / v.se[0]), 5))
+        half = scipy_stats.t.ppf(1 - PRIMARY_ALPHA / 2, 5) * v.se[0]
+        assert (v.low[0], v.high[0]) == pytest.approx((v.estimate[0] - half, v.estimate[0] + half))
+        assert np.isnan(v.p[1]) and v.outcome[1] == NO_EVIDENCE
+
+
 def test_claims_need_the_papers_axes():
     rng = np.random.default_rng(0)
     jobs = _jobs({("0.001", s): rng.uniform(0, 200, 10) for s in range(4)}, names=("agent.lr",))
@@ -469,3 +486,29 @@ def test_the_margins_config_holds_the_codes_defaults_and_reaches_the_report(tmp_
     table = pd.read_csv(tmp_path / "verdicts.csv").set_index("verdict")
     row = table.loc["claim 2: s_conv, minibatch 10 vs 50 (at capacity 500, per seed)"]
     assert row["outcome"] == EQUIVALENT and row["margin"] == 1.0 and 0 <= row["replication"] <= 1
+
+
+def test_no_rule_predicts_replication_within_a_tenth_at_every_effect():
+    """docs/analysis.md: a prediction is made only where the sweep decided, so it is a function f of a statistic
+    Z ~ N(mu, 1) seen above its threshold c. Its mean over the deciding sweeps, E[f(Z) | Z > c], should equal the
+    probability that a new sweep decides too, Phi(mu - c). A linear program over every f in [0, 1] (on a grid of
+    z) finds the smallest worst miss over the effects mu: about 0.12, whatever f is."""
+    from scipy.optimize import linprog
+
+    c = 2.26
+    z = np.linspace(c, c + 10, 400)
+    mu = np.linspace(c - 3, c + 6, 181)
+    weights = scipy_stats.norm.pdf(z[None] - mu[:, None])
+    weights /= weights.sum(1, keepdims=True)  # E[f(Z) | Z > c] at each mu, as a matrix on f
+    truth = scipy_stats.norm.cdf(mu - c)
+    gap = -np.ones((len(mu), 1))  # variables: f on the grid, then the worst miss t; |W f - truth| <= t
+    found = linprog(
+        np.r_[np.zeros(len(z)), 1.0],
+        A_ub=np.vstack([np.hstack([weights, gap]), np.hstack([-weights, gap])]),
+        b_ub=np.r_[truth, -truth],
+        bounds=[(0, 1)] * len(z) + [(0, None)],
+        method="highs",
+    )
+    assert found.status == 0 and 0.115 < found.x[-1] < 0.13
+    flat = scipy_stats.norm.cdf((z - c) / np.sqrt(2))  # a new sweep's statistic ~ N(z, 2): no shrinkage
+    assert np.abs(weights @ flat - truth).max() > 0.5  # runs high where few sweeps decide

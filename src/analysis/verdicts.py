@@ -113,12 +113,14 @@ def _levels(panel: Panel, factor: str) -> np.ndarray:
 def _jackknife_test(
     estimate: np.ndarray, leave_one_out: np.ndarray, counts: np.ndarray, alpha: float
 ) -> tuple[np.ndarray, ...]:
-    """(low, high, p, se, n) of a statistic of all seeds from its delete-one-seed values: t on n - 1 df (n distinct
-    seeds); NaN below 3 seeds."""
-    se, n = jackknife_se(leave_one_out, counts)
-    se = np.where(n >= 3, se, np.nan)
+    """(low, high, p, se, n) of a statistic of all seeds from its delete-one-seed values: t on n - 1 df, n the seeds
+    drawn, as the paired t-tests count them (a replicate of a new sweep's n seeds is n seeds, whatever its ties);
+    NaN below 3 distinct seeds."""
+    se, distinct = jackknife_se(leave_one_out, counts)
+    n = counts.sum(1)
+    se = np.where(distinct >= 3, se, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
-        p = np.where(n >= 3, _t_p(estimate / se, n - 1, estimate, se), np.nan)
+        p = np.where(distinct >= 3, _t_p(estimate / se, n - 1, estimate, se), np.nan)
     low, high = _interval(estimate, se, n - 1, alpha)
     return low, high, p, se, n
 

@@ -148,7 +148,11 @@ def calibration_section(name: str, jobs: pd.DataFrame, size: int, subsets: int =
         f"Each of the {len(sets)} disjoint sets of {size} seeds that decides a verdict (rejects, or finds it "
         f"equivalent) predicts the probability that {size} new seeds give the same verdict. The truth: that "
         f"verdict's share among {subsets} random sets of {size} of the {full.n_seeds} seeds (standard error at most "
-        f"{0.5 / np.sqrt(subsets):.3f}). A prediction is calibrated where, over the sets, its mean meets the truth's.",
+        f"{0.5 / np.sqrt(subsets):.3f}). A prediction is calibrated where, over the sets, its mean meets the truth's. "
+        "A set that decides a verdict near its threshold has more likely overestimated the effect (the winner's "
+        "curse), so where few sets decide a verdict their predictions run high; no rule for the prediction avoids "
+        "this at every effect size ([analysis.md](analysis.md#how-sure-the-replication-probability-and-the-seeds-"
+        "needed)).",
         "",
         f"| verdict | sets deciding it | predicted P(same) at {size}: mean (range) | true P(same) at {size} | "
         "predicted − true |",
