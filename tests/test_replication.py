@@ -306,6 +306,33 @@ def test_the_predicted_replication_is_calibrated_by_simulation():
         assert abs(np.mean(predicted[n]) - np.mean(observed[n])) < 0.08, n
 
 
+@pytest.mark.slow
+def test_a_deciding_sweeps_prediction_is_calibrated_where_the_effect_is_clear_and_runs_high_near_the_threshold():
+    """docs/analysis.md: over the 10-seed sweeps that decide, the mean predicted replication meets the share of new
+    10-seed sweeps that decide the same way where the effect is clear (d = 1.4: about 0.97), and runs high where few
+    sweeps decide (d = 0.3: about 0.12), the winner's curse."""
+    rng = np.random.default_rng(1)
+    setups = pd.DataFrame({"setup": ["a", "b"], "f": ["a", "b"]})
+
+    def verdict_of(x: np.ndarray, counts: np.ndarray | None = None):
+        panel = Panel(setups, np.arange(len(x)), {"mean_return": np.stack([x, np.zeros(len(x))])}, np.full((2,) * 3, 0))
+        return level_comparison(panel, panel.observed() if counts is None else counts, "f", "a", "b", ["mean_return"])[
+            0
+        ]
+
+    for d, within in [(1.4, True), (0.3, False)]:
+        truth = np.mean([verdict_of(rng.normal(d, 1, 10)).outcome[0] == "a higher" for _ in range(1000)])
+        predicted = []
+        while len(predicted) < 40:
+            x = rng.normal(d, 1, 10)
+            if verdict_of(x).outcome[0] == "a higher":
+                drawn = verdict_of(x, predictive_counts(10, 10, 200, rng))
+                predicted.append(np.mean(drawn.outcome == "a higher"))
+        assert bool(abs(np.mean(predicted) - truth) < 0.1) is within, (d, np.mean(predicted), truth)
+        if not within:
+            assert np.mean(predicted) > truth + 0.3
+
+
 def test_the_seeds_document_checks_each_verdict_on_disjoint_sets():
     from src.documents.seeds_needed import dqn_section, grid_section, seed_sets, status, survival
 
