@@ -277,21 +277,24 @@ def test_level_comparison_pairs_setups_that_differ_only_in_the_factor():
     assert verdict.low[0] == pytest.approx(30.0) and verdict.high[0] == pytest.approx(30.0)  # every pair: +30
 
 
+def _two_setups(x: np.ndarray) -> Panel:
+    """A panel of two setups, f=a with per-seed mean returns x and f=b at 0: the simulations' world."""
+    setups = pd.DataFrame({"setup": ["a", "b"], "f": ["a", "b"]})
+    n = len(x)
+    return Panel(setups, np.arange(n), {"mean_return": np.stack([x, np.zeros(n)])}, np.full((2, n, n), np.nan))
+
+
+def _a_against_b(panel: Panel, counts: np.ndarray):
+    return level_comparison(panel, counts, "f", "a", "b", ["mean_return"])
+
+
 @pytest.mark.slow
 def test_the_predicted_replication_is_calibrated_by_simulation():
     """Effects d ~ N(0, 0.7^2) and unit noise; from 10 seeds, predict P(same verdict) at n seeds, then run a fresh
     experiment of n seeds: on average over 200 such worlds, predicted and observed agree within 0.08 (the
     Monte-Carlo standard error of the observed share is about 0.035)."""
     rng = np.random.default_rng(0)
-    setups = pd.DataFrame({"setup": ["a", "b"], "f": ["a", "b"]})
-
-    def panel_of(x: np.ndarray) -> Panel:
-        n = len(x)
-        return Panel(setups, np.arange(n), {"mean_return": np.stack([x, np.zeros(n)])}, np.full((2, n, n), np.nan))
-
-    def verdict(panel, counts):
-        return level_comparison(panel, counts, "f", "a", "b", ["mean_return"])
-
+    panel_of, verdict = _two_setups, _a_against_b
     predicted, observed = {10: [], 50: []}, {10: [], 50: []}
     for _ in range(200):
         d = rng.normal(0, 0.7)
@@ -312,13 +315,10 @@ def test_a_deciding_sweeps_prediction_is_calibrated_where_the_effect_is_clear_an
     10-seed sweeps that decide the same way where the effect is clear (d = 1.4: about 0.97), and runs high where few
     sweeps decide (d = 0.3: about 0.12), the winner's curse."""
     rng = np.random.default_rng(1)
-    setups = pd.DataFrame({"setup": ["a", "b"], "f": ["a", "b"]})
 
     def verdict_of(x: np.ndarray, counts: np.ndarray | None = None):
-        panel = Panel(setups, np.arange(len(x)), {"mean_return": np.stack([x, np.zeros(len(x))])}, np.full((2,) * 3, 0))
-        return level_comparison(panel, panel.observed() if counts is None else counts, "f", "a", "b", ["mean_return"])[
-            0
-        ]
+        panel = _two_setups(x)
+        return _a_against_b(panel, panel.observed() if counts is None else counts)[0]
 
     for d, within in [(1.4, True), (0.3, False)]:
         truth = np.mean([verdict_of(rng.normal(d, 1, 10)).outcome[0] == "a higher" for _ in range(1000)])
